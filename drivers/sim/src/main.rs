@@ -1,0 +1,296 @@
+//! `vg-driver-sim`: the simulated robot on the bus. Publishes `camera/frame`,
+//! `robot/sensors` and `sim/pose`, applies `robot/motion`, serves `sim/control`.
+//!
+//! Lockstep clock: frame k+1 is published only after the motion command for frame k
+//! has arrived; if none comes within `--resend-ms`, frame k is sent again (same sequence
+//! number, same image), so a stage that joined late or restarted picks the loop up.
+//! Realtime clock: frames at `--rate-hz` against the wall clock; the wheels stop when no
+//! motion command has arrived for 250 ms.
+
+use std::cell::Cell;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use vg_driver_sim::{SimDriver, WheelTimeline};
+use vg_interfaces::bus::{Bus, ControlServer, Publisher, Subscriber};
+use vg_interfaces::camera::MirrorCalibration;
+use vg_interfaces::messages::{CameraFrame, MotionCommand, SensorReading, SimPose};
+use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_sim::{CameraConfig, SimConfig, Simulation, World};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Clock {
+    Lockstep,
+    Realtime,
+}
+
+/// The simulated Khepera with its conical-mirror camera, on the bus.
+#[derive(Debug, Parser)]
+#[command(name = "vg-driver-sim", version)]
+struct Args {
+    /// World file.
+    #[arg(long, default_value = "worlds/triangles.toml")]
+    world: PathBuf,
+    /// Seed of every noise source.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Service-name prefix of the deployment.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Clock: lockstep (deterministic, as fast as the loop) or realtime.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    clock: Clock,
+    /// Camera rate, Hz; in lockstep, simulated time advances 1/rate per frame.
+    #[arg(long, default_value_t = 30.0)]
+    rate_hz: f64,
+    /// Camera image size (square), pixels.
+    #[arg(long, default_value_t = 256)]
+    image_size: u32,
+    /// Gaussian pixel noise, grey levels.
+    #[arg(long, default_value_t = 0.0)]
+    noise: f64,
+    /// Sensor tilt from vertical, degrees.
+    #[arg(long, default_value_t = 0.0)]
+    tilt: f64,
+    /// Bearing the sensor leans towards, degrees counter-clockwise from the heading.
+    #[arg(long, default_value_t = 0.0)]
+    tilt_bearing: f64,
+    /// Lockstep: re-send the current frame after this long without its motion command.
+    #[arg(long, default_value_t = 250)]
+    resend_ms: u64,
+}
+
+/// An error that is the user's input, not the machine: exit status 2.
+#[derive(Debug)]
+struct InputError(String);
+
+impl std::fmt::Display for InputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+fn main() -> ExitCode {
+    let args = parse_args::<Args>("vg-driver-sim");
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("vg-driver-sim: {e:#}");
+            if e.downcast_ref::<InputError>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+fn build_driver(args: &Args) -> Result<SimDriver, InputError> {
+    let world = World::load(&args.world).map_err(|e| InputError(e.to_string()))?;
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 10_000.0) {
+        return Err(InputError(format!(
+            "--rate-hz {} must be in (0, 10000]",
+            args.rate_hz
+        )));
+    }
+    let config = SimConfig {
+        camera: CameraConfig {
+            width_px: args.image_size,
+            height_px: args.image_size,
+            mirror: MirrorCalibration::for_square_image(args.image_size),
+            noise_sigma: args.noise,
+            tilt_deg: args.tilt,
+            tilt_bearing_deg: args.tilt_bearing,
+            ..CameraConfig::default()
+        },
+        ..SimConfig::default()
+    };
+    let sim = Simulation::new(world, config, args.seed).map_err(|e| InputError(e.to_string()))?;
+    Ok(SimDriver::new(sim, 1.0 / args.rate_hz))
+}
+
+struct Ports {
+    frames: Publisher<CameraFrame>,
+    sensors: Publisher<SensorReading>,
+    poses: Publisher<SimPose>,
+    motion: Subscriber<MotionCommand>,
+    control: ControlServer,
+}
+
+impl Ports {
+    fn open(bus: &Bus) -> Result<Ports> {
+        Ok(Ports {
+            frames: bus.publisher(&topics::CAMERA_FRAME)?,
+            sensors: bus.publisher(&topics::ROBOT_SENSORS)?,
+            poses: bus.publisher(&topics::SIM_POSE)?,
+            motion: bus.subscriber(&topics::ROBOT_MOTION)?,
+            control: bus.control_server()?,
+        })
+    }
+
+    /// Publishes the driver's current frame: image, sensors, pose, all with its sequence
+    /// number. `received_ns` is when the input that led to this frame arrived.
+    fn publish(&self, driver: &mut SimDriver, received_ns: u64) -> Result<()> {
+        let capture_ns = monotonic_ns();
+        let (w, h) = driver.image_size();
+        let seq = driver.seq();
+        let mut render = Ok(());
+        let mut header = Header::new(seq, capture_ns);
+        self.frames.send_frame(w, h, |pixels| {
+            render = driver.render_frame(pixels);
+            header.push_hop(StageId::Sim, received_ns, monotonic_ns());
+            header
+        })?;
+        render.context("rendering the camera image")?;
+        self.sensors.send(driver.sensor_reading(header))?;
+        self.poses.send(driver.pose_message(header))?;
+        Ok(())
+    }
+}
+
+fn run(args: &Args) -> Result<()> {
+    let mut driver = build_driver(args)?;
+    let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
+    let bus = Bus::open(&prefix, "sim").context("joining the bus")?;
+    let ports = Ports::open(&bus)?;
+    let waitset = bus.waitset()?;
+    let _motion_guard = waitset
+        .attach_notification(&ports.motion)
+        .map_err(|e| anyhow::anyhow!("attaching robot/motion to the WaitSet: {e:?}"))?;
+    let _control_guard = waitset
+        .attach_notification(&ports.control)
+        .map_err(|e| anyhow::anyhow!("attaching sim/control to the WaitSet: {e:?}"))?;
+    match args.clock {
+        Clock::Lockstep => lockstep(&ports, &waitset, &mut driver, args),
+        Clock::Realtime => realtime(&ports, &waitset, &mut driver, args),
+    }
+}
+
+/// Whether the WaitSet was told to stop (Ctrl-C, SIGTERM).
+fn stopping(result: WaitSetRunResult) -> bool {
+    matches!(
+        result,
+        WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
+    )
+}
+
+fn lockstep(
+    ports: &Ports,
+    waitset: &WaitSet<ipc::Service>,
+    driver: &mut SimDriver,
+    args: &Args,
+) -> Result<()> {
+    let resend = Duration::from_millis(args.resend_ms.max(1));
+    let mut pending: Option<(MotionCommand, u64)> = None;
+    ports.publish(driver, monotonic_ns())?;
+    let mut published_at = Instant::now();
+    loop {
+        let left = resend.saturating_sub(published_at.elapsed());
+        let result = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, left)
+            .map_err(|e| anyhow::anyhow!("waiting: {e:?}"))?;
+        if stopping(result) {
+            return Ok(());
+        }
+        ports.control.serve(|req| driver.control(req))?;
+        while let Some(sample) = ports.motion.receive()? {
+            if sample.header.seq == driver.seq() {
+                pending = Some((*sample, monotonic_ns()));
+            }
+        }
+        if driver.paused() {
+            published_at = Instant::now();
+            continue;
+        }
+        if let Some((cmd, received_ns)) = pending.take() {
+            driver.advance(f64::from(cmd.left_mps), f64::from(cmd.right_mps));
+            ports.publish(driver, received_ns)?;
+            published_at = Instant::now();
+        } else if published_at.elapsed() >= resend {
+            ports.publish(driver, monotonic_ns())?;
+            published_at = Instant::now();
+        }
+    }
+}
+
+fn realtime(
+    ports: &Ports,
+    waitset: &WaitSet<ipc::Service>,
+    driver: &mut SimDriver,
+    args: &Args,
+) -> Result<()> {
+    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    let tick = waitset
+        .attach_interval(period)
+        .map_err(|e| anyhow::anyhow!("attaching the camera timer: {e:?}"))?;
+    let epoch = Instant::now();
+    let secs = |t: Instant| t.duration_since(epoch).as_secs_f64();
+    let mut wheels = WheelTimeline::new(0.0);
+    ports.publish(driver, monotonic_ns())?;
+    loop {
+        let ticked = Cell::new(false);
+        let result = waitset
+            .wait_and_process_once(|id| {
+                if id.has_event_from(&tick) {
+                    ticked.set(true);
+                }
+                CallbackProgression::Continue
+            })
+            .map_err(|e| anyhow::anyhow!("waiting: {e:?}"))?;
+        if stopping(result) {
+            return Ok(());
+        }
+        ports.control.serve(|req| driver.control(req))?;
+        while let Some(sample) = ports.motion.receive()? {
+            wheels.command(
+                secs(Instant::now()),
+                f64::from(sample.left_mps),
+                f64::from(sample.right_mps),
+            );
+        }
+        if !ticked.get() {
+            continue;
+        }
+        // Simulated time follows the wall clock, stalls included, as a real robot's would.
+        let segments = wheels.frame(secs(Instant::now()));
+        if driver.paused() {
+            continue;
+        }
+        driver.advance_piecewise(&segments);
+        ports.publish(driver, monotonic_ns())?;
+    }
+}
+
+/// Parses the command line; a bad flag prints one line and exits with status 2 (help and
+/// version print as usual).
+fn parse_args<T: clap::Parser>(bin: &str) -> T {
+    T::try_parse().unwrap_or_else(|e| {
+        use clap::error::ErrorKind;
+        if matches!(
+            e.kind(),
+            ErrorKind::DisplayHelp
+                | ErrorKind::DisplayVersion
+                | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+        ) {
+            let _ = e.print();
+            std::process::exit(
+                if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
+                    2
+                } else {
+                    0
+                },
+            );
+        }
+        let text = e.to_string();
+        let first = text.lines().next().unwrap_or("bad arguments");
+        eprintln!("{bin}: {}", first.trim_start_matches("error: "));
+        std::process::exit(2);
+    })
+}

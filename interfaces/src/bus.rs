@@ -1,0 +1,553 @@
+//! Typed iceoryx2 ports for the topics of [`crate::topics`].
+//!
+//! Each topic is a publish-subscribe service paired with an event service of the same
+//! name: a [`Publisher`] notifies after every send, and a [`Subscriber`] can be attached
+//! to a WaitSet (it is the listener's file descriptor that wakes it), so a process waits
+//! on all its inputs at once without polling. Large payloads are written in place in
+//! shared memory ([`Publisher::send_frame`]).
+//!
+//! Ports of `ipc::Service` are not `Send`: a port lives on the thread that made it.
+
+use std::mem::MaybeUninit;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+
+use crate::messages::{CameraFrame, SimControlRequest, SimControlResponse};
+use crate::topics::{self, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, Topic};
+use crate::{Header, MessageError};
+
+/// The iceoryx2 service flavour every viewgraph process uses.
+pub type Ipc = ipc::Service;
+
+/// A received sample of `T`, still in shared memory.
+pub type Received<T> = Sample<Ipc, T, ()>;
+
+/// What went wrong on the bus. Each variant names the service it is about.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BusError {
+    /// The node (this process's handle on iceoryx2) could not be created.
+    #[error("cannot create iceoryx2 node `{name}`: {reason}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// The prefix and topic do not make a valid service name.
+    #[error("invalid service name `{0}`")]
+    InvalidName(String),
+    /// The service could not be opened or created (for instance: another deployment
+    /// created it with a different payload type or size).
+    #[error("cannot open service `{service}`: {reason}")]
+    Service {
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// A port (publisher, subscriber, notifier, listener, client, server) could not be
+    /// created.
+    #[error("cannot create a port on `{service}`: {reason}")]
+    Port {
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// Sending failed.
+    #[error("cannot send on `{service}`: {reason}")]
+    Send {
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// Receiving failed.
+    #[error("cannot receive on `{service}`: {reason}")]
+    Receive {
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// A message could not be built.
+    #[error("on `{service}`: {source}")]
+    Message {
+        /// Service name.
+        service: String,
+        /// What was wrong with it.
+        source: MessageError,
+    },
+    /// No answer within the time allowed.
+    #[error("no answer on `{service}` within {timeout_ms} ms")]
+    Timeout {
+        /// Service name.
+        service: String,
+        /// The time allowed, ms.
+        timeout_ms: u64,
+    },
+}
+
+fn reason(e: impl std::fmt::Debug) -> String {
+    format!("{e:?}")
+}
+
+/// One process's attachment to a deployment: an iceoryx2 node and the service prefix.
+#[derive(Debug)]
+pub struct Bus {
+    node: Node<Ipc>,
+    prefix: String,
+}
+
+impl Bus {
+    /// Joins the deployment `prefix` as node `node_name`, first removing what dead
+    /// processes left behind.
+    pub fn open(prefix: &str, node_name: &str) -> Result<Bus, BusError> {
+        let node_err = |reason: String| BusError::Node {
+            name: node_name.to_owned(),
+            reason,
+        };
+        // iceoryx2 warns on stderr when it runs without a config file, which is how we
+        // run it; its errors still show (IOX2_LOG_LEVEL overrides).
+        set_log_level_from_env_or(LogLevel::Error);
+        let name = NodeName::new(node_name).map_err(|e| node_err(reason(e)))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .create::<Ipc>()
+            .map_err(|e| node_err(reason(e)))?;
+        node.try_cleanup_dead_nodes();
+        Ok(Bus {
+            node,
+            prefix: prefix.to_owned(),
+        })
+    }
+
+    /// The deployment's service prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The underlying iceoryx2 node.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// Removes the resources of processes that died without cleaning up; returns how many
+    /// dead nodes were cleaned.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+
+    fn name(&self, topic: &str) -> Result<(String, ServiceName), BusError> {
+        let full = topics::service_name(&self.prefix, topic);
+        let sn = ServiceName::new(&full).map_err(|_| BusError::InvalidName(full.clone()))?;
+        Ok((full, sn))
+    }
+
+    fn event(&self, full: &str, sn: &ServiceName) -> Result<PortFactoryEvent, BusError> {
+        self.node
+            .service_builder(sn)
+            .event()
+            .max_notifiers(MAX_PUBLISHERS + MAX_SUBSCRIBERS)
+            .max_listeners(MAX_SUBSCRIBERS + MAX_PUBLISHERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: full.to_owned(),
+                reason: reason(e),
+            })
+    }
+
+    fn pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<(String, PortFactoryPubSub<T>, PortFactoryEvent), BusError> {
+        let (full, sn) = self.name(topic.name)?;
+        let service = self
+            .node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(topic.buffer)
+            .history_size(topic.history)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: full.clone(),
+                reason: reason(e),
+            })?;
+        let event = self.event(&full, &sn)?;
+        Ok((full, service, event))
+    }
+
+    /// A publisher of `topic`.
+    pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Publisher<T>, BusError> {
+        let (full, service, event) = self.pubsub(topic)?;
+        let port = |e: String| BusError::Port {
+            service: full.clone(),
+            reason: e,
+        };
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| port(reason(e)))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| port(reason(e)))?;
+        Ok(Publisher {
+            service: full,
+            publisher,
+            notifier,
+        })
+    }
+
+    /// A subscriber of `topic`.
+    pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Subscriber<T>, BusError> {
+        let (full, service, event) = self.pubsub(topic)?;
+        let port = |e: String| BusError::Port {
+            service: full.clone(),
+            reason: e,
+        };
+        let subscriber = service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port(reason(e)))?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| port(reason(e)))?;
+        Ok(Subscriber {
+            service: full,
+            subscriber,
+            listener,
+        })
+    }
+
+    fn control(
+        &self,
+    ) -> Result<
+        (
+            String,
+            PortFactoryControl,
+            PortFactoryEvent,
+            PortFactoryEvent,
+        ),
+        BusError,
+    > {
+        let (full, sn) = self.name(topics::SIM_CONTROL)?;
+        let service = self
+            .node
+            .service_builder(&sn)
+            .request_response::<SimControlRequest, SimControlResponse>()
+            .max_clients(MAX_SUBSCRIBERS)
+            .max_servers(2)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: full.clone(),
+                reason: reason(e),
+            })?;
+        let requests = self.event(&full, &sn)?;
+        let (rfull, rsn) = self.name(&format!("{}/response", topics::SIM_CONTROL))?;
+        let responses = self.event(&rfull, &rsn)?;
+        Ok((full, service, requests, responses))
+    }
+
+    /// The simulator's end of `sim/control`.
+    pub fn control_server(&self) -> Result<ControlServer, BusError> {
+        let (full, service, requests, responses) = self.control()?;
+        let port = |e: String| BusError::Port {
+            service: full.clone(),
+            reason: e,
+        };
+        Ok(ControlServer {
+            server: service
+                .server_builder()
+                .create()
+                .map_err(|e| port(reason(e)))?,
+            listener: requests
+                .listener_builder()
+                .create()
+                .map_err(|e| port(reason(e)))?,
+            notifier: responses
+                .notifier_builder()
+                .create()
+                .map_err(|e| port(reason(e)))?,
+            service: full,
+        })
+    }
+
+    /// A tool's end of `sim/control`.
+    pub fn control_client(&self) -> Result<ControlClient, BusError> {
+        let (full, service, requests, responses) = self.control()?;
+        let port = |e: String| BusError::Port {
+            service: full.clone(),
+            reason: e,
+        };
+        Ok(ControlClient {
+            client: service
+                .client_builder()
+                .create()
+                .map_err(|e| port(reason(e)))?,
+            notifier: requests
+                .notifier_builder()
+                .create()
+                .map_err(|e| port(reason(e)))?,
+            listener: responses
+                .listener_builder()
+                .create()
+                .map_err(|e| port(reason(e)))?,
+            service: full,
+        })
+    }
+
+    /// A WaitSet for this process's event loop.
+    pub fn waitset(&self) -> Result<WaitSet<Ipc>, BusError> {
+        WaitSetBuilder::new()
+            .create::<Ipc>()
+            .map_err(|e| BusError::Port {
+                service: "waitset".into(),
+                reason: reason(e),
+            })
+    }
+}
+
+type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+type PortFactoryPubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+type PortFactoryControl = iceoryx2::service::port_factory::request_response::PortFactory<
+    Ipc,
+    SimControlRequest,
+    (),
+    SimControlResponse,
+    (),
+>;
+
+/// Publishes `T` on one topic and wakes its subscribers.
+#[derive(Debug)]
+pub struct Publisher<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    service: String,
+    publisher: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
+    notifier: Notifier<Ipc>,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + 'static> Publisher<T> {
+    /// The service name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    /// Sends a small message (copied once into shared memory) and notifies.
+    pub fn send(&self, value: T) -> Result<(), BusError> {
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| self.send_err(reason(e)))?;
+        self.notify()
+    }
+
+    fn notify(&self) -> Result<(), BusError> {
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|e| self.send_err(reason(e)))
+    }
+
+    fn send_err(&self, reason: String) -> BusError {
+        BusError::Send {
+            service: self.service.clone(),
+            reason,
+        }
+    }
+}
+
+impl Publisher<CameraFrame> {
+    /// Loans a frame in shared memory, lets `fill` write its `width`×`height` pixels in
+    /// place and return the frame's header, sends it and notifies.
+    pub fn send_frame(
+        &self,
+        width: u32,
+        height: u32,
+        fill: impl FnOnce(&mut [u8]) -> Header,
+    ) -> Result<(), BusError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| self.send_err(reason(e)))?;
+        let slot: &mut MaybeUninit<CameraFrame> = sample.payload_mut();
+        CameraFrame::init_in_place(slot, width, height, fill).map_err(|e| BusError::Message {
+            service: self.service.clone(),
+            source: e,
+        })?;
+        // SAFETY: `init_in_place` returned Ok, so every field of the frame is initialised
+        // (the pixel array is MaybeUninit and its used part was written).
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| self.send_err(reason(e)))?;
+        self.notify()
+    }
+}
+
+/// Receives `T` from one topic; attach it to a WaitSet to wait for samples.
+#[derive(Debug)]
+pub struct Subscriber<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    service: String,
+    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
+    listener: Listener<Ipc>,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + 'static> Subscriber<T> {
+    /// The service name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    /// Takes the next sample, if one is waiting. Consumes pending wake-ups first, so a
+    /// WaitSet does not wake again for samples already taken.
+    pub fn receive(&self) -> Result<Option<Received<T>>, BusError> {
+        self.listener
+            .try_wait(|_| {})
+            .map_err(|e| self.receive_err(reason(e)))?;
+        self.subscriber
+            .receive()
+            .map_err(|e| self.receive_err(reason(e)))
+    }
+
+    /// Waits up to `timeout` for the next sample (for tools and tests; processes use a
+    /// WaitSet).
+    pub fn receive_timeout(&self, timeout: Duration) -> Result<Option<Received<T>>, BusError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.receive()? {
+                return Ok(Some(s));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.listener
+                .timed_wait(|_| {}, left.min(Duration::from_millis(50)))
+                .map_err(|e| self.receive_err(reason(e)))?;
+        }
+    }
+
+    fn receive_err(&self, reason: String) -> BusError {
+        BusError::Receive {
+            service: self.service.clone(),
+            reason,
+        }
+    }
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + 'static> FileDescriptorBased for Subscriber<T> {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        self.listener.file_descriptor()
+    }
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + 'static> SynchronousMultiplexing for Subscriber<T> {}
+
+/// The simulator's end of `sim/control`; attach it to a WaitSet.
+#[derive(Debug)]
+pub struct ControlServer {
+    service: String,
+    server: iceoryx2::port::server::Server<Ipc, SimControlRequest, (), SimControlResponse, ()>,
+    listener: Listener<Ipc>,
+    notifier: Notifier<Ipc>,
+}
+
+impl ControlServer {
+    /// Answers every waiting request with `answer`; returns how many were answered.
+    pub fn serve(
+        &self,
+        mut answer: impl FnMut(&SimControlRequest) -> SimControlResponse,
+    ) -> Result<usize, BusError> {
+        let err = |r: String| BusError::Receive {
+            service: self.service.clone(),
+            reason: r,
+        };
+        self.listener.try_wait(|_| {}).map_err(|e| err(reason(e)))?;
+        let mut n = 0;
+        while let Some(req) = self.server.receive().map_err(|e| err(reason(e)))? {
+            let resp = answer(req.payload());
+            req.send_copy(resp).map_err(|e| BusError::Send {
+                service: self.service.clone(),
+                reason: reason(e),
+            })?;
+            n += 1;
+        }
+        if n > 0 {
+            self.notifier.notify().map_err(|e| BusError::Send {
+                service: self.service.clone(),
+                reason: reason(e),
+            })?;
+        }
+        Ok(n)
+    }
+}
+
+impl FileDescriptorBased for ControlServer {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        self.listener.file_descriptor()
+    }
+}
+
+impl SynchronousMultiplexing for ControlServer {}
+
+/// A tool's end of `sim/control`.
+#[derive(Debug)]
+pub struct ControlClient {
+    service: String,
+    client: iceoryx2::port::client::Client<Ipc, SimControlRequest, (), SimControlResponse, ()>,
+    notifier: Notifier<Ipc>,
+    listener: Listener<Ipc>,
+}
+
+impl ControlClient {
+    /// Sends `request` and waits up to `timeout` for the answer.
+    pub fn request(
+        &self,
+        request: SimControlRequest,
+        timeout: Duration,
+    ) -> Result<SimControlResponse, BusError> {
+        let send = |r: String| BusError::Send {
+            service: self.service.clone(),
+            reason: r,
+        };
+        let pending = self
+            .client
+            .send_copy(request)
+            .map_err(|e| send(reason(e)))?;
+        self.notifier.notify().map_err(|e| send(reason(e)))?;
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(resp) = pending.receive().map_err(|e| BusError::Receive {
+                service: self.service.clone(),
+                reason: reason(e),
+            })? {
+                return Ok(*resp.payload());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(BusError::Timeout {
+                    service: self.service.clone(),
+                    timeout_ms: timeout.as_millis() as u64,
+                });
+            }
+            // Another client's answer may wake us too; then we simply look again.
+            let _ = self
+                .listener
+                .timed_wait(|_| {}, left.min(Duration::from_millis(20)));
+        }
+    }
+}

@@ -1,0 +1,333 @@
+//! The one place anything is encoded to or decoded from a file.
+//!
+//! A file is `magic (8 bytes) · format version (u32 LE) · payload length (u64 LE) ·
+//! CRC-32 of the payload (u32 LE) · payload`, the payload being bincode 2 over serde.
+//! Streams (recordings, journals) use [`encode_record`] / [`decode_record`]: a length,
+//! a CRC and the payload, so a stream cut short is readable up to its last whole record.
+//! Swapping the codec means changing this module only.
+
+use std::fs::File;
+use std::io::{self, Write};
+use std::path::Path;
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+/// Bytes before the payload in a file.
+pub const FILE_HEADER_LEN: usize = 8 + 4 + 8 + 4;
+/// Bytes before the payload of a stream record.
+pub const RECORD_HEADER_LEN: usize = 4 + 4;
+
+/// What kind of file: its magic, the version this build writes and reads, and a name for
+/// messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FileKind {
+    /// The first eight bytes of every such file.
+    pub magic: [u8; 8],
+    /// The format version written and accepted.
+    pub version: u32,
+    /// What the file is, for error messages ("graph", "recording").
+    pub what: &'static str,
+}
+
+/// Why a file or record could not be decoded (or encoded).
+#[derive(Debug, thiserror::Error)]
+pub enum CodecError {
+    /// Reading or writing failed.
+    #[error("{0}")]
+    Io(#[from] io::Error),
+    /// The file does not start with the expected magic.
+    #[error("not a {what} file (wrong magic)")]
+    WrongMagic {
+        /// The expected kind.
+        what: &'static str,
+    },
+    /// The file is of a format version this build does not read.
+    #[error(
+        "{what} format version {found} is not supported (this build reads version {supported})"
+    )]
+    UnsupportedVersion {
+        /// The expected kind.
+        what: &'static str,
+        /// Version in the file.
+        found: u32,
+        /// Version this build reads.
+        supported: u32,
+    },
+    /// The data ends before the length it announces.
+    #[error("truncated: {needed} bytes announced, {available} present")]
+    Truncated {
+        /// Bytes needed.
+        needed: usize,
+        /// Bytes present.
+        available: usize,
+    },
+    /// The payload does not match its checksum.
+    #[error("corrupted: checksum mismatch")]
+    Checksum,
+    /// The payload does not decode as the expected type.
+    #[error("corrupted: {0}")]
+    Decode(String),
+    /// The value could not be encoded.
+    #[error("cannot encode: {0}")]
+    Encode(String),
+}
+
+fn config() -> impl bincode::config::Config {
+    bincode::config::standard()
+}
+
+/// Encodes `value` alone, without any framing.
+pub fn encode_value<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
+    bincode::serde::encode_to_vec(value, config()).map_err(|e| CodecError::Encode(e.to_string()))
+}
+
+/// Decodes a value encoded by [`encode_value`]; trailing bytes are an error.
+pub fn decode_value<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
+    let (v, used) = bincode::serde::decode_from_slice(bytes, config())
+        .map_err(|e| CodecError::Decode(e.to_string()))?;
+    if used != bytes.len() {
+        return Err(CodecError::Decode(format!(
+            "{} trailing bytes after the payload",
+            bytes.len() - used
+        )));
+    }
+    Ok(v)
+}
+
+/// A whole file of `kind` holding `value`.
+pub fn encode_file<T: Serialize>(kind: &FileKind, value: &T) -> Result<Vec<u8>, CodecError> {
+    let payload = encode_value(value)?;
+    let mut out = Vec::with_capacity(FILE_HEADER_LEN + payload.len());
+    out.extend_from_slice(&kind.magic);
+    out.extend_from_slice(&kind.version.to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    out.extend_from_slice(&payload);
+    Ok(out)
+}
+
+/// Checks a file's header against `kind` and returns its payload bytes.
+pub fn file_payload<'a>(kind: &FileKind, bytes: &'a [u8]) -> Result<&'a [u8], CodecError> {
+    if bytes.len() < 8 || bytes[..8] != kind.magic {
+        return Err(CodecError::WrongMagic { what: kind.what });
+    }
+    if bytes.len() < FILE_HEADER_LEN {
+        return Err(CodecError::Truncated {
+            needed: FILE_HEADER_LEN,
+            available: bytes.len(),
+        });
+    }
+    let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    if version != kind.version {
+        return Err(CodecError::UnsupportedVersion {
+            what: kind.what,
+            found: version,
+            supported: kind.version,
+        });
+    }
+    let mut len8 = [0u8; 8];
+    len8.copy_from_slice(&bytes[12..20]);
+    let len = u64::from_le_bytes(len8);
+    let crc = u32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]);
+    let available = bytes.len() - FILE_HEADER_LEN;
+    let len = usize::try_from(len)
+        .ok()
+        .filter(|&l| l <= available)
+        .ok_or(CodecError::Truncated {
+            needed: usize::try_from(len).unwrap_or(usize::MAX),
+            available,
+        })?;
+    let payload = &bytes[FILE_HEADER_LEN..FILE_HEADER_LEN + len];
+    if crc32fast::hash(payload) != crc {
+        return Err(CodecError::Checksum);
+    }
+    if available != len {
+        return Err(CodecError::Decode(format!(
+            "{} bytes after the payload",
+            available - len
+        )));
+    }
+    Ok(payload)
+}
+
+/// Decodes a whole file of `kind`.
+pub fn decode_file<T: DeserializeOwned>(kind: &FileKind, bytes: &[u8]) -> Result<T, CodecError> {
+    decode_value(file_payload(kind, bytes)?)
+}
+
+/// Reads and decodes a file of `kind`.
+pub fn read_file<T: DeserializeOwned>(kind: &FileKind, path: &Path) -> Result<T, CodecError> {
+    decode_file(kind, &std::fs::read(path)?)
+}
+
+/// Encodes `value` and writes it to `path` atomically: a temporary file beside it,
+/// fsync, rename, fsync of the folder. A reader sees the old file or the new, never half.
+pub fn write_file<T: Serialize>(kind: &FileKind, path: &Path, value: &T) -> Result<(), CodecError> {
+    write_atomic(path, &encode_file(kind, value)?)?;
+    Ok(())
+}
+
+/// Writes `bytes` to `path` atomically (see [`write_file`]).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    File::open(dir)?.sync_all()?;
+    Ok(())
+}
+
+/// A stream record: `length (u32 LE) · CRC-32 (u32 LE) · payload`.
+pub fn encode_record<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
+    let payload = encode_value(value)?;
+    let len = u32::try_from(payload.len())
+        .map_err(|_| CodecError::Encode("record larger than 4 GiB".into()))?;
+    let mut out = Vec::with_capacity(RECORD_HEADER_LEN + payload.len());
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    out.extend_from_slice(&payload);
+    Ok(out)
+}
+
+/// Decodes the record at the start of `bytes`; returns it and the bytes it took.
+/// `Truncated` means the stream ends inside this record (it was cut short).
+pub fn decode_record<T: DeserializeOwned>(bytes: &[u8]) -> Result<(T, usize), CodecError> {
+    if bytes.len() < RECORD_HEADER_LEN {
+        return Err(CodecError::Truncated {
+            needed: RECORD_HEADER_LEN,
+            available: bytes.len(),
+        });
+    }
+    let len = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]) as usize;
+    let crc = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]);
+    let end = RECORD_HEADER_LEN + len;
+    if bytes.len() < end {
+        return Err(CodecError::Truncated {
+            needed: end,
+            available: bytes.len(),
+        });
+    }
+    let payload = &bytes[RECORD_HEADER_LEN..end];
+    if crc32fast::hash(payload) != crc {
+        return Err(CodecError::Checksum);
+    }
+    Ok((decode_value(payload)?, end))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+
+    const KIND: FileKind = FileKind {
+        magic: *b"VGTEST\0\x01",
+        version: 3,
+        what: "test",
+    };
+
+    #[derive(Debug, PartialEq, Serialize, Deserialize)]
+    struct Thing {
+        name: String,
+        ring: Vec<f32>,
+        links: Vec<(u32, u32)>,
+    }
+
+    fn thing() -> Thing {
+        Thing {
+            name: "node".into(),
+            ring: vec![0.25, -1.0, 3.5],
+            links: vec![(0, 1), (1, 2)],
+        }
+    }
+
+    #[test]
+    fn file_round_trip() {
+        let bytes = encode_file(&KIND, &thing()).expect("encode");
+        assert_eq!(&bytes[..8], b"VGTEST\0\x01");
+        let back: Thing = decode_file(&KIND, &bytes).expect("decode");
+        assert_eq!(back, thing());
+    }
+
+    #[test]
+    fn every_kind_of_damage_is_named() {
+        let bytes = encode_file(&KIND, &thing()).expect("encode");
+        let wrong_magic = FileKind {
+            magic: *b"OTHER\0\0\0",
+            ..KIND
+        };
+        assert!(matches!(
+            decode_file::<Thing>(&wrong_magic, &bytes),
+            Err(CodecError::WrongMagic { what: "test" })
+        ));
+        let newer = FileKind { version: 4, ..KIND };
+        assert!(matches!(
+            decode_file::<Thing>(&newer, &bytes),
+            Err(CodecError::UnsupportedVersion {
+                found: 3,
+                supported: 4,
+                ..
+            })
+        ));
+        for cut in [0, 5, 10, FILE_HEADER_LEN, bytes.len() - 1] {
+            assert!(
+                decode_file::<Thing>(&KIND, &bytes[..cut]).is_err(),
+                "cut at {cut}"
+            );
+        }
+        let mut flipped = bytes.clone();
+        let last = flipped.len() - 1;
+        flipped[last] ^= 0x40;
+        assert!(matches!(
+            decode_file::<Thing>(&KIND, &flipped),
+            Err(CodecError::Checksum)
+        ));
+    }
+
+    #[test]
+    fn atomic_write_replaces_whole_files() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("thing.bin");
+        write_file(&KIND, &path, &thing()).expect("write");
+        let back: Thing = read_file(&KIND, &path).expect("read");
+        assert_eq!(back, thing());
+        let leftovers = std::fs::read_dir(dir.path()).expect("list").count();
+        assert_eq!(leftovers, 1);
+    }
+
+    #[test]
+    fn a_stream_cut_short_reads_up_to_its_last_whole_record() {
+        let mut stream = Vec::new();
+        for i in 0..5u32 {
+            stream.extend(encode_record(&(i, format!("r{i}"))).expect("record"));
+        }
+        let cut = &stream[..stream.len() - 3];
+        let mut at = 0;
+        let mut got = Vec::new();
+        loop {
+            match decode_record::<(u32, String)>(&cut[at..]) {
+                Ok((v, used)) => {
+                    got.push(v.0);
+                    at += used;
+                }
+                Err(CodecError::Truncated { .. }) => break,
+                Err(e) => panic!("unexpected {e}"),
+            }
+        }
+        assert_eq!(got, vec![0, 1, 2, 3]);
+    }
+}

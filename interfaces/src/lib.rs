@@ -1,0 +1,35 @@
+//! The contract between viewgraph's processes and files.
+//!
+//! Every message of DESIGN §1 lives in [`messages`] as a `#[repr(C)]`, [`ZeroCopySend`]
+//! type with an explicit type name; every sample starts with the same [`Header`]
+//! (sequence number, capture time, hop trace). [`topics`] names the topics once, with the
+//! quality of service every opener must agree on, and [`bus`] wraps iceoryx2 in typed
+//! ports that pair each topic with an event service, so a process waits on many topics in
+//! one WaitSet without polling. [`codec`] is the one place anything is encoded to or
+//! decoded from a file.
+//!
+//! ```
+//! use vg_interfaces::{Header, StageId, messages::MotionCommand};
+//!
+//! let mut header = Header::new(7, 1_000);
+//! header.push_hop(StageId::Graph, 1_500, 1_700);
+//! let cmd = MotionCommand::new(header, 0.05, 0.04);
+//! assert_eq!(cmd.header.seq, 7);
+//! assert_eq!(cmd.header.hops().len(), 1);
+//! ```
+//!
+//! [`ZeroCopySend`]: iceoryx2::prelude::ZeroCopySend
+
+#![warn(missing_docs)]
+
+pub mod bus;
+pub mod camera;
+pub mod codec;
+pub mod header;
+pub mod messages;
+pub mod time;
+pub mod topics;
+
+pub use header::{Header, Hop, MAX_HOPS, StageId};
+pub use messages::MessageError;
+pub use time::monotonic_ns;

@@ -1,0 +1,556 @@
+//! Every message of DESIGN §1: `#[repr(C)]`, [`ZeroCopySend`], fixed-size arrays only,
+//! units in the field names. Flags are `u8` (0 or 1) so that the layout is the same in
+//! every process whatever its language.
+
+use std::fmt;
+use std::mem::MaybeUninit;
+
+use iceoryx2::prelude::*;
+
+use crate::Header;
+
+/// Largest camera image a frame carries: 640×480, the largest V4L2 mode we support.
+pub const MAX_FRAME_PIXELS: usize = 640 * 480;
+/// Most samples a ring view carries.
+pub const MAX_RING: usize = 360;
+/// Number of IR proximity sensors (the Khepera's eight).
+pub const IR_SENSORS: usize = 8;
+
+/// Why a message could not be built from the values given.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MessageError {
+    /// The image does not fit a frame.
+    #[error("a {width}x{height} image does not fit a frame of {MAX_FRAME_PIXELS} pixels")]
+    FrameTooLarge {
+        /// Requested width, pixels.
+        width: u32,
+        /// Requested height, pixels.
+        height: u32,
+    },
+    /// The ring has more samples than a message carries.
+    #[error("a ring of {0} samples exceeds the maximum of {MAX_RING}")]
+    RingTooLong(usize),
+}
+
+/// A grey camera image, u8, row-major, `width_px`×`height_px` (DESIGN: `camera/frame`).
+///
+/// Frames are large (the payload is sized for 640×480), so they are written in place in
+/// shared memory with [`CameraFrame::init_in_place`], never built on the stack.
+#[derive(Clone, Copy, ZeroCopySend)]
+#[type_name("vg::CameraFrame")]
+#[repr(C)]
+pub struct CameraFrame {
+    /// The common header.
+    pub header: Header,
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+    /// Pixel storage; only the first `width_px * height_px` bytes are meaningful.
+    pixels: [MaybeUninit<u8>; MAX_FRAME_PIXELS],
+}
+
+impl CameraFrame {
+    /// Initialises a frame in place: sets the size, zeroes the image, lets `fill` write
+    /// its `width * height` pixels and return the header, which is written last (so a
+    /// hop's sent time can follow the fill). Nothing is copied through the stack.
+    pub fn init_in_place(
+        slot: &mut MaybeUninit<CameraFrame>,
+        width: u32,
+        height: u32,
+        fill: impl FnOnce(&mut [u8]) -> Header,
+    ) -> Result<&mut CameraFrame, MessageError> {
+        let n = (width as usize)
+            .checked_mul(height as usize)
+            .filter(|&n| n <= MAX_FRAME_PIXELS)
+            .ok_or(MessageError::FrameTooLarge { width, height })?;
+        let p = slot.as_mut_ptr();
+        // SAFETY: `p` points to writable memory for one CameraFrame. Every scalar field is
+        // written before the frame is assumed initialised; `pixels` is an array of
+        // MaybeUninit and needs no initialisation as a whole. Its first `n` bytes are
+        // zeroed before a `&mut [u8]` is formed over them, so the slice only ever covers
+        // initialised bytes.
+        unsafe {
+            std::ptr::addr_of_mut!((*p).width_px).write(width);
+            std::ptr::addr_of_mut!((*p).height_px).write(height);
+            let px = std::ptr::addr_of_mut!((*p).pixels).cast::<u8>();
+            std::ptr::write_bytes(px, 0, n);
+            let header = fill(std::slice::from_raw_parts_mut(px, n));
+            std::ptr::addr_of_mut!((*p).header).write(header);
+            Ok(slot.assume_init_mut())
+        }
+    }
+
+    /// The image, `width_px * height_px` bytes row-major.
+    pub fn pixels(&self) -> &[u8] {
+        let n = self.pixel_count();
+        // SAFETY: `init_in_place` initialises exactly the first `width * height` bytes and
+        // bounds that product by MAX_FRAME_PIXELS; `pixel_count` clamps it again for frames
+        // written by other means.
+        unsafe { std::slice::from_raw_parts(self.pixels.as_ptr().cast::<u8>(), n) }
+    }
+
+    /// Mutable access to the image.
+    pub fn pixels_mut(&mut self) -> &mut [u8] {
+        let n = self.pixel_count();
+        // SAFETY: as for `pixels`.
+        unsafe { std::slice::from_raw_parts_mut(self.pixels.as_mut_ptr().cast::<u8>(), n) }
+    }
+
+    fn pixel_count(&self) -> usize {
+        (self.width_px as usize * self.height_px as usize).min(MAX_FRAME_PIXELS)
+    }
+}
+
+impl fmt::Debug for CameraFrame {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("CameraFrame")
+            .field("header", &self.header)
+            .field("width_px", &self.width_px)
+            .field("height_px", &self.height_px)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A ring view: `len` grey samples counter-clockwise from the robot's heading
+/// (DESIGN: `vision/ring`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::RingView")]
+#[repr(C)]
+pub struct RingView {
+    /// The common header.
+    pub header: Header,
+    /// Number of samples in use.
+    pub len: u32,
+    /// Explicit padding, always zero.
+    pub reserved: u32,
+    /// Samples; the first `len` are meaningful, the rest zero.
+    pub samples: [f32; MAX_RING],
+}
+
+impl RingView {
+    /// A ring message from its samples.
+    pub fn new(header: Header, samples: &[f32]) -> Result<RingView, MessageError> {
+        let mut r = RingView {
+            header,
+            len: 0,
+            reserved: 0,
+            samples: [0.0; MAX_RING],
+        };
+        r.set(samples)?;
+        Ok(r)
+    }
+
+    /// Replaces the samples.
+    pub fn set(&mut self, samples: &[f32]) -> Result<(), MessageError> {
+        if samples.len() > MAX_RING {
+            return Err(MessageError::RingTooLong(samples.len()));
+        }
+        self.samples[..samples.len()].copy_from_slice(samples);
+        self.samples[samples.len()..].fill(0.0);
+        self.len = samples.len() as u32;
+        Ok(())
+    }
+
+    /// The samples in use.
+    pub fn samples(&self) -> &[f32] {
+        &self.samples[..(self.len as usize).min(MAX_RING)]
+    }
+}
+
+/// What a [`HomingGoal`] asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum GoalCommand {
+    /// Home to the snapshot carried.
+    Home = 0,
+    /// Stop homing.
+    Cancel = 1,
+}
+
+/// A homing target: the snapshot to home to and its goal id, or a cancel
+/// (DESIGN: `homing/goal`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::HomingGoal")]
+#[repr(C)]
+pub struct HomingGoal {
+    /// The common header.
+    pub header: Header,
+    /// The goal's id (the graph node id).
+    pub goal_id: u64,
+    /// Raw [`GoalCommand`].
+    pub command: u32,
+    /// Samples of the snapshot in use.
+    pub len: u32,
+    /// The snapshot; the first `len` samples are meaningful.
+    pub snapshot: [f32; MAX_RING],
+}
+
+impl HomingGoal {
+    /// A goal to home to `snapshot`.
+    pub fn home(header: Header, goal_id: u64, snapshot: &[f32]) -> Result<Self, MessageError> {
+        if snapshot.len() > MAX_RING {
+            return Err(MessageError::RingTooLong(snapshot.len()));
+        }
+        let mut g = HomingGoal {
+            header,
+            goal_id,
+            command: GoalCommand::Home as u32,
+            len: snapshot.len() as u32,
+            snapshot: [0.0; MAX_RING],
+        };
+        g.snapshot[..snapshot.len()].copy_from_slice(snapshot);
+        Ok(g)
+    }
+
+    /// A cancel of goal `goal_id`.
+    pub fn cancel(header: Header, goal_id: u64) -> Self {
+        HomingGoal {
+            header,
+            goal_id,
+            command: GoalCommand::Cancel as u32,
+            len: 0,
+            snapshot: [0.0; MAX_RING],
+        }
+    }
+
+    /// The command, if the raw value is one.
+    pub fn command(&self) -> Option<GoalCommand> {
+        match self.command {
+            0 => Some(GoalCommand::Home),
+            1 => Some(GoalCommand::Cancel),
+            _ => None,
+        }
+    }
+
+    /// The snapshot samples in use.
+    pub fn snapshot(&self) -> &[f32] {
+        &self.snapshot[..(self.len as usize).min(MAX_RING)]
+    }
+}
+
+/// A home vector (DESIGN: `homing/vector`). `active` is 0 when homing has no goal.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::HomingVector")]
+#[repr(C)]
+pub struct HomingVector {
+    /// The common header.
+    pub header: Header,
+    /// The goal this vector points to.
+    pub goal_id: u64,
+    /// Home direction in the robot's frame, rad, counter-clockwise from the heading.
+    pub direction_rad: f32,
+    /// Estimated rotation ψ between snapshot and current view, rad.
+    pub psi_rad: f32,
+    /// Estimated ρ = d/R.
+    pub rho: f32,
+    /// Sum of squared differences of the best match.
+    pub match_error: f32,
+    /// 1 when homing to a goal, 0 for an inactive vector.
+    pub active: u8,
+    /// 1 when the goal is judged reached.
+    pub arrived: u8,
+    /// Explicit padding, always zero.
+    pub reserved: [u8; 6],
+}
+
+impl HomingVector {
+    /// The vector published when there is no goal.
+    pub fn inactive(header: Header) -> Self {
+        HomingVector {
+            header,
+            goal_id: 0,
+            direction_rad: 0.0,
+            psi_rad: 0.0,
+            rho: 0.0,
+            match_error: 0.0,
+            active: 0,
+            arrived: 0,
+            reserved: [0; 6],
+        }
+    }
+}
+
+/// A wheel speed command (DESIGN: `robot/motion`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::MotionCommand")]
+#[repr(C)]
+pub struct MotionCommand {
+    /// The common header (its `seq` is the frame the command answers).
+    pub header: Header,
+    /// Left wheel speed, m/s.
+    pub left_mps: f32,
+    /// Right wheel speed, m/s.
+    pub right_mps: f32,
+}
+
+impl MotionCommand {
+    /// A command from its parts.
+    pub fn new(header: Header, left_mps: f32, right_mps: f32) -> Self {
+        MotionCommand {
+            header,
+            left_mps,
+            right_mps,
+        }
+    }
+}
+
+/// Bumpers, IR proximity and odometry (DESIGN: `robot/sensors`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::SensorReading")]
+#[repr(C)]
+pub struct SensorReading {
+    /// The common header.
+    pub header: Header,
+    /// Bit i set: bumper sector i (of 8, counter-clockwise from the front) is pressed.
+    pub bumpers: u8,
+    /// Explicit padding, always zero.
+    pub reserved: [u8; 7],
+    /// IR proximity readings, Khepera units (0 = nothing, 1023 = touching), sensors
+    /// 0…7 in the Khepera's order (left side, front, right side, back).
+    pub ir_proximity: [u16; IR_SENSORS],
+    /// Left wheel travel since start, m.
+    pub left_odometry_m: f64,
+    /// Right wheel travel since start, m.
+    pub right_odometry_m: f64,
+    /// Measured left wheel speed, m/s.
+    pub left_speed_mps: f32,
+    /// Measured right wheel speed, m/s.
+    pub right_speed_mps: f32,
+}
+
+/// Ground-truth pose (DESIGN: `sim/pose`; for evaluation, never read by the services).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::SimPose")]
+#[repr(C)]
+pub struct SimPose {
+    /// The common header.
+    pub header: Header,
+    /// x, m.
+    pub x_m: f64,
+    /// y, m.
+    pub y_m: f64,
+    /// Heading, rad, counter-clockwise from the x axis.
+    pub heading_rad: f64,
+    /// Simulated time, s.
+    pub sim_time_s: f64,
+    /// 1 when the last motion step was stopped by a collision.
+    pub collided: u8,
+    /// Explicit padding, always zero.
+    pub reserved: [u8; 7],
+}
+
+/// What a [`GraphEvent`] reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum GraphEventKind {
+    /// Node `node_a` was added.
+    NodeAdded = 0,
+    /// A link `node_a`–`node_b` was added.
+    LinkAdded = 1,
+    /// A non-link `node_a`–`node_b` was recorded.
+    NonLink = 2,
+    /// A new component was started at `node_a`.
+    NewComponent = 3,
+}
+
+/// A change of the view graph (DESIGN: `graph/event`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::GraphEvent")]
+#[repr(C)]
+pub struct GraphEvent {
+    /// The common header.
+    pub header: Header,
+    /// Raw [`GraphEventKind`].
+    pub kind: u32,
+    /// Explicit padding, always zero.
+    pub reserved: u32,
+    /// First node.
+    pub node_a: u64,
+    /// Second node (links and non-links).
+    pub node_b: u64,
+    /// Component of `node_a`.
+    pub component: u64,
+}
+
+/// What a [`SimControlRequest`] asks the simulator to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum SimCommand {
+    /// Report state only.
+    Query = 0,
+    /// Move the robot to (x_m, y_m, heading_rad) and stop its wheels.
+    Teleport = 1,
+    /// Back to the start pose, odometry zeroed.
+    Reset = 2,
+    /// Stop advancing simulated time.
+    Pause = 3,
+    /// Advance simulated time again.
+    Resume = 4,
+}
+
+impl SimCommand {
+    /// The command of a raw value, if it is one.
+    pub fn from_u32(raw: u32) -> Option<SimCommand> {
+        [
+            SimCommand::Query,
+            SimCommand::Teleport,
+            SimCommand::Reset,
+            SimCommand::Pause,
+            SimCommand::Resume,
+        ]
+        .into_iter()
+        .find(|c| *c as u32 == raw)
+    }
+}
+
+/// A request to the simulator (DESIGN: `sim/control`, request side).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::SimControlRequest")]
+#[repr(C)]
+pub struct SimControlRequest {
+    /// Raw [`SimCommand`].
+    pub command: u32,
+    /// Explicit padding, always zero.
+    pub reserved: u32,
+    /// Teleport target x, m.
+    pub x_m: f64,
+    /// Teleport target y, m.
+    pub y_m: f64,
+    /// Teleport target heading, rad.
+    pub heading_rad: f64,
+}
+
+impl SimControlRequest {
+    /// A request without a pose argument.
+    pub fn simple(command: SimCommand) -> Self {
+        SimControlRequest {
+            command: command as u32,
+            reserved: 0,
+            x_m: 0.0,
+            y_m: 0.0,
+            heading_rad: 0.0,
+        }
+    }
+
+    /// A teleport to (x, y, heading).
+    pub fn teleport(x_m: f64, y_m: f64, heading_rad: f64) -> Self {
+        SimControlRequest {
+            command: SimCommand::Teleport as u32,
+            reserved: 0,
+            x_m,
+            y_m,
+            heading_rad,
+        }
+    }
+}
+
+/// The simulator's answer (DESIGN: `sim/control`, response side).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::SimControlResponse")]
+#[repr(C)]
+pub struct SimControlResponse {
+    /// 1 when the request was carried out.
+    pub ok: u8,
+    /// 1 while the simulator is paused.
+    pub paused: u8,
+    /// Explicit padding, always zero.
+    pub reserved: [u8; 6],
+    /// Sequence number of the next frame the simulator will publish.
+    pub next_seq: u64,
+    /// Pose after the request, x, m.
+    pub x_m: f64,
+    /// Pose after the request, y, m.
+    pub y_m: f64,
+    /// Pose after the request, heading, rad.
+    pub heading_rad: f64,
+    /// Simulated time, s.
+    pub sim_time_s: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, offset_of, size_of};
+
+    const H: usize = size_of::<Header>();
+
+    #[test]
+    fn camera_frame_layout() {
+        assert_eq!(offset_of!(CameraFrame, header), 0);
+        assert_eq!(offset_of!(CameraFrame, width_px), H);
+        assert_eq!(offset_of!(CameraFrame, height_px), H + 4);
+        assert_eq!(offset_of!(CameraFrame, pixels), H + 8);
+        assert_eq!(size_of::<CameraFrame>(), H + 8 + MAX_FRAME_PIXELS);
+        assert_eq!(align_of::<CameraFrame>(), 8);
+    }
+
+    #[test]
+    fn ring_and_goal_layout() {
+        assert_eq!(offset_of!(RingView, len), H);
+        assert_eq!(offset_of!(RingView, samples), H + 8);
+        assert_eq!(size_of::<RingView>(), H + 8 + 4 * MAX_RING);
+        assert_eq!(offset_of!(HomingGoal, goal_id), H);
+        assert_eq!(offset_of!(HomingGoal, command), H + 8);
+        assert_eq!(offset_of!(HomingGoal, snapshot), H + 16);
+        assert_eq!(size_of::<HomingGoal>(), H + 16 + 4 * MAX_RING);
+    }
+
+    #[test]
+    fn vector_motion_sensor_layout() {
+        assert_eq!(offset_of!(HomingVector, goal_id), H);
+        assert_eq!(offset_of!(HomingVector, direction_rad), H + 8);
+        assert_eq!(offset_of!(HomingVector, match_error), H + 20);
+        assert_eq!(offset_of!(HomingVector, active), H + 24);
+        assert_eq!(size_of::<HomingVector>(), H + 32);
+        assert_eq!(offset_of!(MotionCommand, left_mps), H);
+        assert_eq!(size_of::<MotionCommand>(), H + 8);
+        assert_eq!(offset_of!(SensorReading, bumpers), H);
+        assert_eq!(offset_of!(SensorReading, ir_proximity), H + 8);
+        assert_eq!(offset_of!(SensorReading, left_odometry_m), H + 24);
+        assert_eq!(offset_of!(SensorReading, left_speed_mps), H + 40);
+        assert_eq!(size_of::<SensorReading>(), H + 48);
+    }
+
+    #[test]
+    fn pose_event_control_layout() {
+        assert_eq!(offset_of!(SimPose, x_m), H);
+        assert_eq!(offset_of!(SimPose, collided), H + 32);
+        assert_eq!(size_of::<SimPose>(), H + 40);
+        assert_eq!(offset_of!(GraphEvent, node_a), H + 8);
+        assert_eq!(size_of::<GraphEvent>(), H + 32);
+        assert_eq!(size_of::<SimControlRequest>(), 32);
+        assert_eq!(offset_of!(SimControlResponse, next_seq), 8);
+        assert_eq!(size_of::<SimControlResponse>(), 48);
+    }
+
+    #[test]
+    fn frame_is_written_in_place() {
+        let mut slot = Box::new(MaybeUninit::<CameraFrame>::uninit());
+        let frame = CameraFrame::init_in_place(&mut slot, 3, 2, |px| {
+            for (i, p) in px.iter_mut().enumerate() {
+                *p = i as u8 * 10;
+            }
+            Header::new(4, 9)
+        })
+        .expect("fits");
+        assert_eq!(frame.pixels(), &[0, 10, 20, 30, 40, 50]);
+        assert_eq!(frame.header.seq, 4);
+        let err = CameraFrame::init_in_place(&mut slot, 1000, 1000, |_| Header::new(0, 0));
+        assert!(matches!(err, Err(MessageError::FrameTooLarge { .. })));
+    }
+
+    #[test]
+    fn ring_messages_keep_their_length() {
+        let r = RingView::new(Header::new(1, 2), &[1.0, 2.0, 3.0]).expect("short ring");
+        assert_eq!(r.samples(), &[1.0, 2.0, 3.0]);
+        assert!(RingView::new(Header::new(1, 2), &[0.0; MAX_RING + 1]).is_err());
+        let g = HomingGoal::home(Header::new(1, 2), 5, &[0.5; 72]).expect("goal");
+        assert_eq!(g.command(), Some(GoalCommand::Home));
+        assert_eq!(g.snapshot().len(), 72);
+        assert_eq!(
+            HomingGoal::cancel(Header::new(1, 2), 5).command(),
+            Some(GoalCommand::Cancel)
+        );
+    }
+}

@@ -1,0 +1,372 @@
+//! `vg world show` and `vg world render`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use clap::Subcommand;
+use plotters::prelude::*;
+use vg_interfaces::camera::MirrorCalibration;
+use vg_sim::{CameraConfig, Pose, RingConfig, SimConfig, Simulation, World};
+
+use crate::error::input;
+
+/// The default world of every command.
+pub const DEFAULT_WORLD: &str = "worlds/triangles.toml";
+
+#[derive(Debug, Subcommand)]
+pub enum WorldCommand {
+    /// Top view of a world: floor, textured walls, obstacles, start pose.
+    Show {
+        /// World file.
+        #[arg(default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Where to write the PNG.
+        #[arg(long)]
+        png: PathBuf,
+        /// Print a summary of the world as JSON on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The camera image and the ring view seen at a pose.
+    Render {
+        /// World file.
+        #[arg(default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// The pose: x,y in metres and heading in degrees, e.g. `0.3,0.4,90`.
+        #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
+        at: Pose,
+        /// Where to write the PNG.
+        #[arg(long)]
+        png: PathBuf,
+        /// Camera image size (square), pixels.
+        #[arg(long, default_value_t = 256)]
+        image_size: u32,
+        /// Ring samples N.
+        #[arg(long, default_value_t = 72)]
+        ring: usize,
+        /// Gaussian pixel noise, grey levels.
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Sensor tilt from vertical, degrees.
+        #[arg(long, default_value_t = 0.0)]
+        tilt: f64,
+        /// Bearing the sensor leans towards, degrees counter-clockwise from the heading.
+        #[arg(long, default_value_t = 0.0)]
+        tilt_bearing: f64,
+        /// Seed of the pixel noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+fn parse_pose(s: &str) -> Result<Pose, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let nums: Result<Vec<f64>, _> = parts.iter().map(|p| p.parse::<f64>()).collect();
+    match nums {
+        Ok(v) if v.len() == 3 && v.iter().all(|x| x.is_finite()) => {
+            Ok(Pose::new(v[0], v[1], v[2].to_radians()))
+        }
+        _ => Err(format!("`{s}` is not x,y,deg (three numbers)")),
+    }
+}
+
+pub fn run(cmd: WorldCommand) -> Result<()> {
+    match cmd {
+        WorldCommand::Show { world, png, json } => show(&world, &png, json),
+        WorldCommand::Render {
+            world,
+            at,
+            png,
+            image_size,
+            ring,
+            noise,
+            tilt,
+            tilt_bearing,
+            seed,
+        } => {
+            let camera = CameraConfig {
+                width_px: image_size,
+                height_px: image_size,
+                mirror: MirrorCalibration::for_square_image(image_size),
+                noise_sigma: noise,
+                tilt_deg: tilt,
+                tilt_bearing_deg: tilt_bearing,
+                ..CameraConfig::default()
+            };
+            let ring = RingConfig {
+                samples: ring,
+                ..RingConfig::default()
+            };
+            render(&world, at, &png, camera, ring, seed)
+        }
+    }
+}
+
+/// Loads a world; its errors are input errors naming file, line and key.
+pub fn load_world(path: &Path) -> Result<World> {
+    World::load(path).map_err(|e| input(e.to_string()))
+}
+
+fn grey(g: f64) -> RGBColor {
+    let v = (g.clamp(0.0, 1.0) * 255.0).round() as u8;
+    RGBColor(v, v, v)
+}
+
+fn plot_err(png: &Path, e: impl std::fmt::Display) -> anyhow::Error {
+    input(format!("{}: cannot write PNG: {e}", png.display()))
+}
+
+/// Checks that the PNG's folder exists, so that a wrong path is one clear line.
+fn check_png_path(png: &Path) -> Result<()> {
+    let dir = png
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        return Err(input(format!(
+            "{}: folder {} does not exist",
+            png.display(),
+            dir.display()
+        )));
+    }
+    Ok(())
+}
+
+fn show(path: &Path, png: &Path, json: bool) -> Result<()> {
+    let world = load_world(path)?;
+    check_png_path(png)?;
+    draw_top_view(&world, png)?;
+    if json {
+        let summary = serde_json::json!({
+            "world": path.display().to_string(),
+            "width_m": world.width_m,
+            "depth_m": world.depth_m,
+            "diagonal_m": world.diagonal_m(),
+            "obstacles": world.obstacles.len(),
+            "start": [world.start.x_m, world.start.y_m, world.start.heading_rad.to_degrees()],
+            "png": png.display().to_string(),
+        });
+        println!("{summary}");
+    } else {
+        eprintln!(
+            "{}: {:.2} m x {:.2} m, {} obstacles -> {}",
+            path.display(),
+            world.width_m,
+            world.depth_m,
+            world.obstacles.len(),
+            png.display()
+        );
+    }
+    Ok(())
+}
+
+/// Pixels per metre of top views: the longer side of the arena gets about 640 pixels.
+fn scale(world: &World) -> f64 {
+    640.0 / world.width_m.max(world.depth_m)
+}
+
+/// Draws the arena from above into `png`: floor, wall stripes, obstacles, start pose.
+pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
+    let s = scale(world);
+    let margin = 12;
+    let (w, h) = (
+        (world.width_m * s).round() as u32 + 2 * margin,
+        (world.depth_m * s).round() as u32 + 2 * margin,
+    );
+    let root = BitMapBackend::new(png, (w, h)).into_drawing_area();
+    let to_px = |x: f64, y: f64| -> (i32, i32) {
+        // y up in the world, down in the image.
+        (
+            margin as i32 + (x * s).round() as i32,
+            margin as i32 + ((world.depth_m - y) * s).round() as i32,
+        )
+    };
+    root.fill(&WHITE).map_err(|e| plot_err(png, e))?;
+    // Walls: the stripes painted on a band round the floor, as seen from inside.
+    let band = margin as i32;
+    let n = 720;
+    let per = world.perimeter_m();
+    for k in 0..n {
+        let s0 = per * k as f64 / n as f64;
+        let s1 = per * (k + 1) as f64 / n as f64;
+        let colour = grey(world.wall_grey_at(0.5 * (s0 + s1)));
+        let (a, b) = (perimeter_point(world, s0), perimeter_point(world, s1));
+        let (pa, pb) = (to_px(a.0, a.1), to_px(b.0, b.1));
+        let (x0, x1) = (pa.0.min(pb.0), pa.0.max(pb.0));
+        let (y0, y1) = (pa.1.min(pb.1), pa.1.max(pb.1));
+        let rect = if y0 == y1 && a.1 < 1e-9 {
+            [(x0, y0), (x1.max(x0 + 1), y0 + band)]
+        } else if y0 == y1 {
+            [(x0, y0 - band), (x1.max(x0 + 1), y0)]
+        } else if a.0 < 1e-9 {
+            [(x0 - band, y0), (x0, y1.max(y0 + 1))]
+        } else {
+            [(x0, y0), (x0 + band, y1.max(y0 + 1))]
+        };
+        root.draw(&Rectangle::new(rect, colour.filled()))
+            .map_err(|e| plot_err(png, e))?;
+    }
+    let (fx0, fy0) = to_px(0.0, world.depth_m);
+    let (fx1, fy1) = to_px(world.width_m, 0.0);
+    root.draw(&Rectangle::new(
+        [(fx0, fy0), (fx1, fy1)],
+        grey(world.floor_grey).filled(),
+    ))
+    .map_err(|e| plot_err(png, e))?;
+    for o in &world.obstacles {
+        let pts: Vec<(i32, i32)> = o.vertices.iter().map(|v| to_px(v.x, v.y)).collect();
+        root.draw(&Polygon::new(pts.clone(), grey(o.grey).filled()))
+            .map_err(|e| plot_err(png, e))?;
+        let mut outline = pts;
+        outline.push(outline[0]);
+        root.draw(&PathElement::new(outline, BLACK.stroke_width(2)))
+            .map_err(|e| plot_err(png, e))?;
+    }
+    let st = world.start;
+    let c = to_px(st.x_m, st.y_m);
+    let r = (0.0275 * s).round() as i32;
+    root.draw(&Circle::new(c, r, RED.stroke_width(2)))
+        .map_err(|e| plot_err(png, e))?;
+    let tip = to_px(
+        st.x_m + 0.05 * st.heading_rad.cos(),
+        st.y_m + 0.05 * st.heading_rad.sin(),
+    );
+    root.draw(&PathElement::new(vec![c, tip], RED.stroke_width(2)))
+        .map_err(|e| plot_err(png, e))?;
+    root.present().map_err(|e| plot_err(png, e))?;
+    Ok(())
+}
+
+/// The point of the walls at perimeter coordinate `s` (inverse of
+/// [`World::perimeter_coordinate`]).
+fn perimeter_point(world: &World, s: f64) -> (f64, f64) {
+    let (w, d) = (world.width_m, world.depth_m);
+    if s <= w {
+        (s, 0.0)
+    } else if s <= w + d {
+        (w, s - w)
+    } else if s <= 2.0 * w + d {
+        (w - (s - w - d), d)
+    } else {
+        (0.0, d - (s - 2.0 * w - d))
+    }
+}
+
+fn render(
+    path: &Path,
+    at: Pose,
+    png: &Path,
+    camera: CameraConfig,
+    ring: RingConfig,
+    seed: u64,
+) -> Result<()> {
+    let world = load_world(path)?;
+    check_png_path(png)?;
+    let config = SimConfig {
+        camera,
+        ring,
+        ..SimConfig::default()
+    };
+    let mut sim = Simulation::new(world, config, seed).map_err(|e| input(e.to_string()))?;
+    sim.teleport(at).map_err(|e| input(format!("--at: {e}")))?;
+    let mut image = vec![0u8; sim.camera().image_len()];
+    sim.render_camera(&mut image)
+        .map_err(|e| input(e.to_string()))?;
+    let samples = sim.ideal_ring();
+    let cam = sim.camera().config();
+    draw_view(png, &image, cam.width_px, cam.height_px, &samples)?;
+    eprintln!(
+        "{} at ({:.3}, {:.3}, {:.1}°): {}x{} camera image and {}-sample ring -> {}",
+        path.display(),
+        at.x_m,
+        at.y_m,
+        at.heading_rad.to_degrees(),
+        cam.width_px,
+        cam.height_px,
+        samples.len(),
+        png.display()
+    );
+    Ok(())
+}
+
+/// The camera image on the left; on the right the ring as a grey strip (heading at the
+/// left end, counter-clockwise to the right) above its profile.
+fn draw_view(png: &Path, image: &[u8], w: u32, h: u32, ring: &[f32]) -> Result<()> {
+    let pad = 16u32;
+    let right_w = 720u32;
+    let total = (w + right_w + 3 * pad, h.max(256) + 2 * pad);
+    let root = BitMapBackend::new(png, total).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(png, e))?;
+    for y in 0..h {
+        for x in 0..w {
+            let v = image[(y * w + x) as usize];
+            root.draw_pixel(((pad + x) as i32, (pad + y) as i32), &RGBColor(v, v, v))
+                .map_err(|e| plot_err(png, e))?;
+        }
+    }
+    let x0 = (w + 2 * pad) as i32;
+    let strip_h = 48;
+    let n = ring.len().max(1);
+    let cell = right_w as f64 / n as f64;
+    for (k, &v) in ring.iter().enumerate() {
+        let a = x0 + (k as f64 * cell).round() as i32;
+        let b = x0 + ((k + 1) as f64 * cell).round() as i32;
+        root.draw(&Rectangle::new(
+            [(a, pad as i32), (b, pad as i32 + strip_h)],
+            grey(f64::from(v)).filled(),
+        ))
+        .map_err(|e| plot_err(png, e))?;
+    }
+    let top = pad as i32 + strip_h + 16;
+    let bottom = total.1 as i32 - pad as i32;
+    root.draw(&Rectangle::new(
+        [(x0, top), (x0 + right_w as i32, bottom)],
+        BLACK.stroke_width(1),
+    ))
+    .map_err(|e| plot_err(png, e))?;
+    let ht = f64::from(bottom - top);
+    let line: Vec<(i32, i32)> = ring
+        .iter()
+        .enumerate()
+        .map(|(k, &v)| {
+            (
+                x0 + ((k as f64 + 0.5) * cell).round() as i32,
+                bottom - (f64::from(v).clamp(0.0, 1.0) * ht).round() as i32,
+            )
+        })
+        .collect();
+    root.draw(&PathElement::new(line, BLUE.stroke_width(2)))
+        .map_err(|e| plot_err(png, e))?;
+    root.present().map_err(|e| plot_err(png, e))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poses_parse_in_degrees() {
+        let p = parse_pose("0.3, 0.4, 90").expect("pose");
+        assert_eq!((p.x_m, p.y_m), (0.3, 0.4));
+        assert!((p.heading_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!(parse_pose("0.3,0.4").is_err());
+        assert!(parse_pose("a,b,c").is_err());
+        assert!(parse_pose("0.3,0.4,inf").is_err());
+    }
+
+    #[test]
+    fn perimeter_points_invert_perimeter_coordinates() {
+        let w = World::parse(
+            "[arena]\nwidth = 2.0\ndepth = 1.0\nwall_height = 0.3\nwall_grey = 0.5\n\
+             wall_texture = \"plain\"\nfloor_grey = 0.25\nsky_grey = 0.9\n",
+            Path::new("t.toml"),
+        )
+        .expect("world");
+        for s in [0.3, 2.5, 3.9, 5.5] {
+            let (x, y) = perimeter_point(&w, s);
+            let back = w.perimeter_coordinate(Pose::new(x, y, 0.0).position());
+            assert!((back - s).abs() < 1e-9, "{s} -> ({x}, {y}) -> {back}");
+        }
+    }
+}

@@ -1,0 +1,483 @@
+//! The conical-mirror camera and the ideal ring view.
+//!
+//! The camera image is rendered as the paper's robot saw it: a grey image with the
+//! panorama as an annulus about the mirror centre ([`MirrorCalibration`]), elevations
+//! −30°…+10° by default. The ideal ring is what a perfect unwarping of that image would
+//! give: N samples, each a Gaussian receptive field in azimuth over the horizon band of
+//! [`RING_CIRCLE_ELEVATIONS_DEG`].
+
+use nalgebra::{Rotation3, Unit, Vector3};
+use vg_interfaces::camera::{MirrorCalibration, RING_CIRCLE_ELEVATIONS_DEG};
+
+use crate::geometry::Pose;
+use crate::raycast::{Caster, Column};
+
+/// Grey value of image pixels that see no panorama (outside the mirror, or the camera's
+/// own reflection at the centre).
+pub const BACKGROUND_GREY: u8 = 0;
+
+/// How the camera is built and mounted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraConfig {
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+    /// Where the panorama lies in the image.
+    pub mirror: MirrorCalibration,
+    /// Height of the mirror's viewpoint above the floor, m.
+    pub height_m: f64,
+    /// Tilt of the sensor axis from vertical, degrees.
+    pub tilt_deg: f64,
+    /// Bearing (counter-clockwise from the heading) towards which the sensor leans,
+    /// degrees.
+    pub tilt_bearing_deg: f64,
+    /// Standard deviation of Gaussian pixel noise, grey levels (0…255).
+    pub noise_sigma: f64,
+    /// Azimuth columns cast per image (angular resolution of the renderer).
+    pub columns: usize,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig {
+            width_px: 256,
+            height_px: 256,
+            mirror: MirrorCalibration::for_square_image(256),
+            height_m: 0.07,
+            tilt_deg: 0.0,
+            tilt_bearing_deg: 0.0,
+            noise_sigma: 0.0,
+            columns: 1024,
+        }
+    }
+}
+
+/// What is wrong with a camera or ring configuration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    /// The image size is zero or too large.
+    #[error("image size {0}x{1} is not usable")]
+    Size(u32, u32),
+    /// The mirror calibration does not fit the image.
+    #[error("{0}")]
+    Mirror(String),
+    /// Another parameter is out of range.
+    #[error("{0}")]
+    Parameter(String),
+    /// The output buffer has the wrong length.
+    #[error("image buffer holds {got} bytes, the camera makes {want}")]
+    Buffer {
+        /// Bytes given.
+        got: usize,
+        /// Bytes needed.
+        want: usize,
+    },
+}
+
+/// A camera ready to render: the pixel-to-ray table is computed once, grouped by
+/// azimuth column and sorted by elevation within each column.
+#[derive(Debug, Clone)]
+pub struct Camera {
+    config: CameraConfig,
+    /// Pixels of column j are `column_start[j]..column_start[j + 1]`.
+    column_start: Vec<u32>,
+    /// Image index of each ray.
+    pixel: Vec<u32>,
+    /// Tangent of each ray's world elevation, ascending within a column.
+    tan_el: Vec<f64>,
+    column: Column,
+}
+
+impl Camera {
+    /// Precomputes the pixel table of `config`.
+    pub fn new(config: CameraConfig) -> Result<Camera, CameraError> {
+        let (w, h) = (config.width_px, config.height_px);
+        if w == 0 || h == 0 || u64::from(w) * u64::from(h) > 4096 * 4096 {
+            return Err(CameraError::Size(w, h));
+        }
+        config.mirror.validate(w, h).map_err(CameraError::Mirror)?;
+        if !(config.height_m.is_finite() && config.height_m > 0.0) {
+            return Err(CameraError::Parameter(format!(
+                "camera height {} m must be positive",
+                config.height_m
+            )));
+        }
+        if !(config.tilt_deg.is_finite() && config.tilt_deg.abs() < 45.0) {
+            return Err(CameraError::Parameter(format!(
+                "tilt {}° must be within ±45°",
+                config.tilt_deg
+            )));
+        }
+        if !(config.noise_sigma.is_finite() && config.noise_sigma >= 0.0) {
+            return Err(CameraError::Parameter("pixel noise must be >= 0".into()));
+        }
+        if !(16..=1 << 16).contains(&config.columns) {
+            return Err(CameraError::Parameter(format!(
+                "{} render columns: use 16…65536",
+                config.columns
+            )));
+        }
+        let axis = Unit::new_normalize(Vector3::new(
+            -config.tilt_bearing_deg.to_radians().sin(),
+            config.tilt_bearing_deg.to_radians().cos(),
+            0.0,
+        ));
+        let tilt = Rotation3::from_axis_angle(&axis, config.tilt_deg.to_radians());
+        let m = &config.mirror;
+        let c = config.columns as f64;
+        let mut rays: Vec<(u32, f64, u32)> = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let (bearing, elev_deg) = m.direction_of(f64::from(x), f64::from(y));
+                let r = (f64::from(x) - m.centre_x_px).hypot(f64::from(y) - m.centre_y_px);
+                if r < m.inner_radius_px || r > m.outer_radius_px {
+                    continue;
+                }
+                let el = elev_deg.to_radians();
+                let d = tilt
+                    * Vector3::new(el.cos() * bearing.cos(), el.cos() * bearing.sin(), el.sin());
+                let world_bearing = d.y.atan2(d.x).rem_euclid(std::f64::consts::TAU);
+                let world_el = d.z.clamp(-1.0, 1.0).asin();
+                let column =
+                    ((world_bearing / std::f64::consts::TAU * c).round() as usize) % config.columns;
+                rays.push((column as u32, world_el.tan(), y * w + x));
+            }
+        }
+        rays.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        let mut column_start = vec![0u32; config.columns + 1];
+        for &(col, _, _) in &rays {
+            column_start[col as usize + 1] += 1;
+        }
+        for j in 0..config.columns {
+            column_start[j + 1] += column_start[j];
+        }
+        Ok(Camera {
+            column_start,
+            pixel: rays.iter().map(|r| r.2).collect(),
+            tan_el: rays.iter().map(|r| r.1).collect(),
+            column: Column::default(),
+            config,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CameraConfig {
+        &self.config
+    }
+
+    /// Bytes of one image.
+    pub fn image_len(&self) -> usize {
+        self.config.width_px as usize * self.config.height_px as usize
+    }
+
+    /// Renders the image seen at `pose` into `out` (row-major, `width * height` bytes).
+    /// Pixel noise, when configured, is a function of `noise_seed` alone, so the same
+    /// seed renders the same image.
+    pub fn render_into(
+        &mut self,
+        caster: &Caster,
+        pose: &Pose,
+        noise_seed: u64,
+        out: &mut [u8],
+    ) -> Result<(), CameraError> {
+        if out.len() != self.image_len() {
+            return Err(CameraError::Buffer {
+                got: out.len(),
+                want: self.image_len(),
+            });
+        }
+        let n = self.config.columns as f64;
+        let origin = pose.position();
+        out.fill(BACKGROUND_GREY);
+        let sigma = self.config.noise_sigma;
+        let mut noise = NoiseStream::new(noise_seed);
+        for j in 0..self.config.columns {
+            let az = pose.heading_rad + std::f64::consts::TAU * j as f64 / n;
+            caster.column_into(origin, az, self.config.height_m, &mut self.column);
+            let (a, b) = (
+                self.column_start[j] as usize,
+                self.column_start[j + 1] as usize,
+            );
+            let pixels = &self.pixel[a..b];
+            self.column.shade_ascending(&self.tan_el[a..b], |k, grey| {
+                let mut g = grey * 255.0;
+                if sigma > 0.0 {
+                    g += sigma * noise.gaussian();
+                }
+                // Round half up without `f64::round` (a libm call on baseline x86-64).
+                out[pixels[k] as usize] = (g + 0.5).clamp(0.0, 255.0) as u8;
+            });
+        }
+        Ok(())
+    }
+}
+
+/// SplitMix64: a tiny, well-mixed generator for per-pixel noise.
+pub(crate) struct NoiseStream(u64);
+
+impl NoiseStream {
+    pub(crate) fn new(seed: u64) -> NoiseStream {
+        NoiseStream(seed)
+    }
+
+    pub(crate) fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// A standard normal variate from one draw: the sum of four 16-bit uniforms
+    /// (Irwin–Hall), rescaled; tails end at ±3.5σ.
+    fn gaussian(&mut self) -> f64 {
+        let bits = self.next_u64();
+        let sum: f64 = (0..4)
+            .map(|k| ((bits >> (16 * k)) & 0xffff) as f64 / 65535.0)
+            .sum();
+        (sum - 2.0) * 3f64.sqrt()
+    }
+}
+
+/// How the ideal ring samples the panorama.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RingConfig {
+    /// Number of samples N.
+    pub samples: usize,
+    /// Standard deviation of each sample's Gaussian receptive field in azimuth, degrees.
+    /// `None`: half the sample spacing.
+    pub sigma_deg: Option<f64>,
+}
+
+impl Default for RingConfig {
+    fn default() -> Self {
+        RingConfig {
+            samples: 72,
+            sigma_deg: None,
+        }
+    }
+}
+
+impl RingConfig {
+    /// The receptive field's σ in degrees.
+    pub fn sigma(&self) -> f64 {
+        self.sigma_deg
+            .unwrap_or(0.5 * 360.0 / self.samples.max(1) as f64)
+    }
+
+    fn validate(&self) -> Result<(), CameraError> {
+        if !(4..=vg_interfaces::messages::MAX_RING).contains(&self.samples) {
+            return Err(CameraError::Parameter(format!(
+                "a ring of {} samples: use 4…{}",
+                self.samples,
+                vg_interfaces::messages::MAX_RING
+            )));
+        }
+        let s = self.sigma();
+        if !(s.is_finite() && s > 0.0 && s <= 90.0) {
+            return Err(CameraError::Parameter(format!(
+                "ring sigma {s}° is not usable"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Renders ideal ring views directly from the world.
+#[derive(Debug, Clone)]
+pub struct RingRenderer {
+    config: RingConfig,
+    /// Fine columns per ring sample.
+    oversample: usize,
+    weights: Vec<f64>,
+    tan_els: Vec<f64>,
+    column: Column,
+    fine: Vec<f64>,
+}
+
+impl RingRenderer {
+    /// A renderer for `config`.
+    pub fn new(config: RingConfig) -> Result<RingRenderer, CameraError> {
+        config.validate()?;
+        let oversample = 8;
+        let step_deg = 360.0 / (config.samples * oversample) as f64;
+        let sigma = config.sigma();
+        let half = ((3.0 * sigma / step_deg).ceil() as isize).max(1);
+        let mut weights: Vec<f64> = (-half..=half)
+            .map(|k| {
+                let d = k as f64 * step_deg / sigma;
+                (-0.5 * d * d).exp()
+            })
+            .collect();
+        let sum: f64 = weights.iter().sum();
+        weights.iter_mut().for_each(|w| *w /= sum);
+        Ok(RingRenderer {
+            oversample,
+            weights,
+            tan_els: RING_CIRCLE_ELEVATIONS_DEG
+                .iter()
+                .map(|e| e.to_radians().tan())
+                .collect(),
+            fine: vec![0.0; config.samples * oversample],
+            column: Column::default(),
+            config,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RingConfig {
+        &self.config
+    }
+
+    /// The ideal ring at `pose`, seen from `camera_height_m`: N samples in [0, 1],
+    /// counter-clockwise from the heading.
+    pub fn render(&mut self, caster: &Caster, pose: &Pose, camera_height_m: f64) -> Vec<f32> {
+        let m = self.fine.len();
+        let origin = pose.position();
+        for j in 0..m {
+            let az = pose.heading_rad + std::f64::consts::TAU * j as f64 / m as f64;
+            caster.column_into(origin, az, camera_height_m, &mut self.column);
+            let g: f64 = self.tan_els.iter().map(|&t| self.column.shade(t)).sum();
+            self.fine[j] = g / self.tan_els.len() as f64;
+        }
+        let half = (self.weights.len() / 2) as isize;
+        (0..self.config.samples)
+            .map(|k| {
+                let centre = (k * self.oversample) as isize;
+                self.weights
+                    .iter()
+                    .enumerate()
+                    .map(|(i, w)| {
+                        let j = (centre + i as isize - half).rem_euclid(m as isize) as usize;
+                        w * self.fine[j]
+                    })
+                    .sum::<f64>() as f32
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::World;
+    use std::path::Path;
+
+    fn caster() -> Caster {
+        let w = World::parse(
+            r#"
+[arena]
+width = 1.0
+depth = 1.0
+wall_height = 0.3
+wall_grey = 0.5
+wall_texture = "stripes"
+texture_seed = 3
+floor_grey = 0.25
+sky_grey = 0.9
+[[obstacle]]
+vertices = [[0.7,0.45],[0.8,0.45],[0.8,0.55],[0.7,0.55]]
+height = 0.2
+grey = 1.0
+"#,
+            Path::new("t.toml"),
+        )
+        .expect("world");
+        Caster::new(w)
+    }
+
+    #[test]
+    fn the_image_shows_the_obstacle_ahead_at_image_up() {
+        let c = caster();
+        let mut cam = Camera::new(CameraConfig::default()).expect("camera");
+        let mut img = vec![0u8; cam.image_len()];
+        cam.render_into(&c, &Pose::new(0.5, 0.5, 0.0), 1, &mut img)
+            .expect("render");
+        let m = CameraConfig::default().mirror;
+        let at = |bearing: f64, el: f64| {
+            let (x, y) = m.pixel_of(bearing, el);
+            img[y.round() as usize * 256 + x.round() as usize]
+        };
+        // The white obstacle is straight ahead; behind, the wall (its top edge at
+        // atan(0.23 / 0.5) = 24.7°, above the mirror's +10°) fills the upper band.
+        assert_eq!(at(0.0, 0.0), 255);
+        let wall = c.cast(
+            Pose::new(0.5, 0.5, 0.0).position(),
+            0.07,
+            std::f64::consts::PI,
+            0.0,
+        );
+        assert!(matches!(wall.surface, crate::raycast::Surface::Wall(_)));
+        let behind = c.cast(
+            Pose::new(0.5, 0.5, 0.0).position(),
+            0.07,
+            std::f64::consts::PI,
+            9.5f64.to_radians(),
+        );
+        assert!(matches!(behind.surface, crate::raycast::Surface::Wall(_)));
+        // The floor is seen steeply downward all round.
+        assert_eq!(at(2.0, -29.0), (0.25f64 * 255.0).round() as u8);
+        assert_eq!(img[0], BACKGROUND_GREY);
+        assert_eq!(img[128 * 256 + 128], BACKGROUND_GREY);
+    }
+
+    #[test]
+    fn noise_is_deterministic_for_a_seed() {
+        let c = caster();
+        let cfg = CameraConfig {
+            noise_sigma: 8.0,
+            ..CameraConfig::default()
+        };
+        let mut cam = Camera::new(cfg).expect("camera");
+        let render = |cam: &mut Camera, seed| {
+            let mut img = vec![0u8; cam.image_len()];
+            cam.render_into(&c, &Pose::new(0.3, 0.4, 1.0), seed, &mut img)
+                .expect("render");
+            img
+        };
+        assert_eq!(render(&mut cam, 5), render(&mut cam, 5));
+        assert_ne!(render(&mut cam, 5), render(&mut cam, 6));
+    }
+
+    #[test]
+    fn tilt_moves_the_horizon() {
+        let c = caster();
+        let pose = Pose::new(0.5, 0.5, 0.0);
+        let mut flat = Camera::new(CameraConfig::default()).expect("camera");
+        let mut tilted = Camera::new(CameraConfig {
+            tilt_deg: 8.0,
+            ..CameraConfig::default()
+        })
+        .expect("camera");
+        let mut a = vec![0u8; flat.image_len()];
+        let mut b = vec![0u8; flat.image_len()];
+        flat.render_into(&c, &pose, 1, &mut a).expect("render");
+        tilted.render_into(&c, &pose, 1, &mut b).expect("render");
+        assert_ne!(a, b);
+        assert!(
+            Camera::new(CameraConfig {
+                tilt_deg: 60.0,
+                ..CameraConfig::default()
+            })
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn ideal_ring_rotates_with_the_heading() {
+        let c = caster();
+        let mut r = RingRenderer::new(RingConfig::default()).expect("ring");
+        let a = r.render(&c, &Pose::new(0.4, 0.5, 0.0), 0.07);
+        // Turning the robot by one sample spacing shifts the ring by one sample.
+        let step = std::f64::consts::TAU / 72.0;
+        let b = r.render(&c, &Pose::new(0.4, 0.5, step), 0.07);
+        assert_eq!(a.len(), 72);
+        for k in 0..72 {
+            assert!((a[(k + 1) % 72] - b[k]).abs() < 1e-4, "sample {k}");
+        }
+        // The obstacle is ahead: the front sample is brighter than the mean.
+        let mean = a.iter().sum::<f32>() / 72.0;
+        assert!(a[0] > mean);
+    }
+}
