@@ -551,3 +551,88 @@ impl ControlClient {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::{MotionCommand, SimPose};
+    use iceoryx2::waitset::WaitSetRunResult;
+
+    fn prefix(test: &str) -> String {
+        format!("vgt-unit-{}-{test}", std::process::id())
+    }
+
+    #[test]
+    fn one_waitset_wakes_on_either_topic_without_polling() {
+        let bus = Bus::open(&prefix("waitset"), "unit").expect("bus");
+        let motion_pub = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");
+        let pose_pub = bus.publisher(&topics::SIM_POSE).expect("publisher");
+        let motion = bus.subscriber(&topics::ROBOT_MOTION).expect("subscriber");
+        let pose = bus.subscriber(&topics::SIM_POSE).expect("subscriber");
+        let ws = bus.waitset().expect("waitset");
+        let g_motion = ws.attach_notification(&motion).expect("attach");
+        let g_pose = ws.attach_notification(&pose).expect("attach");
+
+        pose_pub
+            .send(SimPose {
+                header: Header::new(3, 0),
+                x_m: 0.25,
+                y_m: 0.5,
+                heading_rad: 0.0,
+                sim_time_s: 0.1,
+                collided: 0,
+                reserved: [0; 7],
+            })
+            .expect("send");
+        let mut woke = (false, false);
+        let r = ws
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    woke.0 |= id.has_event_from(&g_motion);
+                    woke.1 |= id.has_event_from(&g_pose);
+                    CallbackProgression::Continue
+                },
+                Duration::from_secs(10),
+            )
+            .expect("wait");
+        assert_eq!(r, WaitSetRunResult::AllEventsHandled);
+        assert_eq!(woke, (false, true), "only the pose topic woke it");
+        let p = pose.receive().expect("receive").expect("a pose");
+        assert_eq!((p.header.seq, p.x_m), (3, 0.25));
+        assert!(motion.receive().expect("receive").is_none());
+
+        motion_pub
+            .send(MotionCommand::new(Header::new(4, 0), 0.1, -0.1))
+            .expect("send");
+        let got = motion
+            .receive_timeout(Duration::from_secs(10))
+            .expect("receive")
+            .expect("a command");
+        assert_eq!((got.header.seq, got.left_mps), (4, 0.1));
+    }
+
+    #[test]
+    fn frames_travel_in_place_and_names_carry_the_prefix() {
+        let bus = Bus::open(&prefix("frames"), "unit").expect("bus");
+        let frames = bus.publisher(&topics::CAMERA_FRAME).expect("publisher");
+        let sub = bus.subscriber(&topics::CAMERA_FRAME).expect("subscriber");
+        assert_eq!(
+            frames.service(),
+            format!("{}/camera/frame", prefix("frames"))
+        );
+        frames
+            .send_frame(4, 2, |px| {
+                px.copy_from_slice(&[1, 2, 3, 4, 5, 6, 7, 8]);
+                Header::new(9, 1)
+            })
+            .expect("send");
+        let f = sub
+            .receive_timeout(Duration::from_secs(10))
+            .expect("receive")
+            .expect("a frame");
+        assert_eq!((f.width_px, f.height_px, f.header.seq), (4, 2, 9));
+        assert_eq!(f.pixels(), &[1, 2, 3, 4, 5, 6, 7, 8]);
+        let too_big = frames.send_frame(10_000, 10_000, |_| Header::new(0, 0));
+        assert!(matches!(too_big, Err(BusError::Message { .. })));
+    }
+}
