@@ -1,0 +1,829 @@
+//! Warping homing (the paper's matched filter), in two implementations that search the
+//! same grid and return the same answer.
+//!
+//! The model: displaced from home by d in direction α and rotated by ψ, a point at
+//! snapshot bearing θ appears at θ + δ − ψ, with δ = atan2(ρ sin(θ−α), 1 − ρ cos(θ−α))
+//! and ρ = d/R under the equal-distance assumption ([`WarpModel::Exact`]); the paper's
+//! Eq. (4) is the small-ρ form δ = atan(ρ sin(θ−α)) ([`WarpModel::Approx`]). For every
+//! (ρ, α, ψ) of the grid the current view is warped back and compared with the snapshot
+//! by the sum of squared differences; the home direction in the robot's frame is
+//! β = α − ψ + π.
+//!
+//! [`reference`] is the plain nested loop, obviously right. [`PreparedSnapshot::search`]
+//! is the fast exhaustive one. With α and ψ on the ring's own grid, the warp for α is the
+//! warp for α = 0 shifted by α, so for each (ρ, α) the ψ loop is a circular correlation
+//! of the current view with a warp table of the snapshot. Those tables are computed once
+//! per snapshot; a frame is then one small matrix product (AVX2 + FMA where the CPU has
+//! them), a table of squared terms per ρ, and an exact re-scoring of the best few cells
+//! with the reference's own arithmetic, so both implementations return the same cell.
+//! At ρ = 0 the direction is undefined; the grid holds a single α there.
+
+use std::f64::consts::{PI, TAU};
+
+use crate::view::{ViewError, check_pair};
+use crate::wrap_pi;
+
+/// Which warp equation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WarpModel {
+    /// δ = atan2(ρ sin(θ−α), 1 − ρ cos(θ−α)).
+    Exact,
+    /// The paper's Eq. (4): δ = atan(ρ sin(θ−α)).
+    Approx,
+}
+
+impl WarpModel {
+    /// The bearing change δ of a point at bearing φ = θ − α from the displacement, ρ = d/R.
+    #[inline]
+    pub fn delta(self, phi: f64, rho: f64) -> f64 {
+        match self {
+            WarpModel::Exact => (rho * phi.sin()).atan2(1.0 - rho * phi.cos()),
+            WarpModel::Approx => (rho * phi.sin()).atan(),
+        }
+    }
+}
+
+/// The search grid: ρ values, and how many α and ψ values (evenly spaced over 360°).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HomingGrid {
+    /// ρ = d/R values, ascending; the first is where "arrived" is read off.
+    pub rho: Vec<f64>,
+    /// Number of home directions α.
+    pub alphas: usize,
+    /// Number of rotations ψ.
+    pub psis: usize,
+}
+
+impl HomingGrid {
+    /// The default for rings of `n` samples: 20 ρ from 0 to 0.95, n α, n ψ.
+    pub fn for_ring(n: usize) -> HomingGrid {
+        HomingGrid {
+            rho: (0..20).map(|r| r as f64 * 0.05).collect(),
+            alphas: n,
+            psis: n,
+        }
+    }
+
+    /// Cells searched (ρ = 0 counts one α).
+    pub fn cells(&self) -> usize {
+        self.rho
+            .iter()
+            .map(|&r| if r == 0.0 { 1 } else { self.alphas })
+            .sum::<usize>()
+            * self.psis
+    }
+
+    fn alphas_at(&self, r: usize) -> usize {
+        if self.rho[r] == 0.0 { 1 } else { self.alphas }
+    }
+
+    fn validate(&self, n: usize) -> Result<(), HomingError> {
+        if self.rho.is_empty() || self.alphas == 0 || self.psis == 0 {
+            return Err(HomingError::EmptyGrid);
+        }
+        if let Some(r) = self
+            .rho
+            .iter()
+            .find(|r| !(r.is_finite() && **r >= 0.0 && **r < 1.0))
+        {
+            return Err(HomingError::Grid(format!(
+                "ρ = {r}: values must lie in [0, 1)"
+            )));
+        }
+        if self.rho.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(HomingError::Grid(
+                "ρ values must be strictly ascending".into(),
+            ));
+        }
+        if !n.is_multiple_of(self.alphas) || !n.is_multiple_of(self.psis) {
+            return Err(HomingError::Grid(format!(
+                "{} α and {} ψ values must each divide the ring's {n} samples",
+                self.alphas, self.psis
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Why homing cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HomingError {
+    /// The views are unusable (sizes differ, NaN, empty).
+    #[error(transparent)]
+    View(#[from] ViewError),
+    /// The grid has no cells.
+    #[error("the homing grid is empty")]
+    EmptyGrid,
+    /// The grid does not fit the ring.
+    #[error("homing grid: {0}")]
+    Grid(String),
+}
+
+/// The best cell of the grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Index into the ρ list.
+    pub rho_index: usize,
+    /// Index of α.
+    pub alpha_index: usize,
+    /// Index of ψ.
+    pub psi_index: usize,
+    /// ρ = d/R.
+    pub rho: f64,
+    /// Direction of the displacement from home, snapshot frame, rad.
+    pub alpha_rad: f64,
+    /// Rotation of the robot relative to the snapshot, rad.
+    pub psi_rad: f64,
+    /// Sum of squared differences at this cell.
+    pub error: f64,
+}
+
+impl Estimate {
+    /// Home direction in the robot's frame, β = α − ψ + π, in (−π, π].
+    pub fn home_direction_rad(&self) -> f64 {
+        wrap_pi(self.alpha_rad - self.psi_rad + PI)
+    }
+}
+
+/// The reference's objective at one cell: warp the current view back by (ρ, α, ψ)
+/// with linear interpolation and sum the squared differences to the snapshot, in f64.
+fn cell_error(
+    snapshot: &[f32],
+    current: &[f32],
+    model: WarpModel,
+    rho: f64,
+    alpha: f64,
+    psi: f64,
+) -> f64 {
+    let n = snapshot.len();
+    let step = TAU / n as f64;
+    let mut e = 0.0;
+    for (j, &s) in snapshot.iter().enumerate() {
+        let theta = j as f64 * step;
+        let u = (theta + model.delta(theta - alpha, rho) - psi) / step;
+        let fl = u.floor();
+        let f = u - fl;
+        let a = (fl as i64).rem_euclid(n as i64) as usize;
+        let b = (a + 1) % n;
+        let c = (1.0 - f) * f64::from(current[a]) + f * f64::from(current[b]);
+        e += (c - f64::from(s)) * (c - f64::from(s));
+    }
+    e
+}
+
+fn estimate(grid: &HomingGrid, r: usize, i: usize, k: usize, error: f64) -> Estimate {
+    Estimate {
+        rho_index: r,
+        alpha_index: i,
+        psi_index: k,
+        rho: grid.rho[r],
+        alpha_rad: TAU * i as f64 / grid.alphas as f64,
+        psi_rad: TAU * k as f64 / grid.psis as f64,
+        error,
+    }
+}
+
+/// The plain exhaustive search: every (ρ, α, ψ) of the grid, every sample, in f64.
+/// Ties go to the first cell in (ρ, α, ψ) order.
+pub fn reference(
+    snapshot: &[f32],
+    current: &[f32],
+    grid: &HomingGrid,
+    model: WarpModel,
+) -> Result<Estimate, HomingError> {
+    check_pair(snapshot, current)?;
+    grid.validate(snapshot.len())?;
+    let mut best: Option<Estimate> = None;
+    for r in 0..grid.rho.len() {
+        for i in 0..grid.alphas_at(r) {
+            for k in 0..grid.psis {
+                let c = estimate(grid, r, i, k, 0.0);
+                let e = cell_error(snapshot, current, model, c.rho, c.alpha_rad, c.psi_rad);
+                if best.is_none_or(|b| e < b.error) {
+                    best = Some(Estimate { error: e, ..c });
+                }
+            }
+        }
+    }
+    best.ok_or(HomingError::EmptyGrid)
+}
+
+/// Cells the fast search re-scores exactly.
+const RESCORE: usize = 8;
+
+/// A snapshot with its warp tables, ready to be homed to at frame rate.
+#[derive(Debug, Clone)]
+pub struct PreparedSnapshot {
+    snapshot: Vec<f32>,
+    grid: HomingGrid,
+    model: WarpModel,
+    n: usize,
+    /// Samples per α step and per ψ step.
+    a_step: usize,
+    b_step: usize,
+    /// Row of (ρ, α = 0) in `w`; rows of one ρ are consecutive.
+    row_of_rho: Vec<usize>,
+    /// Rows padded to a multiple of 4 for the kernel; N columns.
+    w: Vec<f32>,
+    /// Per ρ and relative sample j: floor of the warped position (wrapped into 0..N)
+    /// and its fraction.
+    base: Vec<usize>,
+    frac: Vec<f32>,
+    snapshot_sq: f32,
+    /// ψ columns padded to what the kernel consumes.
+    psi_pad: usize,
+    kernel: Kernel,
+}
+
+impl PreparedSnapshot {
+    /// Computes the warp tables of `snapshot` for `grid` and `model`.
+    pub fn new(snapshot: &[f32], grid: &HomingGrid, model: WarpModel) -> Result<Self, HomingError> {
+        crate::view::check(snapshot)?;
+        let n = snapshot.len();
+        grid.validate(n)?;
+        let kernel = Kernel::detect();
+        let a_step = n / grid.alphas;
+        let b_step = n / grid.psis;
+        let step = TAU / n as f64;
+        let mut floor = Vec::with_capacity(grid.rho.len() * n);
+        let mut frac = Vec::with_capacity(grid.rho.len() * n);
+        for &rho in &grid.rho {
+            for j in 0..n {
+                let theta = j as f64 * step;
+                let u = (theta + model.delta(theta, rho)) / step;
+                let fl = u.floor();
+                floor.push(fl as i32);
+                frac.push((u - fl) as f32);
+            }
+        }
+        // The floors wrapped into 0..N once, for the table loops below.
+        let base: Vec<usize> = floor
+            .iter()
+            .map(|&e| i64::from(e).rem_euclid(n as i64) as usize)
+            .collect();
+        let mut row_of_rho = Vec::with_capacity(grid.rho.len());
+        let mut rows = 0;
+        for r in 0..grid.rho.len() {
+            row_of_rho.push(rows);
+            rows += grid.alphas_at(r);
+        }
+        let padded_rows = rows.div_ceil(4) * 4;
+        let mut w = vec![0.0f32; padded_rows * n];
+        for r in 0..grid.rho.len() {
+            for i in 0..grid.alphas_at(r) {
+                let row = &mut w[(row_of_rho[r] + i) * n..(row_of_rho[r] + i + 1) * n];
+                let shift = i * a_step;
+                for jr in 0..n {
+                    // Snapshot sample j = jr + shift lands between current samples
+                    // floor + shift and floor + shift + 1 (before the ψ rotation).
+                    let s = snapshot[(jr + shift) % n];
+                    let e = (base[r * n + jr] + shift) % n;
+                    let f = frac[r * n + jr];
+                    row[e] += s * (1.0 - f);
+                    row[if e + 1 == n { 0 } else { e + 1 }] += s * f;
+                }
+            }
+        }
+        Ok(PreparedSnapshot {
+            snapshot: snapshot.to_vec(),
+            grid: grid.clone(),
+            model,
+            n,
+            a_step,
+            b_step,
+            row_of_rho,
+            w,
+            base,
+            frac,
+            snapshot_sq: snapshot.iter().map(|x| x * x).sum(),
+            psi_pad: kernel.pad(grid.psis),
+            kernel,
+        })
+    }
+
+    /// The snapshot.
+    pub fn snapshot(&self) -> &[f32] {
+        &self.snapshot
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &HomingGrid {
+        &self.grid
+    }
+
+    /// The fast exhaustive search of the whole grid; returns the same cell as
+    /// [`reference`].
+    pub fn search(&self, current: &[f32]) -> Result<Estimate, HomingError> {
+        check_pair(&self.snapshot, current)?;
+        let v = self.rotations(current);
+        let rows = self.w.len() / self.n;
+        let mut cross = vec![0.0f32; rows * self.psi_pad];
+        gemm(
+            self.kernel,
+            &self.w,
+            &v,
+            &mut cross,
+            rows,
+            self.n,
+            self.psi_pad,
+        );
+        let t1 = self.energies(current);
+        let best = self.best_cells(&cross, &t1);
+        self.rescore(current, &best)
+    }
+
+    /// V[c][k] = C[(c − k·b) mod N]: the current view under every rotation ψ_k.
+    fn rotations(&self, current: &[f32]) -> Vec<f32> {
+        let (n, pp, psis) = (self.n, self.psi_pad, self.grid.psis);
+        let mut v = vec![0.0f32; n * pp];
+        for c in 0..n {
+            let row = &mut v[c * pp..c * pp + psis];
+            let mut idx = c;
+            for x in row.iter_mut() {
+                *x = current[idx];
+                idx = if idx >= self.b_step {
+                    idx - self.b_step
+                } else {
+                    idx + n - self.b_step
+                };
+            }
+        }
+        v
+    }
+
+    /// T1[ρ][m] = Σ_j ((1−f) C[e + m] + f C[e + 1 + m])²: the warped current view's
+    /// energy, which depends on ρ and on m = α-shift − ψ-shift only.
+    fn energies(&self, current: &[f32]) -> Vec<f32> {
+        let n = self.n;
+        let mut doubled = Vec::with_capacity(3 * n + 2);
+        for _ in 0..3 {
+            doubled.extend_from_slice(current);
+        }
+        doubled.extend_from_slice(&current[..2.min(n)]);
+        let mut t1 = vec![0.0f32; self.grid.rho.len() * n];
+        energy_rows(&mut t1, &doubled, &self.base, &self.frac, n);
+        t1
+    }
+
+    /// The [`RESCORE`] lowest cells by their f32 error, as (error, ρ, α, ψ) indices.
+    fn best_cells(&self, cross: &[f32], t1: &[f32]) -> Vec<(f32, usize, usize, usize)> {
+        let (n, pp, psis) = (self.n, self.psi_pad, self.grid.psis);
+        let mut best: [(f32, usize, usize, usize); RESCORE] =
+            [(f32::INFINITY, usize::MAX, 0, 0); RESCORE];
+        let mut err = vec![0.0f32; psis];
+        let mut reversed = vec![0.0f32; 2 * n];
+        for r in 0..self.grid.rho.len() {
+            let t1r = &t1[r * n..(r + 1) * n];
+            // With one sample per ψ step, T1[(m0 − k) mod N] for k = 0, 1, … is a
+            // contiguous run of T1 reversed and doubled.
+            if self.b_step == 1 {
+                for (x, slot) in reversed.iter_mut().enumerate() {
+                    *slot = t1r[(2 * n - 1 - x) % n];
+                }
+            }
+            for i in 0..self.grid.alphas_at(r) {
+                let at = (self.row_of_rho[r] + i) * pp;
+                let row = &cross[at..at + psis];
+                let m0 = (i * self.a_step) % n;
+                let lowest = if self.b_step == 1 {
+                    let run = &reversed[n - 1 - m0..n - 1 - m0 + psis];
+                    row_errors(run, row, &mut err)
+                } else {
+                    // m = (α shift − ψ shift) mod N, stepped down by one ψ step per k.
+                    let mut m = m0;
+                    for (e, &x) in err.iter_mut().zip(row) {
+                        *e = t1r[m] - 2.0 * x;
+                        m = if m >= self.b_step {
+                            m - self.b_step
+                        } else {
+                            m + n - self.b_step
+                        };
+                    }
+                    err.iter()
+                        .fold(f32::INFINITY, |a, &e| if e < a { e } else { a })
+                };
+                if lowest >= best[RESCORE - 1].0 - self.snapshot_sq {
+                    continue;
+                }
+                for (k, &e) in err.iter().enumerate() {
+                    let e = e + self.snapshot_sq;
+                    if e < best[RESCORE - 1].0 {
+                        let mut at = RESCORE - 1;
+                        while at > 0 && best[at - 1].0 > e {
+                            best[at] = best[at - 1];
+                            at -= 1;
+                        }
+                        best[at] = (e, r, i, k);
+                    }
+                }
+            }
+        }
+        best.into_iter().filter(|b| b.1 != usize::MAX).collect()
+    }
+
+    /// Exact re-scoring with the reference's arithmetic; ties to the first cell.
+    fn rescore(
+        &self,
+        current: &[f32],
+        best: &[(f32, usize, usize, usize)],
+    ) -> Result<Estimate, HomingError> {
+        let mut chosen: Option<Estimate> = None;
+        for &(_, r, i, k) in best {
+            let c = estimate(&self.grid, r, i, k, 0.0);
+            let e = cell_error(
+                &self.snapshot,
+                current,
+                self.model,
+                c.rho,
+                c.alpha_rad,
+                c.psi_rad,
+            );
+            let better = match chosen {
+                None => true,
+                Some(b) => {
+                    e < b.error
+                        || (e == b.error && (r, i, k) < (b.rho_index, b.alpha_index, b.psi_index))
+                }
+            };
+            if better {
+                chosen = Some(Estimate { error: e, ..c });
+            }
+        }
+        chosen.ok_or(HomingError::EmptyGrid)
+    }
+}
+
+/// err = t1 − 2·cross, lane by lane; returns the smallest. Eight independent minima so
+/// that the compiler can keep them in one vector register.
+fn row_errors(t1: &[f32], cross: &[f32], err: &mut [f32]) -> f32 {
+    let mut lanes = [f32::INFINITY; 8];
+    let mut t = t1.chunks_exact(8);
+    let mut c = cross.chunks_exact(8);
+    let mut e = err.chunks_exact_mut(8);
+    for ((t, c), e) in (&mut t).zip(&mut c).zip(&mut e) {
+        for l in 0..8 {
+            e[l] = t[l] - 2.0 * c[l];
+            lanes[l] = if e[l] < lanes[l] { e[l] } else { lanes[l] };
+        }
+    }
+    let mut lowest = lanes
+        .iter()
+        .fold(f32::INFINITY, |a, &x| if x < a { x } else { a });
+    for ((&t, &c), e) in t
+        .remainder()
+        .iter()
+        .zip(c.remainder())
+        .zip(e.into_remainder())
+    {
+        *e = t - 2.0 * c;
+        lowest = if *e < lowest { *e } else { lowest };
+    }
+    lowest
+}
+
+/// Fills the energy table (see [`PreparedSnapshot::energies`]), vectorised with AVX2
+/// where the CPU has it.
+fn energy_rows(t1: &mut [f32], doubled: &[f32], base: &[usize], frac: &[f32], n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA, checked just above.
+        unsafe { energy_rows_avx2(t1, doubled, base, frac, n) };
+        return;
+    }
+    energy_rows_kernel(t1, doubled, base, frac, n);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn energy_rows_avx2(t1: &mut [f32], doubled: &[f32], base: &[usize], frac: &[f32], n: usize) {
+    energy_rows_kernel(t1, doubled, base, frac, n);
+}
+
+#[inline(always)]
+fn energy_rows_kernel(t1: &mut [f32], doubled: &[f32], base: &[usize], frac: &[f32], n: usize) {
+    for (r, acc) in t1.chunks_exact_mut(n).enumerate() {
+        for jr in 0..n {
+            let e = base[r * n + jr] + n;
+            let f = frac[r * n + jr];
+            let lo = &doubled[e..e + n];
+            let hi = &doubled[e + 1..e + 1 + n];
+            for ((a, &x), &y) in acc.iter_mut().zip(lo).zip(hi) {
+                let c = (1.0 - f) * x + f * y;
+                *a += c * c;
+            }
+        }
+    }
+}
+
+/// Columns of the portable and AVX2 kernels' register block.
+const BLOCK: usize = 24;
+
+/// The matrix kernel this CPU runs best.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kernel {
+    /// AVX-512: 16-wide FMA, ψ columns padded to a multiple of 16.
+    Avx512,
+    /// AVX2 + FMA: 8-wide, blocks of 24 columns.
+    Avx2,
+    /// Whatever the compiler makes of the portable loops.
+    Portable,
+}
+
+impl Kernel {
+    fn detect() -> Kernel {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Kernel::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Kernel::Avx2;
+            }
+        }
+        Kernel::Portable
+    }
+
+    /// ψ columns padded to what the kernel consumes.
+    fn pad(self, psis: usize) -> usize {
+        match self {
+            Kernel::Avx512 => psis.div_ceil(16) * 16,
+            Kernel::Avx2 | Kernel::Portable => psis.div_ceil(BLOCK) * BLOCK,
+        }
+    }
+}
+
+/// out (rows × m) = w (rows × n) · v (n × m); rows a multiple of 4, m padded for `kernel`.
+fn gemm(kernel: Kernel, w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usize, m: usize) {
+    assert!(
+        w.len() >= rows * n && v.len() >= n * m && out.len() >= rows * m && rows.is_multiple_of(4)
+    );
+    match kernel {
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx512 => {
+            assert!(m.is_multiple_of(16));
+            // SAFETY: `Kernel::detect` chose this kernel only on a CPU with AVX-512F; the
+            // slice lengths were checked above, and the kernel reads and writes within
+            // rows × n, n × m and rows × m.
+            unsafe { gemm_avx512(w, v, out, rows, n, m) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => {
+            // SAFETY: chosen only on a CPU with AVX2 and FMA.
+            unsafe { gemm_avx2_fma(w, v, out, rows, n, m) }
+        }
+        _ => gemm_kernel::<false>(w, v, out, rows, n, m),
+    }
+}
+
+/// 4 rows × 32 columns (8 zmm accumulators), then a 16-column tail.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn gemm_avx512(w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usize, m: usize) {
+    use std::arch::x86_64::*;
+    let (wp, vp, op) = (w.as_ptr(), v.as_ptr(), out.as_mut_ptr());
+    for rb in (0..rows).step_by(4) {
+        let mut cb = 0;
+        while cb + 32 <= m {
+            // SAFETY (whole block): rb + 3 < rows, c < n and cb + 32 <= m keep every
+            // pointer inside the slices whose lengths `gemm` checked.
+            unsafe {
+                let mut acc = [_mm512_setzero_ps(); 8];
+                for c in 0..n {
+                    let v0 = _mm512_loadu_ps(vp.add(c * m + cb));
+                    let v1 = _mm512_loadu_ps(vp.add(c * m + cb + 16));
+                    for r in 0..4 {
+                        let wv = _mm512_set1_ps(*wp.add((rb + r) * n + c));
+                        acc[2 * r] = _mm512_fmadd_ps(wv, v0, acc[2 * r]);
+                        acc[2 * r + 1] = _mm512_fmadd_ps(wv, v1, acc[2 * r + 1]);
+                    }
+                }
+                for r in 0..4 {
+                    _mm512_storeu_ps(op.add((rb + r) * m + cb), acc[2 * r]);
+                    _mm512_storeu_ps(op.add((rb + r) * m + cb + 16), acc[2 * r + 1]);
+                }
+            }
+            cb += 32;
+        }
+        while cb + 16 <= m {
+            // SAFETY: as above, with cb + 16 <= m.
+            unsafe {
+                let mut acc = [_mm512_setzero_ps(); 4];
+                for c in 0..n {
+                    let v0 = _mm512_loadu_ps(vp.add(c * m + cb));
+                    for (r, a) in acc.iter_mut().enumerate() {
+                        let wv = _mm512_set1_ps(*wp.add((rb + r) * n + c));
+                        *a = _mm512_fmadd_ps(wv, v0, *a);
+                    }
+                }
+                for (r, a) in acc.iter().enumerate() {
+                    _mm512_storeu_ps(op.add((rb + r) * m + cb), *a);
+                }
+            }
+            cb += 16;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gemm_avx2_fma(w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usize, m: usize) {
+    gemm_kernel::<true>(w, v, out, rows, n, m);
+}
+
+/// Register-blocked 4 × 24 kernel (twelve 8-wide accumulators with AVX2); the compiler
+/// vectorises the fixed-size inner loops.
+#[inline(always)]
+fn gemm_kernel<const FMA: bool>(
+    w: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    rows: usize,
+    n: usize,
+    m: usize,
+) {
+    for rb in (0..rows).step_by(4) {
+        let w0 = &w[rb * n..(rb + 1) * n];
+        let w1 = &w[(rb + 1) * n..(rb + 2) * n];
+        let w2 = &w[(rb + 2) * n..(rb + 3) * n];
+        let w3 = &w[(rb + 3) * n..(rb + 4) * n];
+        for cb in (0..m).step_by(BLOCK) {
+            let mut acc = [[0.0f32; BLOCK]; 4];
+            for c in 0..n {
+                let Ok(vr) = <&[f32; BLOCK]>::try_from(&v[c * m + cb..c * m + cb + BLOCK]) else {
+                    return;
+                };
+                let ws = [w0[c], w1[c], w2[c], w3[c]];
+                for (a, &wv) in acc.iter_mut().zip(&ws) {
+                    for l in 0..BLOCK {
+                        a[l] = if FMA {
+                            wv.mul_add(vr[l], a[l])
+                        } else {
+                            wv * vr[l] + a[l]
+                        };
+                    }
+                }
+            }
+            for (r, a) in acc.iter().enumerate() {
+                out[(rb + r) * m + cb..(rb + r) * m + cb + BLOCK].copy_from_slice(a);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_view(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+        // Smooth-ish random panorama.
+        let raw: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        (0..n)
+            .map(|j| (raw[j] + raw[(j + 1) % n] + raw[(j + n - 1) % n]) / 3.0)
+            .collect()
+    }
+
+    #[test]
+    fn fast_and_reference_agree_on_random_views() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for (n, model) in [
+            (72, WarpModel::Exact),
+            (36, WarpModel::Approx),
+            (48, WarpModel::Exact),
+        ] {
+            let grid = HomingGrid::for_ring(n);
+            for _ in 0..4 {
+                let s = random_view(&mut rng, n);
+                let c = random_view(&mut rng, n);
+                let want = reference(&s, &c, &grid, model).expect("reference");
+                let got = PreparedSnapshot::new(&s, &grid, model)
+                    .expect("prepare")
+                    .search(&c)
+                    .expect("search");
+                assert_eq!(got, want, "n = {n}, {model:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_warped_view_is_found_at_its_warp() {
+        // Build the current view by warping a snapshot with a known (ρ, α, ψ) — on the
+        // grid — and check that the search finds it.
+        let n = 72;
+        let grid = HomingGrid::for_ring(n);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        // A band-limited panorama (up to 6 cycles round), which 72 samples represent.
+        let waves: Vec<(f64, f64)> = (1..=6)
+            .map(|_| (rng.random_range(0.2..1.0), rng.random_range(0.0..TAU)))
+            .collect();
+        let at = |bearing: f64| -> f32 {
+            waves
+                .iter()
+                .enumerate()
+                .map(|(f, (a, ph))| a * ((f + 1) as f64 * bearing + ph).cos())
+                .sum::<f64>() as f32
+        };
+        let (rho, alpha, psi) = (0.3, TAU * 20.0 / 72.0, TAU * 7.0 / 72.0);
+        let snapshot: Vec<f32> = (0..n).map(|j| at(TAU * j as f64 / n as f64)).collect();
+        // A point at snapshot bearing θ appears at θ + δ − ψ: invert numerically by
+        // sampling the world at the bearing that lands on each current sample.
+        let current: Vec<f32> = (0..n)
+            .map(|j| {
+                let target = TAU * j as f64 / n as f64;
+                let mut theta = target + psi;
+                for _ in 0..50 {
+                    theta = target + psi - WarpModel::Exact.delta(theta - alpha, rho);
+                }
+                at(theta)
+            })
+            .collect();
+        let est = PreparedSnapshot::new(&snapshot, &grid, WarpModel::Exact)
+            .expect("prepare")
+            .search(&current)
+            .expect("search");
+        assert_eq!(
+            (est.rho_index, est.alpha_index, est.psi_index),
+            (6, 20, 7),
+            "{est:?}"
+        );
+        let beta = est.home_direction_rad();
+        assert!((beta - wrap_pi(alpha - psi + PI)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn every_kernel_this_cpu_has_computes_the_same_product() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (rows, n) = (12, 72);
+        let w: Vec<f32> = (0..rows * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut kernels = vec![Kernel::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                kernels.push(Kernel::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                kernels.push(Kernel::Avx512);
+            }
+        }
+        for &k in &kernels {
+            {
+                let m = k.pad(72);
+                let v: Vec<f32> = (0..n * m)
+                    .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+                    .collect();
+                let mut out = vec![0.0f32; rows * m];
+                gemm(k, &w, &v, &mut out, rows, n, m);
+                // Against the product written out, every column including the padding.
+                for r in 0..rows {
+                    for c in 0..m {
+                        let want: f32 = (0..n).map(|i| w[r * n + i] * v[i * m + c]).sum();
+                        assert!((out[r * m + c] - want).abs() < 1e-3, "{k:?} at ({r}, {c})");
+                    }
+                }
+            }
+        }
+        assert!(!kernels.is_empty());
+    }
+
+    #[test]
+    fn bad_input_is_a_typed_error() {
+        let grid = HomingGrid::for_ring(72);
+        let v = vec![0.1f32; 72];
+        assert!(matches!(
+            reference(&v, &v[..36], &grid, WarpModel::Exact),
+            Err(HomingError::View(_))
+        ));
+        let mut nan = v.clone();
+        nan[0] = f32::NAN;
+        assert!(PreparedSnapshot::new(&nan, &grid, WarpModel::Exact).is_err());
+        let empty = HomingGrid {
+            rho: vec![],
+            ..grid.clone()
+        };
+        assert_eq!(
+            reference(&v, &v, &empty, WarpModel::Exact),
+            Err(HomingError::EmptyGrid)
+        );
+        let odd = HomingGrid {
+            alphas: 7,
+            ..grid.clone()
+        };
+        assert!(matches!(
+            PreparedSnapshot::new(&v, &odd, WarpModel::Exact),
+            Err(HomingError::Grid(_))
+        ));
+        let far = HomingGrid {
+            rho: vec![0.0, 1.5],
+            ..grid
+        };
+        assert!(matches!(
+            reference(&v, &v, &far, WarpModel::Exact),
+            Err(HomingError::Grid(_))
+        ));
+    }
+}

@@ -1,0 +1,30 @@
+//! viewgraph's vision: the paper's sections on sampling the view manifold and on
+//! view-based homing, as libraries with step functions.
+//!
+//! - [`view`]: rotation, rotation-aligned distance and its rotation-invariant lower bound.
+//! - [`unwarp`]: the conical-mirror image to a ring view, as the paper's robot did it.
+//!
+//! ```
+//! use vg_vision::view::{aligned_distance, rotate};
+//!
+//! let a: Vec<f32> = (0..72).map(|j| (j as f32 * 0.3).sin()).collect();
+//! let (d, shift) = aligned_distance(&rotate(&a, 10), &a)?;
+//! assert!(d < 1e-5 && shift == 10);
+//! # Ok::<(), vg_vision::view::ViewError>(())
+//! ```
+
+#![warn(missing_docs)]
+
+pub mod homing;
+pub mod unwarp;
+pub mod view;
+
+/// Wraps an angle to (−π, π].
+pub fn wrap_pi(a: f64) -> f64 {
+    let w = a.rem_euclid(std::f64::consts::TAU);
+    if w > std::f64::consts::PI {
+        w - std::f64::consts::TAU
+    } else {
+        w
+    }
+}
