@@ -324,6 +324,15 @@ impl Bus {
     }
 }
 
+/// Whether a WaitSet run ended because the process was asked to stop (Ctrl-C, SIGTERM).
+pub fn stopping(result: iceoryx2::waitset::WaitSetRunResult) -> bool {
+    use iceoryx2::waitset::WaitSetRunResult;
+    matches!(
+        result,
+        WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
+    )
+}
+
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 type PortFactoryPubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;

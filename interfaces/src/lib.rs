@@ -27,6 +27,7 @@ pub mod camera;
 pub mod codec;
 pub mod header;
 pub mod messages;
+pub mod process;
 pub mod time;
 pub mod topics;
 

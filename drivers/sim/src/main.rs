@@ -20,6 +20,7 @@ use vg_driver_sim::{SimDriver, WheelTimeline};
 use vg_interfaces::bus::{Bus, ControlServer, Publisher, Subscriber};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::messages::{CameraFrame, MotionCommand, SensorReading, SimPose};
+use vg_interfaces::process::{exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_sim::{CameraConfig, SimConfig, Simulation, World};
 
@@ -65,37 +66,15 @@ struct Args {
     resend_ms: u64,
 }
 
-/// An error that is the user's input, not the machine: exit status 2.
-#[derive(Debug)]
-struct InputError(String);
-
-impl std::fmt::Display for InputError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for InputError {}
-
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-driver-sim");
-    match run(&args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("vg-driver-sim: {e:#}");
-            if e.downcast_ref::<InputError>().is_some() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::FAILURE
-            }
-        }
-    }
+    exit_with("vg-driver-sim", run(&args))
 }
 
-fn build_driver(args: &Args) -> Result<SimDriver, InputError> {
-    let world = World::load(&args.world).map_err(|e| InputError(e.to_string()))?;
+fn build_driver(args: &Args) -> Result<SimDriver> {
+    let world = World::load(&args.world).map_err(|e| input(e.to_string()))?;
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 10_000.0) {
-        return Err(InputError(format!(
+        return Err(input(format!(
             "--rate-hz {} must be in (0, 10000]",
             args.rate_hz
         )));
@@ -112,7 +91,7 @@ fn build_driver(args: &Args) -> Result<SimDriver, InputError> {
         },
         ..SimConfig::default()
     };
-    let sim = Simulation::new(world, config, args.seed).map_err(|e| InputError(e.to_string()))?;
+    let sim = Simulation::new(world, config, args.seed).map_err(|e| input(e.to_string()))?;
     Ok(SimDriver::new(sim, 1.0 / args.rate_hz))
 }
 
@@ -266,31 +245,4 @@ fn realtime(
         driver.advance_piecewise(&segments);
         ports.publish(driver, monotonic_ns())?;
     }
-}
-
-/// Parses the command line; a bad flag prints one line and exits with status 2 (help and
-/// version print as usual).
-fn parse_args<T: clap::Parser>(bin: &str) -> T {
-    T::try_parse().unwrap_or_else(|e| {
-        use clap::error::ErrorKind;
-        if matches!(
-            e.kind(),
-            ErrorKind::DisplayHelp
-                | ErrorKind::DisplayVersion
-                | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
-        ) {
-            let _ = e.print();
-            std::process::exit(
-                if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
-                    2
-                } else {
-                    0
-                },
-            );
-        }
-        let text = e.to_string();
-        let first = text.lines().next().unwrap_or("bad arguments");
-        eprintln!("{bin}: {}", first.trim_start_matches("error: "));
-        std::process::exit(2);
-    })
 }

@@ -1,18 +1,19 @@
 //! `vg`: viewgraph's command-line front door (DESIGN §7).
 //!
 //! Errors caused by input (files, flags, devices) print one line naming what was wrong
-//! and exit with status 2; anything else exits with status 1.
+//! and exit with status 2; anything else exits with status 1. With `--json`, a command
+//! prints one JSON object on stdout and nothing else there; progress goes to stderr.
 
-#![warn(missing_docs)]
-
-mod error;
-mod world_cmd;
-
+use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::Result;
 use clap::{Parser, Subcommand};
-
-use crate::error::InputError;
+use vg::error::input;
+use vg::eval_homing::{self, HomingEval, Method};
+use vg::views::ViewSource;
+use vg::world_cmd::{self, DEFAULT_WORLD, load_world};
+use vg_interfaces::process::{exit_with, parse_args};
 
 /// viewgraph: learn a view graph of an open environment from a 360° camera, and navigate
 /// on it.
@@ -30,50 +31,165 @@ enum Command {
         #[command(subcommand)]
         command: world_cmd::WorldCommand,
     },
+    /// The paper's evaluations.
+    Eval {
+        #[command(subcommand)]
+        command: EvalCommand,
+    },
+    /// Benchmarks measured in one run.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum EvalCommand {
+    /// Fig. 4: homeward component per distance, catchment radius, for each method.
+    Homing {
+        /// World file.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Random pairs of free locations.
+        #[arg(long, default_value_t = 10_000)]
+        pairs: usize,
+        /// Methods, comma-separated: warping, warping-approx, alv, did.
+        #[arg(long, default_value = "warping", value_parser = Method::parse_list)]
+        method: std::vec::Vec<Method>,
+        /// Seed of the pairs.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Render the camera image and unwarp it, as the robot sees.
+        #[arg(long)]
+        through_camera: bool,
+        /// Gaussian pixel noise, grey levels (implies --through-camera).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        noise: f64,
+        /// Sensor tilt, degrees (implies --through-camera).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        tilt: f64,
+        /// Draw Fig. 4 into this PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// The fast homing search against the plain reference, same inputs, one run.
+    Homing {
+        /// World file the views come from.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Input pairs (each timed once with the reference).
+        #[arg(long, default_value_t = 5)]
+        inputs: usize,
+        /// Fast searches per input.
+        #[arg(long, default_value_t = 200)]
+        repeats: usize,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
     let cli = parse_args::<Cli>("vg");
     let result = match cli.command {
         Command::World { command } => world_cmd::run(command),
+        Command::Eval { command } => eval(command),
+        Command::Bench { command } => bench(command),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            // One line: the chain of causes joined, never a backtrace.
-            eprintln!("vg: {}", format!("{e:#}").replace('\n', " "));
-            if e.downcast_ref::<InputError>().is_some() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::FAILURE
+    exit_with("vg", result)
+}
+
+fn eval(cmd: EvalCommand) -> Result<()> {
+    match cmd {
+        EvalCommand::Homing {
+            world,
+            pairs,
+            method,
+            seed,
+            through_camera,
+            noise,
+            tilt,
+            png,
+            json,
+        } => {
+            let w = load_world(&world)?;
+            if let Some(p) = &png {
+                vg::plot::check_png_path(p)?;
             }
+            if !(noise.is_finite() && noise >= 0.0) {
+                return Err(input("--noise must be a non-negative number"));
+            }
+            if pairs == 0 {
+                return Err(input("--pairs must be at least 1"));
+            }
+            let eval = HomingEval {
+                pairs,
+                seed,
+                source: ViewSource {
+                    through_camera,
+                    noise,
+                    tilt_deg: tilt,
+                    ..ViewSource::default()
+                },
+            };
+            eprintln!(
+                "vg eval homing: {} pairs in {} with {}",
+                pairs,
+                world.display(),
+                method
+                    .iter()
+                    .map(|m| m.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            let results = eval_homing::run(&w, &eval, &method)?;
+            if let Some(p) = &png {
+                eval_homing::draw(p, &results, &format!("homing in {}", world.display()))?;
+            }
+            if json {
+                // The first method's keys at the top (the contract), all methods after.
+                let mut obj = serde_json::to_value(&results[0])?;
+                obj["methods"] = serde_json::to_value(&results)?;
+                println!("{obj}");
+            } else {
+                for r in &results {
+                    println!(
+                        "{:<15} catchment {:.3}  AAE {:6.1}°  {:8.1} µs/vector",
+                        r.method, r.catchment_radius, r.aae_deg, r.us_per_vector
+                    );
+                }
+            }
+            Ok(())
         }
     }
 }
 
-/// Parses the command line; a bad flag prints one line and exits with status 2 (help and
-/// version print as usual).
-fn parse_args<T: clap::Parser>(bin: &str) -> T {
-    T::try_parse().unwrap_or_else(|e| {
-        use clap::error::ErrorKind;
-        if matches!(
-            e.kind(),
-            ErrorKind::DisplayHelp
-                | ErrorKind::DisplayVersion
-                | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
-        ) {
-            let _ = e.print();
-            std::process::exit(
-                if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
-                    2
-                } else {
-                    0
-                },
-            );
+fn bench(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Homing {
+            world,
+            inputs,
+            repeats,
+            json,
+        } => {
+            let w = load_world(&world)?;
+            let r = vg::bench::homing(&w, inputs, repeats, 1)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs, {:.0}x, same result: {}",
+                    r.grid, r.ring, r.naive_us, r.fast_us, r.speedup, r.same_result
+                );
+            }
+            Ok(())
         }
-        let text = e.to_string();
-        let first = text.lines().next().unwrap_or("bad arguments");
-        eprintln!("{bin}: {}", first.trim_start_matches("error: "));
-        std::process::exit(2);
-    })
+    }
 }

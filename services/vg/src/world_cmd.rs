@@ -1,4 +1,5 @@
 //! `vg world show` and `vg world render`.
+#![allow(missing_docs)] // clap's doc comments are the subcommands' help texts
 
 use std::path::{Path, PathBuf};
 
@@ -9,10 +10,12 @@ use vg_interfaces::camera::MirrorCalibration;
 use vg_sim::{CameraConfig, Pose, RingConfig, SimConfig, Simulation, World};
 
 use crate::error::input;
+use crate::plot::{check_png_path, plot_error};
 
 /// The default world of every command.
 pub const DEFAULT_WORLD: &str = "worlds/triangles.toml";
 
+/// `vg world …`.
 #[derive(Debug, Subcommand)]
 pub enum WorldCommand {
     /// Top view of a world: floor, textured walls, obstacles, start pose.
@@ -70,6 +73,7 @@ fn parse_pose(s: &str) -> Result<Pose, String> {
     }
 }
 
+/// Runs a `vg world` subcommand.
 pub fn run(cmd: WorldCommand) -> Result<()> {
     match cmd {
         WorldCommand::Show { world, png, json } => show(&world, &png, json),
@@ -110,26 +114,6 @@ pub fn load_world(path: &Path) -> Result<World> {
 fn grey(g: f64) -> RGBColor {
     let v = (g.clamp(0.0, 1.0) * 255.0).round() as u8;
     RGBColor(v, v, v)
-}
-
-fn plot_err(png: &Path, e: impl std::fmt::Display) -> anyhow::Error {
-    input(format!("{}: cannot write PNG: {e}", png.display()))
-}
-
-/// Checks that the PNG's folder exists, so that a wrong path is one clear line.
-fn check_png_path(png: &Path) -> Result<()> {
-    let dir = png
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    if !dir.is_dir() {
-        return Err(input(format!(
-            "{}: folder {} does not exist",
-            png.display(),
-            dir.display()
-        )));
-    }
-    Ok(())
 }
 
 fn show(path: &Path, png: &Path, json: bool) -> Result<()> {
@@ -181,7 +165,7 @@ pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
             margin as i32 + ((world.depth_m - y) * s).round() as i32,
         )
     };
-    root.fill(&WHITE).map_err(|e| plot_err(png, e))?;
+    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
     // Walls: the stripes painted on a band round the floor, as seen from inside.
     let band = margin as i32;
     let n = 720;
@@ -204,7 +188,7 @@ pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
             [(x0, y0), (x0 + band, y1.max(y0 + 1))]
         };
         root.draw(&Rectangle::new(rect, colour.filled()))
-            .map_err(|e| plot_err(png, e))?;
+            .map_err(|e| plot_error(png, e))?;
     }
     let (fx0, fy0) = to_px(0.0, world.depth_m);
     let (fx1, fy1) = to_px(world.width_m, 0.0);
@@ -212,28 +196,28 @@ pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
         [(fx0, fy0), (fx1, fy1)],
         grey(world.floor_grey).filled(),
     ))
-    .map_err(|e| plot_err(png, e))?;
+    .map_err(|e| plot_error(png, e))?;
     for o in &world.obstacles {
         let pts: Vec<(i32, i32)> = o.vertices.iter().map(|v| to_px(v.x, v.y)).collect();
         root.draw(&Polygon::new(pts.clone(), grey(o.grey).filled()))
-            .map_err(|e| plot_err(png, e))?;
+            .map_err(|e| plot_error(png, e))?;
         let mut outline = pts;
         outline.push(outline[0]);
         root.draw(&PathElement::new(outline, BLACK.stroke_width(2)))
-            .map_err(|e| plot_err(png, e))?;
+            .map_err(|e| plot_error(png, e))?;
     }
     let st = world.start;
     let c = to_px(st.x_m, st.y_m);
     let r = (0.0275 * s).round() as i32;
     root.draw(&Circle::new(c, r, RED.stroke_width(2)))
-        .map_err(|e| plot_err(png, e))?;
+        .map_err(|e| plot_error(png, e))?;
     let tip = to_px(
         st.x_m + 0.05 * st.heading_rad.cos(),
         st.y_m + 0.05 * st.heading_rad.sin(),
     );
     root.draw(&PathElement::new(vec![c, tip], RED.stroke_width(2)))
-        .map_err(|e| plot_err(png, e))?;
-    root.present().map_err(|e| plot_err(png, e))?;
+        .map_err(|e| plot_error(png, e))?;
+    root.present().map_err(|e| plot_error(png, e))?;
     Ok(())
 }
 
@@ -296,12 +280,12 @@ fn draw_view(png: &Path, image: &[u8], w: u32, h: u32, ring: &[f32]) -> Result<(
     let right_w = 720u32;
     let total = (w + right_w + 3 * pad, h.max(256) + 2 * pad);
     let root = BitMapBackend::new(png, total).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_err(png, e))?;
+    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
     for y in 0..h {
         for x in 0..w {
             let v = image[(y * w + x) as usize];
             root.draw_pixel(((pad + x) as i32, (pad + y) as i32), &RGBColor(v, v, v))
-                .map_err(|e| plot_err(png, e))?;
+                .map_err(|e| plot_error(png, e))?;
         }
     }
     let x0 = (w + 2 * pad) as i32;
@@ -315,7 +299,7 @@ fn draw_view(png: &Path, image: &[u8], w: u32, h: u32, ring: &[f32]) -> Result<(
             [(a, pad as i32), (b, pad as i32 + strip_h)],
             grey(f64::from(v)).filled(),
         ))
-        .map_err(|e| plot_err(png, e))?;
+        .map_err(|e| plot_error(png, e))?;
     }
     let top = pad as i32 + strip_h + 16;
     let bottom = total.1 as i32 - pad as i32;
@@ -323,7 +307,7 @@ fn draw_view(png: &Path, image: &[u8], w: u32, h: u32, ring: &[f32]) -> Result<(
         [(x0, top), (x0 + right_w as i32, bottom)],
         BLACK.stroke_width(1),
     ))
-    .map_err(|e| plot_err(png, e))?;
+    .map_err(|e| plot_error(png, e))?;
     let ht = f64::from(bottom - top);
     let line: Vec<(i32, i32)> = ring
         .iter()
@@ -336,8 +320,8 @@ fn draw_view(png: &Path, image: &[u8], w: u32, h: u32, ring: &[f32]) -> Result<(
         })
         .collect();
     root.draw(&PathElement::new(line, BLUE.stroke_width(2)))
-        .map_err(|e| plot_err(png, e))?;
-    root.present().map_err(|e| plot_err(png, e))?;
+        .map_err(|e| plot_error(png, e))?;
+    root.present().map_err(|e| plot_error(png, e))?;
     Ok(())
 }
 

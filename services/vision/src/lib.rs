@@ -3,6 +3,10 @@
 //!
 //! - [`view`]: rotation, rotation-aligned distance and its rotation-invariant lower bound.
 //! - [`unwarp`]: the conical-mirror image to a ring view, as the paper's robot did it.
+//! - [`homing`]: warping homing, a plain reference and the fast exhaustive search;
+//!   [`homer`] wraps it in a step function with a goal and arrival detection.
+//! - [`baselines`]: the average landmark vector and matched-filter image-distance descent.
+
 //!
 //! ```
 //! use vg_vision::view::{aligned_distance, rotate};
@@ -15,6 +19,8 @@
 
 #![warn(missing_docs)]
 
+pub mod baselines;
+pub mod homer;
 pub mod homing;
 pub mod unwarp;
 pub mod view;

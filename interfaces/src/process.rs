@@ -1,0 +1,138 @@
+//! What every viewgraph process shares: argument errors as one line and status 2, input
+//! errors told apart from the rest, and the one-output-per-sequence-number rule of the
+//! lockstep loop.
+
+use std::fmt;
+use std::process::ExitCode;
+
+/// An error in the user's input (a file, a flag, a device): exit status 2.
+#[derive(Debug)]
+pub struct InputError(pub String);
+
+impl fmt::Display for InputError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+/// Shorthand: an input error with this message, as an `anyhow::Error`.
+pub fn input(message: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(InputError(message.into()))
+}
+
+/// Parses the command line; a bad flag prints one line and exits with status 2 (help and
+/// version print as usual).
+pub fn parse_args<T: clap::Parser>(bin: &str) -> T {
+    T::try_parse().unwrap_or_else(|e| {
+        use clap::error::ErrorKind;
+        match e.kind() {
+            ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => {
+                let _ = e.print();
+                std::process::exit(0);
+            }
+            ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+                let _ = e.print();
+                std::process::exit(2);
+            }
+            _ => {
+                let text = e.to_string();
+                let first = text.lines().next().unwrap_or("bad arguments");
+                eprintln!("{bin}: {}", first.trim_start_matches("error: "));
+                std::process::exit(2);
+            }
+        }
+    })
+}
+
+/// Runs `main` and turns its error into one line on stderr and the exit status: 2 for
+/// input errors, 1 for anything else.
+pub fn exit_with(bin: &str, result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{bin}: {}", format!("{e:#}").replace('\n', " "));
+            if e.downcast_ref::<InputError>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+/// What to do with an input of a given sequence number.
+#[derive(Debug, PartialEq)]
+pub enum Arrival<'a, T> {
+    /// Not seen before: compute, then [`OnePerSeq::done`].
+    New,
+    /// The input of the last output again (a re-send): publish this cached output again.
+    Again(&'a T),
+    /// Older than the last one handled: drop it.
+    Stale,
+}
+
+/// Enforces one output per input sequence number. A re-sent input (the lockstep driver
+/// re-sends a frame nobody answered, for instance because a stage restarted) gets the
+/// output computed the first time, so stateful stages never step twice on one frame.
+/// A sequence number far below the last one means the upstream restarted its count:
+/// it starts afresh.
+#[derive(Debug, Clone)]
+pub struct OnePerSeq<T> {
+    last: Option<(u64, T)>,
+}
+
+impl<T> Default for OnePerSeq<T> {
+    fn default() -> Self {
+        OnePerSeq { last: None }
+    }
+}
+
+/// How far back a sequence number may jump before it counts as a restart upstream.
+const RESTART_GAP: u64 = 1000;
+
+impl<T> OnePerSeq<T> {
+    /// A fresh tracker.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Classifies input `seq`.
+    pub fn arrive(&mut self, seq: u64) -> Arrival<'_, T> {
+        match &self.last {
+            Some((last, _)) if seq < *last && last - seq < RESTART_GAP => Arrival::Stale,
+            Some((last, out)) if seq == *last => Arrival::Again(out),
+            _ => Arrival::New,
+        }
+    }
+
+    /// Records the output of input `seq`.
+    pub fn done(&mut self, seq: u64, output: T) {
+        self.last = Some((seq, output));
+    }
+
+    /// The sequence number last handled.
+    pub fn last_seq(&self) -> Option<u64> {
+        self.last.as_ref().map(|l| l.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_output_per_sequence_number() {
+        let mut t = OnePerSeq::new();
+        assert_eq!(t.arrive(0), Arrival::New);
+        t.done(0, "a");
+        assert_eq!(t.arrive(0), Arrival::Again(&"a"));
+        assert_eq!(t.arrive(1), Arrival::New);
+        t.done(1, "b");
+        assert_eq!(t.arrive(0), Arrival::Stale);
+        t.done(5000, "c");
+        assert_eq!(t.arrive(3), Arrival::New, "upstream restarted its count");
+        assert_eq!(t.last_seq(), Some(5000));
+    }
+}

@@ -1,0 +1,97 @@
+//! `vg bench homing`: the fast exhaustive homing search against the plain reference, on
+//! the same inputs, in one run.
+
+use std::f64::consts::TAU;
+use std::time::Instant;
+
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use vg_sim::{Pose, World};
+use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, reference};
+
+use crate::views::{ViewMaker, ViewSource};
+
+/// The result (DESIGN §8).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HomingBench {
+    /// Ring samples N.
+    pub ring: usize,
+    /// The grid, ρ × α × ψ.
+    pub grid: String,
+    /// Median time of one reference search, µs.
+    pub naive_us: f64,
+    /// Median time of one fast search, µs.
+    pub fast_us: f64,
+    /// naive_us / fast_us.
+    pub speedup: f64,
+    /// Whether both returned the same (ρ, α, ψ) cell on every input.
+    pub same_result: bool,
+    /// Inputs (snapshot, current view pairs) timed.
+    pub inputs: usize,
+    /// Median time to prepare a snapshot's warp tables (once per goal), µs.
+    pub prepare_us: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Times both searches on `inputs` random pairs of views of `world`.
+pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> Result<HomingBench> {
+    let source = ViewSource::default();
+    let mut maker = ViewMaker::new(world.clone(), &source, seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut free = || loop {
+        let p = Pose::new(
+            rng.random_range(0.0..world.width_m),
+            rng.random_range(0.0..world.depth_m),
+            rng.random_range(0.0..TAU),
+        );
+        if world.is_free(p.position(), 0.03) {
+            return p;
+        }
+    };
+    let grid = HomingGrid::for_ring(source.samples);
+    let (mut naive, mut fast, mut prep) = (Vec::new(), Vec::new(), Vec::new());
+    let mut same = true;
+    for _ in 0..inputs.max(1) {
+        let (a, b) = (free(), free());
+        let snapshot = maker.view(&a)?;
+        let current = maker.view(&b)?;
+        let t = Instant::now();
+        let want = reference(&snapshot, &current, &grid, WarpModel::Exact)?;
+        naive.push(t.elapsed().as_secs_f64() * 1e6);
+        let t = Instant::now();
+        let prepared = PreparedSnapshot::new(&snapshot, &grid, WarpModel::Exact)?;
+        prep.push(t.elapsed().as_secs_f64() * 1e6);
+        for _ in 0..fast_repeats.max(1) {
+            let t = Instant::now();
+            let got = prepared.search(&current)?;
+            fast.push(t.elapsed().as_secs_f64() * 1e6);
+            same &= (got.rho_index, got.alpha_index, got.psi_index)
+                == (want.rho_index, want.alpha_index, want.psi_index);
+        }
+    }
+    let (naive_us, fast_us) = (median(naive), median(fast));
+    Ok(HomingBench {
+        ring: source.samples,
+        grid: format!("{}x{}x{}", grid.rho.len(), grid.alphas, grid.psis),
+        naive_us,
+        fast_us,
+        speedup: naive_us / fast_us,
+        same_result: same,
+        inputs: inputs.max(1),
+        prepare_us: median(prep),
+    })
+}

@@ -1,0 +1,22 @@
+//! The library behind the `vg` command: each subcommand's work as a function, so that
+//! tests and other tools call exactly what a user runs.
+//!
+//! ```
+//! use vg::eval_homing::catchment_radius;
+//! use vg::eval_homing::Bin;
+//!
+//! let bins = [
+//!     Bin { distance: 0.05, homeward: 0.9, count: 50 },
+//!     Bin { distance: 0.15, homeward: 0.3, count: 50 },
+//! ];
+//! assert!((catchment_radius(&bins) - 0.1167).abs() < 1e-3);
+//! ```
+
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod error;
+pub mod eval_homing;
+pub mod plot;
+pub mod views;
+pub mod world_cmd;

@@ -1,0 +1,156 @@
+//! `vg-homing`: vision/ring and homing/goal in, homing/vector out, one vector per ring
+//! (an inactive one while there is no goal).
+
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, anyhow};
+use clap::{Parser, ValueEnum};
+use iceoryx2::prelude::*;
+use vg_interfaces::bus::{Bus, stopping};
+use vg_interfaces::messages::{GoalCommand, HomingVector};
+use vg_interfaces::process::{Arrival, OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_vision::homer::{ArrivalConfig, Homer};
+use vg_vision::homing::{HomingGrid, WarpModel};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Model {
+    Exact,
+    Approx,
+}
+
+/// Warping homing on the bus.
+#[derive(Debug, Parser)]
+#[command(name = "vg-homing", version)]
+struct Args {
+    /// Service-name prefix of the deployment.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Ring samples N (the grid has N α and N ψ values).
+    #[arg(long, default_value_t = 72)]
+    samples: usize,
+    /// Warp equation: exact, or the paper's Eq. (4).
+    #[arg(long, value_enum, default_value = "exact")]
+    model: Model,
+    /// Number of ρ values, from 0 up to --rho-max.
+    #[arg(long, default_value_t = 20)]
+    rho_steps: usize,
+    /// Largest ρ = d/R searched.
+    #[arg(long, default_value_t = 0.95)]
+    rho_max: f64,
+}
+
+fn main() -> ExitCode {
+    let args = parse_args::<Args>("vg-homing");
+    exit_with("vg-homing", run(&args))
+}
+
+/// The home vector message of one step's answer.
+fn message(header: Header, v: &vg_vision::homer::HomeVector) -> HomingVector {
+    match (v.goal_id, v.estimate) {
+        (Some(id), Some(e)) => HomingVector {
+            header,
+            goal_id: id,
+            direction_rad: v.direction_rad as f32,
+            psi_rad: e.psi_rad as f32,
+            rho: e.rho as f32,
+            match_error: e.error as f32,
+            active: 1,
+            arrived: u8::from(v.arrived),
+            reserved: [0; 6],
+        },
+        _ => HomingVector::inactive(header),
+    }
+}
+
+fn run(args: &Args) -> Result<()> {
+    let max = vg_interfaces::messages::MAX_RING;
+    if !(4..=max).contains(&args.samples) {
+        return Err(input(format!("--samples {}: use 4…{max}", args.samples)));
+    }
+    if args.rho_steps < 2 || !(args.rho_max > 0.0 && args.rho_max < 1.0) {
+        return Err(input(
+            "--rho-steps must be at least 2 and --rho-max in (0, 1)",
+        ));
+    }
+    let grid = HomingGrid {
+        rho: (0..args.rho_steps)
+            .map(|r| r as f64 * args.rho_max / (args.rho_steps - 1) as f64)
+            .collect(),
+        alphas: args.samples,
+        psis: args.samples,
+    };
+    let model = match args.model {
+        Model::Exact => WarpModel::Exact,
+        Model::Approx => WarpModel::Approx,
+    };
+    // Check the grid before joining the bus: bad flags exit 2 at once.
+    vg_vision::homing::PreparedSnapshot::new(&vec![0.0; args.samples], &grid, model)
+        .map_err(|e| input(e.to_string()))?;
+    let mut homer = Homer::new(grid, model, ArrivalConfig::default());
+    let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
+    let bus = Bus::open(&prefix, "homing").context("joining the bus")?;
+    let rings = bus.subscriber(&topics::VISION_RING)?;
+    let goals = bus.subscriber(&topics::HOMING_GOAL)?;
+    let vectors = bus.publisher(&topics::HOMING_VECTOR)?;
+    let waitset = bus.waitset()?;
+    let _rings = waitset
+        .attach_notification(&rings)
+        .map_err(|e| anyhow!("attaching vision/ring to the WaitSet: {e:?}"))?;
+    let _goals = waitset
+        .attach_notification(&goals)
+        .map_err(|e| anyhow!("attaching homing/goal to the WaitSet: {e:?}"))?;
+    let mut once = OnePerSeq::<HomingVector>::new();
+    loop {
+        let result = waitset
+            .wait_and_process_once(|_| CallbackProgression::Continue)
+            .map_err(|e| anyhow!("waiting: {e:?}"))?;
+        if stopping(result) {
+            return Ok(());
+        }
+        // Goals first: a goal sent in answer to frame k applies from frame k + 1 on.
+        while let Some(goal) = goals.receive()? {
+            match goal.command() {
+                Some(GoalCommand::Home) => {
+                    if let Err(e) = homer.set_goal(goal.goal_id, goal.snapshot()) {
+                        eprintln!("vg-homing: goal {} refused: {e}", goal.goal_id);
+                        homer.cancel();
+                    }
+                }
+                Some(GoalCommand::Cancel) => homer.cancel(),
+                None => eprintln!(
+                    "vg-homing: goal message with unknown command {}",
+                    goal.command
+                ),
+            }
+        }
+        while let Some(ring) = rings.receive()? {
+            let received = monotonic_ns();
+            let seq = ring.header.seq;
+            match once.arrive(seq) {
+                Arrival::Stale => continue,
+                Arrival::Again(out) => {
+                    vectors.send(*out)?;
+                    continue;
+                }
+                Arrival::New => {}
+            }
+            let answer = match homer.step(ring.samples()) {
+                Ok(v) => v,
+                Err(e) => {
+                    // A ring the goal cannot be compared with: say so, stop homing, and
+                    // keep the loop going with an inactive vector.
+                    eprintln!("vg-homing: frame {seq}: {e}; goal cancelled");
+                    homer.cancel();
+                    homer.step(ring.samples())?
+                }
+            };
+            let msg = message(
+                Header::forward(&ring.header, StageId::Homing, received),
+                &answer,
+            );
+            vectors.send(msg)?;
+            once.done(seq, msg);
+        }
+    }
+}

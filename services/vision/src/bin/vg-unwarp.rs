@@ -1,0 +1,111 @@
+//! `vg-unwarp`: camera/frame in, vision/ring out, one ring per frame.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, anyhow};
+use clap::Parser;
+use iceoryx2::prelude::*;
+use vg_interfaces::bus::{Bus, stopping};
+use vg_interfaces::camera::MirrorCalibration;
+use vg_interfaces::messages::RingView;
+use vg_interfaces::process::{Arrival, OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_vision::unwarp::{UnwarpConfig, Unwarper};
+
+/// Unwarps conical-mirror camera frames into ring views.
+#[derive(Debug, Parser)]
+#[command(name = "vg-unwarp", version)]
+struct Args {
+    /// Service-name prefix of the deployment.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Ring samples N.
+    #[arg(long, default_value_t = 72)]
+    samples: usize,
+    /// Mirror calibration (TOML with centre_x_px, centre_y_px, inner_radius_px,
+    /// outer_radius_px, inner_elevation_deg, outer_elevation_deg); default: the
+    /// simulator's calibration for the frame's size.
+    #[arg(long)]
+    mirror: Option<PathBuf>,
+    /// Weight of the new frame in the temporal low-pass (1: none).
+    #[arg(long, default_value_t = 0.5)]
+    temporal_weight: f32,
+}
+
+fn main() -> ExitCode {
+    let args = parse_args::<Args>("vg-unwarp");
+    exit_with("vg-unwarp", run(&args))
+}
+
+fn load_mirror(path: &PathBuf) -> Result<MirrorCalibration> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| input(format!("{}: cannot read: {e}", path.display())))?;
+    toml::from_str(&text).map_err(|e| input(format!("{}: {}", path.display(), e.message())))
+}
+
+fn run(args: &Args) -> Result<()> {
+    let mirror = args.mirror.as_ref().map(load_mirror).transpose()?;
+    let config = UnwarpConfig {
+        samples: args.samples,
+        temporal_weight: args.temporal_weight,
+        ..UnwarpConfig::default()
+    };
+    // Check the configuration before joining the bus: bad flags exit 2 at once.
+    Unwarper::new(
+        &MirrorCalibration::for_square_image(256),
+        256,
+        256,
+        config.clone(),
+    )
+    .map_err(|e| input(e.to_string()))?;
+    let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
+    let bus = Bus::open(&prefix, "unwarp").context("joining the bus")?;
+    let frames = bus.subscriber(&topics::CAMERA_FRAME)?;
+    let rings = bus.publisher(&topics::VISION_RING)?;
+    let waitset = bus.waitset()?;
+    let _guard = waitset
+        .attach_notification(&frames)
+        .map_err(|e| anyhow!("attaching camera/frame to the WaitSet: {e:?}"))?;
+    let mut unwarper: Option<Unwarper> = None;
+    let mut size = (0, 0);
+    let mut once = OnePerSeq::<RingView>::new();
+    loop {
+        let result = waitset
+            .wait_and_process_once(|_| CallbackProgression::Continue)
+            .map_err(|e| anyhow!("waiting: {e:?}"))?;
+        if stopping(result) {
+            return Ok(());
+        }
+        while let Some(frame) = frames.receive()? {
+            let received = monotonic_ns();
+            let seq = frame.header.seq;
+            match once.arrive(seq) {
+                Arrival::Stale => continue,
+                Arrival::Again(out) => {
+                    rings.send(*out)?;
+                    continue;
+                }
+                Arrival::New => {}
+            }
+            let (w, h) = (frame.width_px, frame.height_px);
+            if unwarper.is_none() || size != (w, h) {
+                let m = mirror.unwrap_or_else(|| MirrorCalibration::for_square_image(w.min(h)));
+                let u = Unwarper::new(&m, w, h, config.clone())
+                    .map_err(|e| input(format!("frames of {w}x{h}: {e}")))?;
+                unwarper = Some(u);
+                size = (w, h);
+            }
+            let Some(u) = unwarper.as_mut() else {
+                continue;
+            };
+            let ring = u.step(frame.pixels(), w, h)?;
+            let msg = RingView::new(
+                Header::forward(&frame.header, StageId::Unwarp, received),
+                &ring,
+            )?;
+            rings.send(msg)?;
+            once.done(seq, msg);
+        }
+    }
+}

@@ -1,0 +1,137 @@
+//! The homing step function: a goal snapshot, then one current view per frame in and one
+//! home vector out. This is what the `vg-homing` process runs and what the in-process
+//! harness calls.
+
+use std::collections::VecDeque;
+
+use crate::homing::{Estimate, HomingError, HomingGrid, PreparedSnapshot, WarpModel};
+
+/// How arrival is judged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArrivalConfig {
+    /// Frames the judgement looks back over.
+    pub window: usize,
+    /// Arrived when at least this many of the window's estimates have ρ at the grid's
+    /// low end (the first `low_rho` grid values) …
+    pub low_rho: usize,
+    /// … and this many of them agree (quorum of the window).
+    pub quorum: usize,
+    /// Or when the window's home directions are inconsistent: the mean resultant length
+    /// of their unit vectors below this, with ρ in the lower half of the grid.
+    pub inconsistency: f64,
+}
+
+impl Default for ArrivalConfig {
+    fn default() -> Self {
+        ArrivalConfig {
+            window: 5,
+            low_rho: 2,
+            quorum: 4,
+            inconsistency: 0.3,
+        }
+    }
+}
+
+/// One frame's answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HomeVector {
+    /// The goal homed to; `None` when there is none (the vector is inactive).
+    pub goal_id: Option<u64>,
+    /// The best grid cell.
+    pub estimate: Option<Estimate>,
+    /// Home direction in the robot's frame, rad.
+    pub direction_rad: f64,
+    /// Whether the goal is judged reached.
+    pub arrived: bool,
+}
+
+/// Warping homing with a goal and an arrival judgement.
+#[derive(Debug, Clone)]
+pub struct Homer {
+    grid: HomingGrid,
+    model: WarpModel,
+    arrival: ArrivalConfig,
+    goal: Option<(u64, PreparedSnapshot)>,
+    recent: VecDeque<Estimate>,
+}
+
+impl Homer {
+    /// A homer searching `grid` with `model`.
+    pub fn new(grid: HomingGrid, model: WarpModel, arrival: ArrivalConfig) -> Homer {
+        Homer {
+            grid,
+            model,
+            arrival,
+            goal: None,
+            recent: VecDeque::new(),
+        }
+    }
+
+    /// Homes to `snapshot` from now on (replacing any goal).
+    pub fn set_goal(&mut self, goal_id: u64, snapshot: &[f32]) -> Result<(), HomingError> {
+        let prepared = PreparedSnapshot::new(snapshot, &self.grid, self.model)?;
+        self.goal = Some((goal_id, prepared));
+        self.recent.clear();
+        Ok(())
+    }
+
+    /// Stops homing.
+    pub fn cancel(&mut self) {
+        self.goal = None;
+        self.recent.clear();
+    }
+
+    /// The current goal's id.
+    pub fn goal_id(&self) -> Option<u64> {
+        self.goal.as_ref().map(|g| g.0)
+    }
+
+    /// The step function: the current view in, the home vector out (inactive without a
+    /// goal).
+    pub fn step(&mut self, current: &[f32]) -> Result<HomeVector, HomingError> {
+        let Some((id, prepared)) = &self.goal else {
+            return Ok(HomeVector {
+                goal_id: None,
+                estimate: None,
+                direction_rad: 0.0,
+                arrived: false,
+            });
+        };
+        let est = prepared.search(current)?;
+        self.recent.push_back(est);
+        while self.recent.len() > self.arrival.window.max(1) {
+            self.recent.pop_front();
+        }
+        Ok(HomeVector {
+            goal_id: Some(*id),
+            estimate: Some(est),
+            direction_rad: est.home_direction_rad(),
+            arrived: self.arrived(),
+        })
+    }
+
+    fn arrived(&self) -> bool {
+        let a = &self.arrival;
+        if self.recent.len() < a.window.max(1) {
+            return false;
+        }
+        let low = self
+            .recent
+            .iter()
+            .filter(|e| e.rho_index < a.low_rho)
+            .count();
+        if low >= a.quorum {
+            return true;
+        }
+        let (sx, sy) = self.recent.iter().fold((0.0, 0.0), |(x, y), e| {
+            let d = e.home_direction_rad();
+            (x + d.cos(), y + d.sin())
+        });
+        let resultant = sx.hypot(sy) / self.recent.len() as f64;
+        let lower_half = self
+            .recent
+            .iter()
+            .all(|e| e.rho_index < self.grid.rho.len() / 2);
+        resultant < a.inconsistency && lower_half
+    }
+}
