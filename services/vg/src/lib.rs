@@ -16,6 +16,7 @@
 
 pub mod bench;
 pub mod error;
+pub mod eval_classifier;
 pub mod eval_homing;
 pub mod plot;
 pub mod views;

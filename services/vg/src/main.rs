@@ -45,6 +45,33 @@ enum Command {
 
 #[derive(Debug, Subcommand)]
 enum EvalCommand {
+    /// Fig. 2: the close/far classifier, threshold and learned, on the paper's protocol.
+    Classifier {
+        /// World file.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Seed of the exploration.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Training pairs.
+        #[arg(long, default_value_t = 5000)]
+        train: usize,
+        /// Test pairs (recorded after the training pairs).
+        #[arg(long, default_value_t = 5000)]
+        test: usize,
+        /// Ring samples of the views (the paper: 32).
+        #[arg(long, default_value_t = 32)]
+        samples: usize,
+        /// Render the camera image and unwarp it, as the robot sees.
+        #[arg(long)]
+        through_camera: bool,
+        /// Draw Fig. 2 into this PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Fig. 4: homeward component per distance, catchment radius, for each method.
     Homing {
         /// World file.
@@ -108,6 +135,65 @@ fn main() -> ExitCode {
 
 fn eval(cmd: EvalCommand) -> Result<()> {
     match cmd {
+        EvalCommand::Classifier {
+            world,
+            seed,
+            train,
+            test,
+            samples,
+            through_camera,
+            png,
+            json,
+        } => {
+            let w = load_world(&world)?;
+            if let Some(p) = &png {
+                vg::plot::check_png_path(p)?;
+            }
+            let max = vg_interfaces::messages::MAX_RING;
+            if !(4..=max).contains(&samples) {
+                return Err(input(format!("--samples {samples}: use 4…{max}")));
+            }
+            if train < 2 || test < 1 {
+                return Err(input("--train must be at least 2 and --test at least 1"));
+            }
+            eprintln!(
+                "vg eval classifier: {train} training and {test} test pairs in {}",
+                world.display()
+            );
+            let eval = vg::eval_classifier::ClassifierEval {
+                n_train: train,
+                n_test: test,
+                seed,
+                source: ViewSource {
+                    samples,
+                    through_camera,
+                    ..ViewSource::default()
+                },
+                robot_samples: 72,
+            };
+            let (r, test_pairs) = vg::eval_classifier::run(&w, &eval)?;
+            if let Some(p) = &png {
+                vg::eval_classifier::draw(
+                    p,
+                    &test_pairs,
+                    r.threshold,
+                    &format!("view distances in {}", world.display()),
+                )?;
+            }
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "threshold {:.3}: {:.1}% errors; learned: {:.1}% errors ({} test pairs, {:.0}% close)",
+                    r.threshold,
+                    100.0 * r.threshold_error,
+                    100.0 * r.learned_error,
+                    r.n_test,
+                    100.0 * r.close_fraction
+                );
+            }
+            Ok(())
+        }
         EvalCommand::Homing {
             world,
             pairs,

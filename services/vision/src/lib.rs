@@ -20,6 +20,7 @@
 #![warn(missing_docs)]
 
 pub mod baselines;
+pub mod classifier;
 pub mod homer;
 pub mod homing;
 pub mod unwarp;

@@ -1,0 +1,282 @@
+//! `vg eval classifier`: the paper's Fig. 2 protocol. The robot explores in straight
+//! segments of random direction and of length U[0, 2·t_d] (t_d = diagonal / 10),
+//! stopping early where an obstacle is in the way, and takes a snapshot after each.
+//! Consecutive snapshots make a pair, "close" when they are less than t_d apart. The
+//! first pairs train, the pairs recorded after them test.
+
+use std::f64::consts::TAU;
+use std::path::Path;
+
+use anyhow::Result;
+use plotters::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use vg_sim::{Pose, World};
+use vg_vision::classifier::{FEATURES, Learned, Threshold, features};
+use vg_vision::homing::HomingGrid;
+use vg_vision::view::aligned_distance;
+
+use crate::error::input;
+use crate::plot::{FONT, init_fonts, plot_error};
+use crate::views::{ViewMaker, ViewSource};
+
+/// Clearance kept from walls and obstacles while exploring, m.
+const CLEARANCE_M: f64 = 0.03;
+
+/// The settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClassifierEval {
+    /// Training pairs.
+    pub n_train: usize,
+    /// Test pairs.
+    pub n_test: usize,
+    /// Seed of the exploration.
+    pub seed: u64,
+    /// How views are made (the paper: 32 samples).
+    pub source: ViewSource,
+    /// Samples of the robot's rings, which the learned classifier sees.
+    pub robot_samples: usize,
+}
+
+/// The result (DESIGN §8 keys first).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClassifierResult {
+    /// Training pairs.
+    pub n_train: usize,
+    /// Test pairs.
+    pub n_test: usize,
+    /// The trained aligned-distance threshold.
+    pub threshold: f64,
+    /// Test error of the threshold classifier.
+    pub threshold_error: f64,
+    /// Test error of the learned classifier.
+    pub learned_error: f64,
+    /// t_d, m.
+    pub t_d_m: f64,
+    /// Fraction of test pairs that are close.
+    pub close_fraction: f64,
+    /// Training error of the threshold classifier.
+    pub threshold_train_error: f64,
+    /// Training error of the learned classifier.
+    pub learned_train_error: f64,
+    /// Ring samples of the views the threshold classifier sees.
+    pub samples: usize,
+    /// Ring samples of the views the learned classifier sees.
+    pub robot_samples: usize,
+    /// The learned model.
+    pub model: Learned,
+}
+
+/// The pairs of one exploration, with their features and labels.
+pub struct Pairs {
+    /// Feature rows.
+    pub rows: Vec<[f64; FEATURES]>,
+    /// Close (true) or far.
+    pub close: Vec<bool>,
+}
+
+fn free_travel(world: &World, from: &Pose, dir: f64, want: f64) -> f64 {
+    let step = 0.005;
+    let mut s = 0.0;
+    while s + step <= want {
+        let p = Pose::new(
+            from.x_m + (s + step) * dir.cos(),
+            from.y_m + (s + step) * dir.sin(),
+            dir,
+        );
+        if !world.is_free(p.position(), CLEARANCE_M) {
+            return s;
+        }
+        s += step;
+    }
+    let p = Pose::new(
+        from.x_m + want * dir.cos(),
+        from.y_m + want * dir.sin(),
+        dir,
+    );
+    if world.is_free(p.position(), CLEARANCE_M) {
+        want
+    } else {
+        s
+    }
+}
+
+/// The snapshots' poses of an exploration of `count` segments.
+pub fn explore(world: &World, count: usize, rng: &mut ChaCha8Rng) -> Vec<Pose> {
+    let t_d = world.diagonal_m() / 10.0;
+    let mut at = world.start;
+    let mut poses = vec![at];
+    while poses.len() < count {
+        let want = rng.random_range(0.0..2.0 * t_d);
+        // Draw directions until the whole segment is free, so that lengths stay
+        // U[0, 2·t_d] as the protocol says; boxed in, take the longest one found.
+        let mut dir = rng.random_range(0.0..TAU);
+        let mut go = free_travel(world, &at, dir, want);
+        for _ in 0..50 {
+            if go >= want {
+                break;
+            }
+            let d = rng.random_range(0.0..TAU);
+            let g = free_travel(world, &at, d, want);
+            if g > go {
+                (dir, go) = (d, g);
+            }
+        }
+        at = Pose::new(at.x_m + go * dir.cos(), at.y_m + go * dir.sin(), dir);
+        poses.push(at);
+    }
+    poses
+}
+
+/// Labels, paper-resolution distances and learned-model features of the consecutive
+/// pairs `range` of `poses`.
+fn pairs(
+    paper: &mut ViewMaker,
+    robot: &mut ViewMaker,
+    poses: &[Pose],
+    range: std::ops::Range<usize>,
+    t_d: f64,
+    grid: &HomingGrid,
+) -> Result<(Pairs, Vec<f64>)> {
+    let mut out = Pairs {
+        rows: Vec::new(),
+        close: Vec::new(),
+    };
+    let mut distances = Vec::new();
+    let (mut prev_paper, mut prev_robot) = (
+        paper.view(&poses[range.start])?,
+        robot.view(&poses[range.start])?,
+    );
+    for i in range {
+        let (next_paper, next_robot) = (paper.view(&poses[i + 1])?, robot.view(&poses[i + 1])?);
+        distances.push(f64::from(aligned_distance(&prev_paper, &next_paper)?.0));
+        out.rows.push(features(&prev_robot, &next_robot, grid)?);
+        out.close
+            .push((poses[i + 1].position() - poses[i].position()).norm() < t_d);
+        (prev_paper, prev_robot) = (next_paper, next_robot);
+    }
+    Ok((out, distances))
+}
+
+/// Runs the protocol. The threshold classifier sees the paper's views (`source`,
+/// 32 samples by default); the learned one sees the robot's own rings of the same
+/// pairs (`robot_samples`, 72 by default), as it will in graph learning.
+pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Vec<(f64, bool)>)> {
+    if eval.n_train < 2 || eval.n_test < 1 {
+        return Err(input("--train must be at least 2 and --test at least 1"));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(eval.seed);
+    let poses = explore(world, eval.n_train + eval.n_test + 1, &mut rng);
+    let t_d = world.diagonal_m() / 10.0;
+    let mut paper = ViewMaker::new(world.clone(), &eval.source, eval.seed)?;
+    let robot_source = ViewSource {
+        samples: eval.robot_samples,
+        ..eval.source.clone()
+    };
+    let mut robot = ViewMaker::new(world.clone(), &robot_source, eval.seed)?;
+    let grid = HomingGrid::for_ring(eval.robot_samples);
+    let train_range = 0..eval.n_train;
+    let test_range = eval.n_train..eval.n_train + eval.n_test;
+    let (train, train_d) = pairs(&mut paper, &mut robot, &poses, train_range, t_d, &grid)?;
+    let (test, test_d) = pairs(&mut paper, &mut robot, &poses, test_range, t_d, &grid)?;
+    let threshold = Threshold::train(&train_d, &train.close).map_err(|e| input(e.to_string()))?;
+    let model = Learned::train(&train.rows, &train.close).map_err(|e| input(e.to_string()))?;
+    let rate = |wrong: usize, n: usize| wrong as f64 / n as f64;
+    let th_err = |d: &[f64], c: &[bool]| {
+        rate(
+            d.iter()
+                .zip(c)
+                .filter(|(d, c)| threshold.close(**d) != **c)
+                .count(),
+            c.len(),
+        )
+    };
+    let lr_err = |p: &Pairs| {
+        rate(
+            p.rows
+                .iter()
+                .zip(&p.close)
+                .filter(|(r, c)| model.close(r) != **c)
+                .count(),
+            p.close.len(),
+        )
+    };
+    let result = ClassifierResult {
+        n_train: eval.n_train,
+        n_test: eval.n_test,
+        threshold: threshold.threshold,
+        threshold_error: th_err(&test_d, &test.close),
+        learned_error: lr_err(&test),
+        t_d_m: t_d,
+        close_fraction: test.close.iter().filter(|c| **c).count() as f64 / test.close.len() as f64,
+        threshold_train_error: th_err(&train_d, &train.close),
+        learned_train_error: lr_err(&train),
+        samples: eval.source.samples,
+        robot_samples: eval.robot_samples,
+        model,
+    };
+    Ok((result, test_d.into_iter().zip(test.close).collect()))
+}
+
+/// Fig. 2: the distributions of aligned view distance for close and far test pairs,
+/// with the threshold.
+pub fn draw(png: &Path, test: &[(f64, bool)], threshold: f64, title: &str) -> Result<()> {
+    init_fonts();
+    let max = test.iter().map(|t| t.0).fold(0.0, f64::max).max(1e-6);
+    let bins = 40;
+    let w = max / bins as f64;
+    let mut hist = [vec![0usize; bins], vec![0usize; bins]];
+    for &(d, close) in test {
+        let b = ((d / w) as usize).min(bins - 1);
+        hist[usize::from(!close)][b] += 1;
+    }
+    let top = hist.iter().flatten().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
+    let root = BitMapBackend::new(png, (900, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, (FONT, 22))
+        .margin(14)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..max, 0.0..top)
+        .map_err(|e| plot_error(png, e))?;
+    chart
+        .configure_mesh()
+        .x_desc("view distance after rotation")
+        .y_desc("pairs")
+        .label_style((FONT, 14))
+        .draw()
+        .map_err(|e| plot_error(png, e))?;
+    for (k, (name, colour)) in [("close", BLUE), ("far", RED)].into_iter().enumerate() {
+        let pts: Vec<(f64, f64)> = hist[k]
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| ((i as f64 + 0.5) * w, c as f64))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
+            .map_err(|e| plot_error(png, e))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .draw_series(LineSeries::new(
+            [(threshold, 0.0), (threshold, top)],
+            BLACK.stroke_width(1),
+        ))
+        .map_err(|e| plot_error(png, e))?
+        .label(format!("threshold {threshold:.3}"))
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| plot_error(png, e))?;
+    root.present().map_err(|e| plot_error(png, e))?;
+    Ok(())
+}

@@ -1,0 +1,74 @@
+//! `vg eval classifier` as a user runs it: the Fig. 2 protocol's targets and bad input.
+
+use std::time::Duration;
+
+use serde_json::Value;
+use vg_tests::{run, unique_prefix};
+
+const T: Duration = Duration::from_secs(900);
+
+#[test]
+fn the_learned_classifier_beats_the_papers_fifteen_percent() {
+    let png = std::env::temp_dir().join(format!("{}.png", unique_prefix("fig2")));
+    let png_arg = png.to_str().expect("utf-8");
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "eval",
+            "classifier",
+            "--seed",
+            "1",
+            "--json",
+            "--png",
+            png_arg,
+        ],
+        T,
+    );
+    assert!(status.success(), "{err}");
+    let v: Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    for key in [
+        "n_train",
+        "n_test",
+        "threshold",
+        "threshold_error",
+        "learned_error",
+    ] {
+        assert!(v.get(key).is_some(), "contract key {key} missing");
+    }
+    assert_eq!(
+        (v["n_train"].as_u64(), v["n_test"].as_u64()),
+        (Some(5000), Some(5000))
+    );
+    let threshold_error = v["threshold_error"].as_f64().expect("number");
+    let learned_error = v["learned_error"].as_f64().expect("number");
+    eprintln!("threshold {threshold_error}, learned {learned_error}");
+    // A faithful threshold classifier errs about a quarter of the time in this world.
+    assert!((0.18..0.35).contains(&threshold_error), "{threshold_error}");
+    assert!(learned_error <= 0.15, "learned error {learned_error}");
+    let close = v["close_fraction"].as_f64().expect("number");
+    assert!(
+        (0.4..0.6).contains(&close),
+        "segments U[0, 2 t_d] make about half the pairs close: {close}"
+    );
+    let bytes = std::fs::read(&png).expect("Fig. 2 written");
+    assert!(bytes.starts_with(b"\x89PNG"));
+    let _ = std::fs::remove_file(&png);
+}
+
+#[test]
+fn bad_input_exits_2_with_one_line() {
+    for (args, want) in [
+        (vec!["eval", "classifier", "--train", "1"], "--train"),
+        (vec!["eval", "classifier", "--samples", "2"], "--samples"),
+        (
+            vec!["eval", "classifier", "--world", "nowhere.toml"],
+            "nowhere.toml",
+        ),
+        (vec!["eval", "classifier", "--seed", "x"], "x"),
+    ] {
+        let (status, _, err) = run("vg", &args, Duration::from_secs(60));
+        assert_eq!(status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
