@@ -15,6 +15,12 @@ pub const MAX_FRAME_PIXELS: usize = 640 * 480;
 pub const MAX_RING: usize = 360;
 /// Number of IR proximity sensors (the Khepera's eight).
 pub const IR_SENSORS: usize = 8;
+/// Bearings of the eight IR sensors, degrees counter-clockwise from the heading, in the
+/// Khepera's order: 0–5 across the front from left to right, 6 and 7 at the back.
+pub const IR_BEARINGS_DEG: [f64; IR_SENSORS] =
+    [90.0, 45.0, 10.0, -10.0, -45.0, -90.0, -165.0, 165.0];
+/// Full-scale IR reading (touching), Khepera units.
+pub const IR_MAX: u16 = 1023;
 
 /// Why a message could not be built from the values given.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

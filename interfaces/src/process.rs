@@ -37,9 +37,24 @@ pub fn parse_args<T: clap::Parser>(bin: &str) -> T {
                 std::process::exit(2);
             }
             _ => {
+                // clap's message runs over several lines (what is missing on the next
+                // one, then usage and hints): keep what comes before the usage, on one.
                 let text = e.to_string();
-                let first = text.lines().next().unwrap_or("bad arguments");
-                eprintln!("{bin}: {}", first.trim_start_matches("error: "));
+                let line = text
+                    .lines()
+                    .take_while(|l| {
+                        !l.starts_with("Usage:") && !l.starts_with("For more information")
+                    })
+                    .map(str::trim)
+                    .filter(|l| !l.is_empty())
+                    .collect::<Vec<_>>()
+                    .join(" ");
+                let line = if line.is_empty() {
+                    "bad arguments".to_owned()
+                } else {
+                    line
+                };
+                eprintln!("{bin}: {}", line.trim_start_matches("error: "));
                 std::process::exit(2);
             }
         }

@@ -125,6 +125,16 @@ impl SimDriver {
         &self.sim
     }
 
+    /// The simulation, mutably (evaluation: ideal views, teleports).
+    pub fn sim_mut(&mut self) -> &mut Simulation {
+        &mut self.sim
+    }
+
+    /// The current frame's sensor state.
+    pub fn sensors(&self) -> &SensorState {
+        &self.sensors
+    }
+
     /// Bytes of one camera image.
     pub fn image_len(&self) -> usize {
         self.sim.camera().image_len()

@@ -280,3 +280,29 @@ pub fn draw(png: &Path, test: &[(f64, bool)], threshold: f64, title: &str) -> Re
     root.present().map_err(|e| plot_error(png, e))?;
     Ok(())
 }
+
+/// Trains the threshold classifier on the paper's protocol in `world`, on views from
+/// `source` (the views the robot will classify), with `pairs` training pairs: what the
+/// robot does in a new environment before it builds a graph there. Labels come from
+/// the length of each straight segment, which the robot knows from its odometry.
+pub fn calibrate_threshold(
+    world: &World,
+    source: &ViewSource,
+    pairs: usize,
+    seed: u64,
+) -> Result<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_ca11);
+    let poses = explore(world, pairs + 1, &mut rng);
+    let t_d = world.diagonal_m() / 10.0;
+    let mut maker = ViewMaker::new(world.clone(), source, seed)?;
+    let mut prev = maker.view(&poses[0])?;
+    let (mut d, mut close) = (Vec::with_capacity(pairs), Vec::with_capacity(pairs));
+    for i in 0..pairs {
+        let next = maker.view(&poses[i + 1])?;
+        d.push(f64::from(aligned_distance(&prev, &next)?.0));
+        close.push((poses[i + 1].position() - poses[i].position()).norm() < t_d);
+        prev = next;
+    }
+    let t = Threshold::train(&d, &close).map_err(|e| input(e.to_string()))?;
+    Ok(t.threshold as f32)
+}

@@ -18,6 +18,8 @@ pub mod bench;
 pub mod error;
 pub mod eval_classifier;
 pub mod eval_homing;
+pub mod explore;
+pub mod graph_plot;
 pub mod plot;
 pub mod views;
 pub mod world_cmd;

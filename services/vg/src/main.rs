@@ -36,6 +36,39 @@ enum Command {
         #[command(subcommand)]
         command: EvalCommand,
     },
+    /// In-process exploration (sim, unwarp, homing, graph learning in lockstep), then
+    /// the link test; writes graph.bin, graph.png and growth.png to --out.
+    Explore {
+        /// World file.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Simulated seconds of exploration.
+        #[arg(long, default_value_t = 1500.0, allow_hyphen_values = true)]
+        duration: f64,
+        /// Exploration rules: brownian, kinesis, fixed:<deg>, open-angle, max-links:<n>,
+        /// nonlinks, joined with +; default is the best combination.
+        #[arg(long, default_value = "default", value_parser = vg_graph::Strategy::parse)]
+        strategy: vg_graph::Strategy,
+        /// Seed of the run.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Ideal rings instead of rendering and unwarping the camera image.
+        #[arg(long)]
+        ideal_views: bool,
+        /// Control rate, Hz.
+        #[arg(long, default_value_t = 10.0)]
+        rate_hz: f64,
+        /// Classifier threshold on the aligned view distance; default: calibrated in
+        /// this world on the paper's protocol.
+        #[arg(long)]
+        close: Option<f32>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks measured in one run.
     Bench {
         #[command(subcommand)]
@@ -129,6 +162,27 @@ fn main() -> ExitCode {
         Command::World { command } => world_cmd::run(command),
         Command::Eval { command } => eval(command),
         Command::Bench { command } => bench(command),
+        Command::Explore {
+            world,
+            duration,
+            strategy,
+            seed,
+            out,
+            ideal_views,
+            rate_hz,
+            close,
+            json,
+        } => explore(
+            &world,
+            duration,
+            strategy,
+            seed,
+            &out,
+            ideal_views,
+            rate_hz,
+            close,
+            json,
+        ),
     };
     exit_with("vg", result)
 }
@@ -278,4 +332,64 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn explore(
+    world: &std::path::Path,
+    duration: f64,
+    strategy: vg_graph::Strategy,
+    seed: u64,
+    out: &std::path::Path,
+    ideal_views: bool,
+    rate_hz: f64,
+    close: Option<f32>,
+    json: bool,
+) -> Result<()> {
+    let w = load_world(world)?;
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(input("--duration must be a positive number of seconds"));
+    }
+    if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 1000.0) {
+        return Err(input("--rate-hz must be in (0, 1000]"));
+    }
+    if close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
+        return Err(input("--close must be a positive number"));
+    }
+    std::fs::create_dir_all(out)
+        .map_err(|e| input(format!("{}: cannot create: {e}", out.display())))?;
+    let config = vg::explore::ExploreConfig {
+        duration_s: duration,
+        strategy,
+        seed,
+        ideal_views,
+        rate_hz,
+        close,
+    };
+    let started = std::time::Instant::now();
+    let mut last = -1i64;
+    let (result, graph) = vg::explore::explore(&w, &config, &mut |f| {
+        let pct = (f * 100.0) as i64;
+        if pct / 10 != last / 10 {
+            last = pct;
+            eprintln!("vg explore: {pct}% of {duration} s explored");
+        }
+    })?;
+    vg::explore::write_outputs(out, &w, &graph, &result)?;
+    if json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        println!(
+            "{} nodes, {} links, {} non-links, {} components; link test {}/{} ({:.1}%) in {:.1} s",
+            result.nodes,
+            result.links,
+            result.nonlinks,
+            result.components,
+            result.link_test.succeeded,
+            result.link_test.tried,
+            100.0 * result.link_test.rate,
+            started.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
 }

@@ -149,25 +149,56 @@ fn scale(world: &World) -> f64 {
     640.0 / world.width_m.max(world.depth_m)
 }
 
+/// Margin round the arena in top views, pixels (the wall band).
+const MARGIN: u32 = 12;
+
+/// Size in pixels of a top view of `world`.
+pub fn top_view_size(world: &World) -> (u32, u32) {
+    let s = scale(world);
+    (
+        (world.width_m * s).round() as u32 + 2 * MARGIN,
+        (world.depth_m * s).round() as u32 + 2 * MARGIN,
+    )
+}
+
+/// Pixel of world point (x, y) in a top view (y up in the world, down in the image).
+pub fn to_px(world: &World, x: f64, y: f64) -> (i32, i32) {
+    let s = scale(world);
+    (
+        MARGIN as i32 + (x * s).round() as i32,
+        MARGIN as i32 + ((world.depth_m - y) * s).round() as i32,
+    )
+}
+
 /// Draws the arena from above into `png`: floor, wall stripes, obstacles, start pose.
 pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
-    let s = scale(world);
-    let margin = 12;
-    let (w, h) = (
-        (world.width_m * s).round() as u32 + 2 * margin,
-        (world.depth_m * s).round() as u32 + 2 * margin,
+    let root = BitMapBackend::new(png, top_view_size(world)).into_drawing_area();
+    paint_world(&root, world, png)?;
+    let st = world.start;
+    let c = to_px(world, st.x_m, st.y_m);
+    let r = (0.0275 * scale(world)).round() as i32;
+    root.draw(&Circle::new(c, r, RED.stroke_width(2)))
+        .map_err(|e| plot_error(png, e))?;
+    let tip = to_px(
+        world,
+        st.x_m + 0.05 * st.heading_rad.cos(),
+        st.y_m + 0.05 * st.heading_rad.sin(),
     );
-    let root = BitMapBackend::new(png, (w, h)).into_drawing_area();
-    let to_px = |x: f64, y: f64| -> (i32, i32) {
-        // y up in the world, down in the image.
-        (
-            margin as i32 + (x * s).round() as i32,
-            margin as i32 + ((world.depth_m - y) * s).round() as i32,
-        )
-    };
+    root.draw(&PathElement::new(vec![c, tip], RED.stroke_width(2)))
+        .map_err(|e| plot_error(png, e))?;
+    root.present().map_err(|e| plot_error(png, e))?;
+    Ok(())
+}
+
+/// Paints floor, wall stripes and obstacles of `world` onto a top-view drawing area.
+pub fn paint_world(
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    world: &World,
+    png: &Path,
+) -> Result<()> {
     root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
     // Walls: the stripes painted on a band round the floor, as seen from inside.
-    let band = margin as i32;
+    let band = MARGIN as i32;
     let n = 720;
     let per = world.perimeter_m();
     for k in 0..n {
@@ -175,7 +206,7 @@ pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
         let s1 = per * (k + 1) as f64 / n as f64;
         let colour = grey(world.wall_grey_at(0.5 * (s0 + s1)));
         let (a, b) = (perimeter_point(world, s0), perimeter_point(world, s1));
-        let (pa, pb) = (to_px(a.0, a.1), to_px(b.0, b.1));
+        let (pa, pb) = (to_px(world, a.0, a.1), to_px(world, b.0, b.1));
         let (x0, x1) = (pa.0.min(pb.0), pa.0.max(pb.0));
         let (y0, y1) = (pa.1.min(pb.1), pa.1.max(pb.1));
         let rect = if y0 == y1 && a.1 < 1e-9 {
@@ -190,15 +221,15 @@ pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
         root.draw(&Rectangle::new(rect, colour.filled()))
             .map_err(|e| plot_error(png, e))?;
     }
-    let (fx0, fy0) = to_px(0.0, world.depth_m);
-    let (fx1, fy1) = to_px(world.width_m, 0.0);
+    let (fx0, fy0) = to_px(world, 0.0, world.depth_m);
+    let (fx1, fy1) = to_px(world, world.width_m, 0.0);
     root.draw(&Rectangle::new(
         [(fx0, fy0), (fx1, fy1)],
         grey(world.floor_grey).filled(),
     ))
     .map_err(|e| plot_error(png, e))?;
     for o in &world.obstacles {
-        let pts: Vec<(i32, i32)> = o.vertices.iter().map(|v| to_px(v.x, v.y)).collect();
+        let pts: Vec<(i32, i32)> = o.vertices.iter().map(|v| to_px(world, v.x, v.y)).collect();
         root.draw(&Polygon::new(pts.clone(), grey(o.grey).filled()))
             .map_err(|e| plot_error(png, e))?;
         let mut outline = pts;
@@ -206,18 +237,6 @@ pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
         root.draw(&PathElement::new(outline, BLACK.stroke_width(2)))
             .map_err(|e| plot_error(png, e))?;
     }
-    let st = world.start;
-    let c = to_px(st.x_m, st.y_m);
-    let r = (0.0275 * s).round() as i32;
-    root.draw(&Circle::new(c, r, RED.stroke_width(2)))
-        .map_err(|e| plot_error(png, e))?;
-    let tip = to_px(
-        st.x_m + 0.05 * st.heading_rad.cos(),
-        st.y_m + 0.05 * st.heading_rad.sin(),
-    );
-    root.draw(&PathElement::new(vec![c, tip], RED.stroke_width(2)))
-        .map_err(|e| plot_error(png, e))?;
-    root.present().map_err(|e| plot_error(png, e))?;
     Ok(())
 }
 

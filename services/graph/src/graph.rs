@@ -1,0 +1,530 @@
+//! The view graph: snapshots as nodes, links (homing known to work) and non-links
+//! (homing known to fail) as edges, components as sets of linked nodes.
+//!
+//! Saved as `graph.bin` through the codec: nodes in id order, edges in a canonical
+//! order, so the same graph is always the same bytes. Changes can be journaled: each
+//! one appended as a record to a journal beside the file, so that a process restarted
+//! after a crash resumes with every node and link it had committed.
+
+use std::collections::BTreeSet;
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use petgraph::algo::dijkstra;
+use petgraph::graph::{NodeIndex, UnGraph};
+use petgraph::unionfind::UnionFind;
+use serde::{Deserialize, Serialize};
+use vg_interfaces::codec::{self, CodecError, FileKind};
+use vg_vision::view::{ViewError, ViewIndex};
+
+/// The graph file's kind: magic and format version.
+pub const GRAPH_FILE: FileKind = FileKind {
+    magic: *b"VGGRAPH\0",
+    version: 1,
+    what: "graph",
+};
+
+/// A node: a snapshot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Node {
+    /// Id, dense from 0 in order of creation.
+    pub id: u64,
+    /// The snapshot ring.
+    pub ring: Vec<f32>,
+    /// When it was taken, s.
+    pub t_s: f64,
+    /// Ground-truth pose (x m, y m, heading rad) in simulation, for evaluation only;
+    /// nothing in graph learning reads it.
+    pub pose: Option<[f64; 3]>,
+}
+
+/// What an edge says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum EdgeKind {
+    /// Homing from one node to the other works.
+    Link,
+    /// Homing was tried and failed.
+    NonLink,
+}
+
+/// One change, as journaled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Change {
+    /// A node was added.
+    Node(Node),
+    /// An edge was added (from, to, kind).
+    Edge(u64, u64, EdgeKind),
+}
+
+/// The file form of a graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct GraphFile {
+    ring_len: u32,
+    nodes: Vec<Node>,
+    edges: Vec<(u64, u64, EdgeKind)>,
+}
+
+/// Why a graph cannot be loaded, changed or saved.
+#[derive(Debug, thiserror::Error)]
+pub enum GraphError {
+    /// The file or journal could not be read, written or decoded.
+    #[error("{path}: {source}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        source: CodecError,
+    },
+    /// The graph's rings are of another size than asked for.
+    #[error("{path}: the graph holds rings of {found} samples, {expected} expected")]
+    RingSize {
+        /// The file.
+        path: PathBuf,
+        /// Samples in the file.
+        found: usize,
+        /// Samples expected.
+        expected: usize,
+    },
+    /// A change names a node that does not exist, or is otherwise inconsistent.
+    #[error("inconsistent graph: {0}")]
+    Inconsistent(String),
+    /// A ring is unusable.
+    #[error(transparent)]
+    View(#[from] ViewError),
+}
+
+/// The view graph.
+#[derive(Debug, Clone, Default)]
+pub struct ViewGraph {
+    ring_len: usize,
+    graph: UnGraph<Node, EdgeKind>,
+    index: ViewIndex,
+    edges: BTreeSet<(u64, u64, EdgeKind)>,
+    journal: Option<PathBuf>,
+}
+
+impl ViewGraph {
+    /// An empty graph of rings of `ring_len` samples.
+    pub fn new(ring_len: usize) -> ViewGraph {
+        ViewGraph {
+            ring_len,
+            ..ViewGraph::default()
+        }
+    }
+
+    /// Samples per ring.
+    pub fn ring_len(&self) -> usize {
+        self.ring_len
+    }
+
+    /// Number of nodes.
+    pub fn node_count(&self) -> usize {
+        self.graph.node_count()
+    }
+
+    /// Number of links.
+    pub fn link_count(&self) -> usize {
+        self.edges.iter().filter(|e| e.2 == EdgeKind::Link).count()
+    }
+
+    /// Number of non-links.
+    pub fn nonlink_count(&self) -> usize {
+        self.edges
+            .iter()
+            .filter(|e| e.2 == EdgeKind::NonLink)
+            .count()
+    }
+
+    /// Node `id`.
+    pub fn node(&self, id: u64) -> Option<&Node> {
+        self.graph
+            .node_weight(NodeIndex::new(usize::try_from(id).ok()?))
+    }
+
+    /// All nodes in id order.
+    pub fn nodes(&self) -> impl Iterator<Item = &Node> {
+        self.graph.node_weights()
+    }
+
+    /// All edges, (smaller id, larger id, kind), in canonical order.
+    pub fn edges(&self) -> impl Iterator<Item = &(u64, u64, EdgeKind)> {
+        self.edges.iter()
+    }
+
+    /// The rings' index, for "which nodes look close" queries.
+    pub fn index(&self) -> &ViewIndex {
+        &self.index
+    }
+
+    /// Whether `a` and `b` have an edge of `kind`.
+    pub fn has(&self, a: u64, b: u64, kind: EdgeKind) -> bool {
+        self.edges.contains(&(a.min(b), a.max(b), kind))
+    }
+
+    /// Ids of the nodes linked to `id`.
+    pub fn linked(&self, id: u64) -> Vec<u64> {
+        let Some(i) = usize::try_from(id).ok().map(NodeIndex::new) else {
+            return Vec::new();
+        };
+        let mut v: Vec<u64> = self
+            .graph
+            .edges(i)
+            .filter(|e| *e.weight() == EdgeKind::Link)
+            .map(|e| {
+                let other = if e.source() == i {
+                    e.target()
+                } else {
+                    e.source()
+                };
+                other.index() as u64
+            })
+            .collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    }
+
+    /// Component of each node (the smallest node id linked to it through links), in id
+    /// order.
+    pub fn components(&self) -> Vec<u64> {
+        let n = self.graph.node_count();
+        let mut uf = UnionFind::<usize>::new(n);
+        for &(a, b, k) in &self.edges {
+            if k == EdgeKind::Link {
+                uf.union(a as usize, b as usize);
+            }
+        }
+        let mut smallest = vec![usize::MAX; n];
+        for i in 0..n {
+            let r = uf.find(i);
+            smallest[r] = smallest[r].min(i);
+        }
+        (0..n).map(|i| smallest[uf.find(i)] as u64).collect()
+    }
+
+    /// Number of components.
+    pub fn component_count(&self) -> usize {
+        let mut c = self.components();
+        c.sort_unstable();
+        c.dedup();
+        c.len()
+    }
+
+    /// Adds a snapshot; returns its id.
+    pub fn add_node(
+        &mut self,
+        ring: &[f32],
+        t_s: f64,
+        pose: Option<[f64; 3]>,
+    ) -> Result<u64, GraphError> {
+        vg_vision::view::check(ring)?;
+        if ring.len() != self.ring_len {
+            return Err(GraphError::Inconsistent(format!(
+                "a ring of {} samples in a graph of {}",
+                ring.len(),
+                self.ring_len
+            )));
+        }
+        let id = self.graph.node_count() as u64;
+        let node = Node {
+            id,
+            ring: ring.to_vec(),
+            t_s,
+            pose,
+        };
+        self.journal(&Change::Node(node.clone()))?;
+        self.insert_node(node)?;
+        Ok(id)
+    }
+
+    fn insert_node(&mut self, node: Node) -> Result<(), GraphError> {
+        if node.id != self.graph.node_count() as u64 {
+            return Err(GraphError::Inconsistent(format!(
+                "node {} out of order",
+                node.id
+            )));
+        }
+        self.index.push(&node.ring)?;
+        self.graph.add_node(node);
+        Ok(())
+    }
+
+    /// Adds an edge between existing nodes (a second one of the same kind is ignored).
+    pub fn add_edge(&mut self, a: u64, b: u64, kind: EdgeKind) -> Result<bool, GraphError> {
+        if self.has(a, b, kind) {
+            return Ok(false);
+        }
+        self.journal(&Change::Edge(a, b, kind))?;
+        self.insert_edge(a, b, kind)?;
+        Ok(true)
+    }
+
+    fn insert_edge(&mut self, a: u64, b: u64, kind: EdgeKind) -> Result<(), GraphError> {
+        let n = self.graph.node_count() as u64;
+        if a >= n || b >= n || a == b {
+            return Err(GraphError::Inconsistent(format!(
+                "edge {a}–{b} in a graph of {n} nodes"
+            )));
+        }
+        if self.edges.insert((a.min(b), a.max(b), kind)) {
+            self.graph
+                .add_edge(NodeIndex::new(a as usize), NodeIndex::new(b as usize), kind);
+        }
+        Ok(())
+    }
+
+    /// Shortest path of links from `from` to `to` (node ids, both ends included), each
+    /// link costing one; `avoid` links are left out.
+    pub fn path(&self, from: u64, to: u64, avoid: &BTreeSet<(u64, u64)>) -> Option<Vec<u64>> {
+        let n = self.graph.node_count() as u64;
+        if from >= n || to >= n {
+            return None;
+        }
+        let usable = |a: u64, b: u64| {
+            self.has(a, b, EdgeKind::Link) && !avoid.contains(&(a.min(b), a.max(b)))
+        };
+        let dist = {
+            let g = petgraph::visit::EdgeFiltered::from_fn(&self.graph, |e| {
+                *e.weight() == EdgeKind::Link
+                    && usable(e.source().index() as u64, e.target().index() as u64)
+            });
+            dijkstra(&g, NodeIndex::new(to as usize), None, |_| 1u32)
+        };
+        // Walk downhill from `from` towards `to`, lowest id first among equals.
+        let mut path = vec![from];
+        let mut at = from;
+        while at != to {
+            let d = *dist.get(&NodeIndex::new(at as usize))?;
+            let next = self
+                .linked(at)
+                .into_iter()
+                .filter(|&b| usable(at, b))
+                .find(|&b| {
+                    dist.get(&NodeIndex::new(b as usize))
+                        .is_some_and(|&db| db + 1 == d)
+                })?;
+            path.push(next);
+            at = next;
+        }
+        Some(path)
+    }
+
+    /// Starts journaling changes to `path` (appending).
+    pub fn journal_to(&mut self, path: &Path) {
+        self.journal = Some(path.to_path_buf());
+    }
+
+    fn journal(&self, change: &Change) -> Result<(), GraphError> {
+        let Some(path) = &self.journal else {
+            return Ok(());
+        };
+        let err = |e: CodecError| GraphError::File {
+            path: path.clone(),
+            source: e,
+        };
+        let bytes = codec::encode_record(change).map_err(err)?;
+        let mut f = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|e| err(e.into()))?;
+        f.write_all(&bytes).map_err(|e| err(e.into()))?;
+        f.sync_data().map_err(|e| err(e.into()))?;
+        Ok(())
+    }
+
+    /// The graph's bytes as `graph.bin` holds them.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, CodecError> {
+        codec::encode_file(&GRAPH_FILE, &self.file())
+    }
+
+    fn file(&self) -> GraphFile {
+        GraphFile {
+            ring_len: self.ring_len as u32,
+            nodes: self.graph.node_weights().cloned().collect(),
+            edges: self.edges.iter().copied().collect(),
+        }
+    }
+
+    /// Saves atomically to `path` (temporary file, fsync, rename).
+    pub fn save(&self, path: &Path) -> Result<(), GraphError> {
+        codec::write_file(&GRAPH_FILE, path, &self.file()).map_err(|e| GraphError::File {
+            path: path.to_path_buf(),
+            source: e,
+        })
+    }
+
+    /// Loads `path`, checking that its rings have `ring_len` samples.
+    pub fn load(path: &Path, ring_len: usize) -> Result<ViewGraph, GraphError> {
+        let file: GraphFile =
+            codec::read_file(&GRAPH_FILE, path).map_err(|e| GraphError::File {
+                path: path.to_path_buf(),
+                source: e,
+            })?;
+        if file.ring_len as usize != ring_len {
+            return Err(GraphError::RingSize {
+                path: path.to_path_buf(),
+                found: file.ring_len as usize,
+                expected: ring_len,
+            });
+        }
+        let mut g = ViewGraph::new(ring_len);
+        for n in file.nodes {
+            if n.ring.len() != ring_len {
+                return Err(GraphError::RingSize {
+                    path: path.to_path_buf(),
+                    found: n.ring.len(),
+                    expected: ring_len,
+                });
+            }
+            g.insert_node(n)?;
+        }
+        for (a, b, k) in file.edges {
+            g.insert_edge(a, b, k)?;
+        }
+        Ok(g)
+    }
+
+    /// Loads whatever is committed: `graph.bin` if it exists, then every whole record
+    /// of the journal; a record cut short by a crash is where the journal ends. Changes
+    /// go on being journaled to `journal`.
+    pub fn resume(file: &Path, journal: &Path, ring_len: usize) -> Result<ViewGraph, GraphError> {
+        let mut g = if file.exists() {
+            ViewGraph::load(file, ring_len)?
+        } else {
+            ViewGraph::new(ring_len)
+        };
+        if let Ok(bytes) = std::fs::read(journal) {
+            let mut at = 0;
+            while at < bytes.len() {
+                match codec::decode_record::<Change>(&bytes[at..]) {
+                    Ok((change, used)) => {
+                        at += used;
+                        match change {
+                            // Changes already in graph.bin are skipped.
+                            Change::Node(n) if (n.id as usize) < g.node_count() => {}
+                            Change::Node(n) => g.insert_node(n)?,
+                            Change::Edge(a, b, k) => g.insert_edge(a, b, k)?,
+                        }
+                    }
+                    Err(CodecError::Truncated { .. }) => break,
+                    Err(e) => {
+                        return Err(GraphError::File {
+                            path: journal.to_path_buf(),
+                            source: e,
+                        });
+                    }
+                }
+            }
+        }
+        g.journal = Some(journal.to_path_buf());
+        Ok(g)
+    }
+
+    /// Writes `graph.bin` and empties the journal (everything in it is now in the file).
+    pub fn checkpoint(&self, file: &Path) -> Result<(), GraphError> {
+        self.save(file)?;
+        if let Some(j) = &self.journal {
+            File::create(j).map_err(|e| GraphError::File {
+                path: j.clone(),
+                source: e.into(),
+            })?;
+        }
+        Ok(())
+    }
+}
+
+use petgraph::visit::EdgeRef;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ring(k: u32) -> Vec<f32> {
+        (0..72)
+            .map(|j| ((j as f32) * 0.1 + k as f32).sin())
+            .collect()
+    }
+
+    fn sample() -> ViewGraph {
+        let mut g = ViewGraph::new(72);
+        for k in 0..5 {
+            g.add_node(&ring(k), f64::from(k), Some([0.1 * f64::from(k), 0.5, 0.0]))
+                .expect("node");
+        }
+        g.add_edge(0, 1, EdgeKind::Link).expect("edge");
+        g.add_edge(1, 2, EdgeKind::Link).expect("edge");
+        g.add_edge(3, 4, EdgeKind::Link).expect("edge");
+        g.add_edge(2, 3, EdgeKind::NonLink).expect("edge");
+        g
+    }
+
+    #[test]
+    fn counts_components_and_paths() {
+        let g = sample();
+        assert_eq!(
+            (g.node_count(), g.link_count(), g.nonlink_count()),
+            (5, 3, 1)
+        );
+        assert_eq!(g.components(), vec![0, 0, 0, 3, 3]);
+        assert_eq!(g.component_count(), 2);
+        assert_eq!(g.path(0, 2, &BTreeSet::new()), Some(vec![0, 1, 2]));
+        assert_eq!(
+            g.path(0, 4, &BTreeSet::new()),
+            None,
+            "a non-link is no path"
+        );
+        let mut avoid = BTreeSet::new();
+        avoid.insert((1, 2));
+        assert_eq!(g.path(0, 2, &avoid), None);
+        assert_eq!(g.linked(1), vec![0, 2]);
+    }
+
+    #[test]
+    fn files_round_trip_and_are_canonical() {
+        let dir = tempfile::tempdir().expect("dir");
+        let p = dir.path().join("graph.bin");
+        let g = sample();
+        g.save(&p).expect("save");
+        let back = ViewGraph::load(&p, 72).expect("load");
+        assert_eq!(
+            back.to_bytes().expect("bytes"),
+            g.to_bytes().expect("bytes")
+        );
+        assert!(matches!(
+            ViewGraph::load(&p, 36),
+            Err(GraphError::RingSize { found: 72, .. })
+        ));
+        let mut bytes = std::fs::read(&p).expect("read");
+        bytes.truncate(bytes.len() / 2);
+        std::fs::write(&p, &bytes).expect("write");
+        assert!(matches!(
+            ViewGraph::load(&p, 72),
+            Err(GraphError::File { .. })
+        ));
+    }
+
+    #[test]
+    fn a_restart_resumes_from_the_journal_even_cut_short() {
+        let dir = tempfile::tempdir().expect("dir");
+        let (file, journal) = (
+            dir.path().join("graph.bin"),
+            dir.path().join("graph.journal"),
+        );
+        let mut g = ViewGraph::resume(&file, &journal, 72).expect("fresh");
+        for k in 0..3 {
+            g.add_node(&ring(k), 0.0, None).expect("node");
+        }
+        g.checkpoint(&file).expect("checkpoint");
+        g.add_node(&ring(7), 1.0, None).expect("node");
+        g.add_edge(2, 3, EdgeKind::Link).expect("edge");
+        g.add_node(&ring(8), 2.0, None).expect("node");
+        // A crash in the middle of the last record.
+        let bytes = std::fs::read(&journal).expect("journal");
+        std::fs::write(&journal, &bytes[..bytes.len() - 5]).expect("cut");
+        let back = ViewGraph::resume(&file, &journal, 72).expect("resume");
+        assert_eq!(back.node_count(), 4);
+        assert!(back.has(2, 3, EdgeKind::Link));
+    }
+}

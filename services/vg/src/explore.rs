@@ -1,0 +1,414 @@
+//! `vg explore`: the in-process harness. The simulated robot, unwarping, homing and the
+//! graph learner are stepped in lockstep in one process, with no bus: the very step
+//! functions the deployment's processes run. Then the link test: from each link's start
+//! node (teleported there) home to its end node.
+
+use std::path::Path;
+
+use anyhow::Result;
+use serde::Serialize;
+use vg_driver_sim::SimDriver;
+use vg_graph::learner::{Event, HomeRun, HomeState, Input, Learner, LearnerConfig, VectorIn};
+use vg_graph::{EdgeKind, GoalOut, Strategy, ViewGraph};
+use vg_interfaces::camera::MirrorCalibration;
+use vg_sim::{CameraConfig, Pose, SimConfig, Simulation, World};
+use vg_vision::homer::{ArrivalConfig, Homer};
+use vg_vision::homing::{HomingGrid, WarpModel};
+use vg_vision::unwarp::{UnwarpConfig, Unwarper};
+use vg_vision::view::contrast_stretch;
+
+use crate::error::input;
+
+/// Ring samples of the robot's views.
+pub const RING: usize = 72;
+
+/// The settings of one exploration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExploreConfig {
+    /// Simulated seconds of exploration.
+    pub duration_s: f64,
+    /// The exploration rules.
+    pub strategy: Strategy,
+    /// Seed of the run.
+    pub seed: u64,
+    /// Skip the camera: ideal rings straight from the world (faster, less real).
+    pub ideal_views: bool,
+    /// Control rate, Hz (simulated time per frame is its inverse).
+    pub rate_hz: f64,
+    /// Classifier threshold; `None`: calibrate it in this world first.
+    pub close: Option<f32>,
+}
+
+/// One point of the growth curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Growth {
+    /// Time, s.
+    pub t_s: f64,
+    /// Nodes then.
+    pub nodes: usize,
+    /// Links then.
+    pub links: usize,
+}
+
+/// The link test's result.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LinkTest {
+    /// Links tried.
+    pub tried: usize,
+    /// Links whose homing arrived near the end node.
+    pub succeeded: usize,
+    /// succeeded / tried.
+    pub rate: f64,
+}
+
+/// `vg explore`'s JSON (DESIGN §8).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExploreResult {
+    /// Nodes.
+    pub nodes: usize,
+    /// Links.
+    pub links: usize,
+    /// Non-links.
+    pub nonlinks: usize,
+    /// Components.
+    pub components: usize,
+    /// Simulated seconds explored.
+    pub duration_s: f64,
+    /// The link test.
+    pub link_test: LinkTest,
+    /// Nodes and links over time.
+    pub growth: Vec<Growth>,
+    /// The classifier threshold used.
+    pub close_threshold: f32,
+    /// The strategy spec.
+    pub strategy: String,
+    /// Frames stepped (exploration and link test).
+    pub frames: u64,
+}
+
+/// The robot and its vision pipeline, stepped in lockstep.
+pub struct Robot {
+    driver: SimDriver,
+    unwarp: Option<Unwarper>,
+    homer: Homer,
+    image: Vec<u8>,
+}
+
+impl Robot {
+    /// A robot in `world`.
+    pub fn new(world: World, seed: u64, rate_hz: f64, ideal_views: bool) -> Result<Robot> {
+        let camera = CameraConfig {
+            mirror: MirrorCalibration::for_square_image(256),
+            ..CameraConfig::default()
+        };
+        let config = SimConfig {
+            camera: camera.clone(),
+            ..SimConfig::default()
+        };
+        let sim = Simulation::new(world, config, seed).map_err(|e| input(e.to_string()))?;
+        let unwarp = if ideal_views {
+            None
+        } else {
+            Some(Unwarper::new(
+                &camera.mirror,
+                256,
+                256,
+                UnwarpConfig::default(),
+            )?)
+        };
+        let driver = SimDriver::new(sim, 1.0 / rate_hz);
+        let image = vec![0u8; driver.image_len()];
+        Ok(Robot {
+            driver,
+            unwarp,
+            homer: Homer::new(
+                HomingGrid::for_ring(RING),
+                WarpModel::Exact,
+                ArrivalConfig::default(),
+            ),
+            image,
+        })
+    }
+
+    /// The simulation.
+    pub fn sim(&self) -> &Simulation {
+        self.driver.sim()
+    }
+
+    /// Simulated time, s.
+    pub fn t_s(&self) -> f64 {
+        self.driver.sim().time_s()
+    }
+
+    /// This frame's ring and home vector (what vg-unwarp and vg-homing publish).
+    pub fn sense(&mut self) -> Result<(Vec<f32>, Option<VectorIn>)> {
+        let ring = match &mut self.unwarp {
+            Some(u) => {
+                self.driver.render_frame(&mut self.image)?;
+                u.step(&self.image, 256, 256)?
+            }
+            None => {
+                let p = self.driver.sim().pose();
+                let mut r = self.driver.sim_mut().ideal_ring_at(&p);
+                contrast_stretch(&mut r);
+                r
+            }
+        };
+        let v = self.homer.step(&ring)?;
+        let vector = v.goal_id.map(|id| VectorIn {
+            goal_id: id,
+            direction_rad: v.direction_rad,
+            arrived: v.arrived,
+        });
+        Ok((ring, vector))
+    }
+
+    /// The sensors and pose as the learner's input.
+    pub fn input<'a>(&self, ring: &'a [f32], vector: Option<VectorIn>) -> Input<'a> {
+        let s = self.driver.sensors();
+        let p = self.driver.sim().pose();
+        Input {
+            t_s: self.t_s(),
+            ring,
+            vector,
+            bumpers: s.bumpers,
+            ir: s.ir,
+            odometry_m: 0.5 * (s.left_odometry_m + s.right_odometry_m),
+            odometry_heading_rad: (s.right_odometry_m - s.left_odometry_m)
+                / vg_sim::BodyConfig::default().wheel_base_m,
+            pose: Some([p.x_m, p.y_m, p.heading_rad]),
+        }
+    }
+
+    /// Applies a goal command to homing (effective from the next frame, as over the bus).
+    pub fn goal(&mut self, goal: &GoalOut) -> Result<()> {
+        match goal {
+            GoalOut::Home { id, snapshot } => self.homer.set_goal(*id, snapshot)?,
+            GoalOut::Cancel => self.homer.cancel(),
+        }
+        Ok(())
+    }
+
+    /// Drives the wheels for one frame.
+    pub fn advance(&mut self, left: f64, right: f64) {
+        self.driver.advance(left, right);
+    }
+
+    /// Teleports the robot (and forgets the unwarping filter's past).
+    pub fn teleport(&mut self, pose: Pose) -> Result<()> {
+        self.driver
+            .sim_mut()
+            .teleport(pose)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Some(u) = &mut self.unwarp {
+            u.reset();
+        }
+        self.homer.cancel();
+        Ok(())
+    }
+}
+
+/// Explores `world` for `config.duration_s` and runs the link test.
+pub fn explore(
+    world: &World,
+    config: &ExploreConfig,
+    progress: &mut dyn FnMut(f64),
+) -> Result<(ExploreResult, ViewGraph)> {
+    if !(config.duration_s.is_finite() && config.duration_s > 0.0) {
+        return Err(input("--duration must be a positive number of seconds"));
+    }
+    let close = match config.close {
+        Some(c) => c,
+        None => crate::eval_classifier::calibrate_threshold(
+            world,
+            &crate::views::ViewSource {
+                samples: RING,
+                through_camera: !config.ideal_views,
+                ..crate::views::ViewSource::default()
+            },
+            1000,
+            config.seed,
+        )?,
+    };
+    let mut robot = Robot::new(
+        world.clone(),
+        config.seed,
+        config.rate_hz,
+        config.ideal_views,
+    )?;
+    let mut learner_config = LearnerConfig::new(close, config.strategy.clone(), config.seed);
+    // The protocol's t_d, which the calibration also used: a tenth of the diagonal.
+    learner_config.max_spacing_m = 0.7 * world.diagonal_m() / 10.0;
+    let mut learner = Learner::new(learner_config.clone(), ViewGraph::new(RING));
+    let mut growth = vec![Growth {
+        t_s: 0.0,
+        nodes: 0,
+        links: 0,
+    }];
+    let mut frames = 0u64;
+    let mut next_growth = 10.0;
+    while robot.t_s() < config.duration_s {
+        let (ring, vector) = robot.sense()?;
+        let out = learner.step(&robot.input(&ring, vector))?;
+        if let Some(g) = &out.goal {
+            robot.goal(g)?;
+        }
+        let changed = out
+            .events
+            .iter()
+            .any(|e| matches!(e, Event::NodeAdded(_) | Event::LinkAdded(..)));
+        robot.advance(out.left_mps, out.right_mps);
+        frames += 1;
+        let t = robot.t_s();
+        if changed || t >= next_growth {
+            let g = learner.graph();
+            growth.push(Growth {
+                t_s: t,
+                nodes: g.node_count(),
+                links: g.link_count(),
+            });
+            if t >= next_growth {
+                next_growth += 10.0;
+                progress(t / config.duration_s);
+            }
+        }
+    }
+    let graph = learner.graph().clone();
+    let (link_test, test_frames) =
+        link_test(&graph, &mut robot, &learner_config, world.diagonal_m())?;
+    let result = ExploreResult {
+        nodes: graph.node_count(),
+        links: graph.link_count(),
+        nonlinks: graph.nonlink_count(),
+        components: graph.component_count(),
+        duration_s: config.duration_s,
+        link_test,
+        growth,
+        close_threshold: close,
+        strategy: config.strategy.spec.clone(),
+        frames: frames + test_frames,
+    };
+    Ok((result, graph))
+}
+
+/// Homes from each link's start node (teleported to its true pose) to its end node.
+/// Success: the run judges itself arrived within 3× the straight-line travel time + 10 s,
+/// and is then within 0.05 × diagonal of the end node's true position.
+pub fn link_test(
+    graph: &ViewGraph,
+    robot: &mut Robot,
+    config: &LearnerConfig,
+    diagonal_m: f64,
+) -> Result<(LinkTest, u64)> {
+    let links: Vec<(u64, u64)> = graph
+        .edges()
+        .filter(|e| e.2 == EdgeKind::Link)
+        .map(|e| (e.0, e.1))
+        .collect();
+    let mut succeeded = 0;
+    let mut frames = 0;
+    for &(a, b) in &links {
+        let (Some(na), Some(nb)) = (graph.node(a), graph.node(b)) else {
+            continue;
+        };
+        let (Some(pa), Some(pb)) = (na.pose, nb.pose) else {
+            continue;
+        };
+        let (ok, f) = home_once(
+            robot,
+            config,
+            b,
+            &nb.ring,
+            Pose::new(pa[0], pa[1], pa[2]),
+            [pb[0], pb[1]],
+            diagonal_m,
+        )?;
+        frames += f;
+        if ok {
+            succeeded += 1;
+        }
+    }
+    let tried = links.len();
+    Ok((
+        LinkTest {
+            tried,
+            succeeded,
+            rate: if tried == 0 {
+                0.0
+            } else {
+                succeeded as f64 / tried as f64
+            },
+        },
+        frames,
+    ))
+}
+
+/// How one homing run ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RunEnd {
+    /// Judged arrived this far (m) from the target's true position.
+    Arrived(f64),
+    /// Out of time this far (m) from it.
+    TimedOut(f64),
+}
+
+/// One homing run from `start` to node `target`; returns success and frames used.
+pub fn home_once(
+    robot: &mut Robot,
+    config: &LearnerConfig,
+    target: u64,
+    target_ring: &[f32],
+    start: Pose,
+    goal_xy: [f64; 2],
+    diagonal_m: f64,
+) -> Result<(bool, u64)> {
+    robot.teleport(start)?;
+    robot.goal(&GoalOut::Home {
+        id: target,
+        snapshot: target_ring.to_vec(),
+    })?;
+    let straight = (goal_xy[0] - start.x_m).hypot(goal_xy[1] - start.y_m);
+    let limit = robot.t_s() + 3.0 * straight / config.cruise_mps + 10.0;
+    let mut run = HomeRun::new(target, target_ring, config.clone());
+    let mut frames = 0;
+    while robot.t_s() < limit {
+        let (ring, vector) = robot.sense()?;
+        frames += 1;
+        match run.step(&robot.input(&ring, vector))? {
+            HomeState::Arrived => {
+                let p = robot.sim().pose();
+                let off = (p.x_m - goal_xy[0]).hypot(p.y_m - goal_xy[1]);
+                LAST_END.with(|c| c.set(Some(RunEnd::Arrived(off))));
+                robot.goal(&GoalOut::Cancel)?;
+                return Ok((off <= 0.05 * diagonal_m, frames));
+            }
+            HomeState::Driving(l, r) => robot.advance(l, r),
+        }
+    }
+    robot.goal(&GoalOut::Cancel)?;
+    LAST_END.with(|c| {
+        let p = robot.sim().pose();
+        c.set(Some(RunEnd::TimedOut(
+            (p.x_m - goal_xy[0]).hypot(p.y_m - goal_xy[1]),
+        )));
+    });
+    Ok((false, frames))
+}
+
+thread_local! {
+    /// How the last run on this thread ended (diagnostics).
+    pub static LAST_END: std::cell::Cell<Option<RunEnd>> = const { std::cell::Cell::new(None) };
+}
+
+/// Writes graph.bin, graph.png and growth.png into `dir`.
+pub fn write_outputs(
+    dir: &Path,
+    world: &World,
+    graph: &ViewGraph,
+    result: &ExploreResult,
+) -> Result<()> {
+    graph.save(&dir.join("graph.bin"))?;
+    crate::graph_plot::draw_graph(&dir.join("graph.png"), world, graph)?;
+    crate::graph_plot::draw_growth(&dir.join("growth.png"), &result.growth)?;
+    Ok(())
+}

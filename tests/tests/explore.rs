@@ -1,0 +1,110 @@
+//! `vg explore` as a user runs it: the files and JSON it writes, determinism of
+//! graph.bin for a seed, and bad input.
+
+use std::path::Path;
+use std::time::Duration;
+
+use serde_json::Value;
+use vg_tests::{run, unique_prefix};
+
+const T: Duration = Duration::from_secs(600);
+
+fn explore(seed: &str, dir: &Path) -> Value {
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "explore",
+            "--duration",
+            "400",
+            "--seed",
+            seed,
+            "--out",
+            dir.to_str().expect("utf-8"),
+            "--json",
+        ],
+        T,
+    );
+    assert!(status.success(), "{err}");
+    serde_json::from_str(out.trim()).expect("one JSON object")
+}
+
+#[test]
+fn explore_writes_its_files_and_a_seed_gives_the_same_graph() {
+    let base = std::env::temp_dir().join(unique_prefix("explore"));
+    let (a, b, c) = (base.join("a"), base.join("b"), base.join("c"));
+    let v = explore("3", &a);
+    for key in [
+        "nodes",
+        "links",
+        "nonlinks",
+        "components",
+        "duration_s",
+        "link_test",
+        "growth",
+    ] {
+        assert!(v.get(key).is_some(), "contract key {key} missing");
+    }
+    for key in ["tried", "succeeded", "rate"] {
+        assert!(v["link_test"].get(key).is_some(), "link_test.{key} missing");
+    }
+    let nodes = v["nodes"].as_u64().expect("nodes");
+    assert!(
+        nodes >= 5,
+        "400 s of exploration learns a few nodes: {nodes}"
+    );
+    assert!(
+        v["links"].as_u64().expect("links") >= nodes - 1,
+        "route learning links every new node"
+    );
+    assert_eq!(v["link_test"]["tried"], v["links"]);
+    let growth = v["growth"].as_array().expect("growth");
+    assert!(
+        growth
+            .windows(2)
+            .all(|w| w[0]["t_s"].as_f64() <= w[1]["t_s"].as_f64())
+    );
+    for f in ["graph.bin", "graph.png", "growth.png"] {
+        assert!(a.join(f).exists(), "{f} written");
+    }
+    explore("3", &b);
+    let (ga, gb) = (
+        std::fs::read(a.join("graph.bin")).expect("a"),
+        std::fs::read(b.join("graph.bin")).expect("b"),
+    );
+    assert!(ga == gb, "the same seed gives a byte-identical graph.bin");
+    explore("4", &c);
+    let gc = std::fs::read(c.join("graph.bin")).expect("c");
+    assert!(ga != gc, "another seed explores differently");
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn bad_input_exits_2_with_one_line() {
+    let dir = std::env::temp_dir().join(unique_prefix("explore-bad"));
+    let d = dir.to_str().expect("utf-8");
+    for (args, want) in [
+        (
+            vec!["explore", "--out", d, "--strategy", "spiral"],
+            "spiral",
+        ),
+        (
+            vec!["explore", "--out", d, "--strategy", "fixed:0"],
+            "fixed:0",
+        ),
+        (
+            vec!["explore", "--out", d, "--duration", "-5"],
+            "--duration",
+        ),
+        (
+            vec!["explore", "--out", d, "--world", "worlds/none.toml"],
+            "none.toml",
+        ),
+        (vec!["explore", "--duration", "5"], "--out"),
+    ] {
+        let (status, _, err) = run("vg", &args, Duration::from_secs(60));
+        assert_eq!(status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
