@@ -49,6 +49,8 @@ pub struct LearnerConfig {
     pub max_spacing_m: f64,
     /// Verify only nodes whose view distance is below this fraction of `close`.
     pub verify_fraction: f32,
+    /// Take a snapshot once the view is this fraction of `close` away from the last node.
+    pub route_fraction: f32,
     /// The exploration rules.
     pub strategy: Strategy,
     /// Seed of every random choice.
@@ -71,6 +73,7 @@ impl LearnerConfig {
             home_timeout_s: 40.0,
             max_spacing_m: f64::INFINITY,
             verify_fraction: 0.7,
+            route_fraction: 0.75,
             strategy,
             seed,
         }
@@ -268,8 +271,8 @@ pub struct Learner {
     prev_ring: Option<Vec<f32>>,
     prev_t: Option<f64>,
     grid: HomingGrid,
-    /// Odometry where the last node was left, m.
-    odometry_at_last: f64,
+    /// Path travelled (sum of odometry steps) since the last node was left, m.
+    path_since_last: f64,
     /// Odometry of the current frame, m.
     odometry_now: f64,
     nav: Navigator,
@@ -294,7 +297,7 @@ impl Learner {
             prev_ring: None,
             prev_t: None,
             grid,
-            odometry_at_last: 0.0,
+            path_since_last: 0.0,
             odometry_now: 0.0,
             nav,
             travelled_from: None,
@@ -338,6 +341,7 @@ impl Learner {
         };
         self.prev_t = Some(input.t_s);
         self.prev_ring = Some(input.ring.to_vec());
+        self.path_since_last += (input.odometry_m - self.odometry_now).abs();
         self.odometry_now = input.odometry_m;
         let mut out = Output {
             left_mps: 0.0,
@@ -429,8 +433,18 @@ impl Learner {
             return Ok(Mode::Straight);
         }
         let close = self.graph.index().within(input.ring, self.config.close)?;
-        let travelled = (input.odometry_m - self.odometry_at_last).abs();
-        if close.is_empty() || (self.last.is_some() && travelled > self.config.max_spacing_m) {
+        let travelled = self.path_since_last;
+        // Route learning: every node is far, or the way back to the last node is
+        // getting long (in path or in view change) for homing to be sure of it.
+        let drifted = match self.last.and_then(|l| self.graph.node(l)) {
+            Some(last) => {
+                travelled > self.config.max_spacing_m
+                    || aligned_distance(input.ring, &last.ring)?.0
+                        > self.config.route_fraction * self.config.close
+            }
+            None => false,
+        };
+        if close.is_empty() || drifted {
             // Route learning: every node is far.
             let id = self.graph.add_node(input.ring, input.t_s, input.pose)?;
             out.events.push(Event::NodeAdded(id));
@@ -555,7 +569,7 @@ impl Learner {
     /// At node `id` (just taken or just reached): pick the next direction by the
     /// strategy, or move on to a less explored neighbour.
     fn leave_node(&mut self, id: u64, ring: &[f32], out: &mut Output) -> Result<Mode, GraphError> {
-        self.odometry_at_last = self.odometry_now;
+        self.path_since_last = 0.0;
         let node_ring = self
             .graph
             .node(id)
