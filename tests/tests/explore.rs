@@ -108,3 +108,90 @@ fn bad_input_exits_2_with_one_line() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_link_test_reaches_98_percent_with_the_camera() {
+    for world in ["worlds/triangles.toml", "worlds/hall.toml"] {
+        let dir = std::env::temp_dir().join(unique_prefix("linktest"));
+        let (status, out, err) = run(
+            "vg",
+            &[
+                "explore",
+                "--world",
+                world,
+                "--duration",
+                "3000",
+                "--seed",
+                "1",
+                "--out",
+                dir.to_str().expect("utf-8"),
+                "--json",
+            ],
+            T,
+        );
+        assert!(status.success(), "{err}");
+        let v: Value = serde_json::from_str(out.trim()).expect("JSON");
+        let rate = v["link_test"]["rate"].as_f64().expect("rate");
+        eprintln!(
+            "{world}: {} nodes, {} links, link test {rate}",
+            v["nodes"], v["links"]
+        );
+        assert!(rate >= 0.98, "{world}: link test {rate}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn navigation_reports_and_refuses_bad_graphs() {
+    let dir = std::env::temp_dir().join(unique_prefix("nav"));
+    explore("5", &dir);
+    let d = dir.to_str().expect("utf-8");
+    let (status, out, err) = run(
+        "vg",
+        &["eval", "navigation", "--dir", d, "--trials", "5", "--json"],
+        T,
+    );
+    assert!(status.success(), "{err}");
+    let v: Value = serde_json::from_str(out.trim()).expect("JSON");
+    for key in ["trials", "succeeded", "success_rate", "path_efficiency"] {
+        assert!(v.get(key).is_some(), "contract key {key} missing");
+    }
+    assert_eq!(v["trials"], 5);
+    let rate = v["success_rate"].as_f64().expect("rate");
+    assert!((0.0..=1.0).contains(&rate));
+
+    let graph = dir.join("graph.bin");
+    let good = std::fs::read(&graph).expect("graph.bin");
+    let mut cases: Vec<(Vec<u8>, &str)> = vec![
+        (good[..good.len() / 3].to_vec(), "truncated"),
+        (b"NOTAGRPH-and-more-bytes-here".to_vec(), "wrong magic"),
+    ];
+    let mut flipped = good.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 0x55;
+    cases.push((flipped, "corrupted"));
+    let mut newer = good.clone();
+    newer[8] = 9;
+    cases.push((newer, "version 9"));
+    for (bytes, want) in cases {
+        std::fs::write(&graph, &bytes).expect("write");
+        let (status, _, err) = run(
+            "vg",
+            &["eval", "navigation", "--dir", d, "--trials", "1"],
+            Duration::from_secs(60),
+        );
+        assert_eq!(status.code(), Some(2), "{want}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{want}: {err}");
+        assert!(
+            err.contains("graph.bin") && err.contains(want),
+            "{want}: {err}"
+        );
+    }
+    let (status, _, err) = run(
+        "vg",
+        &["eval", "navigation", "--dir", "/no/such/dir"],
+        Duration::from_secs(60),
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

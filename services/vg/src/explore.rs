@@ -400,14 +400,29 @@ thread_local! {
     pub static LAST_END: std::cell::Cell<Option<RunEnd>> = const { std::cell::Cell::new(None) };
 }
 
-/// Writes graph.bin, graph.png and growth.png into `dir`.
+/// Writes graph.bin, graph.png, growth.png and run.json (what later commands need to
+/// know of this run) into `dir`.
 pub fn write_outputs(
     dir: &Path,
+    world_path: &Path,
     world: &World,
+    config: &ExploreConfig,
     graph: &ViewGraph,
     result: &ExploreResult,
 ) -> Result<()> {
     graph.save(&dir.join("graph.bin"))?;
+    let info = crate::navigation::RunInfo {
+        world: world_path.display().to_string(),
+        seed: config.seed,
+        close_threshold: result.close_threshold,
+        rate_hz: config.rate_hz,
+        ideal_views: config.ideal_views,
+        strategy: config.strategy.spec.clone(),
+    };
+    vg_interfaces::codec::write_atomic(
+        &dir.join("run.json"),
+        serde_json::to_string_pretty(&info)?.as_bytes(),
+    )?;
     crate::graph_plot::draw_graph(&dir.join("graph.png"), world, graph)?;
     crate::graph_plot::draw_growth(&dir.join("growth.png"), &result.growth)?;
     Ok(())

@@ -20,6 +20,7 @@ pub mod eval_classifier;
 pub mod eval_homing;
 pub mod explore;
 pub mod graph_plot;
+pub mod navigation;
 pub mod plot;
 pub mod views;
 pub mod world_cmd;

@@ -78,6 +78,21 @@ enum Command {
 
 #[derive(Debug, Subcommand)]
 enum EvalCommand {
+    /// Plan and drive between random node pairs of a graph learnt by `vg explore`.
+    Navigation {
+        /// A folder `vg explore` wrote (graph.bin, run.json).
+        #[arg(long)]
+        dir: PathBuf,
+        /// Trials.
+        #[arg(long, default_value_t = 50)]
+        trials: usize,
+        /// Seed of the pairs.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Fig. 2: the close/far classifier, threshold and learned, on the paper's protocol.
     Classifier {
         /// World file.
@@ -189,6 +204,33 @@ fn main() -> ExitCode {
 
 fn eval(cmd: EvalCommand) -> Result<()> {
     match cmd {
+        EvalCommand::Navigation {
+            dir,
+            trials,
+            seed,
+            json,
+        } => {
+            if trials == 0 {
+                return Err(input("--trials must be at least 1"));
+            }
+            let r = vg::navigation::run(&dir, trials, seed)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "navigation: {}/{} ({:.1}%), path efficiency {:.2}, {} replans; failed: {} no path, {} lost, {} off target",
+                    r.succeeded,
+                    r.trials,
+                    100.0 * r.success_rate,
+                    r.path_efficiency,
+                    r.replans,
+                    r.failures.no_path,
+                    r.failures.lost,
+                    r.failures.off_target
+                );
+            }
+            Ok(())
+        }
         EvalCommand::Classifier {
             world,
             seed,
@@ -375,7 +417,7 @@ fn explore(
             eprintln!("vg explore: {pct}% of {duration} s explored");
         }
     })?;
-    vg::explore::write_outputs(out, &w, &graph, &result)?;
+    vg::explore::write_outputs(out, world, &w, &config, &graph, &result)?;
     if json {
         println!("{}", serde_json::to_string(&result)?);
     } else {

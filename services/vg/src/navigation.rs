@@ -1,0 +1,351 @@
+//! `vg eval navigation`: plan and drive between random node pairs of a learned graph.
+//! A path of links is planned (shortest on the graph), then the robot homes node to
+//! node; a hop is retried once, then its link is marked, the robot finds the node
+//! whose snapshot is nearest its view (place recognition), homes to it and replans. Success: the robot judges itself at the goal node and is within
+//! 0.05 × diagonal of its true position.
+
+use std::collections::{BTreeSet, BinaryHeap};
+use std::path::Path;
+
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use vg_graph::learner::{HomeRun, HomeState, LearnerConfig};
+use vg_graph::{GoalOut, Strategy, ViewGraph};
+use vg_sim::{Pose, World};
+
+use crate::error::input;
+use crate::explore::{RING, Robot};
+
+/// What `vg explore` records next to graph.bin so that later commands use the same world
+/// and settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// The world file.
+    pub world: String,
+    /// The exploration's seed.
+    pub seed: u64,
+    /// The classifier threshold.
+    pub close_threshold: f32,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Whether views skipped the camera.
+    pub ideal_views: bool,
+    /// The strategy spec.
+    pub strategy: String,
+}
+
+/// `vg eval navigation`'s JSON (DESIGN §8).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NavigationResult {
+    /// Trials run.
+    pub trials: usize,
+    /// Trials that reached the goal.
+    pub succeeded: usize,
+    /// succeeded / trials.
+    pub success_rate: f64,
+    /// Mean over successful trials of shortest free-space path length / driven length.
+    pub path_efficiency: f64,
+    /// Links marked as failed and replanned around.
+    pub replans: usize,
+    /// Failed trials by cause.
+    pub failures: Failures,
+}
+
+/// Why trials failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Failures {
+    /// No path of links was left.
+    pub no_path: usize,
+    /// A hop and the way back to a known node both failed.
+    pub lost: usize,
+    /// The robot judged itself at the goal but was more than 0.05 × diagonal off.
+    pub off_target: usize,
+}
+
+/// Reads DIR/run.json and DIR/graph.bin; every fault is an input error naming the file.
+pub fn load(dir: &Path) -> Result<(RunInfo, World, ViewGraph)> {
+    let info_path = dir.join("run.json");
+    let text = std::fs::read_to_string(&info_path).map_err(|e| {
+        input(format!(
+            "{}: cannot read: {e} (is {} a vg explore folder?)",
+            info_path.display(),
+            dir.display()
+        ))
+    })?;
+    let info: RunInfo =
+        serde_json::from_str(&text).map_err(|e| input(format!("{}: {e}", info_path.display())))?;
+    let world = crate::world_cmd::load_world(Path::new(&info.world))?;
+    let graph = ViewGraph::load(&dir.join("graph.bin"), RING).map_err(|e| input(e.to_string()))?;
+    Ok((info, world, graph))
+}
+
+/// Shortest path length (m) between two points through the free space of `world` (for a
+/// disc of the robot's radius), on a 1 cm grid with 8-neighbour moves.
+pub fn free_space_distance(world: &World, a: [f64; 2], b: [f64; 2], radius: f64) -> Option<f64> {
+    let h = 0.01;
+    let (nx, ny) = (
+        (world.width_m / h).ceil() as usize + 1,
+        (world.depth_m / h).ceil() as usize + 1,
+    );
+    let cell = |p: [f64; 2]| {
+        (
+            ((p[0] / h).round() as usize).min(nx - 1),
+            ((p[1] / h).round() as usize).min(ny - 1),
+        )
+    };
+    let free: Vec<bool> = (0..nx * ny)
+        .map(|i| {
+            world.is_free(
+                Pose::new((i % nx) as f64 * h, (i / nx) as f64 * h, 0.0).position(),
+                radius,
+            )
+        })
+        .collect();
+    let (s, t) = (cell(a), cell(b));
+    let idx = |c: (usize, usize)| c.1 * nx + c.0;
+    let mut dist = vec![f64::INFINITY; nx * ny];
+    let mut heap = BinaryHeap::new();
+    dist[idx(s)] = 0.0;
+    heap.push((std::cmp::Reverse(0u64), idx(s)));
+    while let Some((std::cmp::Reverse(dq), i)) = heap.pop() {
+        let d = dq as f64 / 1e6;
+        if d > dist[i] + 1e-12 {
+            continue;
+        }
+        if i == idx(t) {
+            // The ends are off the grid by up to half a cell each.
+            let end = |p: [f64; 2], c: (usize, usize)| {
+                (p[0] - c.0 as f64 * h).hypot(p[1] - c.1 as f64 * h)
+            };
+            return Some(d + end(a, s) + end(b, t));
+        }
+        let (x, y) = ((i % nx) as i64, (i / nx) as i64);
+        for (dx, dy) in [
+            (1i64, 0i64),
+            (-1, 0),
+            (0, 1),
+            (0, -1),
+            (1, 1),
+            (1, -1),
+            (-1, 1),
+            (-1, -1),
+        ] {
+            let (qx, qy) = (x + dx, y + dy);
+            if qx < 0 || qy < 0 || qx >= nx as i64 || qy >= ny as i64 {
+                continue;
+            }
+            let j = qy as usize * nx + qx as usize;
+            if !free[j] && j != idx(t) {
+                continue;
+            }
+            let nd = d + h * ((dx * dx + dy * dy) as f64).sqrt();
+            if nd < dist[j] {
+                dist[j] = nd;
+                heap.push((std::cmp::Reverse((nd * 1e6) as u64), j));
+            }
+        }
+    }
+    None
+}
+
+/// Runs `trials` navigation trials on the graph in `dir`.
+pub fn run(dir: &Path, trials: usize, seed: u64) -> Result<NavigationResult> {
+    if trials == 0 {
+        return Err(input("--trials must be at least 1"));
+    }
+    let (info, world, graph) = load(dir)?;
+    let strategy = Strategy::parse(&info.strategy).map_err(input)?;
+    let mut config = LearnerConfig::new(info.close_threshold, strategy, seed);
+    config.max_spacing_m = 0.7 * world.diagonal_m() / 10.0;
+    let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
+    let components = graph.components();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let nodes: Vec<u64> = graph
+        .nodes()
+        .filter(|n| n.pose.is_some())
+        .map(|n| n.id)
+        .collect();
+    if nodes.len() < 2 {
+        return Err(input(format!(
+            "{}: the graph has fewer than two nodes",
+            dir.display()
+        )));
+    }
+    let diag = world.diagonal_m();
+    let (mut succeeded, mut replans) = (0, 0);
+    let mut failures = Failures::default();
+    let mut efficiency = Vec::new();
+    for _ in 0..trials {
+        // A random pair of one component.
+        let (a, b) = loop {
+            let a = nodes[rng.random_range(0..nodes.len())];
+            let b = nodes[rng.random_range(0..nodes.len())];
+            if a != b && components[a as usize] == components[b as usize] {
+                break (a, b);
+            }
+        };
+        let (Some(pa), Some(pb)) = (
+            graph.node(a).and_then(|n| n.pose),
+            graph.node(b).and_then(|n| n.pose),
+        ) else {
+            continue;
+        };
+        robot.teleport(Pose::new(pa[0], pa[1], pa[2]))?;
+        let mut avoid = BTreeSet::new();
+        let mut at = a;
+        let mut driven = 0.0;
+        let mut ok = false;
+        let mut why = &mut failures.lost;
+        'plan: for _ in 0..6 {
+            let Some(path) = graph.path(at, b, &avoid) else {
+                why = &mut failures.no_path;
+                break;
+            };
+            for w in path.windows(2) {
+                let (from, to) = (w[0], w[1]);
+                let (Some(node), Some(pose)) =
+                    (graph.node(to), graph.node(to).and_then(|n| n.pose))
+                else {
+                    break 'plan;
+                };
+                // One retry of a hop before its link is given up.
+                let mut arrived = false;
+                for _ in 0..2 {
+                    let (done, d) = drive(&mut robot, &config, to, &node.ring, [pose[0], pose[1]])?;
+                    driven += d;
+                    if done {
+                        arrived = true;
+                        break;
+                    }
+                }
+                if !arrived {
+                    // Mark the link, find where we are by the nearest snapshot (place
+                    // recognition), home to it, and replan from there.
+                    avoid.insert((from.min(to), from.max(to)));
+                    replans += 1;
+                    let (view, _) = robot.sense()?;
+                    let mut candidates = graph.index().within(&view, 1.5 * config.close)?;
+                    if candidates.is_empty() {
+                        candidates.extend(graph.index().nearest(&view)?);
+                    }
+                    let mut found = None;
+                    for m in candidates.iter().take(3) {
+                        let here = m.index as u64;
+                        if components[here as usize] != components[b as usize] {
+                            continue;
+                        }
+                        let (Some(hn), Some(hp)) =
+                            (graph.node(here), graph.node(here).and_then(|n| n.pose))
+                        else {
+                            continue;
+                        };
+                        let (home, d) = drive(&mut robot, &config, here, &hn.ring, [hp[0], hp[1]])?;
+                        driven += d;
+                        if home {
+                            found = Some(here);
+                            break;
+                        }
+                    }
+                    let Some(here) = found else {
+                        break 'plan;
+                    };
+                    at = here;
+                    continue 'plan;
+                }
+            }
+            let p = robot.sim().pose();
+            ok = (p.x_m - pb[0]).hypot(p.y_m - pb[1]) <= 0.05 * diag;
+            why = &mut failures.off_target;
+            break;
+        }
+        if !ok {
+            *why += 1;
+        }
+        if ok {
+            succeeded += 1;
+            if let Some(shortest) =
+                free_space_distance(&world, [pa[0], pa[1]], [pb[0], pb[1]], 0.0275)
+                && driven > 0.0
+            {
+                efficiency.push((shortest / driven).min(1.0));
+            }
+        }
+    }
+    Ok(NavigationResult {
+        trials,
+        succeeded,
+        success_rate: succeeded as f64 / trials as f64,
+        path_efficiency: if efficiency.is_empty() {
+            0.0
+        } else {
+            efficiency.iter().sum::<f64>() / efficiency.len() as f64
+        },
+        replans,
+        failures,
+    })
+}
+
+/// Homes to one node within 3× the straight-line time + 10 s; returns whether it
+/// judged itself arrived and the distance driven (true path length).
+fn drive(
+    robot: &mut Robot,
+    config: &LearnerConfig,
+    target: u64,
+    ring: &[f32],
+    goal: [f64; 2],
+) -> Result<(bool, f64)> {
+    robot.goal(&GoalOut::Home {
+        id: target,
+        snapshot: ring.to_vec(),
+    })?;
+    let start = robot.sim().pose();
+    let straight = (goal[0] - start.x_m).hypot(goal[1] - start.y_m);
+    let limit = robot.t_s() + 3.0 * straight / config.cruise_mps + 10.0;
+    let mut run = HomeRun::new(target, ring, config.clone());
+    let mut driven = 0.0;
+    let mut prev = start;
+    while robot.t_s() < limit {
+        let (view, vector) = robot.sense()?;
+        match run.step(&robot.input(&view, vector))? {
+            HomeState::Arrived => {
+                robot.goal(&GoalOut::Cancel)?;
+                return Ok((true, driven));
+            }
+            HomeState::Driving(l, r) => robot.advance(l, r),
+        }
+        let p = robot.sim().pose();
+        driven += (p.x_m - prev.x_m).hypot(p.y_m - prev.y_m);
+        prev = p;
+    }
+    robot.goal(&GoalOut::Cancel)?;
+    Ok((false, driven))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn free_space_distance_goes_round_obstacles() {
+        let w = World::parse(
+            "[arena]\nwidth = 1.0\ndepth = 1.0\nwall_height = 0.3\nwall_grey = 0.5\n\
+             wall_texture = \"plain\"\nfloor_grey = 0.25\nsky_grey = 0.9\n\
+             [[obstacle]]\nvertices = [[0.45,0.0],[0.55,0.0],[0.55,0.8],[0.45,0.8]]\nheight = 0.1\ngrey = 0.5\n\
+             [start]\npose = [0.2, 0.5, 0]\n",
+            Path::new("t.toml"),
+        )
+        .expect("world");
+        let open = free_space_distance(&w, [0.2, 0.9], [0.8, 0.9], 0.0).expect("path");
+        assert!((open - 0.6).abs() < 0.02, "{open}");
+        // Round the wall's end at y = 0.8: 2·√(0.25² + 0.6²) + 0.1 = 1.40 exactly; an
+        // 8-neighbour grid overestimates straight runs by at most 1 / cos 22.5° (8.2 %).
+        let round = free_space_distance(&w, [0.2, 0.2], [0.8, 0.2], 0.0).expect("path");
+        let exact = 2.0 * 0.25f64.hypot(0.6) + 0.1;
+        assert!(
+            round >= exact - 0.02 && round <= exact * 1.083,
+            "{round} against {exact}"
+        );
+    }
+}
