@@ -18,6 +18,7 @@ pub mod bench;
 pub mod error;
 pub mod eval_classifier;
 pub mod eval_homing;
+pub mod experiment;
 pub mod explore;
 pub mod graph_plot;
 pub mod navigation;

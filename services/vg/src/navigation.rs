@@ -156,10 +156,22 @@ pub fn run(dir: &Path, trials: usize, seed: u64) -> Result<NavigationResult> {
         return Err(input("--trials must be at least 1"));
     }
     let (info, world, graph) = load(dir)?;
+    run_on(&info, &world, &graph, trials, seed)
+}
+
+/// Runs `trials` navigation trials on `graph`, learnt in `world` with `info`'s settings.
+pub fn run_on(
+    info: &RunInfo,
+    world: &World,
+    graph: &ViewGraph,
+    trials: usize,
+    seed: u64,
+) -> Result<NavigationResult> {
     let strategy = Strategy::parse(&info.strategy).map_err(input)?;
     let mut config = LearnerConfig::new(info.close_threshold, strategy, seed);
     config.max_spacing_m = 0.7 * world.diagonal_m() / 10.0;
     let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
+    let diag = world.diagonal_m();
     let components = graph.components();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let nodes: Vec<u64> = graph
@@ -168,12 +180,8 @@ pub fn run(dir: &Path, trials: usize, seed: u64) -> Result<NavigationResult> {
         .map(|n| n.id)
         .collect();
     if nodes.len() < 2 {
-        return Err(input(format!(
-            "{}: the graph has fewer than two nodes",
-            dir.display()
-        )));
+        return Err(input("the graph has fewer than two nodes"));
     }
-    let diag = world.diagonal_m();
     let (mut succeeded, mut replans) = (0, 0);
     let mut failures = Failures::default();
     let mut efficiency = Vec::new();
@@ -266,7 +274,7 @@ pub fn run(dir: &Path, trials: usize, seed: u64) -> Result<NavigationResult> {
         if ok {
             succeeded += 1;
             if let Some(shortest) =
-                free_space_distance(&world, [pa[0], pa[1]], [pb[0], pb[1]], 0.0275)
+                free_space_distance(world, [pa[0], pa[1]], [pb[0], pb[1]], 0.0275)
                 && driven > 0.0
             {
                 efficiency.push((shortest / driven).min(1.0));
