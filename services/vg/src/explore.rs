@@ -155,9 +155,11 @@ impl Robot {
             }
         };
         let v = self.homer.step(&ring)?;
+        // At the precision homing/vector carries (f32), so that this harness and the
+        // processes compute the same.
         let vector = v.goal_id.map(|id| VectorIn {
             goal_id: id,
-            direction_rad: v.direction_rad,
+            direction_rad: f64::from(v.direction_rad as f32),
             arrived: v.arrived,
         });
         Ok((ring, vector))
@@ -168,7 +170,8 @@ impl Robot {
         let s = self.driver.sensors();
         let p = self.driver.sim().pose();
         Input {
-            t_s: self.t_s(),
+            // Frame time, as the processes count it: sequence number over rate.
+            t_s: self.driver.seq() as f64 * self.driver.dt_s(),
             ring,
             vector,
             bumpers: s.bumpers,
@@ -189,9 +192,10 @@ impl Robot {
         Ok(())
     }
 
-    /// Drives the wheels for one frame.
+    /// Drives the wheels for one frame, at the precision robot/motion carries (f32).
     pub fn advance(&mut self, left: f64, right: f64) {
-        self.driver.advance(left, right);
+        self.driver
+            .advance(f64::from(left as f32), f64::from(right as f32));
     }
 
     /// Teleports the robot (and forgets the unwarping filter's past).
@@ -206,6 +210,18 @@ impl Robot {
         self.homer.cancel();
         Ok(())
     }
+}
+
+/// One lockstep frame: the robot senses (camera, unwarping, homing), the learner steps,
+/// its goal goes to homing for the next frame, its wheel command moves the robot.
+pub fn step_frame(robot: &mut Robot, learner: &mut Learner) -> Result<vg_graph::Output> {
+    let (ring, vector) = robot.sense()?;
+    let out = learner.step(&robot.input(&ring, vector))?;
+    if let Some(g) = &out.goal {
+        robot.goal(g)?;
+    }
+    robot.advance(out.left_mps, out.right_mps);
+    Ok(out)
 }
 
 /// Explores `world` for `config.duration_s` and runs the link test.
@@ -248,16 +264,11 @@ pub fn explore(
     let mut frames = 0u64;
     let mut next_growth = 10.0;
     while robot.t_s() < config.duration_s {
-        let (ring, vector) = robot.sense()?;
-        let out = learner.step(&robot.input(&ring, vector))?;
-        if let Some(g) = &out.goal {
-            robot.goal(g)?;
-        }
+        let out = step_frame(&mut robot, &mut learner)?;
         let changed = out
             .events
             .iter()
             .any(|e| matches!(e, Event::NodeAdded(_) | Event::LinkAdded(..)));
-        robot.advance(out.left_mps, out.right_mps);
         frames += 1;
         let t = robot.t_s();
         if changed || t >= next_growth {

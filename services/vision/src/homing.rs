@@ -57,8 +57,15 @@ pub struct HomingGrid {
 impl HomingGrid {
     /// The default for rings of `n` samples: 20 ρ from 0 to 0.95, n α, n ψ.
     pub fn for_ring(n: usize) -> HomingGrid {
+        HomingGrid::with_rho(n, 20, 0.95)
+    }
+
+    /// `steps` ρ values evenly from 0 to `rho_max` (every deployment builds its grid
+    /// here, so that the same settings give the same values to the bit), n α, n ψ.
+    pub fn with_rho(n: usize, steps: usize, rho_max: f64) -> HomingGrid {
+        let last = steps.saturating_sub(1).max(1) as f64;
         HomingGrid {
-            rho: (0..20).map(|r| r as f64 * 0.05).collect(),
+            rho: (0..steps).map(|r| rho_max * r as f64 / last).collect(),
             alphas: n,
             psis: n,
         }

@@ -73,13 +73,7 @@ fn run(args: &Args) -> Result<()> {
             "--rho-steps must be at least 2 and --rho-max in (0, 1)",
         ));
     }
-    let grid = HomingGrid {
-        rho: (0..args.rho_steps)
-            .map(|r| r as f64 * args.rho_max / (args.rho_steps - 1) as f64)
-            .collect(),
-        alphas: args.samples,
-        psis: args.samples,
-    };
+    let grid = HomingGrid::with_rho(args.samples, args.rho_steps, args.rho_max);
     let model = match args.model {
         Model::Exact => WarpModel::Exact,
         Model::Approx => WarpModel::Approx,
