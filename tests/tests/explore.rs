@@ -110,9 +110,10 @@ fn bad_input_exits_2_with_one_line() {
 }
 
 #[test]
-fn the_link_test_reaches_98_percent_with_the_camera() {
+fn the_link_test_and_navigation_reach_their_targets_with_the_camera() {
     for world in ["worlds/triangles.toml", "worlds/hall.toml"] {
-        let dir = std::env::temp_dir().join(unique_prefix("linktest"));
+        let dir = std::env::temp_dir().join(unique_prefix("targets"));
+        let d = dir.to_str().expect("utf-8");
         let (status, out, err) = run(
             "vg",
             &[
@@ -124,7 +125,7 @@ fn the_link_test_reaches_98_percent_with_the_camera() {
                 "--seed",
                 "1",
                 "--out",
-                dir.to_str().expect("utf-8"),
+                d,
                 "--json",
             ],
             T,
@@ -137,6 +138,19 @@ fn the_link_test_reaches_98_percent_with_the_camera() {
             v["nodes"], v["links"]
         );
         assert!(rate >= 0.98, "{world}: link test {rate}");
+        let (status, out, err) = run(
+            "vg",
+            &["eval", "navigation", "--dir", d, "--trials", "40", "--json"],
+            T,
+        );
+        assert!(status.success(), "{err}");
+        let n: Value = serde_json::from_str(out.trim()).expect("JSON");
+        let success = n["success_rate"].as_f64().expect("rate");
+        eprintln!(
+            "{world}: navigation {success}, path efficiency {}",
+            n["path_efficiency"]
+        );
+        assert!(success >= 0.95, "{world}: navigation {success}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

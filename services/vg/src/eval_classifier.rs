@@ -18,7 +18,7 @@ use vg_vision::homing::HomingGrid;
 use vg_vision::view::aligned_distance;
 
 use crate::error::input;
-use crate::plot::{FONT, init_fonts, plot_error};
+use crate::plot::{chart, finish, plot_error};
 use crate::views::{ViewMaker, ViewSource};
 
 /// Clearance kept from walls and obstacles while exploring, m.
@@ -222,7 +222,6 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
 /// Fig. 2: the distributions of aligned view distance for close and far test pairs,
 /// with the threshold.
 pub fn draw(png: &Path, test: &[(f64, bool)], threshold: f64, title: &str) -> Result<()> {
-    init_fonts();
     let max = test.iter().map(|t| t.0).fold(0.0, f64::max).max(1e-6);
     let bins = 40;
     let w = max / bins as f64;
@@ -233,21 +232,13 @@ pub fn draw(png: &Path, test: &[(f64, bool)], threshold: f64, title: &str) -> Re
     }
     let top = hist.iter().flatten().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
     let root = BitMapBackend::new(png, (900, 520)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 22))
-        .margin(14)
-        .x_label_area_size(44)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0.0..max, 0.0..top)
-        .map_err(|e| plot_error(png, e))?;
-    chart
-        .configure_mesh()
-        .x_desc("view distance after rotation")
-        .y_desc("pairs")
-        .label_style((FONT, 14))
-        .draw()
-        .map_err(|e| plot_error(png, e))?;
+    let mut chart = chart(
+        &root,
+        png,
+        title,
+        (0.0..max, "view distance after rotation"),
+        (0.0..top, "pairs"),
+    )?;
     for (k, (name, colour)) in [("close", BLUE), ("far", RED)].into_iter().enumerate() {
         let pts: Vec<(f64, f64)> = hist[k]
             .iter()
@@ -270,15 +261,7 @@ pub fn draw(png: &Path, test: &[(f64, bool)], threshold: f64, title: &str) -> Re
         .map_err(|e| plot_error(png, e))?
         .label(format!("threshold {threshold:.3}"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| plot_error(png, e))?;
-    root.present().map_err(|e| plot_error(png, e))?;
-    Ok(())
+    finish(&mut chart, &root, png)
 }
 
 /// Trains the threshold classifier on the paper's protocol in `world`, on views from

@@ -18,7 +18,7 @@ use vg_vision::baselines;
 use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel};
 
 use crate::error::input;
-use crate::plot::{FONT, init_fonts, plot_error};
+use crate::plot::{chart, finish, plot_error};
 use crate::views::{ViewMaker, ViewSource};
 
 /// Width of a distance bin, as a fraction of the diagonal.
@@ -242,9 +242,7 @@ pub fn run(world: &World, eval: &HomingEval, methods: &[Method]) -> Result<Vec<M
 /// Fig. 4: homeward component against distance, one curve per method, with the 0.5 line
 /// that defines the catchment radius.
 pub fn draw(png: &Path, results: &[MethodResult], title: &str) -> Result<()> {
-    init_fonts();
     let root = BitMapBackend::new(png, (900, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
     let max_d = results
         .iter()
         .flat_map(|r| {
@@ -255,20 +253,13 @@ pub fn draw(png: &Path, results: &[MethodResult], title: &str) -> Result<()> {
         })
         .fold(0.1, f64::max)
         .min(1.0);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 22))
-        .margin(14)
-        .x_label_area_size(44)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0.0..max_d, -0.4..1.0)
-        .map_err(|e| plot_error(png, e))?;
-    chart
-        .configure_mesh()
-        .x_desc("distance / arena diagonal")
-        .y_desc("homeward component")
-        .label_style((FONT, 14))
-        .draw()
-        .map_err(|e| plot_error(png, e))?;
+    let mut chart = chart(
+        &root,
+        png,
+        title,
+        (0.0..max_d, "distance / arena diagonal"),
+        (-0.4..1.0, "homeward component"),
+    )?;
     chart
         .draw_series(LineSeries::new([(0.0, 0.5), (max_d, 0.5)], BLACK.mix(0.4)))
         .map_err(|e| plot_error(png, e))?;
@@ -290,15 +281,7 @@ pub fn draw(png: &Path, results: &[MethodResult], title: &str) -> Result<()> {
             ))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| plot_error(png, e))?;
-    root.present().map_err(|e| plot_error(png, e))?;
-    Ok(())
+    finish(&mut chart, &root, png)
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@ use vg_graph::{EdgeKind, ViewGraph};
 use vg_sim::World;
 
 use crate::explore::Growth;
-use crate::plot::{FONT, init_fonts, plot_error};
+use crate::plot::{chart, finish, plot_error};
 use crate::world_cmd::{paint_world, to_px, top_view_size};
 
 /// Fig. 7: the arena, the links (blue), the non-links (red, thin) and the snapshots at
@@ -48,7 +48,6 @@ pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph) -> Result<()> {
 
 /// Fig. 6: nodes and links against exploration time.
 pub fn draw_growth(png: &Path, growth: &[Growth]) -> Result<()> {
-    init_fonts();
     let t_max = growth.iter().map(|g| g.t_s).fold(1.0, f64::max);
     let y_max = growth
         .iter()
@@ -58,21 +57,13 @@ pub fn draw_growth(png: &Path, growth: &[Growth]) -> Result<()> {
         .max(1) as f64
         * 1.1;
     let root = BitMapBackend::new(png, (900, 520)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("graph growth", (FONT, 22))
-        .margin(14)
-        .x_label_area_size(44)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0.0..t_max, 0.0..y_max)
-        .map_err(|e| plot_error(png, e))?;
-    chart
-        .configure_mesh()
-        .x_desc("exploration time, s")
-        .y_desc("count")
-        .label_style((FONT, 14))
-        .draw()
-        .map_err(|e| plot_error(png, e))?;
+    let mut chart = chart(
+        &root,
+        png,
+        "graph growth",
+        (0.0..t_max, "exploration time, s"),
+        (0.0..y_max, "count"),
+    )?;
     for (name, colour, pick) in [
         (
             "nodes",
@@ -92,13 +83,5 @@ pub fn draw_growth(png: &Path, growth: &[Growth]) -> Result<()> {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
     }
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| plot_error(png, e))?;
-    root.present().map_err(|e| plot_error(png, e))?;
-    Ok(())
+    finish(&mut chart, &root, png)
 }

@@ -1,8 +1,12 @@
 //! PNG plots. The font is compiled in (DejaVu Sans), so text renders on any machine.
 
+use std::ops::Range;
 use std::path::Path;
 use std::sync::Once;
 
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 /// The font family every plot uses.
@@ -38,5 +42,53 @@ pub fn check_png_path(png: &Path) -> anyhow::Result<()> {
             dir.display()
         )));
     }
+    Ok(())
+}
+
+/// A chart of f64 against f64 on a bitmap.
+pub type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A captioned chart with labelled axes and a mesh, filling `root` (cleared to white).
+pub fn chart<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    png: &Path,
+    title: &str,
+    (x, x_desc): (Range<f64>, &str),
+    (y, y_desc): (Range<f64>, &str),
+) -> anyhow::Result<Chart<'a, 'b>> {
+    init_fonts();
+    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, (FONT, 22))
+        .margin(14)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d(x, y)
+        .map_err(|e| plot_error(png, e))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style((FONT, 14))
+        .draw()
+        .map_err(|e| plot_error(png, e))?;
+    Ok(chart)
+}
+
+/// Draws the legend of the chart's labelled series and writes the PNG.
+pub fn finish<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    root: &DrawingArea<BitMapBackend<'b>, Shift>,
+    png: &Path,
+) -> anyhow::Result<()> {
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| plot_error(png, e))?;
+    root.present().map_err(|e| plot_error(png, e))?;
     Ok(())
 }

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, anyhow};
 use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
-use vg_interfaces::bus::{Bus, stopping};
-use vg_interfaces::messages::{GoalCommand, HomingVector};
+use vg_interfaces::bus::{Bus, Subscriber, stopping};
+use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
 use vg_interfaces::process::{Arrival, OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_vision::homer::{ArrivalConfig, Homer};
@@ -102,24 +102,13 @@ fn run(args: &Args) -> Result<()> {
         if stopping(result) {
             return Ok(());
         }
-        // Goals first: a goal sent in answer to frame k applies from frame k + 1 on.
-        while let Some(goal) = goals.receive()? {
-            match goal.command() {
-                Some(GoalCommand::Home) => {
-                    if let Err(e) = homer.set_goal(goal.goal_id, goal.snapshot()) {
-                        eprintln!("vg-homing: goal {} refused: {e}", goal.goal_id);
-                        homer.cancel();
-                    }
-                }
-                Some(GoalCommand::Cancel) => homer.cancel(),
-                None => eprintln!(
-                    "vg-homing: goal message with unknown command {}",
-                    goal.command
-                ),
-            }
-        }
         while let Some(ring) = rings.receive()? {
             let received = monotonic_ns();
+            // Goals after each ring is received: a goal sent in answer to frame k goes out
+            // before the motion command that leads to ring k + 1, so it is queued by the
+            // time that ring is, and applies from it on, however the processes are
+            // scheduled.
+            apply_goals(&goals, &mut homer)?;
             let seq = ring.header.seq;
             match once.arrive(seq) {
                 Arrival::Stale => continue,
@@ -146,5 +135,27 @@ fn run(args: &Args) -> Result<()> {
             vectors.send(msg)?;
             once.done(seq, msg);
         }
+        // A goal with no ring yet: take it now (and consume its wake-up).
+        apply_goals(&goals, &mut homer)?;
     }
+}
+
+/// Applies every goal waiting.
+fn apply_goals(goals: &Subscriber<HomingGoal>, homer: &mut Homer) -> Result<()> {
+    while let Some(goal) = goals.receive()? {
+        match goal.command() {
+            Some(GoalCommand::Home) => {
+                if let Err(e) = homer.set_goal(goal.goal_id, goal.snapshot()) {
+                    eprintln!("vg-homing: goal {} refused: {e}", goal.goal_id);
+                    homer.cancel();
+                }
+            }
+            Some(GoalCommand::Cancel) => homer.cancel(),
+            None => eprintln!(
+                "vg-homing: goal message with unknown command {}",
+                goal.command
+            ),
+        }
+    }
+    Ok(())
 }
