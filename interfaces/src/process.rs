@@ -122,6 +122,21 @@ impl<T> OnePerSeq<T> {
         }
     }
 
+    /// The whole rule for input `seq` in one call: `Ok(true)` when it is new (compute its
+    /// output, then [`OnePerSeq::done`]); for a repeat, the cached output is handed to
+    /// `resend` and `Ok(false)` returned; a stale one is `Ok(false)` too.
+    pub fn is_new<E>(
+        &mut self,
+        seq: u64,
+        resend: impl FnOnce(&T) -> Result<(), E>,
+    ) -> Result<bool, E> {
+        match self.arrive(seq) {
+            Arrival::New => Ok(true),
+            Arrival::Again(out) => resend(out).map(|()| false),
+            Arrival::Stale => Ok(false),
+        }
+    }
+
     /// Records the output of input `seq`.
     pub fn done(&mut self, seq: u64, output: T) {
         self.last = Some((seq, output));
@@ -149,5 +164,17 @@ mod tests {
         t.done(5000, "c");
         assert_eq!(t.arrive(3), Arrival::New, "upstream restarted its count");
         assert_eq!(t.last_seq(), Some(5000));
+        let mut resent = Vec::new();
+        let again = t.is_new(5000, |o| {
+            resent.push(*o);
+            Ok::<(), ()>(())
+        });
+        assert_eq!((again, resent), (Ok(false), vec!["c"]));
+        assert_eq!(
+            t.is_new(4999, |_| Err(())),
+            Ok(false),
+            "stale: nothing re-sent"
+        );
+        assert_eq!(t.is_new(5001, |_| Err(())), Ok(true));
     }
 }

@@ -19,7 +19,7 @@ use vg_interfaces::bus::{Bus, stopping};
 use vg_interfaces::messages::{
     GraphEvent, GraphEventKind, HomingGoal, MotionCommand, SensorReading,
 };
-use vg_interfaces::process::{Arrival, OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 
 /// Graph learning on the bus.
@@ -155,17 +155,14 @@ fn run(args: &Args) -> Result<()> {
                 continue;
             };
             let received = monotonic_ns();
-            match once.arrive(seq) {
-                Arrival::Stale => continue,
-                Arrival::Again(a) => {
-                    let a = *a;
-                    if let Some(g) = a.goal {
-                        goals.send(g)?;
-                    }
-                    motion.send(a.motion)?;
-                    continue;
+            let resend = |a: &Answer| {
+                if let Some(g) = a.goal {
+                    goals.send(g)?;
                 }
-                Arrival::New => {}
+                motion.send(a.motion)
+            };
+            if !once.is_new(seq, resend)? {
+                continue;
             }
             let (Some(ring), Some(vector), Some(s), Some(vh)) =
                 (frame.ring, frame.vector, frame.sensors, frame.vector_header)

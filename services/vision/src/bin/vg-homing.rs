@@ -8,7 +8,7 @@ use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
 use vg_interfaces::bus::{Bus, Subscriber, stopping};
 use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
-use vg_interfaces::process::{Arrival, OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_vision::homer::{ArrivalConfig, Homer};
 use vg_vision::homing::{HomingGrid, WarpModel};
@@ -110,13 +110,8 @@ fn run(args: &Args) -> Result<()> {
             // scheduled.
             apply_goals(&goals, &mut homer)?;
             let seq = ring.header.seq;
-            match once.arrive(seq) {
-                Arrival::Stale => continue,
-                Arrival::Again(out) => {
-                    vectors.send(*out)?;
-                    continue;
-                }
-                Arrival::New => {}
+            if !once.is_new(seq, |out| vectors.send(*out))? {
+                continue;
             }
             let answer = match homer.step(ring.samples()) {
                 Ok(v) => v,

@@ -9,7 +9,7 @@ use iceoryx2::prelude::*;
 use vg_interfaces::bus::{Bus, stopping};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::messages::RingView;
-use vg_interfaces::process::{Arrival, OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_vision::unwarp::{UnwarpConfig, Unwarper};
 
@@ -80,13 +80,8 @@ fn run(args: &Args) -> Result<()> {
         while let Some(frame) = frames.receive()? {
             let received = monotonic_ns();
             let seq = frame.header.seq;
-            match once.arrive(seq) {
-                Arrival::Stale => continue,
-                Arrival::Again(out) => {
-                    rings.send(*out)?;
-                    continue;
-                }
-                Arrival::New => {}
+            if !once.is_new(seq, |out| rings.send(*out))? {
+                continue;
             }
             let (w, h) = (frame.width_px, frame.height_px);
             if unwarper.is_none() || size != (w, h) {
