@@ -333,6 +333,18 @@ pub fn stopping(result: iceoryx2::waitset::WaitSetRunResult) -> bool {
     )
 }
 
+/// Waits until something attached to `waitset` is ready (the caller then receives);
+/// `Ok(false)` when the process was asked to stop (Ctrl-C, SIGTERM).
+pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
+    let result = waitset
+        .wait_and_process_once(|_| CallbackProgression::Continue)
+        .map_err(|e| BusError::Receive {
+            service: "waitset".into(),
+            reason: reason(e),
+        })?;
+    Ok(!stopping(result))
+}
+
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 type PortFactoryPubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;

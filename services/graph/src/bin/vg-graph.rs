@@ -12,10 +12,9 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
-use iceoryx2::prelude::*;
 use vg_graph::learner::{Event, GoalOut, Input, Learner, LearnerConfig, VectorIn};
 use vg_graph::{Strategy, ViewGraph};
-use vg_interfaces::bus::{Bus, stopping};
+use vg_interfaces::bus::{Bus, wait};
 use vg_interfaces::messages::{
     GraphEvent, GraphEventKind, HomingGoal, MotionCommand, SensorReading,
 };
@@ -116,10 +115,7 @@ fn run(args: &Args) -> Result<()> {
     let mut once = OnePerSeq::<Answer>::new();
     let mut answered = 0u64;
     loop {
-        let result = waitset
-            .wait_and_process_once(|_| CallbackProgression::Continue)
-            .map_err(|e| anyhow!("waiting: {e:?}"))?;
-        if stopping(result) {
+        if !wait(&waitset)? {
             break;
         }
         while let Some(p) = poses.receive()? {

@@ -5,8 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow};
 use clap::{Parser, ValueEnum};
-use iceoryx2::prelude::*;
-use vg_interfaces::bus::{Bus, Subscriber, stopping};
+use vg_interfaces::bus::{Bus, Subscriber, wait};
 use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
 use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
@@ -96,10 +95,7 @@ fn run(args: &Args) -> Result<()> {
         .map_err(|e| anyhow!("attaching homing/goal to the WaitSet: {e:?}"))?;
     let mut once = OnePerSeq::<HomingVector>::new();
     loop {
-        let result = waitset
-            .wait_and_process_once(|_| CallbackProgression::Continue)
-            .map_err(|e| anyhow!("waiting: {e:?}"))?;
-        if stopping(result) {
+        if !wait(&waitset)? {
             return Ok(());
         }
         while let Some(ring) = rings.receive()? {

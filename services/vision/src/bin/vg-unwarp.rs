@@ -5,8 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
-use iceoryx2::prelude::*;
-use vg_interfaces::bus::{Bus, stopping};
+use vg_interfaces::bus::{Bus, wait};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::messages::RingView;
 use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
@@ -71,10 +70,7 @@ fn run(args: &Args) -> Result<()> {
     let mut size = (0, 0);
     let mut once = OnePerSeq::<RingView>::new();
     loop {
-        let result = waitset
-            .wait_and_process_once(|_| CallbackProgression::Continue)
-            .map_err(|e| anyhow!("waiting: {e:?}"))?;
-        if stopping(result) {
+        if !wait(&waitset)? {
             return Ok(());
         }
         while let Some(frame) = frames.receive()? {
