@@ -345,6 +345,20 @@ pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
     Ok(!stopping(result))
 }
 
+/// As [`wait`], for at most `timeout`.
+pub fn wait_timeout(waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool, BusError> {
+    let result = waitset
+        .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+        .map_err(|e| BusError::Receive {
+            service: "waitset".into(),
+            reason: reason(e),
+        })?;
+    Ok(!stopping(result))
+}
+
+/// The WaitSet type of every process's event loop.
+pub type Waiter = WaitSet<Ipc>;
+
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 type PortFactoryPubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;

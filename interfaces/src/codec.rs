@@ -168,6 +168,22 @@ pub fn write_file<T: Serialize>(kind: &FileKind, path: &Path, value: &T) -> Resu
     Ok(())
 }
 
+/// Encodes `value` and replaces `path` with it through a temporary file and a rename,
+/// without syncing: the file is always whole and survives the writer being killed, not
+/// the machine losing power. For state written every frame, where fsync would cost more
+/// than the frame.
+pub fn write_file_quick<T: Serialize>(
+    kind: &FileKind,
+    path: &Path,
+    value: &T,
+) -> Result<(), CodecError> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    std::fs::write(&tmp, encode_file(kind, value)?)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
 /// Writes `bytes` to `path` atomically (see [`write_file`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     let dir = match path.parent() {

@@ -358,6 +358,22 @@ pub enum GraphEventKind {
     NonLink = 2,
     /// A new component was started at `node_a`.
     NewComponent = 3,
+    /// Exploration ended and the graph was saved: `node_a` nodes, `node_b` links.
+    Explored = 4,
+}
+
+impl GraphEventKind {
+    /// The kind of a raw value, if it is one.
+    pub fn from_u32(raw: u32) -> Option<GraphEventKind> {
+        Some(match raw {
+            0 => GraphEventKind::NodeAdded,
+            1 => GraphEventKind::LinkAdded,
+            2 => GraphEventKind::NonLink,
+            3 => GraphEventKind::NewComponent,
+            4 => GraphEventKind::Explored,
+            _ => return None,
+        })
+    }
 }
 
 /// A change of the view graph (DESIGN: `graph/event`).
@@ -377,6 +393,103 @@ pub struct GraphEvent {
     pub node_b: u64,
     /// Component of `node_a`.
     pub component: u64,
+}
+
+/// What a [`GraphCommand`] asks the graph process to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum TrialKind {
+    /// Home to node `target` from where the robot stands (one try: the link test).
+    Home = 0,
+    /// Plan a path from node `from` to node `target` and drive it node to node,
+    /// replanning round links that fail.
+    Navigate = 1,
+}
+
+impl TrialKind {
+    /// The kind of a raw value, if it is one.
+    pub fn from_u32(raw: u32) -> Option<TrialKind> {
+        match raw {
+            0 => Some(TrialKind::Home),
+            1 => Some(TrialKind::Navigate),
+            _ => None,
+        }
+    }
+}
+
+/// A trial for the graph process once exploration has ended (DESIGN: `graph/command`):
+/// tools → graph. The trial starts with frame `start_seq`; earlier frames are answered
+/// by standing still. A command repeating the trial id under way is ignored.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::GraphCommand")]
+#[repr(C)]
+pub struct GraphCommand {
+    /// The common header.
+    pub header: Header,
+    /// The trial's id, chosen by the tool (unique within a run).
+    pub trial: u64,
+    /// Raw [`TrialKind`].
+    pub kind: u32,
+    /// Explicit padding, always zero.
+    pub reserved: u32,
+    /// Start node (navigation).
+    pub from: u64,
+    /// Target node.
+    pub target: u64,
+    /// First frame of the trial.
+    pub start_seq: u64,
+}
+
+/// How a trial stands (DESIGN: `graph/trial`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum TrialState {
+    /// The command was taken; the goal, if any, has gone to homing.
+    Started = 0,
+    /// The robot judged itself at the target.
+    Arrived = 1,
+    /// Out of time on the way.
+    TimedOut = 2,
+    /// No path of links to the target is left.
+    NoPath = 3,
+    /// A hop and the way back to a known node both failed.
+    Lost = 4,
+    /// The command named a node the graph does not have, or came before exploration
+    /// ended.
+    Refused = 5,
+}
+
+impl TrialState {
+    /// The state of a raw value, if it is one.
+    pub fn from_u32(raw: u32) -> Option<TrialState> {
+        Some(match raw {
+            0 => TrialState::Started,
+            1 => TrialState::Arrived,
+            2 => TrialState::TimedOut,
+            3 => TrialState::NoPath,
+            4 => TrialState::Lost,
+            5 => TrialState::Refused,
+            _ => return None,
+        })
+    }
+}
+
+/// A trial's progress: graph → tools. `header.seq` is the frame it refers to (for an
+/// ended trial, the frame on which it ended).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vg::TrialReport")]
+#[repr(C)]
+pub struct TrialReport {
+    /// The common header.
+    pub header: Header,
+    /// The trial's id.
+    pub trial: u64,
+    /// Raw [`TrialState`].
+    pub state: u32,
+    /// Links given up and replanned round (navigation).
+    pub replans: u32,
+    /// Distance driven, m (the recorded ground truth where there is one, else odometry).
+    pub driven_m: f64,
 }
 
 /// What a [`SimControlRequest`] asks the simulator to do.
@@ -525,6 +638,10 @@ mod tests {
         assert_eq!(size_of::<SimPose>(), H + 40);
         assert_eq!(offset_of!(GraphEvent, node_a), H + 8);
         assert_eq!(size_of::<GraphEvent>(), H + 32);
+        assert_eq!(offset_of!(GraphCommand, start_seq), H + 32);
+        assert_eq!(size_of::<GraphCommand>(), H + 40);
+        assert_eq!(offset_of!(TrialReport, driven_m), H + 16);
+        assert_eq!(size_of::<TrialReport>(), H + 24);
         assert_eq!(size_of::<SimControlRequest>(), 32);
         assert_eq!(offset_of!(SimControlResponse, next_seq), 8);
         assert_eq!(size_of::<SimControlResponse>(), 48);

@@ -4,8 +4,8 @@
 use std::marker::PhantomData;
 
 use crate::messages::{
-    CameraFrame, GraphEvent, HomingGoal, HomingVector, MotionCommand, RingView, SensorReading,
-    SimPose,
+    CameraFrame, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand, RingView,
+    SensorReading, SimPose, TrialReport,
 };
 
 /// A publish-subscribe topic carrying `T`.
@@ -54,11 +54,15 @@ pub const ROBOT_SENSORS: Topic<SensorReading> = Topic::new("robot/sensors", 8, 1
 pub const SIM_POSE: Topic<SimPose> = Topic::new("sim/pose", 8, 1);
 /// Graph changes: graph → tools.
 pub const GRAPH_EVENT: Topic<GraphEvent> = Topic::new("graph/event", 64, 16);
+/// Trials after exploration (link test, navigation): tools → graph.
+pub const GRAPH_COMMAND: Topic<GraphCommand> = Topic::new("graph/command", 8, 0);
+/// How trials stand: graph → tools.
+pub const GRAPH_TRIAL: Topic<TrialReport> = Topic::new("graph/trial", 16, 0);
 /// Request-response control of the simulator: tools → sim.
 pub const SIM_CONTROL: &str = "sim/control";
 
 /// Every publish-subscribe topic name, in loop order.
-pub const TOPIC_NAMES: [&str; 8] = [
+pub const TOPIC_NAMES: [&str; 10] = [
     CAMERA_FRAME.name,
     VISION_RING.name,
     HOMING_GOAL.name,
@@ -67,6 +71,8 @@ pub const TOPIC_NAMES: [&str; 8] = [
     ROBOT_SENSORS.name,
     SIM_POSE.name,
     GRAPH_EVENT.name,
+    GRAPH_COMMAND.name,
+    GRAPH_TRIAL.name,
 ];
 
 /// The service name of `topic` in the deployment `prefix`.

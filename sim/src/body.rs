@@ -51,7 +51,7 @@ impl Default for BodyConfig {
 }
 
 /// What the body's sensors read.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SensorState {
     /// Bit i: bumper sector i (of 8, counter-clockwise from the front) in contact.
     pub bumpers: u8,
@@ -65,6 +65,19 @@ pub struct SensorState {
     pub left_speed_mps: f64,
     /// Right wheel speed over the last step, m/s.
     pub right_speed_mps: f64,
+}
+
+/// What of a [`Body`] changes as it moves.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BodyState {
+    /// x (m), y (m), heading (rad).
+    pub pose: [f64; 3],
+    /// Left and right wheel odometry, m.
+    pub odometry_m: [f64; 2],
+    /// Left and right wheel speeds, m/s.
+    pub speed_mps: [f64; 2],
+    /// Whether the last step collided.
+    pub collided: bool,
 }
 
 /// The body's state.
@@ -114,6 +127,24 @@ impl Body {
         self.left_speed_mps = 0.0;
         self.right_speed_mps = 0.0;
         self.collided = false;
+    }
+
+    /// Everything that changes as the body moves, to carry it across a restart.
+    pub fn state(&self) -> BodyState {
+        BodyState {
+            pose: [self.pose.x_m, self.pose.y_m, self.pose.heading_rad],
+            odometry_m: [self.left_odometry_m, self.right_odometry_m],
+            speed_mps: [self.left_speed_mps, self.right_speed_mps],
+            collided: self.collided,
+        }
+    }
+
+    /// Back to a state taken with [`Body::state`].
+    pub fn restore(&mut self, state: &BodyState) {
+        self.pose = Pose::new(state.pose[0], state.pose[1], state.pose[2]);
+        [self.left_odometry_m, self.right_odometry_m] = state.odometry_m;
+        [self.left_speed_mps, self.right_speed_mps] = state.speed_mps;
+        self.collided = state.collided;
     }
 
     /// Zeroes the odometry.

@@ -67,6 +67,27 @@ pub enum SimError {
         /// y, m.
         y: f64,
     },
+    /// A saved state belongs to a simulation of another seed.
+    #[error("the saved state is of seed {found}, this simulation's is {expected}")]
+    StateSeed {
+        /// This simulation's seed.
+        expected: u64,
+        /// The state's.
+        found: u64,
+    },
+}
+
+/// The changing part of a [`Simulation`] (see [`Simulation::state`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SimState {
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// The robot's body.
+    pub body: body::BodyState,
+    /// The seed of the random stream.
+    pub seed: u64,
+    /// The position in the random stream.
+    pub rng_word_pos: u128,
 }
 
 /// A world, a robot in it, and one seeded random stream for every noise source.
@@ -158,6 +179,32 @@ impl Simulation {
             });
         }
         self.body.place(pose);
+        Ok(())
+    }
+
+    /// Everything that changes as the simulation runs: time, the body, the position in
+    /// the random stream. A driver restarted from it goes on exactly where it was.
+    pub fn state(&self) -> SimState {
+        SimState {
+            time_s: self.time_s,
+            body: self.body.state(),
+            seed: self.seed,
+            rng_word_pos: self.rng.get_word_pos(),
+        }
+    }
+
+    /// Back to a state taken with [`Simulation::state`] of a simulation of the same world
+    /// and seed; refused for another seed.
+    pub fn restore(&mut self, state: &SimState) -> Result<(), SimError> {
+        if state.seed != self.seed {
+            return Err(SimError::StateSeed {
+                expected: self.seed,
+                found: state.seed,
+            });
+        }
+        self.time_s = state.time_s;
+        self.body.restore(&state.body);
+        self.rng.set_word_pos(state.rng_word_pos);
         Ok(())
     }
 

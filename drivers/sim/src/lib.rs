@@ -24,9 +24,30 @@
 
 #![warn(missing_docs)]
 
+use vg_interfaces::codec::{CodecError, FileKind, read_file, write_file_quick};
 use vg_interfaces::messages::{SimCommand, SimControlRequest, SimControlResponse, SimPose};
 use vg_interfaces::{Header, messages::SensorReading};
-use vg_sim::{Pose, SensorState, SimError, Simulation};
+use vg_sim::{Pose, SensorState, SimError, SimState, Simulation};
+
+/// The driver's state file: what a restarted driver needs to go on where it was.
+pub const STATE_FILE: FileKind = FileKind {
+    magic: *b"VGSIMST\0",
+    version: 1,
+    what: "simulator state",
+};
+
+/// What [`STATE_FILE`] holds.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DriverState {
+    /// The current frame's sequence number.
+    pub seq: u64,
+    /// Whether simulated time is paused.
+    pub paused: bool,
+    /// The simulation.
+    pub sim: SimState,
+    /// The sensors as last read (reading them again would draw noise anew).
+    pub sensors: SensorState,
+}
 
 /// Wheels stop when no motion command has arrived for this long (realtime clock).
 pub const DEADMAN_MS: u64 = 250;
@@ -103,6 +124,35 @@ impl SimDriver {
             paused: false,
             sensors,
         }
+    }
+
+    /// The driver's state, to be saved and restored across a restart.
+    pub fn state(&self) -> DriverState {
+        DriverState {
+            seq: self.seq,
+            paused: self.paused,
+            sim: self.sim.state(),
+            sensors: self.sensors,
+        }
+    }
+
+    /// Goes on from a saved state (of a driver of the same world and seed).
+    pub fn restore(&mut self, state: &DriverState) -> Result<(), SimError> {
+        self.sim.restore(&state.sim)?;
+        self.seq = state.seq;
+        self.paused = state.paused;
+        self.sensors = state.sensors;
+        Ok(())
+    }
+
+    /// Writes the state to `path` (whole or not at all; survives this process dying).
+    pub fn save_state(&self, path: &std::path::Path) -> Result<(), CodecError> {
+        write_file_quick(&STATE_FILE, path, &self.state())
+    }
+
+    /// Reads a state written by [`SimDriver::save_state`].
+    pub fn load_state(path: &std::path::Path) -> Result<DriverState, CodecError> {
+        read_file(&STATE_FILE, path)
     }
 
     /// Sequence number of the current frame.

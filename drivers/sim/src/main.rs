@@ -64,6 +64,11 @@ struct Args {
     /// Lockstep: re-send the current frame after this long without its motion command.
     #[arg(long, default_value_t = 250)]
     resend_ms: u64,
+    /// Keep the simulator's state in this file, written with every frame. When the
+    /// supervisor restarts the driver (`VG_RESTARTS` ≥ 1 in its environment) it goes on
+    /// from there: same robot pose, same frame, same random stream.
+    #[arg(long)]
+    state: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -92,10 +97,31 @@ fn build_driver(args: &Args) -> Result<SimDriver> {
         ..SimConfig::default()
     };
     let sim = Simulation::new(world, config, args.seed).map_err(|e| input(e.to_string()))?;
-    Ok(SimDriver::new(sim, 1.0 / args.rate_hz))
+    let mut driver = SimDriver::new(sim, 1.0 / args.rate_hz);
+    let restarted = std::env::var("VG_RESTARTS")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+        .is_some_and(|n| n > 0);
+    if let Some(path) = &args.state
+        && restarted
+        && path.exists()
+    {
+        let state =
+            SimDriver::load_state(path).map_err(|e| input(format!("{}: {e}", path.display())))?;
+        driver
+            .restore(&state)
+            .map_err(|e| input(format!("{}: {e}", path.display())))?;
+        eprintln!(
+            "vg-driver-sim: restarted: going on from frame {} ({})",
+            state.seq,
+            path.display()
+        );
+    }
+    Ok(driver)
 }
 
 struct Ports {
+    state: Option<PathBuf>,
     frames: Publisher<CameraFrame>,
     sensors: Publisher<SensorReading>,
     poses: Publisher<SimPose>,
@@ -104,8 +130,9 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(bus: &Bus) -> Result<Ports> {
+    fn open(bus: &Bus, state: Option<PathBuf>) -> Result<Ports> {
         Ok(Ports {
+            state,
             frames: bus.publisher(&topics::CAMERA_FRAME)?,
             sensors: bus.publisher(&topics::ROBOT_SENSORS)?,
             poses: bus.publisher(&topics::SIM_POSE)?,
@@ -130,6 +157,24 @@ impl Ports {
         render.context("rendering the camera image")?;
         self.sensors.send(driver.sensor_reading(header))?;
         self.poses.send(driver.pose_message(header))?;
+        self.save(driver)
+    }
+
+    /// Writes the state file, if there is one.
+    fn save(&self, driver: &SimDriver) -> Result<()> {
+        if let Some(path) = &self.state {
+            driver
+                .save_state(path)
+                .with_context(|| format!("saving the state to {}", path.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Answers sim/control requests (a teleport or a pause is saved at once).
+    fn serve(&self, driver: &mut SimDriver) -> Result<()> {
+        if self.control.serve(|req| driver.control(req))? > 0 {
+            self.save(driver)?;
+        }
         Ok(())
     }
 }
@@ -138,7 +183,7 @@ fn run(args: &Args) -> Result<()> {
     let mut driver = build_driver(args)?;
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
     let bus = Bus::open(&prefix, "sim").context("joining the bus")?;
-    let ports = Ports::open(&bus)?;
+    let ports = Ports::open(&bus, args.state.clone())?;
     let waitset = bus.waitset()?;
     let _motion_guard = waitset
         .attach_notification(&ports.motion)
@@ -178,7 +223,7 @@ fn lockstep(
         if stopping(result) {
             return Ok(());
         }
-        ports.control.serve(|req| driver.control(req))?;
+        ports.serve(driver)?;
         while let Some(sample) = ports.motion.receive()? {
             if sample.header.seq == driver.seq() {
                 pending = Some((*sample, monotonic_ns()));
@@ -226,7 +271,7 @@ fn realtime(
         if stopping(result) {
             return Ok(());
         }
-        ports.control.serve(|req| driver.control(req))?;
+        ports.serve(driver)?;
         while let Some(sample) = ports.motion.receive()? {
             wheels.command(
                 secs(Instant::now()),

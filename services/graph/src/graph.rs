@@ -89,6 +89,9 @@ pub enum GraphError {
     /// A change names a node that does not exist, or is otherwise inconsistent.
     #[error("inconsistent graph: {0}")]
     Inconsistent(String),
+    /// A request names a node the graph does not have.
+    #[error("the graph has no node {0}")]
+    NoNode(u64),
     /// A ring is unusable.
     #[error(transparent)]
     View(#[from] ViewError),

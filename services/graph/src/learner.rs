@@ -80,6 +80,17 @@ impl LearnerConfig {
     }
 }
 
+/// Frames an exploration of `duration_s` at `rate_hz` takes: frames 0…N−1, at times
+/// k / rate, are the ones before `duration_s`. The harness and the graph process both
+/// stop exploring there.
+pub fn exploration_frames(duration_s: f64, rate_hz: f64) -> u64 {
+    if duration_s.is_finite() {
+        (duration_s * rate_hz - 1e-6).ceil().max(0.0) as u64
+    } else {
+        u64::MAX
+    }
+}
+
 /// The home vector computed for this frame's ring, as the learner needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VectorIn {

@@ -7,11 +7,13 @@ pub mod graph;
 
 pub use graph::{EdgeKind, GraphError, Node, ViewGraph};
 pub mod learner;
+pub mod route;
 pub mod strategy;
 
 pub use learner::{
     GoalOut, HomeRun, HomeState, Input, Learner, LearnerConfig, Navigator, Output, VectorIn,
 };
+pub use route::{Route, RouteEnd, RouteStep};
 pub use strategy::Strategy;
 
 /// The absolute angle between two bearings, in [0, π].

@@ -8,8 +8,8 @@ use std::path::Path;
 use anyhow::Result;
 use serde::Serialize;
 use vg_driver_sim::SimDriver;
-use vg_graph::learner::{Event, HomeRun, HomeState, Input, Learner, LearnerConfig, VectorIn};
-use vg_graph::{EdgeKind, GoalOut, Strategy, ViewGraph};
+use vg_graph::learner::{Event, Input, Learner, LearnerConfig, VectorIn};
+use vg_graph::{EdgeKind, GoalOut, Route, RouteEnd, Strategy, ViewGraph};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_sim::{CameraConfig, Pose, SimConfig, Simulation, World};
 use vg_vision::homer::{ArrivalConfig, Homer};
@@ -263,7 +263,7 @@ pub fn explore(
     }];
     let mut frames = 0u64;
     let mut next_growth = 10.0;
-    while robot.t_s() < config.duration_s {
+    for _ in 0..vg_graph::learner::exploration_frames(config.duration_s, config.rate_hz) {
         let out = step_frame(&mut robot, &mut learner)?;
         let changed = out
             .events
@@ -311,36 +311,44 @@ pub fn link_test(
     config: &LearnerConfig,
     diagonal_m: f64,
 ) -> Result<(LinkTest, u64)> {
-    let links: Vec<(u64, u64)> = graph
-        .edges()
-        .filter(|e| e.2 == EdgeKind::Link)
-        .map(|e| (e.0, e.1))
-        .collect();
+    let links = test_links(graph);
     let mut succeeded = 0;
     let mut frames = 0;
-    for &(a, b) in &links {
-        let (Some(na), Some(nb)) = (graph.node(a), graph.node(b)) else {
-            continue;
-        };
-        let (Some(pa), Some(pb)) = (na.pose, nb.pose) else {
-            continue;
-        };
-        let (ok, f) = home_once(
-            robot,
-            config,
-            b,
-            &nb.ring,
-            Pose::new(pa[0], pa[1], pa[2]),
-            [pb[0], pb[1]],
-            diagonal_m,
-        )?;
+    for &(_, b, start, goal) in &links {
+        robot.teleport(start)?;
+        let mut route = Route::home(graph, b, config.clone())?;
+        let (end, f) = run_route(robot, graph, &mut route)?;
         frames += f;
-        if ok {
+        if end == RouteEnd::Arrived && off_by(robot.sim().pose(), goal) <= 0.05 * diagonal_m {
             succeeded += 1;
         }
     }
-    let tried = links.len();
-    Ok((
+    Ok((LinkTest::new(links.len(), succeeded), frames))
+}
+
+/// The links the link test tries, in graph order, each as (start node, end node, the
+/// start node's true pose, the end node's true position). Links without recorded poses
+/// are skipped.
+pub fn test_links(graph: &ViewGraph) -> Vec<(u64, u64, Pose, [f64; 2])> {
+    graph
+        .edges()
+        .filter(|e| e.2 == EdgeKind::Link)
+        .filter_map(|&(a, b, _)| {
+            let pa = graph.node(a)?.pose?;
+            let pb = graph.node(b)?.pose?;
+            Some((a, b, Pose::new(pa[0], pa[1], pa[2]), [pb[0], pb[1]]))
+        })
+        .collect()
+}
+
+/// How far `pose` is from `xy`, m.
+pub fn off_by(pose: Pose, xy: [f64; 2]) -> f64 {
+    (pose.x_m - xy[0]).hypot(pose.y_m - xy[1])
+}
+
+impl LinkTest {
+    /// The result of `succeeded` out of `tried`.
+    pub fn new(tried: usize, succeeded: usize) -> LinkTest {
         LinkTest {
             tried,
             succeeded,
@@ -349,66 +357,34 @@ pub fn link_test(
             } else {
                 succeeded as f64 / tried as f64
             },
-        },
-        frames,
-    ))
-}
-
-/// How one homing run ended.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum RunEnd {
-    /// Judged arrived this far (m) from the target's true position.
-    Arrived(f64),
-    /// Out of time this far (m) from it.
-    TimedOut(f64),
-}
-
-/// One homing run from `start` to node `target`; returns success and frames used.
-pub fn home_once(
-    robot: &mut Robot,
-    config: &LearnerConfig,
-    target: u64,
-    target_ring: &[f32],
-    start: Pose,
-    goal_xy: [f64; 2],
-    diagonal_m: f64,
-) -> Result<(bool, u64)> {
-    robot.teleport(start)?;
-    robot.goal(&GoalOut::Home {
-        id: target,
-        snapshot: target_ring.to_vec(),
-    })?;
-    let straight = (goal_xy[0] - start.x_m).hypot(goal_xy[1] - start.y_m);
-    let limit = robot.t_s() + 3.0 * straight / config.cruise_mps + 10.0;
-    let mut run = HomeRun::new(target, target_ring, config.clone());
-    let mut frames = 0;
-    while robot.t_s() < limit {
-        let (ring, vector) = robot.sense()?;
-        frames += 1;
-        match run.step(&robot.input(&ring, vector))? {
-            HomeState::Arrived => {
-                let p = robot.sim().pose();
-                let off = (p.x_m - goal_xy[0]).hypot(p.y_m - goal_xy[1]);
-                LAST_END.with(|c| c.set(Some(RunEnd::Arrived(off))));
-                robot.goal(&GoalOut::Cancel)?;
-                return Ok((off <= 0.05 * diagonal_m, frames));
-            }
-            HomeState::Driving(l, r) => robot.advance(l, r),
         }
     }
-    robot.goal(&GoalOut::Cancel)?;
-    LAST_END.with(|c| {
-        let p = robot.sim().pose();
-        c.set(Some(RunEnd::TimedOut(
-            (p.x_m - goal_xy[0]).hypot(p.y_m - goal_xy[1]),
-        )));
-    });
-    Ok((false, frames))
 }
 
-thread_local! {
-    /// How the last run on this thread ended (diagnostics).
-    pub static LAST_END: std::cell::Cell<Option<RunEnd>> = const { std::cell::Cell::new(None) };
+/// Drives `route` on the robot until it ends, frame by frame as the graph process does:
+/// its first goal before the first frame, then sense, step, goal, wheels. The robot is
+/// left where the route ended. Returns the end and the frames used.
+pub fn run_route(
+    robot: &mut Robot,
+    graph: &ViewGraph,
+    route: &mut Route,
+) -> Result<(RouteEnd, u64)> {
+    if let Some(g) = route.first_goal(graph) {
+        robot.goal(&g)?;
+    }
+    let mut frames = 0;
+    loop {
+        let (ring, vector) = robot.sense()?;
+        frames += 1;
+        let step = route.step(graph, &robot.input(&ring, vector))?;
+        if let Some(g) = &step.goal {
+            robot.goal(g)?;
+        }
+        if let Some(end) = step.end {
+            return Ok((end, frames));
+        }
+        robot.advance(step.left_mps, step.right_mps);
+    }
 }
 
 /// Writes graph.bin, graph.png, growth.png and run.json (what later commands need to

@@ -26,6 +26,57 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The main job: the deployment as separate processes — explore, then the link test
+    /// and navigation trials through them; writes the report to --out.
+    Run {
+        /// Launch file.
+        #[arg(long, default_value = vg::run::DEFAULT_LAUNCH)]
+        launch: PathBuf,
+        /// World file.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Simulated seconds of exploration.
+        #[arg(long, default_value_t = 1500.0, allow_hyphen_values = true)]
+        duration: f64,
+        /// Seed of the run.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder (created if missing; an earlier run's files are replaced).
+        #[arg(long, default_value = "out/run")]
+        out: PathBuf,
+        /// Navigation trials.
+        #[arg(long, default_value_t = 50)]
+        trials: usize,
+        /// Service-name prefix (default: one of this run's own).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Print the summary as one JSON object on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Starts and supervises the processes a launch file names, until Ctrl-C.
+    Launch {
+        /// Launch file.
+        file: PathBuf,
+        /// Overrides the launch file's clock.
+        #[arg(long, value_enum)]
+        clock: Option<vg::launch::Clock>,
+        /// World file ({world}).
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Seed ({seed}).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder ({out}).
+        #[arg(long, default_value = "out/launch")]
+        out: PathBuf,
+        /// Service-name prefix ({prefix}; default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Simulated seconds of exploration ({duration}); default: until stopped.
+        #[arg(long, default_value_t = f64::INFINITY, allow_hyphen_values = true)]
+        duration: f64,
+    },
     /// Look at world files: a top view, or what the robot sees at a pose.
     World {
         #[command(subcommand)]
@@ -209,6 +260,47 @@ enum BenchCommand {
 fn main() -> ExitCode {
     let cli = parse_args::<Cli>("vg");
     let result = match cli.command {
+        Command::Run {
+            launch,
+            world,
+            duration,
+            seed,
+            out,
+            trials,
+            prefix,
+            json,
+        } => run(
+            vg::run::RunOptions {
+                deploy: vg::run::DeployOptions {
+                    launch,
+                    world,
+                    seed,
+                    out,
+                    prefix,
+                    clock: None,
+                    duration_s: duration,
+                },
+                trials,
+            },
+            json,
+        ),
+        Command::Launch {
+            file,
+            clock,
+            world,
+            seed,
+            out,
+            prefix,
+            duration,
+        } => vg::run::launch(&vg::run::DeployOptions {
+            launch: file,
+            world,
+            seed,
+            out,
+            prefix,
+            clock,
+            duration_s: duration,
+        }),
         Command::World { command } => world_cmd::run(command),
         Command::Eval { command } => eval(command),
         Command::Bench { command } => bench(command),
@@ -236,6 +328,45 @@ fn main() -> ExitCode {
         ),
     };
     exit_with("vg", result)
+}
+
+/// The progress bar of `vg run`, on stderr.
+struct Bar(indicatif::ProgressBar);
+
+impl vg::run::Progress for Bar {
+    fn phase(&self, name: &str, len: u64) {
+        self.0.set_length(len);
+        self.0.set_position(0);
+        self.0.set_message(name.to_owned());
+    }
+    fn set(&self, done: u64) {
+        self.0.set_position(done);
+    }
+    fn line(&self, line: &str) {
+        self.0.println(line);
+    }
+}
+
+fn run(opts: vg::run::RunOptions, json: bool) -> Result<()> {
+    let bar =
+        indicatif::ProgressBar::with_draw_target(Some(1), indicatif::ProgressDrawTarget::stderr());
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} {msg:>10} [{bar:40}] {pos}/{len}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let bar = Bar(bar);
+    let summary = vg::run::run(&opts, &bar);
+    bar.0.finish_and_clear();
+    let summary = summary?;
+    if json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        print!("{}", vg::run::table(&summary));
+        println!("report in {}", opts.deploy.out.display());
+    }
+    Ok(())
 }
 
 fn eval(cmd: EvalCommand) -> Result<()> {

@@ -4,19 +4,19 @@
 //! whose snapshot is nearest its view (place recognition), homes to it and replans. Success: the robot judges itself at the goal node and is within
 //! 0.05 × diagonal of its true position.
 
-use std::collections::{BTreeSet, BinaryHeap};
+use std::collections::BinaryHeap;
 use std::path::Path;
 
 use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use vg_graph::learner::{HomeRun, HomeState, LearnerConfig};
-use vg_graph::{GoalOut, Strategy, ViewGraph};
+use vg_graph::learner::LearnerConfig;
+use vg_graph::{Route, RouteEnd, Strategy, ViewGraph};
 use vg_sim::{Pose, World};
 
 use crate::error::input;
-use crate::explore::{RING, Robot};
+use crate::explore::{RING, Robot, off_by, run_route};
 
 /// What `vg explore` records next to graph.bin so that later commands use the same world
 /// and settings.
@@ -167,33 +167,10 @@ pub fn run_on(
     trials: usize,
     seed: u64,
 ) -> Result<NavigationResult> {
-    let strategy = Strategy::parse(&info.strategy).map_err(input)?;
-    let mut config = LearnerConfig::new(info.close_threshold, strategy, seed);
-    config.max_spacing_m = 0.7 * world.diagonal_m() / 10.0;
+    let config = trial_config(info, world, seed)?;
     let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
-    let diag = world.diagonal_m();
-    let components = graph.components();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let nodes: Vec<u64> = graph
-        .nodes()
-        .filter(|n| n.pose.is_some())
-        .map(|n| n.id)
-        .collect();
-    if nodes.len() < 2 {
-        return Err(input("the graph has fewer than two nodes"));
-    }
-    let (mut succeeded, mut replans) = (0, 0);
-    let mut failures = Failures::default();
-    let mut efficiency = Vec::new();
-    for _ in 0..trials {
-        // A random pair of one component.
-        let (a, b) = loop {
-            let a = nodes[rng.random_range(0..nodes.len())];
-            let b = nodes[rng.random_range(0..nodes.len())];
-            if a != b && components[a as usize] == components[b as usize] {
-                break (a, b);
-            }
-        };
+    let mut outcomes = Vec::new();
+    for (a, b) in trial_pairs(graph, trials, seed)? {
         let (Some(pa), Some(pb)) = (
             graph.node(a).and_then(|n| n.pose),
             graph.node(b).and_then(|n| n.pose),
@@ -201,134 +178,121 @@ pub fn run_on(
             continue;
         };
         robot.teleport(Pose::new(pa[0], pa[1], pa[2]))?;
-        let mut avoid = BTreeSet::new();
-        let mut at = a;
-        let mut driven = 0.0;
-        let mut ok = false;
-        let mut why = &mut failures.lost;
-        'plan: for _ in 0..6 {
-            let Some(path) = graph.path(at, b, &avoid) else {
-                why = &mut failures.no_path;
-                break;
-            };
-            for w in path.windows(2) {
-                let (from, to) = (w[0], w[1]);
-                let (Some(node), Some(pose)) =
-                    (graph.node(to), graph.node(to).and_then(|n| n.pose))
-                else {
-                    break 'plan;
-                };
-                // One retry of a hop before its link is given up.
-                let mut arrived = false;
-                for _ in 0..2 {
-                    let (done, d) = drive(&mut robot, &config, to, &node.ring, [pose[0], pose[1]])?;
-                    driven += d;
-                    if done {
-                        arrived = true;
-                        break;
-                    }
-                }
-                if !arrived {
-                    // Mark the link, find where we are by the nearest snapshot (place
-                    // recognition), home to it, and replan from there.
-                    avoid.insert((from.min(to), from.max(to)));
-                    replans += 1;
-                    let (view, _) = robot.sense()?;
-                    let mut candidates = graph.index().within(&view, 1.5 * config.close)?;
-                    if candidates.is_empty() {
-                        candidates.extend(graph.index().nearest(&view)?);
-                    }
-                    let mut found = None;
-                    for m in candidates.iter().take(3) {
-                        let here = m.index as u64;
-                        if components[here as usize] != components[b as usize] {
-                            continue;
-                        }
-                        let (Some(hn), Some(hp)) =
-                            (graph.node(here), graph.node(here).and_then(|n| n.pose))
-                        else {
-                            continue;
-                        };
-                        let (home, d) = drive(&mut robot, &config, here, &hn.ring, [hp[0], hp[1]])?;
-                        driven += d;
-                        if home {
-                            found = Some(here);
-                            break;
-                        }
-                    }
-                    let Some(here) = found else {
-                        break 'plan;
-                    };
-                    at = here;
-                    continue 'plan;
-                }
-            }
-            let p = robot.sim().pose();
-            ok = (p.x_m - pb[0]).hypot(p.y_m - pb[1]) <= 0.05 * diag;
-            why = &mut failures.off_target;
-            break;
-        }
-        if !ok {
-            *why += 1;
-        }
-        if ok {
-            succeeded += 1;
-            if let Some(shortest) =
-                free_space_distance(world, [pa[0], pa[1]], [pb[0], pb[1]], 0.0275)
-                && driven > 0.0
-            {
-                efficiency.push((shortest / driven).min(1.0));
-            }
-        }
+        let mut route = Route::navigate(graph, a, b, config.clone())?;
+        let (end, _) = run_route(&mut robot, graph, &mut route)?;
+        outcomes.push(Outcome {
+            end,
+            off_m: off_by(robot.sim().pose(), [pb[0], pb[1]]),
+            driven_m: route.driven_m(),
+            replans: route.replans(),
+            start: [pa[0], pa[1]],
+            goal: [pb[0], pb[1]],
+        });
     }
-    Ok(NavigationResult {
-        trials,
-        succeeded,
-        success_rate: succeeded as f64 / trials as f64,
-        path_efficiency: if efficiency.is_empty() {
-            0.0
-        } else {
-            efficiency.iter().sum::<f64>() / efficiency.len() as f64
-        },
-        replans,
-        failures,
-    })
+    Ok(NavigationResult::from_outcomes(world, &outcomes))
 }
 
-/// Homes to one node within 3× the straight-line time + 10 s; returns whether it
-/// judged itself arrived and the distance driven (true path length).
-fn drive(
-    robot: &mut Robot,
-    config: &LearnerConfig,
-    target: u64,
-    ring: &[f32],
-    goal: [f64; 2],
-) -> Result<(bool, f64)> {
-    robot.goal(&GoalOut::Home {
-        id: target,
-        snapshot: ring.to_vec(),
-    })?;
-    let start = robot.sim().pose();
-    let straight = (goal[0] - start.x_m).hypot(goal[1] - start.y_m);
-    let limit = robot.t_s() + 3.0 * straight / config.cruise_mps + 10.0;
-    let mut run = HomeRun::new(target, ring, config.clone());
-    let mut driven = 0.0;
-    let mut prev = start;
-    while robot.t_s() < limit {
-        let (view, vector) = robot.sense()?;
-        match run.step(&robot.input(&view, vector))? {
-            HomeState::Arrived => {
-                robot.goal(&GoalOut::Cancel)?;
-                return Ok((true, driven));
-            }
-            HomeState::Driving(l, r) => robot.advance(l, r),
-        }
-        let p = robot.sim().pose();
-        driven += (p.x_m - prev.x_m).hypot(p.y_m - prev.y_m);
-        prev = p;
+/// The learner settings trials run with: the run's threshold and strategy, its snapshot
+/// spacing.
+pub fn trial_config(info: &RunInfo, world: &World, seed: u64) -> Result<LearnerConfig> {
+    let strategy = Strategy::parse(&info.strategy).map_err(input)?;
+    let mut config = LearnerConfig::new(info.close_threshold, strategy, seed);
+    config.max_spacing_m = 0.7 * world.diagonal_m() / 10.0;
+    Ok(config)
+}
+
+/// `trials` random pairs of distinct nodes of one component, both with recorded poses,
+/// drawn from `seed`.
+pub fn trial_pairs(graph: &ViewGraph, trials: usize, seed: u64) -> Result<Vec<(u64, u64)>> {
+    let components = graph.components();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let nodes: Vec<u64> = graph
+        .nodes()
+        .filter(|n| n.pose.is_some())
+        .map(|n| n.id)
+        .collect();
+    let pairable = nodes.iter().any(|&a| {
+        nodes
+            .iter()
+            .any(|&b| a != b && components[a as usize] == components[b as usize])
+    });
+    if !pairable {
+        return Err(input(
+            "the graph has no two nodes of one component to navigate between",
+        ));
     }
-    robot.goal(&GoalOut::Cancel)?;
-    Ok((false, driven))
+    Ok((0..trials)
+        .map(|_| {
+            loop {
+                let a = nodes[rng.random_range(0..nodes.len())];
+                let b = nodes[rng.random_range(0..nodes.len())];
+                if a != b && components[a as usize] == components[b as usize] {
+                    break (a, b);
+                }
+            }
+        })
+        .collect())
+}
+
+/// How one navigation trial ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    /// How the route ended.
+    pub end: RouteEnd,
+    /// Distance from the goal node's true position at the end, m.
+    pub off_m: f64,
+    /// Distance driven, m.
+    pub driven_m: f64,
+    /// Links given up on the way.
+    pub replans: u32,
+    /// The start node's true position.
+    pub start: [f64; 2],
+    /// The goal node's true position.
+    pub goal: [f64; 2],
+}
+
+impl NavigationResult {
+    /// The result of these trials in `world`. Success: the route judged itself arrived
+    /// within 0.05 × diagonal of the goal node's true position.
+    pub fn from_outcomes(world: &World, outcomes: &[Outcome]) -> NavigationResult {
+        let diag = world.diagonal_m();
+        let (mut succeeded, mut replans) = (0, 0);
+        let mut failures = Failures::default();
+        let mut efficiency = Vec::new();
+        for o in outcomes {
+            replans += o.replans as usize;
+            match o.end {
+                RouteEnd::Arrived if o.off_m <= 0.05 * diag => {
+                    succeeded += 1;
+                    if let Some(shortest) = free_space_distance(world, o.start, o.goal, 0.0275)
+                        && o.driven_m > 0.0
+                    {
+                        efficiency.push((shortest / o.driven_m).min(1.0));
+                    }
+                }
+                RouteEnd::Arrived => failures.off_target += 1,
+                RouteEnd::NoPath => failures.no_path += 1,
+                RouteEnd::Lost | RouteEnd::TimedOut => failures.lost += 1,
+            }
+        }
+        let trials = outcomes.len();
+        NavigationResult {
+            trials,
+            succeeded,
+            success_rate: if trials == 0 {
+                0.0
+            } else {
+                succeeded as f64 / trials as f64
+            },
+            path_efficiency: if efficiency.is_empty() {
+                0.0
+            } else {
+                efficiency.iter().sum::<f64>() / efficiency.len() as f64
+            },
+            replans,
+            failures,
+        }
+    }
 }
 
 #[cfg(test)]

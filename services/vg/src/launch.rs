@@ -1,0 +1,680 @@
+//! Launch files (DESIGN §6) and the supervisor that starts, watches and restarts the
+//! processes they name.
+//!
+//! Every fault of a launch file — a key it does not know, an exec that cannot be found,
+//! two processes of one name, a placeholder nobody fills — is an input error found
+//! before anything starts.
+//!
+//! The supervisor runs in the caller's thread: [`Supervisor::poll`] reaps processes that
+//! ended and restarts them per policy, with a backoff that doubles from 0.5 s to 8 s
+//! (reset once a process has stayed up for 10 s). Before a restart the iceoryx2
+//! resources the dead process left are cleaned up. Each child runs in its own process
+//! group (a Ctrl-C in the terminal reaches the supervisor only, which shuts the others
+//! down in order) and is sent SIGTERM if the supervisor itself dies. Children's output
+//! lines are prefixed with their name.
+
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader, Read};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde::{Deserialize, Serialize};
+
+use crate::error::input;
+
+/// The clock a deployment runs on (DESIGN §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// Frame k+1 only after the motion command for frame k: deterministic.
+    Lockstep,
+    /// The camera at its rate against the wall clock.
+    Realtime,
+}
+
+impl Clock {
+    /// The name used in files and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            Clock::Lockstep => "lockstep",
+            Clock::Realtime => "realtime",
+        }
+    }
+}
+
+/// When a process that ended is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    /// Never.
+    Never,
+    /// When it ended with a failure status or was killed by a signal.
+    OnFailure,
+    /// Whenever it ended.
+    Always,
+}
+
+fn default_clock() -> Clock {
+    Clock::Lockstep
+}
+fn default_rate() -> f64 {
+    30.0
+}
+fn default_lockstep_rate() -> f64 {
+    10.0
+}
+fn default_restart() -> Restart {
+    Restart::OnFailure
+}
+
+/// A launch file as written.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaunchFile {
+    /// The clock (`--clock` overrides it).
+    #[serde(default = "default_clock")]
+    pub clock: Clock,
+    /// Camera rate in realtime mode, Hz.
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    /// Frames per simulated second in lockstep mode.
+    #[serde(default = "default_lockstep_rate")]
+    pub lockstep_rate_hz: f64,
+    /// The processes, in start order.
+    #[serde(default)]
+    pub process: Vec<ProcessSpec>,
+}
+
+/// One `[[process]]` of a launch file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    /// Unique name; the prefix of its log lines.
+    pub name: String,
+    /// The binary: next to `vg` first, then on PATH (or a path, if it has a slash).
+    pub exec: String,
+    /// Arguments, with placeholders.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Restart policy.
+    #[serde(default = "default_restart")]
+    pub restart: Restart,
+}
+
+/// The placeholders a launch file may use in `args`.
+pub const PLACEHOLDERS: [&str; 9] = [
+    "world",
+    "seed",
+    "out",
+    "prefix",
+    "close",
+    "spacing_m",
+    "duration",
+    "clock",
+    "rate_hz",
+];
+
+/// A launch file checked: every exec found, every placeholder known.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Launch {
+    /// The file it came from.
+    pub path: PathBuf,
+    /// Its contents.
+    pub file: LaunchFile,
+    /// Each process's binary, resolved.
+    pub execs: Vec<PathBuf>,
+}
+
+impl Launch {
+    /// Reads and checks a launch file.
+    pub fn load(path: &Path) -> Result<Launch> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| input(format!("{}: cannot read: {e}", path.display())))?;
+        Launch::parse(&text, path)
+    }
+
+    /// Checks launch-file `text` (named `path` in messages).
+    pub fn parse(text: &str, path: &Path) -> Result<Launch> {
+        let file: LaunchFile = toml::from_str(text).map_err(|e| {
+            input(format!(
+                "{}: {}",
+                path.display(),
+                e.to_string().trim().replace('\n', " ")
+            ))
+        })?;
+        let bad = |what: String| input(format!("{}: {what}", path.display()));
+        if file.process.is_empty() {
+            return Err(bad("no [[process]] to start".into()));
+        }
+        for (key, v) in [
+            ("rate_hz", file.rate_hz),
+            ("lockstep_rate_hz", file.lockstep_rate_hz),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
+                return Err(bad(format!("{key} = {v}: must be in (0, 10000]")));
+            }
+        }
+        let mut names = BTreeSet::new();
+        let mut execs = Vec::new();
+        for p in &file.process {
+            let valid = !p.name.is_empty()
+                && p.name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            if !valid {
+                return Err(bad(format!(
+                    "process name {:?}: use letters, digits, - and _",
+                    p.name
+                )));
+            }
+            if !names.insert(p.name.as_str()) {
+                return Err(bad(format!("two processes are named {:?}", p.name)));
+            }
+            for a in &p.args {
+                for name in placeholders(a).map_err(|e| bad(format!("process {}: {e}", p.name)))? {
+                    if !PLACEHOLDERS.contains(&name) {
+                        return Err(bad(format!(
+                            "process {}: unknown placeholder {{{name}}} (known: {})",
+                            p.name,
+                            PLACEHOLDERS.map(|n| format!("{{{n}}}")).join(" ")
+                        )));
+                    }
+                }
+            }
+            execs.push(find_exec(&p.exec).ok_or_else(|| {
+                bad(format!(
+                    "process {}: exec {:?} not found next to vg or on PATH",
+                    p.name, p.exec
+                ))
+            })?);
+        }
+        Ok(Launch {
+            path: path.to_owned(),
+            file,
+            execs,
+        })
+    }
+
+    /// Whether any process's arguments use placeholder `name`.
+    pub fn uses(&self, name: &str) -> bool {
+        self.file.process.iter().any(|p| {
+            p.args
+                .iter()
+                .any(|a| placeholders(a).is_ok_and(|v| v.contains(&name)))
+        })
+    }
+
+    /// The command lines to start, with the placeholders filled in from `values`.
+    pub fn commands(&self, values: &Values) -> Vec<ProcessCommand> {
+        self.file
+            .process
+            .iter()
+            .zip(&self.execs)
+            .map(|(p, exec)| ProcessCommand {
+                name: p.name.clone(),
+                exec: exec.clone(),
+                args: p.args.iter().map(|a| values.fill(a)).collect(),
+                restart: p.restart,
+            })
+            .collect()
+    }
+}
+
+/// The placeholders in `arg`, or why its braces do not parse.
+fn placeholders(arg: &str) -> Result<Vec<&str>, String> {
+    let mut out = Vec::new();
+    let mut rest = arg;
+    while let Some(open) = rest.find('{') {
+        let after = &rest[open + 1..];
+        let close = after
+            .find('}')
+            .ok_or_else(|| format!("argument {arg:?} has an unclosed {{"))?;
+        out.push(&after[..close]);
+        rest = &after[close + 1..];
+    }
+    if rest.contains('}') {
+        return Err(format!("argument {arg:?} has a stray }}"));
+    }
+    Ok(out)
+}
+
+/// Finds `exec`: a path as given if it has a slash, else next to the running binary,
+/// else on PATH.
+pub fn find_exec(exec: &str) -> Option<PathBuf> {
+    let runnable = |p: &Path| {
+        use std::os::unix::fs::PermissionsExt;
+        p.metadata()
+            .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+    };
+    if exec.is_empty() {
+        return None;
+    }
+    if exec.contains('/') {
+        let p = PathBuf::from(exec);
+        return runnable(&p).then_some(p);
+    }
+    let beside = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join(exec)));
+    if let Some(p) = beside.filter(|p| runnable(p)) {
+        return Some(p);
+    }
+    std::env::var_os("PATH").and_then(|path| {
+        std::env::split_paths(&path)
+            .map(|d| d.join(exec))
+            .find(|p| runnable(p))
+    })
+}
+
+/// What the placeholders stand for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Values {
+    /// `{world}`.
+    pub world: PathBuf,
+    /// `{seed}`.
+    pub seed: u64,
+    /// `{out}`.
+    pub out: PathBuf,
+    /// `{prefix}`.
+    pub prefix: String,
+    /// `{close}`: the classifier threshold.
+    pub close: f32,
+    /// `{spacing_m}`: the longest travel between snapshots, a tenth of the world's
+    /// diagonal × 0.7 (the harness's setting).
+    pub spacing_m: f64,
+    /// `{duration}`: seconds of exploration (infinite: until stopped).
+    pub duration_s: f64,
+    /// `{clock}`.
+    pub clock: Clock,
+    /// `{rate_hz}`: the camera rate in realtime mode, frames per simulated second in
+    /// lockstep.
+    pub rate_hz: f64,
+}
+
+impl Values {
+    fn fill(&self, arg: &str) -> String {
+        let duration = if self.duration_s.is_finite() {
+            self.duration_s.to_string()
+        } else {
+            "inf".to_owned()
+        };
+        arg.replace("{world}", &self.world.display().to_string())
+            .replace("{seed}", &self.seed.to_string())
+            .replace("{out}", &self.out.display().to_string())
+            .replace("{prefix}", &self.prefix)
+            .replace("{close}", &self.close.to_string())
+            .replace("{spacing_m}", &self.spacing_m.to_string())
+            .replace("{duration}", &duration)
+            .replace("{clock}", self.clock.name())
+            .replace("{rate_hz}", &self.rate_hz.to_string())
+    }
+}
+
+/// A process to start: its launch-file entry with everything filled in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProcessCommand {
+    /// Its name.
+    pub name: String,
+    /// The binary.
+    pub exec: PathBuf,
+    /// Its arguments.
+    pub args: Vec<String>,
+    /// Restart policy.
+    pub restart: Restart,
+}
+
+/// Where children's prefixed output lines go.
+pub type LogSink = Arc<dyn Fn(&str) + Send + Sync>;
+
+/// What the supervisor knows of one process.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ProcessStatus {
+    /// Its name.
+    pub name: String,
+    /// Its current pid (the last one, if it is not running).
+    pub pid: u32,
+    /// Times it was restarted.
+    pub restarts: u32,
+    /// Whether it is running.
+    pub running: bool,
+    /// How it last ended, if it has.
+    pub last_exit: Option<String>,
+}
+
+struct Slot {
+    command: ProcessCommand,
+    child: Option<Child>,
+    status: ProcessStatus,
+    started: Instant,
+    backoff: Duration,
+    restart_at: Option<Instant>,
+    ever_up: bool,
+}
+
+/// Backoff before the first restart.
+const FIRST_BACKOFF: Duration = Duration::from_millis(500);
+/// Longest backoff.
+const MAX_BACKOFF: Duration = Duration::from_secs(8);
+/// A process up this long gets its backoff reset.
+const STABLE: Duration = Duration::from_secs(10);
+/// How long processes get to end after SIGTERM before SIGKILL.
+const GRACE: Duration = Duration::from_secs(5);
+
+/// Starts and supervises a deployment's processes (see the module documentation).
+pub struct Supervisor {
+    slots: Vec<Slot>,
+    log: LogSink,
+    bus: vg_interfaces::bus::Bus,
+}
+
+impl Supervisor {
+    /// Starts every process of `commands`, in order, on the deployment `prefix`.
+    pub fn start(commands: Vec<ProcessCommand>, prefix: &str, log: LogSink) -> Result<Supervisor> {
+        let bus = vg_interfaces::bus::Bus::open(prefix, "launch").context("joining the bus")?;
+        let mut sup = Supervisor {
+            slots: Vec::new(),
+            log,
+            bus,
+        };
+        for command in commands {
+            let status = ProcessStatus {
+                name: command.name.clone(),
+                pid: 0,
+                restarts: 0,
+                running: false,
+                last_exit: None,
+            };
+            sup.slots.push(Slot {
+                command,
+                child: None,
+                status,
+                started: Instant::now(),
+                backoff: FIRST_BACKOFF,
+                restart_at: None,
+                ever_up: false,
+            });
+        }
+        for i in 0..sup.slots.len() {
+            if let Err(e) = sup.spawn(i) {
+                sup.shutdown();
+                return Err(e);
+            }
+        }
+        Ok(sup)
+    }
+
+    fn spawn(&mut self, i: usize) -> Result<()> {
+        let slot = &mut self.slots[i];
+        let mut cmd = Command::new(&slot.command.exec);
+        cmd.args(&slot.command.args)
+            .env("VG_PROCESS", &slot.command.name)
+            .env("VG_RESTARTS", slot.status.restarts.to_string())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0);
+        // SAFETY: `set_pdeathsig` is a single prctl call, async-signal-safe, and touches
+        // no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                nix::sys::prctl::set_pdeathsig(Some(Signal::SIGTERM)).map_err(std::io::Error::from)
+            });
+        }
+        let mut child = cmd.spawn().map_err(|e| {
+            input(format!(
+                "{}: cannot start {}: {e}",
+                slot.command.name,
+                slot.command.exec.display()
+            ))
+        })?;
+        for stream in [
+            child
+                .stdout
+                .take()
+                .map(|s| Box::new(s) as Box<dyn Read + Send>),
+            child
+                .stderr
+                .take()
+                .map(|s| Box::new(s) as Box<dyn Read + Send>),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            let log = self.log.clone();
+            let name = slot.command.name.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(stream).lines() {
+                    match line {
+                        Ok(l) => log(&format!("[{name}] {l}")),
+                        Err(_) => break,
+                    }
+                }
+            });
+        }
+        slot.status.pid = child.id();
+        slot.status.running = true;
+        slot.started = Instant::now();
+        slot.child = Some(child);
+        slot.restart_at = None;
+        Ok(())
+    }
+
+    /// Reaps processes that ended and restarts those due. A process that exits with
+    /// status 2 (bad input) before it was ever up for a second is fatal: everything is
+    /// shut down and the error returned.
+    pub fn poll(&mut self) -> Result<()> {
+        let now = Instant::now();
+        let mut cleaned = false;
+        for i in 0..self.slots.len() {
+            let ended = match self.slots[i].child.as_mut().map(Child::try_wait) {
+                Some(Ok(Some(status))) => Some(status),
+                Some(Ok(None)) | None => None,
+                Some(Err(e)) => return Err(anyhow::anyhow!("waiting for a process: {e}")),
+            };
+            if let Some(status) = ended {
+                let slot = &mut self.slots[i];
+                slot.child = None;
+                slot.status.running = false;
+                let up = now.duration_since(slot.started);
+                slot.ever_up |= up >= Duration::from_secs(1);
+                let how = describe(status);
+                (self.log)(&format!(
+                    "[launch] {} (pid {}) {how}",
+                    slot.command.name, slot.status.pid
+                ));
+                slot.status.last_exit = Some(how.clone());
+                if status.code() == Some(2) && !slot.ever_up {
+                    let name = slot.command.name.clone();
+                    self.shutdown();
+                    return Err(input(format!(
+                        "{name} refused its arguments ({how}); see its line above"
+                    )));
+                }
+                let again = match slot.command.restart {
+                    Restart::Never => false,
+                    Restart::OnFailure => !status.success(),
+                    Restart::Always => true,
+                };
+                if again {
+                    if up >= STABLE {
+                        slot.backoff = FIRST_BACKOFF;
+                    }
+                    slot.restart_at = Some(now + slot.backoff);
+                    (self.log)(&format!(
+                        "[launch] restarting {} in {:.1} s",
+                        slot.command.name,
+                        slot.backoff.as_secs_f64()
+                    ));
+                    slot.backoff = (slot.backoff * 2).min(MAX_BACKOFF);
+                }
+            }
+            if self.slots[i].restart_at.is_some_and(|t| now >= t) {
+                if !cleaned {
+                    self.bus.cleanup_dead_nodes();
+                    cleaned = true;
+                }
+                self.slots[i].status.restarts += 1;
+                self.spawn(i)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Where every process stands.
+    pub fn status(&self) -> Vec<ProcessStatus> {
+        self.slots.iter().map(|s| s.status.clone()).collect()
+    }
+
+    /// Whether every process has ended and none is due to restart.
+    pub fn all_done(&self) -> bool {
+        self.slots
+            .iter()
+            .all(|s| s.child.is_none() && s.restart_at.is_none())
+    }
+
+    /// Ends every process: SIGTERM, up to 5 s to exit, then SIGKILL; then cleans up
+    /// what they left on the bus.
+    pub fn shutdown(&mut self) {
+        for slot in &mut self.slots {
+            slot.restart_at = None;
+            if let Some(child) = &slot.child {
+                let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + GRACE;
+        loop {
+            let mut left = false;
+            for slot in &mut self.slots {
+                if let Some(child) = &mut slot.child {
+                    match child.try_wait() {
+                        Ok(Some(status)) => {
+                            slot.status.last_exit = Some(describe(status));
+                            slot.status.running = false;
+                            slot.child = None;
+                        }
+                        Ok(None) if Instant::now() >= deadline => {
+                            let _ = child.kill();
+                            let _ = child.wait();
+                            slot.status.last_exit = Some("killed after 5 s".to_owned());
+                            slot.status.running = false;
+                            slot.child = None;
+                        }
+                        Ok(None) => left = true,
+                        Err(_) => slot.child = None,
+                    }
+                }
+            }
+            if !left {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.bus.cleanup_dead_nodes();
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        if self.slots.iter().any(|s| s.child.is_some()) {
+            self.shutdown();
+        }
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(0), _) => "exited".to_owned(),
+        (Some(c), _) => format!("exited with status {c}"),
+        (None, Some(s)) => format!(
+            "killed by {}",
+            Signal::try_from(s).map_or_else(|_| format!("signal {s}"), |s| s.as_str().to_owned())
+        ),
+        (None, None) => "ended".to_owned(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Launch> {
+        Launch::parse(text, Path::new("t.toml"))
+    }
+
+    #[test]
+    fn launch_files_are_checked_before_anything_starts() {
+        let ok = parse("[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"{seed}\"]\n")
+            .expect("valid");
+        assert_eq!(ok.file.clock, Clock::Lockstep);
+        assert_eq!(ok.file.process[0].restart, Restart::OnFailure);
+        for (text, says) in [
+            (
+                "colour = 1\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "colour",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\nretry = 3\n",
+                "retry",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"no-such-binary-vg\"\n",
+                "no-such-binary-vg",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "two processes",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"{wrold}\"]\n",
+                "{wrold}",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\nrestart = \"sometimes\"\n",
+                "sometimes",
+            ),
+            (
+                "clock = \"fast\"\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "fast",
+            ),
+            (
+                "rate_hz = 0\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "rate_hz",
+            ),
+            ("clock = \"lockstep\"\n", "no [[process]]"),
+        ] {
+            let e = parse(text).expect_err(text);
+            let line = format!("{e:#}");
+            assert!(line.contains(says), "{text:?} gave {line:?}");
+            assert!(line.starts_with("t.toml"), "{line}");
+            assert!(e.downcast_ref::<crate::error::InputError>().is_some());
+        }
+    }
+
+    #[test]
+    fn placeholders_are_filled() {
+        let l = parse(
+            "[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"--w={world}\", \"{seed}{clock}\", \"{duration}\"]\n",
+        )
+        .expect("valid");
+        assert!(l.uses("world") && !l.uses("close"));
+        let v = Values {
+            world: "w.toml".into(),
+            seed: 7,
+            out: "o".into(),
+            prefix: "p".into(),
+            close: 0.25,
+            spacing_m: 0.1,
+            duration_s: f64::INFINITY,
+            clock: Clock::Realtime,
+            rate_hz: 30.0,
+        };
+        let c = &l.commands(&v)[0];
+        assert_eq!(c.args, ["--w=w.toml", "7realtime", "inf"]);
+    }
+}

@@ -1,0 +1,737 @@
+//! `vg run` and `vg launch`: the deployment as separate processes.
+//!
+//! `vg run` starts the processes of a launch file under a supervisor, watches the robot
+//! explore for `--duration` simulated seconds (the graph process saves graph.bin and
+//! says `Explored` when the time is up), then runs the link test and navigation trials
+//! through the running processes: it pauses the simulator, teleports the robot with
+//! `sim/control`, hands the graph process a trial on `graph/command` and waits for the
+//! trial's end on `graph/trial`. The trials are the same [`vg_graph::Route`]s the
+//! in-process harness drives, and success is judged the same way, from the simulator's
+//! true pose. Restarts are survived: a trial during which any process restarted is run
+//! again.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use serde::Serialize;
+use vg_graph::learner::exploration_frames;
+use vg_graph::{RouteEnd, ViewGraph};
+use vg_interfaces::bus::{Bus, ControlClient, Publisher, Subscriber, Waiter, wait_timeout};
+use vg_interfaces::messages::{
+    GraphCommand, GraphEvent, GraphEventKind, MotionCommand, SimCommand, SimControlRequest,
+    SimControlResponse, SimPose, TrialKind, TrialReport, TrialState,
+};
+use vg_interfaces::{Header, monotonic_ns, topics};
+use vg_sim::{Pose, World};
+
+use crate::error::input;
+use crate::explore::{Growth, LinkTest, RING, off_by, test_links};
+use crate::latency::{Latency, LatencyLog};
+use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
+use crate::navigation::{NavigationResult, Outcome, RunInfo, trial_pairs};
+
+/// The default deployment.
+pub const DEFAULT_LAUNCH: &str = "launch/sim.toml";
+
+/// What `vg launch` and `vg run` start from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeployOptions {
+    /// The launch file.
+    pub launch: PathBuf,
+    /// `{world}`.
+    pub world: PathBuf,
+    /// `{seed}`.
+    pub seed: u64,
+    /// `{out}`.
+    pub out: PathBuf,
+    /// `{prefix}`; default: the user's (`vg launch`) or one of this run's own (`vg run`).
+    pub prefix: Option<String>,
+    /// Overrides the launch file's clock.
+    pub clock: Option<Clock>,
+    /// `{duration}`, simulated seconds of exploration.
+    pub duration_s: f64,
+}
+
+/// A launch file checked and its placeholders' values worked out: everything that can
+/// be wrong with the input is found here, before any process starts.
+pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, Values, World)> {
+    let launch = Launch::load(&opts.launch)?;
+    let world = crate::world_cmd::load_world(&opts.world)?;
+    if opts.duration_s.is_nan() || opts.duration_s <= 0.0 {
+        return Err(input("--duration must be a positive number of seconds"));
+    }
+    let prefix = opts.prefix.clone().unwrap_or(default_prefix);
+    let valid = !prefix.is_empty()
+        && prefix
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_/.".contains(c));
+    if !valid {
+        return Err(input(format!(
+            "--prefix {prefix:?}: use letters, digits and - _ / ."
+        )));
+    }
+    std::fs::create_dir_all(&opts.out)
+        .map_err(|e| input(format!("{}: cannot create: {e}", opts.out.display())))?;
+    let clock = opts.clock.unwrap_or(launch.file.clock);
+    let rate_hz = match clock {
+        Clock::Lockstep => launch.file.lockstep_rate_hz,
+        Clock::Realtime => launch.file.rate_hz,
+    };
+    // The threshold `vg explore` calibrates, so that both learn the same graph.
+    let close = crate::eval_classifier::calibrate_threshold(
+        &world,
+        &crate::views::ViewSource {
+            samples: RING,
+            through_camera: true,
+            ..crate::views::ViewSource::default()
+        },
+        1000,
+        opts.seed,
+    )?;
+    let values = Values {
+        world: opts.world.clone(),
+        seed: opts.seed,
+        out: opts.out.clone(),
+        prefix,
+        close,
+        spacing_m: 0.7 * world.diagonal_m() / 10.0,
+        duration_s: opts.duration_s,
+        clock,
+        rate_hz,
+    };
+    Ok((launch, values, world))
+}
+
+/// `vg launch`: starts the deployment and supervises it until Ctrl-C or SIGTERM (or
+/// until every process has ended for good).
+pub fn launch(opts: &DeployOptions) -> Result<()> {
+    let (launch, values, _) = prepare(opts, topics::default_prefix())?;
+    let log: LogSink = Arc::new(|line: &str| eprintln!("{line}"));
+    let mut sup = Supervisor::start(launch.commands(&values), &values.prefix, log)?;
+    eprintln!(
+        "[launch] {} processes from {} on prefix {} ({}); Ctrl-C stops them",
+        launch.file.process.len(),
+        launch.path.display(),
+        values.prefix,
+        values.clock.name()
+    );
+    let node = Bus::open(&values.prefix, "launch-wait").context("joining the bus")?;
+    loop {
+        if node.node().wait(Duration::from_millis(100)).is_err() {
+            eprintln!("[launch] stopping");
+            sup.shutdown();
+            return Ok(());
+        }
+        sup.poll()?;
+        if sup.all_done() {
+            eprintln!("[launch] every process has ended");
+            sup.shutdown();
+            return Ok(());
+        }
+    }
+}
+
+/// `vg run`'s settings beyond the deployment's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOptions {
+    /// The deployment.
+    pub deploy: DeployOptions,
+    /// Navigation trials.
+    pub trials: usize,
+}
+
+/// `vg run`'s summary.json (DESIGN §8).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    /// Nodes of the explored graph.
+    pub nodes: usize,
+    /// Links.
+    pub links: usize,
+    /// The link test through the processes.
+    pub link_test: LinkTest,
+    /// Navigation trials through the processes.
+    pub navigation: NavigationResult,
+    /// Latency of the loop (robot/motion's hop traces).
+    pub latency: Latency,
+    /// Every process: name, pid, restarts.
+    pub processes: Vec<ProcessStatus>,
+    /// Non-links.
+    pub nonlinks: usize,
+    /// Components.
+    pub components: usize,
+    /// Simulated seconds explored.
+    pub duration_s: f64,
+    /// Frames of exploration.
+    pub exploration_frames: u64,
+    /// Nodes and links over time.
+    pub growth: Vec<Growth>,
+    /// The classifier threshold.
+    pub close_threshold: f32,
+    /// The deployment's service-name prefix.
+    pub prefix: String,
+    /// The clock.
+    pub clock: Clock,
+    /// Wall-clock seconds of the whole run.
+    pub wall_s: f64,
+}
+
+/// Progress reports of a run, for the bar.
+pub trait Progress {
+    /// A new phase of `len` steps.
+    fn phase(&self, name: &str, len: u64);
+    /// Steps done in the phase.
+    fn set(&self, done: u64);
+    /// A log line (a process's output, a restart).
+    fn line(&self, line: &str);
+}
+
+/// Frames without progress after which the loop counts as stalled.
+const STALL: Duration = Duration::from_secs(90);
+/// Attempts per trial (a restart during one makes it void).
+const ATTEMPTS: u64 = 3;
+
+struct Session<'a> {
+    sup: Supervisor,
+    waitset: &'a Waiter,
+    poses: &'a Subscriber<SimPose>,
+    events: &'a Subscriber<GraphEvent>,
+    reports: &'a Subscriber<TrialReport>,
+    motion: &'a Subscriber<MotionCommand>,
+    commands: Publisher<GraphCommand>,
+    control: ControlClient,
+    latency: LatencyLog,
+    pose: Option<SimPose>,
+    last_progress: Instant,
+    pending_reports: Vec<TrialReport>,
+    events_seen: Vec<GraphEvent>,
+    progress: &'a dyn Progress,
+}
+
+impl Session<'_> {
+    /// Waits up to `timeout` for samples, takes them in, and lets the supervisor reap
+    /// and restart. Fails on Ctrl-C / SIGTERM and on a fatal process error.
+    fn tick(&mut self, timeout: Duration) -> Result<()> {
+        if !wait_timeout(self.waitset, timeout)? {
+            return Err(anyhow!("interrupted"));
+        }
+        while let Some(p) = self.poses.receive()? {
+            if self.pose.is_none_or(|q| q.header.seq != p.header.seq) {
+                self.last_progress = Instant::now();
+            }
+            self.pose = Some(*p);
+        }
+        while let Some(m) = self.motion.receive()? {
+            self.latency.add(&m.header);
+        }
+        while let Some(e) = self.events.receive()? {
+            self.events_seen.push(*e);
+        }
+        while let Some(r) = self.reports.receive()? {
+            self.pending_reports.push(*r);
+        }
+        self.sup.poll()?;
+        if self.last_progress.elapsed() > STALL {
+            let status: Vec<String> = self
+                .sup
+                .status()
+                .iter()
+                .map(|s| {
+                    format!(
+                        "{} {}",
+                        s.name,
+                        if s.running {
+                            "running".to_owned()
+                        } else {
+                            s.last_exit.clone().unwrap_or_default()
+                        }
+                    )
+                })
+                .collect();
+            return Err(anyhow!(
+                "the loop made no progress for {} s (last frame {}): {}",
+                STALL.as_secs(),
+                self.pose.map_or(0, |p| p.header.seq),
+                status.join(", ")
+            ));
+        }
+        Ok(())
+    }
+
+    fn restarts(&self) -> u32 {
+        self.sup.status().iter().map(|s| s.restarts).sum()
+    }
+
+    /// A sim/control request, retried while the simulator is down or restarting.
+    fn control(&mut self, req: SimControlRequest) -> Result<SimControlResponse> {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            match self.control.request(req, Duration::from_millis(500)) {
+                Ok(r) => return Ok(r),
+                Err(e) if Instant::now() >= deadline => {
+                    return Err(anyhow!("the simulator does not answer: {e}"));
+                }
+                Err(_) => {
+                    self.last_progress = Instant::now();
+                    self.tick(Duration::from_millis(50))?;
+                }
+            }
+        }
+    }
+
+    /// Waits for a report of `trial` whose state `want` accepts, re-sending `command`
+    /// every second if `resend`; `None` after `timeout`.
+    fn report(
+        &mut self,
+        trial: u64,
+        command: &GraphCommand,
+        resend: bool,
+        want: impl Fn(TrialState) -> bool,
+        timeout: Duration,
+    ) -> Result<Option<TrialReport>> {
+        let deadline = Instant::now() + timeout;
+        let mut sent = Instant::now();
+        while Instant::now() < deadline {
+            let found = self
+                .pending_reports
+                .iter()
+                .position(|r| r.trial == trial && TrialState::from_u32(r.state).is_some_and(&want));
+            if let Some(i) = found {
+                let r = self.pending_reports.remove(i);
+                self.pending_reports.retain(|r| r.trial != trial);
+                return Ok(Some(r));
+            }
+            if resend && sent.elapsed() >= Duration::from_secs(1) {
+                self.commands.send(*command)?;
+                sent = Instant::now();
+            }
+            self.tick(Duration::from_millis(100))?;
+        }
+        Ok(None)
+    }
+
+    /// The true pose at frame `seq` or later (the robot stands still once a trial has
+    /// ended).
+    fn pose_from(&mut self, seq: u64) -> Result<Option<SimPose>> {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if let Some(p) = self.pose.filter(|p| p.header.seq >= seq) {
+                return Ok(Some(p));
+            }
+            self.tick(Duration::from_millis(50))?;
+        }
+        Ok(None)
+    }
+
+    /// One trial through the processes: pause, teleport to `start`, command, resume,
+    /// wait for the end. Returns the final report and true pose, or `None` if no attempt
+    /// got through.
+    fn trial(
+        &mut self,
+        id: u64,
+        kind: TrialKind,
+        from: u64,
+        target: u64,
+        start: Pose,
+    ) -> Result<Option<(TrialReport, SimPose)>> {
+        for attempt in 0..ATTEMPTS {
+            let trial = id * ATTEMPTS + attempt;
+            let restarts = self.restarts();
+            self.control(SimControlRequest::simple(SimCommand::Pause))?;
+            let placed = self.control(SimControlRequest::teleport(
+                start.x_m,
+                start.y_m,
+                start.heading_rad,
+            ))?;
+            if placed.ok == 0 {
+                self.progress.line(&format!(
+                    "[run] trial {id}: the simulator refused the start pose ({:.3}, {:.3})",
+                    start.x_m, start.y_m
+                ));
+                self.control(SimControlRequest::simple(SimCommand::Resume))?;
+                return Ok(None);
+            }
+            // Frame next_seq went out before the teleport; the next one shows the start.
+            let start_seq = placed.next_seq + 1;
+            let command = GraphCommand {
+                header: Header::new(start_seq, monotonic_ns()),
+                trial,
+                kind: kind as u32,
+                reserved: 0,
+                from,
+                target,
+                start_seq,
+            };
+            self.commands.send(command)?;
+            let started = self.report(trial, &command, true, |_| true, Duration::from_secs(30))?;
+            self.control(SimControlRequest::simple(SimCommand::Resume))?;
+            match started.and_then(|r| TrialState::from_u32(r.state)) {
+                Some(TrialState::Refused) => {
+                    self.progress
+                        .line(&format!("[run] trial {id}: refused by the graph process"));
+                    return Ok(None);
+                }
+                Some(TrialState::Started) => {}
+                Some(_) => {
+                    // Ended before we saw it start: take that end only if nothing restarted.
+                    if self.restarts() == restarts
+                        && let Some(r) = started
+                        && let Some(p) = self.pose_from(r.header.seq)?
+                    {
+                        return Ok(Some((r, p)));
+                    }
+                    continue;
+                }
+                None => continue,
+            }
+            let end = self.report(
+                trial,
+                &command,
+                false,
+                |s| s != TrialState::Started,
+                Duration::from_secs(600),
+            )?;
+            if self.restarts() != restarts {
+                self.progress.line(&format!(
+                    "[run] trial {id}: a process restarted during it; running it again"
+                ));
+                continue;
+            }
+            let Some(end) = end else {
+                continue;
+            };
+            let Some(pose) = self.pose_from(end.header.seq)? else {
+                continue;
+            };
+            return Ok(Some((end, pose)));
+        }
+        Ok(None)
+    }
+}
+
+/// The strategy the launch file gives the graph process (`--strategy`), for run.json.
+fn strategy_of(launch: &Launch) -> String {
+    launch
+        .file
+        .process
+        .iter()
+        .find_map(|p| {
+            p.args
+                .iter()
+                .position(|a| a == "--strategy")
+                .and_then(|i| p.args.get(i + 1).cloned())
+        })
+        .unwrap_or_else(|| "default".to_owned())
+}
+
+/// `vg run`: see the module documentation. Writes everything into `--out`.
+pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
+    let began = Instant::now();
+    let d = &opts.deploy;
+    if !d.duration_s.is_finite() {
+        return Err(input("--duration must be a finite number of seconds"));
+    }
+    if opts.trials == 0 {
+        return Err(input("--trials must be at least 1"));
+    }
+    let own = format!("{}-run{}", topics::default_prefix(), std::process::id());
+    let (launch, values, world) = prepare(d, own)?;
+    // A fresh run: no graph, journal or simulator state of an earlier one is resumed.
+    for stale in ["graph.bin", "graph.journal", "sim.state"] {
+        let p = d.out.join(stale);
+        if p.exists() {
+            std::fs::remove_file(&p)
+                .map_err(|e| input(format!("{}: cannot remove: {e}", p.display())))?;
+        }
+    }
+    let bus = Bus::open(&values.prefix, "run").context("joining the bus")?;
+    let poses = bus.subscriber(&topics::SIM_POSE)?;
+    let events = bus.subscriber(&topics::GRAPH_EVENT)?;
+    let reports = bus.subscriber(&topics::GRAPH_TRIAL)?;
+    let motion = bus.subscriber(&topics::ROBOT_MOTION)?;
+    let commands = bus.publisher(&topics::GRAPH_COMMAND)?;
+    let control = bus.control_client()?;
+    let waitset = bus.waitset()?;
+    let attach = |e| anyhow!("attaching to the WaitSet: {e:?}");
+    let _g1 = waitset.attach_notification(&poses).map_err(attach)?;
+    let _g2 = waitset.attach_notification(&events).map_err(attach)?;
+    let _g3 = waitset.attach_notification(&reports).map_err(attach)?;
+    let _g4 = waitset.attach_notification(&motion).map_err(attach)?;
+
+    let frames = exploration_frames(d.duration_s, values.rate_hz);
+    progress.phase("exploring", frames);
+    // The supervisor's reader threads queue the processes' lines; the session prints
+    // them through the progress bar.
+    let log_lines = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+    let sink = log_lines.clone();
+    let log: LogSink = Arc::new(move |line: &str| {
+        if let Ok(mut l) = sink.lock() {
+            l.push(line.to_owned());
+        }
+    });
+    let sup = Supervisor::start(launch.commands(&values), &values.prefix, log)?;
+    let mut s = Session {
+        sup,
+        waitset: &waitset,
+        poses: &poses,
+        events: &events,
+        reports: &reports,
+        motion: &motion,
+        commands,
+        control,
+        latency: LatencyLog::new(),
+        pose: None,
+        last_progress: Instant::now(),
+        pending_reports: Vec::new(),
+        events_seen: Vec::new(),
+        progress,
+    };
+    let flush = |progress: &dyn Progress| {
+        if let Ok(mut l) = log_lines.lock() {
+            for line in l.drain(..) {
+                progress.line(&line);
+            }
+        }
+    };
+    let result = (|| -> Result<RunSummary> {
+        // Exploration: until the graph process says it has saved the explored graph.
+        let mut growth = vec![Growth {
+            t_s: 0.0,
+            nodes: 0,
+            links: 0,
+        }];
+        let (mut nodes, mut links) = (0usize, 0usize);
+        let mut next_growth = 10.0;
+        let explored = loop {
+            s.tick(Duration::from_millis(200))?;
+            flush(progress);
+            let seq = s.pose.map_or(0, |p| p.header.seq);
+            progress.set(seq.min(frames));
+            let t = seq as f64 / values.rate_hz;
+            let mut done = None;
+            for e in s.events_seen.drain(..) {
+                let at = e.header.seq as f64 / values.rate_hz;
+                match GraphEventKind::from_u32(e.kind) {
+                    Some(GraphEventKind::NodeAdded) => nodes += 1,
+                    Some(GraphEventKind::LinkAdded) => links += 1,
+                    Some(GraphEventKind::Explored) => {
+                        done = Some(e);
+                        continue;
+                    }
+                    _ => continue,
+                }
+                growth.push(Growth {
+                    t_s: at,
+                    nodes,
+                    links,
+                });
+            }
+            if t >= next_growth && done.is_none() {
+                growth.push(Growth {
+                    t_s: t,
+                    nodes,
+                    links,
+                });
+                next_growth = (t / 10.0).floor() * 10.0 + 10.0;
+            }
+            if let Some(e) = done {
+                break e;
+            }
+        };
+        s.control(SimControlRequest::simple(SimCommand::Pause))?;
+        let graph_file = d.out.join("graph.bin");
+        let graph = ViewGraph::load(&graph_file, RING)?;
+        growth.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        growth.push(Growth {
+            t_s: frames as f64 / values.rate_hz,
+            nodes: graph.node_count(),
+            links: graph.link_count(),
+        });
+        if explored.node_a as usize != graph.node_count() {
+            progress.line(&format!(
+                "[run] graph.bin holds {} nodes, the graph process reported {}",
+                graph.node_count(),
+                explored.node_a
+            ));
+        }
+
+        // The link test, as `vg explore` runs it, through the processes.
+        let diag = world.diagonal_m();
+        let links_to_test = test_links(&graph);
+        progress.phase("link test", links_to_test.len() as u64);
+        let mut succeeded = 0;
+        let mut id = 0u64;
+        for (k, &(_, b, start, goal)) in links_to_test.iter().enumerate() {
+            id += 1;
+            if let Some((r, p)) = s.trial(id, TrialKind::Home, 0, b, start)? {
+                let pose = Pose::new(p.x_m, p.y_m, p.heading_rad);
+                if r.state == TrialState::Arrived as u32 && off_by(pose, goal) <= 0.05 * diag {
+                    succeeded += 1;
+                }
+            }
+            flush(progress);
+            progress.set(k as u64 + 1);
+        }
+        let link_test = LinkTest::new(links_to_test.len(), succeeded);
+
+        // Navigation between random node pairs, as `vg eval navigation` runs it.
+        let pairs = trial_pairs(&graph, opts.trials, d.seed)?;
+        progress.phase("navigation", pairs.len() as u64);
+        let mut outcomes = Vec::new();
+        for (k, &(a, b)) in pairs.iter().enumerate() {
+            id += 1;
+            let (Some(pa), Some(pb)) = (
+                graph.node(a).and_then(|n| n.pose),
+                graph.node(b).and_then(|n| n.pose),
+            ) else {
+                continue;
+            };
+            let start = Pose::new(pa[0], pa[1], pa[2]);
+            let outcome = match s.trial(id, TrialKind::Navigate, a, b, start)? {
+                Some((r, p)) => Outcome {
+                    end: match TrialState::from_u32(r.state) {
+                        Some(TrialState::Arrived) => RouteEnd::Arrived,
+                        Some(TrialState::NoPath) => RouteEnd::NoPath,
+                        Some(TrialState::TimedOut) => RouteEnd::TimedOut,
+                        _ => RouteEnd::Lost,
+                    },
+                    off_m: off_by(Pose::new(p.x_m, p.y_m, p.heading_rad), [pb[0], pb[1]]),
+                    driven_m: r.driven_m,
+                    replans: r.replans,
+                    start: [pa[0], pa[1]],
+                    goal: [pb[0], pb[1]],
+                },
+                None => Outcome {
+                    end: RouteEnd::Lost,
+                    off_m: f64::INFINITY,
+                    driven_m: 0.0,
+                    replans: 0,
+                    start: [pa[0], pa[1]],
+                    goal: [pb[0], pb[1]],
+                },
+            };
+            outcomes.push(outcome);
+            flush(progress);
+            progress.set(k as u64 + 1);
+        }
+        let navigation = NavigationResult::from_outcomes(&world, &outcomes);
+        s.sup.shutdown();
+        flush(progress);
+        Ok(RunSummary {
+            nodes: graph.node_count(),
+            links: graph.link_count(),
+            link_test,
+            navigation,
+            latency: s.latency.report(),
+            processes: s.sup.status(),
+            nonlinks: graph.nonlink_count(),
+            components: graph.component_count(),
+            duration_s: d.duration_s,
+            exploration_frames: frames,
+            growth,
+            close_threshold: values.close,
+            prefix: values.prefix.clone(),
+            clock: values.clock,
+            wall_s: began.elapsed().as_secs_f64(),
+        })
+    })();
+    s.sup.shutdown();
+    flush(progress);
+    let summary = result?;
+    let graph = ViewGraph::load(&d.out.join("graph.bin"), RING)?;
+    write_outputs(
+        &d.out,
+        &world,
+        &graph,
+        &summary,
+        &RunInfo {
+            world: d.world.display().to_string(),
+            seed: d.seed,
+            close_threshold: values.close,
+            rate_hz: values.rate_hz,
+            ideal_views: false,
+            strategy: strategy_of(&launch),
+        },
+        &s.latency,
+    )?;
+    Ok(summary)
+}
+
+/// Writes graph.png, growth.png, run.json, summary.json and latency.png into `dir`
+/// (graph.bin is the graph process's own).
+fn write_outputs(
+    dir: &Path,
+    world: &World,
+    graph: &ViewGraph,
+    summary: &RunSummary,
+    info: &RunInfo,
+    latency: &LatencyLog,
+) -> Result<()> {
+    vg_interfaces::codec::write_atomic(
+        &dir.join("run.json"),
+        serde_json::to_string_pretty(info)?.as_bytes(),
+    )?;
+    vg_interfaces::codec::write_atomic(
+        &dir.join("summary.json"),
+        serde_json::to_string_pretty(summary)?.as_bytes(),
+    )?;
+    crate::graph_plot::draw_graph(&dir.join("graph.png"), world, graph)?;
+    crate::graph_plot::draw_growth(&dir.join("growth.png"), &summary.growth)?;
+    latency.draw(
+        &dir.join("latency.png"),
+        &format!(
+            "loop latency, {} frames ({})",
+            latency.frames(),
+            summary.clock.name()
+        ),
+    )?;
+    Ok(())
+}
+
+/// The short table `vg run` prints at the end.
+pub fn table(s: &RunSummary) -> String {
+    let mut out = String::new();
+    let mut row = |k: &str, v: String| out.push_str(&format!("{k:<22} {v}\n"));
+    row(
+        "graph",
+        format!(
+            "{} nodes, {} links, {} non-links, {} components",
+            s.nodes, s.links, s.nonlinks, s.components
+        ),
+    );
+    row(
+        "link test",
+        format!(
+            "{}/{} ({:.1} %)",
+            s.link_test.succeeded,
+            s.link_test.tried,
+            100.0 * s.link_test.rate
+        ),
+    );
+    row(
+        "navigation",
+        format!(
+            "{}/{} ({:.1} %), path efficiency {:.2}",
+            s.navigation.succeeded,
+            s.navigation.trials,
+            100.0 * s.navigation.success_rate,
+            s.navigation.path_efficiency
+        ),
+    );
+    row(
+        "loop latency",
+        format!(
+            "p50 {:.0} µs, p99 {:.0} µs over {} frames",
+            s.latency.end_to_end.p50_us, s.latency.end_to_end.p99_us, s.latency.frames
+        ),
+    );
+    for p in &s.processes {
+        row(
+            &format!("process {}", p.name),
+            format!("pid {}, {} restarts", p.pid, p.restarts),
+        );
+    }
+    row("wall time", format!("{:.1} s", s.wall_s));
+    out
+}
