@@ -345,6 +345,25 @@ pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
     Ok(!stopping(result))
 }
 
+/// The names of every iceoryx2 service of deployment `prefix` (`{prefix}/…`), each
+/// once (a topic's publish-subscribe and event services share a name), sorted.
+pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
+    let mut names = std::collections::BTreeSet::new();
+    let start = format!("{prefix}/");
+    Ipc::list(iceoryx2::config::Config::global_config(), |details| {
+        let name = details.static_details.name().to_string();
+        if name.starts_with(&start) {
+            names.insert(name);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::Receive {
+        service: format!("{prefix}/*"),
+        reason: reason(e),
+    })?;
+    Ok(names.into_iter().collect())
+}
+
 /// As [`wait`], for at most `timeout`.
 pub fn wait_timeout(waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool, BusError> {
     let result = waitset

@@ -96,13 +96,22 @@ pub enum Arrival<'a, T> {
 #[derive(Debug, Clone)]
 pub struct OnePerSeq<T> {
     last: Option<(u64, T)>,
+    /// A stale sequence number and how often it came in a row.
+    stale: Option<(u64, u32)>,
 }
 
 impl<T> Default for OnePerSeq<T> {
     fn default() -> Self {
-        OnePerSeq { last: None }
+        OnePerSeq {
+            last: None,
+            stale: None,
+        }
     }
 }
+
+/// A stale sequence number re-sent this often in a row means the upstream went back
+/// (it restarted from an older state): it starts afresh from there.
+const STALE_REPEATS: u32 = 3;
 
 /// How far back a sequence number may jump before it counts as a restart upstream.
 const RESTART_GAP: u64 = 1000;
@@ -115,8 +124,24 @@ impl<T> OnePerSeq<T> {
 
     /// Classifies input `seq`.
     pub fn arrive(&mut self, seq: u64) -> Arrival<'_, T> {
+        let behind = self
+            .last
+            .as_ref()
+            .is_some_and(|(last, _)| seq < *last && last - seq < RESTART_GAP);
+        if behind {
+            let n = match self.stale {
+                Some((s, n)) if s == seq => n + 1,
+                _ => 1,
+            };
+            if n < STALE_REPEATS {
+                self.stale = Some((seq, n));
+                return Arrival::Stale;
+            }
+            self.stale = None;
+            return Arrival::New;
+        }
+        self.stale = None;
         match &self.last {
-            Some((last, _)) if seq < *last && last - seq < RESTART_GAP => Arrival::Stale,
             Some((last, out)) if seq == *last => Arrival::Again(out),
             _ => Arrival::New,
         }
@@ -176,5 +201,21 @@ mod tests {
             "stale: nothing re-sent"
         );
         assert_eq!(t.is_new(5001, |_| Err(())), Ok(true));
+    }
+
+    #[test]
+    fn a_stale_number_sent_again_and_again_is_an_upstream_that_went_back() {
+        let mut t = OnePerSeq::new();
+        t.done(10, "a");
+        assert_eq!(t.arrive(9), Arrival::Stale);
+        assert_eq!(
+            t.arrive(8),
+            Arrival::Stale,
+            "another number starts the count anew"
+        );
+        assert_eq!(t.arrive(8), Arrival::Stale);
+        assert_eq!(t.arrive(8), Arrival::New, "the third time in a row");
+        t.done(8, "b");
+        assert_eq!(t.arrive(8), Arrival::Again(&"b"));
     }
 }

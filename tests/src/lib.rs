@@ -12,6 +12,7 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::{Signal, kill};
@@ -56,17 +57,39 @@ pub fn unique_prefix(test: &str) -> String {
     format!("vgt-{}-{n}-{nanos:x}-{test}", std::process::id())
 }
 
-/// A process started by a test; killed (by pid) when dropped.
+/// A process started by a test; killed (by pid) when dropped. Its stdout and stderr are
+/// read as they come (a full pipe never blocks it) and kept.
 #[derive(Debug)]
 pub struct Proc {
     name: String,
     child: Option<Child>,
+    out: Arc<Mutex<String>>,
+    err: Arc<Mutex<String>>,
+    readers: Vec<std::thread::JoinHandle<()>>,
+}
+
+fn collect(
+    stream: impl Read + Send + 'static,
+    into: Arc<Mutex<String>>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let mut stream = stream;
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = stream.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            if let Ok(mut s) = into.lock() {
+                s.push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        }
+    })
 }
 
 impl Proc {
-    /// Starts binary `name` with `args`; its stderr is captured for [`Proc::wait_output`].
+    /// Starts binary `name` with `args` in the workspace folder.
     pub fn start(name: &str, args: &[&str]) -> Proc {
-        let child = Command::new(bin(name))
+        let mut child = Command::new(bin(name))
             .args(args)
             .current_dir(workspace())
             .stdin(Stdio::null())
@@ -74,9 +97,21 @@ impl Proc {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        let out = Arc::new(Mutex::new(String::new()));
+        let err = Arc::new(Mutex::new(String::new()));
+        let mut readers = Vec::new();
+        if let Some(s) = child.stdout.take() {
+            readers.push(collect(s, out.clone()));
+        }
+        if let Some(s) = child.stderr.take() {
+            readers.push(collect(s, err.clone()));
+        }
         Proc {
             name: name.to_owned(),
             child: Some(child),
+            out,
+            err,
+            readers,
         }
     }
 
@@ -99,6 +134,16 @@ impl Proc {
             .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
     }
 
+    /// What it has written to stderr so far.
+    pub fn stderr_so_far(&self) -> String {
+        self.err.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    /// Its direct children: (pid, command name).
+    pub fn children(&self) -> Vec<(u32, String)> {
+        children_of(self.pid())
+    }
+
     /// Waits up to `timeout` for the process to end; returns its status, stdout and
     /// stderr. Panics (after killing it) if it does not end in time.
     pub fn wait_output(mut self, timeout: Duration) -> (ExitStatus, String, String) {
@@ -116,20 +161,49 @@ impl Proc {
                 _ => {
                     let _ = child.kill();
                     let _ = child.wait();
-                    panic!("{} did not exit within {timeout:?}", self.name);
+                    panic!(
+                        "{} did not exit within {timeout:?}; stderr:\n{}",
+                        self.name,
+                        self.stderr_so_far()
+                    );
                 }
             }
         };
-        let mut out = String::new();
-        let mut err = String::new();
-        if let Some(mut s) = child.stdout.take() {
-            let _ = s.read_to_string(&mut out);
+        for r in self.readers.drain(..) {
+            let _ = r.join();
         }
-        if let Some(mut s) = child.stderr.take() {
-            let _ = s.read_to_string(&mut err);
-        }
-        (status, out, err)
+        let out = self.out.lock().map(|s| s.clone()).unwrap_or_default();
+        (status, out, self.stderr_so_far())
     }
+}
+
+/// The direct children of process `pid`: (pid, command name).
+pub fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return out;
+    };
+    for t in tasks.flatten() {
+        let Ok(list) = std::fs::read_to_string(t.path().join("children")) else {
+            continue;
+        };
+        for c in list
+            .split_whitespace()
+            .filter_map(|c| c.parse::<u32>().ok())
+        {
+            let comm = std::fs::read_to_string(format!("/proc/{c}/comm")).unwrap_or_default();
+            out.push((c, comm.trim().to_owned()));
+        }
+    }
+    out
+}
+
+/// Whether process `pid` exists (and is not a zombie).
+pub fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| s.rsplit(')').next().map(|r| r.trim_start().to_owned()))
+        .is_some_and(|r| !r.starts_with('Z'))
 }
 
 impl Drop for Proc {

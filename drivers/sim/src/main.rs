@@ -144,6 +144,9 @@ impl Ports {
     /// Publishes the driver's current frame: image, sensors, pose, all with its sequence
     /// number. `received_ns` is when the input that led to this frame arrived.
     fn publish(&self, driver: &mut SimDriver, received_ns: u64) -> Result<()> {
+        // The state first: a driver killed after sending frame k must come back at k,
+        // never at k − 1, which every stage would drop as already answered.
+        self.save(driver)?;
         let capture_ns = monotonic_ns();
         let (w, h) = driver.image_size();
         let seq = driver.seq();
@@ -157,7 +160,7 @@ impl Ports {
         render.context("rendering the camera image")?;
         self.sensors.send(driver.sensor_reading(header))?;
         self.poses.send(driver.pose_message(header))?;
-        self.save(driver)
+        Ok(())
     }
 
     /// Writes the state file, if there is one.

@@ -35,8 +35,9 @@ enum Command {
         /// World file.
         #[arg(long, default_value = DEFAULT_WORLD)]
         world: PathBuf,
-        /// Simulated seconds of exploration.
-        #[arg(long, default_value_t = 1500.0, allow_hyphen_values = true)]
+        /// Simulated seconds of exploration (3000 s: the whole run takes well under a
+        /// minute here in a release build).
+        #[arg(long, default_value_t = 3000.0, allow_hyphen_values = true)]
         duration: f64,
         /// Seed of the run.
         #[arg(long, default_value_t = 1)]
@@ -343,7 +344,12 @@ impl vg::run::Progress for Bar {
         self.0.set_position(done);
     }
     fn line(&self, line: &str) {
-        self.0.println(line);
+        // A hidden bar (stderr is no terminal) prints nothing, not even println.
+        if self.0.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.0.println(line);
+        }
     }
 }
 

@@ -1,0 +1,505 @@
+//! The multi-process runtime with the real binaries: `vg launch` checks launch files
+//! before anything starts and shuts a deployment down without leaving processes or
+//! shared memory; `vg run` learns the graph `vg explore` learns, byte for byte; a
+//! process killed with SIGKILL during `vg run` is restarted and the run completes with
+//! every node and link committed before the kill; in realtime the wheels stop within
+//! 250 ms of the graph process dying.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use vg_graph::ViewGraph;
+use vg_interfaces::bus::{Bus, services};
+use vg_interfaces::{monotonic_ns, topics};
+use vg_tests::{Proc, alive, run, unique_prefix, workspace};
+
+fn temp(prefix: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(prefix);
+    std::fs::create_dir_all(&d).expect("temp folder");
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// The launch file shipped, with `edit` applied to its text.
+fn launch_file(dir: &Path, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    let text = std::fs::read_to_string(workspace().join("launch/sim.toml")).expect("sim.toml");
+    let path = dir.join(name);
+    std::fs::write(&path, edit(text)).expect("write launch file");
+    path
+}
+
+#[test]
+fn bad_launch_files_exit_2_before_anything_starts() {
+    let prefix = unique_prefix("badlaunch");
+    let dir = temp(&prefix);
+    let cases = [
+        (
+            "unknown-key.toml",
+            Box::new(|t: String| t.replace("rate_hz = 30", "rate_hz = 30\ncolour = \"red\""))
+                as Box<dyn Fn(String) -> String>,
+            "colour",
+        ),
+        (
+            "no-exec.toml",
+            Box::new(|t: String| t.replace("\"vg-unwarp\"", "\"vg-unwrap\"")),
+            "vg-unwrap",
+        ),
+        (
+            "twice.toml",
+            Box::new(|t: String| t.replace("name = \"homing\"", "name = \"unwarp\"")),
+            "two processes are named \"unwarp\"",
+        ),
+    ];
+    for (name, edit, says) in cases {
+        let file = launch_file(&dir, name, edit);
+        let out = dir.join(format!("{name}.out"));
+        let started = Instant::now();
+        let (status, stdout, stderr) = run(
+            "vg",
+            &["launch", s(&file), "--prefix", &prefix, "--out", s(&out)],
+            Duration::from_secs(30),
+        );
+        assert_eq!(status.code(), Some(2), "{name}: {stderr}");
+        assert!(stdout.is_empty(), "{name}: {stdout}");
+        assert_eq!(stderr.lines().count(), 1, "{name}: one line: {stderr}");
+        assert!(stderr.contains(says), "{name}: {stderr}");
+        assert!(stderr.contains(name), "{name}: names the file: {stderr}");
+        assert!(!out.exists(), "{name}: nothing was created");
+        assert!(
+            services(&prefix).expect("list").is_empty(),
+            "{name}: nothing joined the bus"
+        );
+        assert!(started.elapsed() < Duration::from_secs(20));
+    }
+    // vg run reads the same file the same way.
+    let file = dir.join("no-exec.toml");
+    let (status, _, stderr) = run(
+        "vg",
+        &[
+            "run",
+            "--launch",
+            s(&file),
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&dir.join("run")),
+        ],
+        Duration::from_secs(30),
+    );
+    assert_eq!(status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("vg-unwrap"), "{stderr}");
+}
+
+/// Waits until a sample of sim/pose with seq ≥ `seq` arrives on `prefix`.
+fn wait_for_frame(prefix: &str, seq: u64, timeout: Duration) -> u64 {
+    let bus = Bus::open(prefix, "test-watch").expect("bus");
+    let poses = bus.subscriber(&topics::SIM_POSE).expect("sim/pose");
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Some(p) = poses
+            .receive_timeout(Duration::from_millis(100))
+            .expect("receive")
+            && p.header.seq >= seq
+        {
+            return p.header.seq;
+        }
+    }
+    panic!("no frame {seq} on {prefix} within {timeout:?}");
+}
+
+#[test]
+fn launch_stops_everything_on_ctrl_c_and_leaves_nothing_behind() {
+    let prefix = unique_prefix("launchstop");
+    let out = temp(&prefix);
+    let launch = Proc::start(
+        "vg",
+        &[
+            "launch",
+            "launch/sim.toml",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out),
+        ],
+    );
+    wait_for_frame(&prefix, 50, Duration::from_secs(60));
+    let children = launch.children();
+    let names: Vec<&str> = children.iter().map(|c| c.1.as_str()).collect();
+    for exe in ["vg-driver-sim", "vg-unwarp", "vg-homing", "vg-graph"] {
+        assert!(names.contains(&exe), "{exe} among {names:?}");
+    }
+    assert!(!services(&prefix).expect("list").is_empty());
+    launch.signal(Signal::SIGINT);
+    let (status, _, stderr) = launch.wait_output(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}: {stderr}");
+    for (pid, name) in &children {
+        assert!(!alive(*pid), "{name} ({pid}) outlived vg launch");
+    }
+    let left = services(&prefix).expect("list");
+    assert!(left.is_empty(), "services left behind: {left:?}");
+    // The graph process saved what it had learnt on the way out.
+    assert!(out.join("graph.bin").exists());
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+fn restarts(summary: &serde_json::Value) -> Vec<(String, u64)> {
+    summary["processes"]
+        .as_array()
+        .expect("processes")
+        .iter()
+        .map(|p| {
+            (
+                p["name"].as_str().expect("name").to_owned(),
+                p["restarts"].as_u64().expect("restarts"),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn vg_run_writes_the_graph_vg_explore_writes() {
+    let prefix = unique_prefix("runexplore");
+    let dir = temp(&prefix);
+    let (run_dir, explore_dir) = (dir.join("run"), dir.join("explore"));
+    let (status, stdout, stderr) = run(
+        "vg",
+        &[
+            "run",
+            "--duration",
+            "150",
+            "--seed",
+            "3",
+            "--trials",
+            "5",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&run_dir),
+        ],
+        Duration::from_secs(300),
+    );
+    assert!(status.success(), "{stderr}");
+    assert!(stdout.contains("link test"), "the table: {stdout}");
+    let (status, _, stderr) = run(
+        "vg",
+        &[
+            "explore",
+            "--duration",
+            "150",
+            "--seed",
+            "3",
+            "--out",
+            s(&explore_dir),
+        ],
+        Duration::from_secs(300),
+    );
+    assert!(status.success(), "{stderr}");
+    let a = std::fs::read(run_dir.join("graph.bin")).expect("run graph.bin");
+    let b = std::fs::read(explore_dir.join("graph.bin")).expect("explore graph.bin");
+    assert!(a == b, "vg run and vg explore wrote different graph.bin");
+    for f in [
+        "graph.png",
+        "growth.png",
+        "run.json",
+        "summary.json",
+        "latency.png",
+    ] {
+        assert!(run_dir.join(f).exists(), "{f}");
+    }
+    let sum = summary(&run_dir);
+    let graph = ViewGraph::load(&run_dir.join("graph.bin"), 72).expect("graph");
+    assert_eq!(sum["nodes"].as_u64(), Some(graph.node_count() as u64));
+    assert!(graph.node_count() >= 10, "{} nodes", graph.node_count());
+    assert_eq!(sum["links"].as_u64(), Some(graph.link_count() as u64));
+    assert_eq!(
+        sum["link_test"]["tried"].as_u64(),
+        Some(graph.link_count() as u64)
+    );
+    assert!(
+        sum["link_test"]["rate"].as_f64().expect("rate") >= 0.9,
+        "{sum}"
+    );
+    assert_eq!(sum["navigation"]["trials"].as_u64(), Some(5));
+    assert!(
+        sum["navigation"]["success_rate"].as_f64().expect("rate") >= 0.6,
+        "{sum}"
+    );
+    assert!(sum["latency"]["frames"].as_u64().expect("frames") > 1000);
+    let stages: Vec<&str> = sum["latency"]["stages"]
+        .as_array()
+        .expect("stages")
+        .iter()
+        .filter_map(|s| s["stage"].as_str())
+        .collect();
+    assert_eq!(stages, ["sim", "unwarp", "homing", "graph"]);
+    assert_eq!(
+        restarts(&sum),
+        [("sim", 0), ("unwarp", 0), ("homing", 0), ("graph", 0)].map(|(n, r)| (n.to_owned(), r))
+    );
+    // The report of vg run is a vg explore folder too.
+    let (status, nav, stderr) = run(
+        "vg",
+        &[
+            "eval",
+            "navigation",
+            "--dir",
+            s(&run_dir),
+            "--trials",
+            "3",
+            "--json",
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(status.success(), "{stderr}");
+    assert!(nav.contains("success_rate"));
+    assert!(services(&prefix).expect("list").is_empty());
+}
+
+/// Runs `vg run`, kills `exe` with SIGKILL once the loop is at frame `at`, and checks that
+/// the run completes, counts the restart, and keeps every node and link committed
+/// before the kill.
+fn survive_kill(exe: &str, name: &str) {
+    let prefix = unique_prefix(&format!("kill-{name}"));
+    let dir = temp(&prefix);
+    let out = dir.join("run");
+    let vg = Proc::start(
+        "vg",
+        &[
+            "run",
+            "--duration",
+            "300",
+            "--trials",
+            "3",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out),
+        ],
+    );
+    wait_for_frame(&prefix, 1000, Duration::from_secs(120));
+    let pid = vg
+        .children()
+        .into_iter()
+        .find(|c| c.1 == exe)
+        .unwrap_or_else(|| panic!("{exe} is not a child of vg run"))
+        .0;
+    // What was committed before the kill: graph.bin and the journal as they are now.
+    let snap = dir.join("before");
+    std::fs::create_dir_all(&snap).expect("snapshot folder");
+    for f in ["graph.bin", "graph.journal"] {
+        if out.join(f).exists() {
+            let _ = std::fs::copy(out.join(f), snap.join(f));
+        }
+    }
+    kill(Pid::from_raw(pid as i32), Signal::SIGKILL).expect("kill -9");
+    let (status, stdout, stderr) = vg.wait_output(Duration::from_secs(600));
+    assert!(status.success(), "vg run after kill -9 {exe}: {stderr}");
+    assert!(stdout.contains("link test"), "{stdout}");
+    assert!(
+        stderr.contains(&format!("[launch] {name} (pid {pid}) killed by SIGKILL")),
+        "{stderr}"
+    );
+    let sum = summary(&out);
+    for (n, r) in restarts(&sum) {
+        let expected = u64::from(n == name);
+        assert_eq!(r, expected, "{n} restarted {r} times: {stderr}");
+    }
+    let before = ViewGraph::resume(&snap.join("graph.bin"), &snap.join("graph.journal"), 72)
+        .expect("the snapshot reads");
+    let after = ViewGraph::load(&out.join("graph.bin"), 72).expect("the final graph");
+    assert!(before.node_count() > 0, "the kill came before any node");
+    for n in before.nodes() {
+        let m = after
+            .node(n.id)
+            .unwrap_or_else(|| panic!("node {} lost", n.id));
+        assert_eq!(m.ring, n.ring, "node {} changed", n.id);
+    }
+    for &(a, b, kind) in before.edges() {
+        assert!(after.has(a, b, kind), "{kind:?} {a}–{b} lost");
+    }
+    assert!(after.node_count() >= before.node_count());
+    assert!(services(&prefix).expect("list").is_empty());
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_the_simulator() {
+    survive_kill("vg-driver-sim", "sim");
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_unwarping() {
+    survive_kill("vg-unwarp", "unwarp");
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_homing() {
+    survive_kill("vg-homing", "homing");
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_the_graph_process() {
+    survive_kill("vg-graph", "graph");
+}
+
+#[test]
+fn realtime_wheels_stop_within_250_ms_of_the_graph_dying() {
+    let prefix = unique_prefix("deadman");
+    let dir = temp(&prefix);
+    // The graph is not restarted, so that the stop is not hidden by its return.
+    let file = launch_file(&dir, "realtime.toml", |t| {
+        let (head, graph) = t.split_at(t.find("name = \"graph\"").expect("graph process"));
+        format!(
+            "{head}{}",
+            graph.replacen("restart = \"on-failure\"", "restart = \"never\"", 1)
+        )
+    });
+    let launch = Proc::start(
+        "vg",
+        &[
+            "launch",
+            s(&file),
+            "--clock",
+            "realtime",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&dir.join("out")),
+        ],
+    );
+    let bus = Bus::open(&prefix, "test-deadman").expect("bus");
+    let poses = bus.subscriber(&topics::SIM_POSE).expect("sim/pose");
+    let mut seen = Vec::new();
+    let take = |until: Instant, seen: &mut Vec<(u64, [f64; 3])>| {
+        while Instant::now() < until {
+            if let Some(p) = poses
+                .receive_timeout(Duration::from_millis(20))
+                .expect("receive")
+            {
+                seen.push((p.header.capture_ns, [p.x_m, p.y_m, p.heading_rad]));
+            }
+        }
+    };
+    // Let the robot get going (homing and graph start within a second or so).
+    take(Instant::now() + Duration::from_secs(4), &mut seen);
+    let graph = launch
+        .children()
+        .into_iter()
+        .find(|c| c.1 == "vg-graph")
+        .expect("vg-graph runs")
+        .0;
+    let moving_since = monotonic_ns() - 1_000_000_000;
+    let killed_ns = monotonic_ns();
+    kill(Pid::from_raw(graph as i32), Signal::SIGKILL).expect("kill -9");
+    take(Instant::now() + Duration::from_millis(1500), &mut seen);
+    let before: Vec<[f64; 3]> = seen
+        .iter()
+        .filter(|(t, _)| *t > moving_since && *t < killed_ns)
+        .map(|s| s.1)
+        .collect();
+    assert!(
+        before.len() >= 20,
+        "{} frames in the last second",
+        before.len()
+    );
+    assert!(
+        before.windows(2).any(|w| w[0] != w[1]),
+        "the robot was not moving before the kill"
+    );
+    // 250 ms after the last command, plus the frame in which the stop falls.
+    let stop_ns = killed_ns + 250_000_000 + 40_000_000;
+    let after: Vec<[f64; 3]> = seen
+        .iter()
+        .filter(|(t, _)| *t >= stop_ns)
+        .map(|s| s.1)
+        .collect();
+    assert!(after.len() >= 20, "{} frames after the stop", after.len());
+    assert!(
+        after.windows(2).all(|w| w[0] == w[1]),
+        "the robot moved more than 250 ms after the graph died"
+    );
+    drop(launch);
+}
+
+/// CPU seconds process `pid` has used (user + system), from /proc.
+fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let fields: Vec<&str> = stat
+        .rsplit(')')
+        .next()
+        .unwrap_or("")
+        .split_whitespace()
+        .collect();
+    // utime and stime are fields 14 and 15 of stat; 12 and 13 after the command name.
+    let ticks: f64 = [11, 12]
+        .iter()
+        .filter_map(|&i| fields.get(i).and_then(|f| f.parse::<f64>().ok()))
+        .sum();
+    ticks / 100.0
+}
+
+#[test]
+fn realtime_processes_wait_instead_of_polling() {
+    let prefix = unique_prefix("idle");
+    let dir = temp(&prefix);
+    let launch = Proc::start(
+        "vg",
+        &[
+            "launch",
+            "launch/sim.toml",
+            "--clock",
+            "realtime",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&dir),
+        ],
+    );
+    wait_for_frame(&prefix, 30, Duration::from_secs(60));
+    let mut pids: Vec<(u32, String)> = launch.children();
+    pids.push((launch.pid(), "vg".to_owned()));
+    let usage = |pids: &[(u32, String)]| -> Vec<(String, f64)> {
+        let before: Vec<f64> = pids.iter().map(|p| cpu_s(p.0)).collect();
+        std::thread::sleep(Duration::from_secs(3));
+        pids.iter()
+            .zip(before)
+            .map(|(p, b)| (p.1.clone(), (cpu_s(p.0) - b) / 3.0))
+            .collect()
+    };
+    // At 30 frames a second each stage works well under a millisecond per frame and
+    // sleeps in its WaitSet the rest of the time.
+    for (name, share) in usage(&pids) {
+        assert!(
+            share < 0.25,
+            "{name} used {:.0} % of a core at 30 Hz",
+            100.0 * share
+        );
+    }
+    // Paused, nothing arrives: every process must be asleep.
+    let bus = Bus::open(&prefix, "test-idle").expect("bus");
+    let control = bus.control_client().expect("sim/control");
+    let paused = control
+        .request(
+            vg_interfaces::messages::SimControlRequest::simple(
+                vg_interfaces::messages::SimCommand::Pause,
+            ),
+            Duration::from_secs(5),
+        )
+        .expect("pause");
+    assert_eq!(paused.paused, 1);
+    for (name, share) in usage(&pids) {
+        assert!(
+            share < 0.03,
+            "{name} used {:.1} % of a core while idle",
+            100.0 * share
+        );
+    }
+}
