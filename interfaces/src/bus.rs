@@ -185,6 +185,33 @@ impl Bus {
         Ok((full, service, event))
     }
 
+    /// The publishers and subscribers of `topic` now, or `None` if the topic's service
+    /// does not exist (it is opened, never created, to look).
+    pub fn topic_ports<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Option<(usize, usize)>, BusError> {
+        let (full, sn) = self.name(topic.name)?;
+        let opened = self
+            .node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .open();
+        match opened {
+            Ok(service) => {
+                let d = service.dynamic_config();
+                Ok(Some((d.number_of_publishers(), d.number_of_subscribers())))
+            }
+            Err(iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError::DoesNotExist) => {
+                Ok(None)
+            }
+            Err(e) => Err(BusError::Service {
+                service: full,
+                reason: reason(e),
+            }),
+        }
+    }
+
     /// A publisher of `topic`.
     pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
         &self,
@@ -348,6 +375,7 @@ pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
 /// The names of every iceoryx2 service of deployment `prefix` (`{prefix}/…`), each
 /// once (a topic's publish-subscribe and event services share a name), sorted.
 pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
+    set_log_level_from_env_or(LogLevel::Error);
     let mut names = std::collections::BTreeSet::new();
     let start = format!("{prefix}/");
     Ipc::list(iceoryx2::config::Config::global_config(), |details| {

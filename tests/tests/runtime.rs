@@ -503,3 +503,127 @@ fn realtime_processes_wait_instead_of_polling() {
         );
     }
 }
+
+#[test]
+fn topic_list_hz_echo_and_trace_see_the_running_loop() {
+    let prefix = unique_prefix("intro");
+    let dir = temp(&prefix);
+    let _launch = Proc::start(
+        "vg",
+        &[
+            "launch",
+            "launch/sim.toml",
+            "--clock",
+            "realtime",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&dir),
+        ],
+    );
+    wait_for_frame(&prefix, 10, Duration::from_secs(60));
+    let t = Duration::from_secs(60);
+    let (status, out, err) = run("vg", &["topic", "list", "--prefix", &prefix, "--json"], t);
+    assert!(status.success(), "{err}");
+    let list: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let rows = list["topics"].as_array().expect("topics");
+    let row = |name: &str| {
+        rows.iter()
+            .find(|r| r["topic"] == name)
+            .unwrap_or_else(|| panic!("{name} missing from {out}"))
+    };
+    assert_eq!(row("camera/frame")["publishers"], 1);
+    assert_eq!(row("vision/ring")["subscribers"], 2, "homing and graph");
+    assert_eq!(row("robot/motion")["publishers"], 1);
+    assert!(err.is_empty(), "nothing on stderr: {err}");
+
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "topic",
+            "hz",
+            "camera/frame",
+            "--prefix",
+            &prefix,
+            "--seconds",
+            "2",
+            "--json",
+        ],
+        t,
+    );
+    assert!(status.success(), "{err}");
+    let hz: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    let rate = hz["hz"].as_f64().expect("hz");
+    assert!((20.0..40.0).contains(&rate), "camera at {rate} Hz");
+
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "topic", "echo", "sim/pose", "--prefix", &prefix, "--count", "3",
+        ],
+        t,
+    );
+    assert!(status.success(), "{err}");
+    assert_eq!(out.lines().count(), 3, "{out}");
+    assert!(
+        out.lines()
+            .all(|l| l.starts_with("sim/pose seq ") && l.contains(" x "))
+    );
+
+    let png = dir.join("trace.png");
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "trace",
+            "--prefix",
+            &prefix,
+            "--seconds",
+            "2",
+            "--json",
+            "--png",
+            s(&png),
+        ],
+        t,
+    );
+    assert!(status.success(), "{err}");
+    let tr: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert!(tr["frames"].as_u64().expect("frames") >= 30, "{out}");
+    let stages: Vec<&str> = tr["stages"]
+        .as_array()
+        .expect("stages")
+        .iter()
+        .filter_map(|s| s["stage"].as_str())
+        .collect();
+    assert_eq!(stages, ["sim", "unwarp", "homing", "graph"]);
+    for key in ["p50_us", "p99_us", "max_us"] {
+        assert!(tr["end_to_end"][key].as_f64().expect(key) > 0.0);
+    }
+    assert!(png.exists());
+
+    let (status, _, err) = run(
+        "vg",
+        &["topic", "echo", "camera/frames", "--prefix", &prefix],
+        t,
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(err.contains("unknown topic \"camera/frames\""), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+
+    // iceoryx2's own tool sees the same services, where it is installed
+    // (`cargo install iceoryx2-cli`).
+    if let Ok(o) = std::process::Command::new("iox2")
+        .args(["service", "list"])
+        .output()
+    {
+        let text = String::from_utf8_lossy(&o.stdout);
+        for r in rows {
+            let service = r["service"].as_str().expect("service");
+            assert!(
+                text.contains(service),
+                "iox2 does not list {service}: {text}"
+            );
+        }
+    } else {
+        eprintln!("iox2 is not installed: `cargo install iceoryx2-cli` to check it too");
+    }
+}

@@ -21,7 +21,8 @@ pub struct Percentiles {
     pub max_us: f64,
 }
 
-/// One stage's latency.
+/// One stage's latency: from the previous stage's send to its own, split into transport
+/// (previous send to this stage's receipt) and compute (receipt to send).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StageLatency {
     /// The stage's name (`sim`, `unwarp`, …).
@@ -32,6 +33,10 @@ pub struct StageLatency {
     pub p99_us: f64,
     /// Its largest.
     pub max_us: f64,
+    /// Inside the stage (the source's: capture to send).
+    pub compute: Percentiles,
+    /// On the way to it (zero for the source).
+    pub transport: Percentiles,
 }
 
 /// The latency report (DESIGN §8, `vg trace`; `latency` in `vg run`'s summary).
@@ -43,14 +48,30 @@ pub struct Latency {
     pub end_to_end: Percentiles,
     /// Each stage, in loop order.
     pub stages: Vec<StageLatency>,
+    /// Frames per second over the capture times seen.
+    pub rate_hz: f64,
+    /// Frames missing between the first and last seen (gaps in sequence numbers).
+    pub dropped: u64,
+}
+
+#[derive(Debug, Clone)]
+struct Stage {
+    id: StageId,
+    total: Vec<u64>,
+    compute: Vec<u64>,
+    transport: Vec<u64>,
 }
 
 /// Latencies collected frame by frame.
 #[derive(Debug, Clone, Default)]
 pub struct LatencyLog {
     end_to_end_ns: Vec<u64>,
-    /// (stage, latencies) in the order stages were first seen.
-    stages: Vec<(StageId, Vec<u64>)>,
+    /// In the order stages were first seen.
+    stages: Vec<Stage>,
+    last_seq: Option<u64>,
+    dropped: u64,
+    first_capture_ns: Option<u64>,
+    last_capture_ns: u64,
 }
 
 impl LatencyLog {
@@ -67,17 +88,43 @@ impl LatencyLog {
         };
         self.end_to_end_ns
             .push(last.sent_ns.saturating_sub(header.capture_ns));
-        let mut prev = header.capture_ns;
+        if let Some(l) = self.last_seq
+            && header.seq > l + 1
+        {
+            self.dropped += header.seq - l - 1;
+        }
+        self.last_seq = Some(header.seq);
+        self.first_capture_ns.get_or_insert(header.capture_ns);
+        self.last_capture_ns = header.capture_ns;
+        let mut prev: Option<u64> = None;
         for hop in hops {
-            let Some(stage) = StageId::from_u32(hop.stage) else {
+            let Some(id) = StageId::from_u32(hop.stage) else {
                 continue;
             };
-            let d = hop.sent_ns.saturating_sub(prev);
-            prev = hop.sent_ns;
-            match self.stages.iter_mut().find(|s| s.0 == stage) {
-                Some(s) => s.1.push(d),
-                None => self.stages.push((stage, vec![d])),
-            }
+            let (transport, compute) = match prev {
+                None => (0, hop.sent_ns.saturating_sub(header.capture_ns)),
+                Some(p) => (
+                    hop.received_ns.saturating_sub(p),
+                    hop.sent_ns.saturating_sub(hop.received_ns),
+                ),
+            };
+            prev = Some(hop.sent_ns);
+            let i = match self.stages.iter().position(|s| s.id == id) {
+                Some(i) => i,
+                None => {
+                    self.stages.push(Stage {
+                        id,
+                        total: Vec::new(),
+                        compute: Vec::new(),
+                        transport: Vec::new(),
+                    });
+                    self.stages.len() - 1
+                }
+            };
+            let s = &mut self.stages[i];
+            s.total.push(transport + compute);
+            s.compute.push(compute);
+            s.transport.push(transport);
         }
     }
 
@@ -94,17 +141,89 @@ impl LatencyLog {
             stages: self
                 .stages
                 .iter()
-                .map(|(s, v)| {
-                    let p = percentiles(v);
+                .map(|s| {
+                    let p = percentiles(&s.total);
                     StageLatency {
-                        stage: s.name().to_owned(),
+                        stage: s.id.name().to_owned(),
                         p50_us: p.p50_us,
                         p99_us: p.p99_us,
                         max_us: p.max_us,
+                        compute: percentiles(&s.compute),
+                        transport: percentiles(&s.transport),
                     }
                 })
                 .collect(),
+            rate_hz: match self.first_capture_ns {
+                Some(f) if self.frames() > 1 && self.last_capture_ns > f => {
+                    (self.frames() - 1) as f64 / ((self.last_capture_ns - f) as f64 / 1e9)
+                }
+                _ => 0.0,
+            },
+            dropped: self.dropped,
         }
+    }
+
+    /// Draws a histogram of each stage's latency and of the end-to-end latency, one
+    /// panel each.
+    pub fn draw_histograms(&self, png: &Path, title: &str) -> anyhow::Result<()> {
+        let mut series: Vec<(String, Vec<f64>)> = self
+            .stages
+            .iter()
+            .map(|s| (s.id.name().to_owned(), to_us_sorted(&s.total)))
+            .collect();
+        series.push(("end to end".to_owned(), to_us_sorted(&self.end_to_end_ns)));
+        crate::plot::init_fonts();
+        let root =
+            BitMapBackend::new(png, (900, 220 * series.len() as u32 + 40)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
+        let (head, body) = root.split_vertically(40);
+        head.draw_text(
+            title,
+            &(crate::plot::FONT, 22).into_font().color(&BLACK),
+            (14, 8),
+        )
+        .map_err(|e| plot_error(png, e))?;
+        for (panel, (name, v)) in body.split_evenly((series.len(), 1)).iter().zip(&series) {
+            let top = quantile(v, 0.99).unwrap_or(1.0).max(1.0) * 1.5;
+            let bins = 60usize;
+            let mut counts = vec![0u32; bins];
+            for &x in v {
+                let b = ((x / top) * bins as f64) as usize;
+                counts[b.min(bins - 1)] += 1;
+            }
+            let peak = counts.iter().copied().max().unwrap_or(1).max(1);
+            let mut c = ChartBuilder::on(panel)
+                .caption(
+                    format!(
+                        "{name}: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+                        quantile(v, 0.5).unwrap_or(0.0),
+                        quantile(v, 0.99).unwrap_or(0.0),
+                        v.last().copied().unwrap_or(0.0)
+                    ),
+                    (crate::plot::FONT, 15),
+                )
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(50)
+                .build_cartesian_2d(0.0..top, 0.0..f64::from(peak) * 1.1)
+                .map_err(|e| plot_error(png, e))?;
+            c.configure_mesh()
+                .x_desc("µs (the last bin holds everything beyond)")
+                .y_desc("frames")
+                .label_style((crate::plot::FONT, 12))
+                .draw()
+                .map_err(|e| plot_error(png, e))?;
+            let w = top / bins as f64;
+            c.draw_series(counts.iter().enumerate().map(|(i, &n)| {
+                Rectangle::new(
+                    [(i as f64 * w, 0.0), ((i + 1) as f64 * w, f64::from(n))],
+                    BLUE.mix(0.6).filled(),
+                )
+            }))
+            .map_err(|e| plot_error(png, e))?;
+        }
+        root.present().map_err(|e| plot_error(png, e))?;
+        Ok(())
     }
 
     /// Draws the distribution of each stage's latency and the end-to-end latency as
@@ -113,7 +232,7 @@ impl LatencyLog {
         let mut series: Vec<(String, Vec<f64>)> = self
             .stages
             .iter()
-            .map(|(s, v)| (s.name().to_owned(), to_us_sorted(v)))
+            .map(|s| (s.id.name().to_owned(), to_us_sorted(&s.total)))
             .collect();
         series.push(("end to end".to_owned(), to_us_sorted(&self.end_to_end_ns)));
         let top = series
@@ -199,5 +318,26 @@ mod tests {
         assert_eq!(r.end_to_end.p50_us, 449.0);
         assert_eq!(r.end_to_end.max_us, 499.0);
         assert_eq!(r.end_to_end.p99_us, 498.0);
+        // Unwarp: 10 µs on the way from the sim, 10 + k µs inside; the sim's compute is
+        // from capture to send.
+        assert_eq!(r.stages[1].transport.max_us, 10.0);
+        assert_eq!(r.stages[1].compute.p50_us, 59.0);
+        assert_eq!(r.stages[0].compute.p50_us, 200.0);
+        assert_eq!(r.stages[0].transport.max_us, 0.0);
+        assert_eq!(r.dropped, 0);
+    }
+
+    #[test]
+    fn gaps_in_sequence_numbers_are_dropped_frames() {
+        let mut log = LatencyLog::new();
+        for k in [0u64, 1, 2, 5, 6, 10] {
+            let mut h = Header::new(k, k * 33_000_000);
+            h.push_hop(StageId::Sim, 0, k * 33_000_000 + 1000);
+            log.add(&h);
+        }
+        let r = log.report();
+        assert_eq!(r.dropped, 5);
+        // 6 frames over 10 periods of 33 ms.
+        assert!((r.rate_hz - 5.0 / 0.33).abs() < 1e-6, "{}", r.rate_hz);
     }
 }

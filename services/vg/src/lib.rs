@@ -26,5 +26,6 @@ pub mod launch;
 pub mod navigation;
 pub mod plot;
 pub mod run;
+pub mod topic_cmd;
 pub mod views;
 pub mod world_cmd;

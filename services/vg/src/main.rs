@@ -78,6 +78,27 @@ enum Command {
         #[arg(long, default_value_t = f64::INFINITY, allow_hyphen_values = true)]
         duration: f64,
     },
+    /// Per-stage and end-to-end latency of the running loop, from the hop trace of
+    /// robot/motion.
+    Trace {
+        /// Seconds to listen.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Draw a histogram per stage into this PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Introspection of the running bus.
+    Topic {
+        #[command(subcommand)]
+        command: TopicCommand,
+    },
     /// Look at world files: a top view, or what the robot sees at a pose.
     World {
         #[command(subcommand)]
@@ -130,6 +151,47 @@ enum Command {
     Bench {
         #[command(subcommand)]
         command: BenchCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum TopicCommand {
+    /// Our topics on the bus, with their publishers and subscribers.
+    List {
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// One readable line per sample of a topic.
+    Echo {
+        /// The topic, e.g. robot/motion.
+        topic: String,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Stop after this many samples.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// The rate of a topic.
+    Hz {
+        /// The topic, e.g. camera/frame.
+        topic: String,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Seconds to measure.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -261,6 +323,13 @@ enum BenchCommand {
 fn main() -> ExitCode {
     let cli = parse_args::<Cli>("vg");
     let result = match cli.command {
+        Command::Trace {
+            seconds,
+            prefix,
+            png,
+            json,
+        } => trace(seconds, prefix, png, json),
+        Command::Topic { command } => topic(command),
         Command::Run {
             launch,
             world,
@@ -373,6 +442,98 @@ fn run(opts: vg::run::RunOptions, json: bool) -> Result<()> {
         println!("report in {}", opts.deploy.out.display());
     }
     Ok(())
+}
+
+fn prefix_or_default(prefix: Option<String>) -> String {
+    prefix.unwrap_or_else(vg_interfaces::topics::default_prefix)
+}
+
+fn trace(seconds: f64, prefix: Option<String>, png: Option<PathBuf>, json: bool) -> Result<()> {
+    if let Some(p) = &png {
+        vg::plot::check_png_path(p)?;
+    }
+    let prefix = prefix_or_default(prefix);
+    eprintln!("vg trace: listening to {prefix}/robot/motion for {seconds} s");
+    let log = vg::topic_cmd::trace(&prefix, seconds)?;
+    if log.frames() == 0 {
+        return Err(input(format!(
+            "no frames on {prefix}/robot/motion in {seconds} s: is a deployment running (vg launch)?"
+        )));
+    }
+    let r = log.report();
+    if let Some(p) = &png {
+        log.draw_histograms(p, &format!("loop latency, {} frames", r.frames))?;
+    }
+    if json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        print!("{}", vg::topic_cmd::latency_table(&r));
+    }
+    Ok(())
+}
+
+fn topic(cmd: TopicCommand) -> Result<()> {
+    match cmd {
+        TopicCommand::List { prefix, json } => {
+            let prefix = prefix_or_default(prefix);
+            let (rows, others) = vg::topic_cmd::list(&prefix)?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"prefix": prefix, "topics": rows, "other_services": others})
+                );
+            } else {
+                println!(
+                    "{:<16} {:>10} {:>11}  service",
+                    "topic", "publishers", "subscribers"
+                );
+                for r in &rows {
+                    println!(
+                        "{:<16} {:>10} {:>11}  {}",
+                        r.topic, r.publishers, r.subscribers, r.service
+                    );
+                }
+                for o in &others {
+                    println!("{:<16} {:>10} {:>11}  {o}", "(other)", "", "");
+                }
+                if rows.is_empty() {
+                    eprintln!("vg topic list: no topics under {prefix}: is a deployment running?");
+                }
+            }
+            Ok(())
+        }
+        TopicCommand::Echo {
+            topic,
+            prefix,
+            count,
+            seconds,
+        } => {
+            if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+                return Err(input("--seconds must be a positive number"));
+            }
+            let prefix = prefix_or_default(prefix);
+            vg::topic_cmd::echo(&prefix, &topic, count, seconds, &mut |l| println!("{l}"))?;
+            Ok(())
+        }
+        TopicCommand::Hz {
+            topic,
+            prefix,
+            seconds,
+            json,
+        } => {
+            let prefix = prefix_or_default(prefix);
+            let r = vg::topic_cmd::hz(&prefix, &topic, seconds)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{}: {:.2} Hz ({} samples in {:.1} s, {} sequence gaps)",
+                    r.topic, r.hz, r.samples, r.seconds, r.gaps
+                );
+            }
+            Ok(())
+        }
+    }
 }
 
 fn eval(cmd: EvalCommand) -> Result<()> {

@@ -1,0 +1,442 @@
+//! `vg topic list | echo | hz`: introspection of a running deployment's bus.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use serde::Serialize;
+use vg_interfaces::bus::{Bus, services, wait_timeout};
+use vg_interfaces::messages::{
+    CameraFrame, GraphCommand, GraphEvent, GraphEventKind, HomingGoal, HomingVector, MotionCommand,
+    RingView, SensorReading, SimPose, TrialReport, TrialState,
+};
+use vg_interfaces::topics::{self, Topic};
+use vg_interfaces::{Header, ZeroCopySend};
+
+use crate::error::input;
+
+/// One readable line of a sample.
+pub trait Describe {
+    /// The sample's header.
+    fn header(&self) -> &Header;
+    /// The payload in a few words.
+    fn describe(&self) -> String;
+}
+
+impl Describe for CameraFrame {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        let px = self.pixels();
+        let mean = px.iter().map(|&p| f64::from(p)).sum::<f64>() / px.len().max(1) as f64;
+        format!("{}x{} grey, mean {mean:.1}", self.width_px, self.height_px)
+    }
+}
+
+impl Describe for RingView {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        let r = self.samples();
+        let (lo, hi) = r
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        format!("{} samples in [{lo:.3}, {hi:.3}]", r.len())
+    }
+}
+
+impl Describe for HomingGoal {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        match self.command() {
+            Some(vg_interfaces::messages::GoalCommand::Home) => format!(
+                "home to node {} ({} samples)",
+                self.goal_id,
+                self.snapshot().len()
+            ),
+            Some(vg_interfaces::messages::GoalCommand::Cancel) => "cancel".to_owned(),
+            None => format!("unknown command {}", self.command),
+        }
+    }
+}
+
+impl Describe for HomingVector {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        if self.active == 0 {
+            return "inactive".to_owned();
+        }
+        format!(
+            "goal {} direction {:+.1}° ψ {:+.1}° ρ {:.2} error {:.3}{}",
+            self.goal_id,
+            f64::from(self.direction_rad).to_degrees(),
+            f64::from(self.psi_rad).to_degrees(),
+            self.rho,
+            self.match_error,
+            if self.arrived == 1 { " arrived" } else { "" }
+        )
+    }
+}
+
+impl Describe for MotionCommand {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        format!(
+            "left {:+.4} m/s right {:+.4} m/s",
+            self.left_mps, self.right_mps
+        )
+    }
+}
+
+impl Describe for SensorReading {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        format!(
+            "bumpers {:08b} ir {:?} odometry {:.4} {:.4} m",
+            self.bumpers, self.ir_proximity, self.left_odometry_m, self.right_odometry_m
+        )
+    }
+}
+
+impl Describe for SimPose {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        format!(
+            "x {:.4} m y {:.4} m heading {:+.1}° t {:.2} s{}",
+            self.x_m,
+            self.y_m,
+            self.heading_rad.to_degrees(),
+            self.sim_time_s,
+            if self.collided == 1 { " collided" } else { "" }
+        )
+    }
+}
+
+impl Describe for GraphEvent {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        match GraphEventKind::from_u32(self.kind) {
+            Some(GraphEventKind::NodeAdded) => format!("node {} added", self.node_a),
+            Some(GraphEventKind::LinkAdded) => format!("link {}–{}", self.node_a, self.node_b),
+            Some(GraphEventKind::NonLink) => format!("non-link {}–{}", self.node_a, self.node_b),
+            Some(GraphEventKind::NewComponent) => {
+                format!("new component at node {}", self.node_a)
+            }
+            Some(GraphEventKind::Explored) => {
+                format!("explored: {} nodes, {} links", self.node_a, self.node_b)
+            }
+            None => format!("unknown event {}", self.kind),
+        }
+    }
+}
+
+impl Describe for GraphCommand {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        format!(
+            "trial {} kind {} from {} to {} at frame {}",
+            self.trial, self.kind, self.from, self.target, self.start_seq
+        )
+    }
+}
+
+impl Describe for TrialReport {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        format!(
+            "trial {} {:?} driven {:.3} m, {} replans",
+            self.trial,
+            TrialState::from_u32(self.state),
+            self.driven_m,
+            self.replans
+        )
+    }
+}
+
+/// Calls `$body` with `$t` bound to the topic named `$name`, or fails with an input
+/// error naming the topics there are.
+macro_rules! with_topic {
+    ($name:expr, |$t:ident| $body:expr) => {
+        match $name {
+            "camera/frame" => {
+                let $t = &topics::CAMERA_FRAME;
+                $body
+            }
+            "vision/ring" => {
+                let $t = &topics::VISION_RING;
+                $body
+            }
+            "homing/goal" => {
+                let $t = &topics::HOMING_GOAL;
+                $body
+            }
+            "homing/vector" => {
+                let $t = &topics::HOMING_VECTOR;
+                $body
+            }
+            "robot/motion" => {
+                let $t = &topics::ROBOT_MOTION;
+                $body
+            }
+            "robot/sensors" => {
+                let $t = &topics::ROBOT_SENSORS;
+                $body
+            }
+            "sim/pose" => {
+                let $t = &topics::SIM_POSE;
+                $body
+            }
+            "graph/event" => {
+                let $t = &topics::GRAPH_EVENT;
+                $body
+            }
+            "graph/command" => {
+                let $t = &topics::GRAPH_COMMAND;
+                $body
+            }
+            "graph/trial" => {
+                let $t = &topics::GRAPH_TRIAL;
+                $body
+            }
+            other => Err(input(format!(
+                "unknown topic {other:?}; the topics are {}",
+                topics::TOPIC_NAMES.join(", ")
+            ))),
+        }
+    };
+}
+
+/// One row of `vg topic list`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct TopicRow {
+    /// The topic (without the prefix).
+    pub topic: String,
+    /// The iceoryx2 service name.
+    pub service: String,
+    /// Publishers now.
+    pub publishers: usize,
+    /// Subscribers now.
+    pub subscribers: usize,
+}
+
+fn ports<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    bus: &Bus,
+    topic: &Topic<T>,
+) -> Result<Option<(usize, usize)>> {
+    Ok(bus.topic_ports(topic)?)
+}
+
+/// The deployment's topics that exist, with their ports, and every other service of
+/// the prefix (request-response, events) by name.
+pub fn list(prefix: &str) -> Result<(Vec<TopicRow>, Vec<String>)> {
+    let names = services(prefix)?;
+    let bus = Bus::open(prefix, "vg-topic")?;
+    let mut rows = Vec::new();
+    for name in topics::TOPIC_NAMES {
+        let found: Option<(usize, usize)> = with_topic!(name, |t| ports(&bus, t))?;
+        if let Some((p, s)) = found {
+            rows.push(TopicRow {
+                topic: name.to_owned(),
+                service: topics::service_name(prefix, name),
+                publishers: p,
+                // Not counting the subscriber-less look we just took.
+                subscribers: s,
+            });
+        }
+    }
+    let others = names
+        .into_iter()
+        .filter(|n| !rows.iter().any(|r| &r.service == n))
+        .collect();
+    Ok((rows, others))
+}
+
+fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
+    bus: &Bus,
+    topic: &Topic<T>,
+    count: Option<u64>,
+    seconds: Option<f64>,
+    out: &mut dyn FnMut(String),
+) -> Result<u64> {
+    let sub = bus.subscriber(topic)?;
+    let waitset = bus.waitset()?;
+    let _g = waitset
+        .attach_notification(&sub)
+        .map_err(|e| anyhow::anyhow!("attaching to the WaitSet: {e:?}"))?;
+    let end = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
+    let mut n = 0;
+    loop {
+        if end.is_some_and(|e| Instant::now() >= e) || count.is_some_and(|c| n >= c) {
+            return Ok(n);
+        }
+        if !wait_timeout(&waitset, Duration::from_millis(100))? {
+            return Ok(n);
+        }
+        while let Some(sample) = sub.receive()? {
+            let s: &T = &sample;
+            let h = Describe::header(s);
+            out(format!(
+                "{} seq {} hops {}: {}",
+                topic.name,
+                h.seq,
+                h.hops().len(),
+                s.describe()
+            ));
+            n += 1;
+            if count.is_some_and(|c| n >= c) {
+                return Ok(n);
+            }
+        }
+    }
+}
+
+/// Prints one line per sample of `topic` until `count` samples, `seconds`, or Ctrl-C.
+pub fn echo(
+    prefix: &str,
+    topic: &str,
+    count: Option<u64>,
+    seconds: Option<f64>,
+    out: &mut dyn FnMut(String),
+) -> Result<u64> {
+    let bus = Bus::open(prefix, "vg-topic")?;
+    with_topic!(topic, |t| echo_topic(&bus, t, count, seconds, out))
+}
+
+/// `vg topic hz`'s measurement.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Rate {
+    /// The topic.
+    pub topic: String,
+    /// Samples received.
+    pub samples: u64,
+    /// Samples per second over the window.
+    pub hz: f64,
+    /// Seconds measured.
+    pub seconds: f64,
+    /// Sequence numbers skipped (samples lost on the way or never sent).
+    pub gaps: u64,
+}
+
+fn hz_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
+    bus: &Bus,
+    topic: &Topic<T>,
+    seconds: f64,
+) -> Result<Rate> {
+    let sub = bus.subscriber(topic)?;
+    let waitset = bus.waitset()?;
+    let _g = waitset
+        .attach_notification(&sub)
+        .map_err(|e| anyhow::anyhow!("attaching to the WaitSet: {e:?}"))?;
+    let start = Instant::now();
+    let end = start + Duration::from_secs_f64(seconds);
+    let (mut n, mut gaps, mut last) = (0u64, 0u64, None::<u64>);
+    let (mut first_ns, mut last_ns) = (None::<u64>, 0u64);
+    while Instant::now() < end {
+        if !wait_timeout(&waitset, Duration::from_millis(100))? {
+            break;
+        }
+        while let Some(s) = sub.receive()? {
+            let msg: &T = &s;
+            let seq = Describe::header(msg).seq;
+            if let Some(l) = last
+                && seq > l + 1
+            {
+                gaps += seq - l - 1;
+            }
+            last = Some(seq);
+            let now = vg_interfaces::monotonic_ns();
+            first_ns.get_or_insert(now);
+            last_ns = now;
+            n += 1;
+        }
+    }
+    let span = first_ns.map_or(0.0, |f| (last_ns - f) as f64 / 1e9);
+    Ok(Rate {
+        topic: topic.name.to_owned(),
+        samples: n,
+        hz: if n > 1 && span > 0.0 {
+            (n - 1) as f64 / span
+        } else {
+            0.0
+        },
+        seconds: start.elapsed().as_secs_f64(),
+        gaps,
+    })
+}
+
+/// Measures the rate of `topic` for `seconds`.
+pub fn hz(prefix: &str, topic: &str, seconds: f64) -> Result<Rate> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(input("--seconds must be a positive number"));
+    }
+    let bus = Bus::open(prefix, "vg-topic")?;
+    with_topic!(topic, |t| hz_topic(&bus, t, seconds))
+}
+
+/// `vg trace`: the hop traces of robot/motion (the end of the loop) for `seconds`.
+pub fn trace(prefix: &str, seconds: f64) -> Result<crate::latency::LatencyLog> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(input("--seconds must be a positive number"));
+    }
+    let bus = Bus::open(prefix, "vg-trace")?;
+    let sub = bus.subscriber(&topics::ROBOT_MOTION)?;
+    let waitset = bus.waitset()?;
+    let _g = waitset
+        .attach_notification(&sub)
+        .map_err(|e| anyhow::anyhow!("attaching to the WaitSet: {e:?}"))?;
+    let end = Instant::now() + Duration::from_secs_f64(seconds);
+    let mut log = crate::latency::LatencyLog::new();
+    while Instant::now() < end {
+        if !wait_timeout(&waitset, Duration::from_millis(100))? {
+            break;
+        }
+        while let Some(m) = sub.receive()? {
+            log.add(&m.header);
+        }
+    }
+    Ok(log)
+}
+
+/// The text table of a latency report.
+pub fn latency_table(r: &crate::latency::Latency) -> String {
+    let mut out = format!(
+        "{:<12} {:>9} {:>9} {:>9}   {:>12} {:>12}\n",
+        "stage", "p50 µs", "p99 µs", "max µs", "compute p50", "transport p50"
+    );
+    for s in &r.stages {
+        out.push_str(&format!(
+            "{:<12} {:>9.0} {:>9.0} {:>9.0}   {:>12.0} {:>12.0}\n",
+            s.stage, s.p50_us, s.p99_us, s.max_us, s.compute.p50_us, s.transport.p50_us
+        ));
+    }
+    out.push_str(&format!(
+        "{:<12} {:>9.0} {:>9.0} {:>9.0}\n{} frames at {:.1} Hz, {} dropped\n",
+        "end to end",
+        r.end_to_end.p50_us,
+        r.end_to_end.p99_us,
+        r.end_to_end.max_us,
+        r.frames,
+        r.rate_hz,
+        r.dropped
+    ));
+    out
+}
