@@ -494,15 +494,23 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Subscriber<T> {
         &self.service
     }
 
-    /// Takes the next sample, if one is waiting. Consumes pending wake-ups first, so a
-    /// WaitSet does not wake again for samples already taken.
+    /// Takes the next sample, if one is waiting. When none is, pending wake-ups are
+    /// consumed (so a WaitSet does not wake again for samples already taken) and the
+    /// queue is looked at once more: a sample sent after that look notifies anew, so none
+    /// is missed, and the hot path — a sample waiting — costs no system call.
     pub fn receive(&self) -> Result<Option<Received<T>>, BusError> {
+        let take = || {
+            self.subscriber
+                .receive()
+                .map_err(|e| self.receive_err(reason(e)))
+        };
+        if let Some(s) = take()? {
+            return Ok(Some(s));
+        }
         self.listener
             .try_wait(|_| {})
             .map_err(|e| self.receive_err(reason(e)))?;
-        self.subscriber
-            .receive()
-            .map_err(|e| self.receive_err(reason(e)))
+        take()
     }
 
     /// Waits up to `timeout` for the next sample (for tools and tests; processes use a

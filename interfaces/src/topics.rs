@@ -21,7 +21,9 @@ pub struct Topic<T> {
 }
 
 impl<T> Topic<T> {
-    const fn new(name: &'static str, buffer: usize, history: usize) -> Topic<T> {
+    /// A topic named `name` (its service is `{prefix}/{name}`) with this subscriber
+    /// buffer and history (tools and benchmarks define their own).
+    pub const fn new(name: &'static str, buffer: usize, history: usize) -> Topic<T> {
         Topic {
             name,
             buffer,

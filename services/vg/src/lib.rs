@@ -15,6 +15,7 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod bench_bus;
 pub mod error;
 pub mod eval_classifier;
 pub mod eval_homing;
