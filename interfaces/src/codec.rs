@@ -77,6 +77,40 @@ fn config() -> impl bincode::config::Config {
     bincode::config::standard()
 }
 
+/// Bytes before the first record of a stream file.
+pub const STREAM_HEADER_LEN: usize = 8 + 4;
+
+/// The start of a stream file of `kind` (recordings): magic and format version; records
+/// follow.
+pub fn stream_header(kind: &FileKind) -> Vec<u8> {
+    let mut out = Vec::with_capacity(STREAM_HEADER_LEN);
+    out.extend_from_slice(&kind.magic);
+    out.extend_from_slice(&kind.version.to_le_bytes());
+    out
+}
+
+/// Checks the start of a stream file of `kind`; returns where its first record begins.
+pub fn check_stream_header(kind: &FileKind, bytes: &[u8]) -> Result<usize, CodecError> {
+    if bytes.len() < 8 || bytes[..8] != kind.magic {
+        return Err(CodecError::WrongMagic { what: kind.what });
+    }
+    if bytes.len() < STREAM_HEADER_LEN {
+        return Err(CodecError::Truncated {
+            needed: STREAM_HEADER_LEN,
+            available: bytes.len(),
+        });
+    }
+    let found = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    if found != kind.version {
+        return Err(CodecError::UnsupportedVersion {
+            what: kind.what,
+            found,
+            supported: kind.version,
+        });
+    }
+    Ok(STREAM_HEADER_LEN)
+}
+
 /// Encodes `value` alone, without any framing.
 pub fn encode_value<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
     bincode::serde::encode_to_vec(value, config()).map_err(|e| CodecError::Encode(e.to_string()))

@@ -61,7 +61,9 @@ impl StageId {
 }
 
 /// One process's passage of a frame: when it received the input and sent its output.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::Hop")]
 #[repr(C)]
 pub struct Hop {
@@ -76,7 +78,9 @@ pub struct Hop {
 }
 
 /// The common header: sequence number, capture time and the hop trace.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::Header")]
 #[repr(C)]
 pub struct Header {

@@ -236,7 +236,7 @@ impl HomingGoal {
 }
 
 /// A home vector (DESIGN: `homing/vector`). `active` is 0 when homing has no goal.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::HomingVector")]
 #[repr(C)]
 pub struct HomingVector {
@@ -278,7 +278,7 @@ impl HomingVector {
 }
 
 /// A wheel speed command (DESIGN: `robot/motion`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::MotionCommand")]
 #[repr(C)]
 pub struct MotionCommand {
@@ -302,7 +302,7 @@ impl MotionCommand {
 }
 
 /// Bumpers, IR proximity and odometry (DESIGN: `robot/sensors`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::SensorReading")]
 #[repr(C)]
 pub struct SensorReading {
@@ -326,7 +326,7 @@ pub struct SensorReading {
 }
 
 /// Ground-truth pose (DESIGN: `sim/pose`; for evaluation, never read by the services).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::SimPose")]
 #[repr(C)]
 pub struct SimPose {
@@ -377,7 +377,7 @@ impl GraphEventKind {
 }
 
 /// A change of the view graph (DESIGN: `graph/event`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::GraphEvent")]
 #[repr(C)]
 pub struct GraphEvent {
@@ -420,7 +420,7 @@ impl TrialKind {
 /// A trial for the graph process once exploration has ended (DESIGN: `graph/command`):
 /// tools → graph. The trial starts with frame `start_seq`; earlier frames are answered
 /// by standing still. A command repeating the trial id under way is ignored.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::GraphCommand")]
 #[repr(C)]
 pub struct GraphCommand {
@@ -476,7 +476,7 @@ impl TrialState {
 
 /// A trial's progress: graph → tools. `header.seq` is the frame it refers to (for an
 /// ended trial, the frame on which it ended).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::TrialReport")]
 #[repr(C)]
 pub struct TrialReport {

@@ -26,6 +26,7 @@ pub mod latency;
 pub mod launch;
 pub mod navigation;
 pub mod plot;
+pub mod record;
 pub mod run;
 pub mod topic_cmd;
 pub mod views;

@@ -94,6 +94,46 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Records topics of the running bus into a file, until --seconds or Ctrl-C.
+    Record {
+        /// The recording file (created or replaced).
+        file: PathBuf,
+        /// Topics, comma-separated, e.g. camera/frame,vision/ring.
+        #[arg(long)]
+        topics: String,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Republishes a recording with its original timing (or --speed times faster).
+    Replay {
+        /// The recording file.
+        file: PathBuf,
+        /// Pace: 1 the recorded timing, 2 twice as fast.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Publish only these recorded topics (comma-separated).
+        #[arg(long)]
+        topics: Option<String>,
+        /// Service-name prefix to publish on (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Start from this sequence number (earlier samples are skipped).
+        #[arg(long, default_value_t = 0)]
+        from_seq: u64,
+        /// Seconds to wait for subscribers before the first sample.
+        #[arg(long, default_value_t = 5.0)]
+        wait_s: f64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Introspection of the running bus.
     Topic {
         #[command(subcommand)]
@@ -379,6 +419,62 @@ fn main() -> ExitCode {
             json,
         } => trace(seconds, prefix, png, json),
         Command::Topic { command } => topic(command),
+        Command::Record {
+            file,
+            topics,
+            prefix,
+            seconds,
+            json,
+        } => {
+            let prefix = prefix_or_default(prefix);
+            vg::record::record(&file, &topics, &prefix, seconds, &|| {
+                eprintln!(
+                    "vg record: recording {topics} of {prefix} into {}",
+                    file.display()
+                )
+            })
+            .and_then(|r| {
+                if json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    println!(
+                        "{} samples ({} dropped), {} bytes in {:.1} s",
+                        r.samples, r.dropped, r.bytes, r.seconds
+                    );
+                }
+                Ok(())
+            })
+        }
+        Command::Replay {
+            file,
+            speed,
+            topics,
+            prefix,
+            from_seq,
+            wait_s,
+            json,
+        } => {
+            let prefix = prefix_or_default(prefix);
+            vg::record::replay(&file, &prefix, speed, topics.as_deref(), from_seq, wait_s).and_then(
+                |r| {
+                    if json {
+                        println!("{}", serde_json::to_string(&r)?);
+                    } else {
+                        println!(
+                            "{} samples in {:.1} s{}",
+                            r.samples,
+                            r.seconds,
+                            if r.complete {
+                                ""
+                            } else {
+                                " (the recording was cut short)"
+                            }
+                        );
+                    }
+                    Ok(())
+                },
+            )
+        }
         Command::Run {
             launch,
             world,

@@ -270,6 +270,12 @@ pub fn list(prefix: &str) -> Result<(Vec<TopicRow>, Vec<String>)> {
     Ok((rows, others))
 }
 
+/// Subscribers of topic `name` now (0 if it does not exist).
+pub fn subscribers(bus: &Bus, name: &str) -> Result<usize> {
+    let found: Option<(usize, usize)> = with_topic!(name, |t| ports(bus, t))?;
+    Ok(found.map_or(0, |p| p.1))
+}
+
 fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
     bus: &Bus,
     topic: &Topic<T>,

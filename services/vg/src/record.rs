@@ -1,0 +1,694 @@
+//! `vg record` and `vg replay`.
+//!
+//! A recording is a stream file (through the codec): magic and format version, then
+//! records — a [`Record::Meta`] naming the topics, one [`Record::Sample`] per sample
+//! (its topic, when it arrived, its payload with the header it carried), and on a clean
+//! stop a [`Record::Index`] of every sample's offset. A recording cut short (the
+//! recorder killed) reads up to its last whole sample; a record whose checksum fails is
+//! corruption, and an input error.
+//!
+//! The recorder's subscriber loop only copies samples into a bounded crossbeam channel;
+//! a writer thread encodes and writes them, so a slow disk never holds a sample in
+//! shared memory (if the writer falls behind by the whole channel, samples are counted as
+//! dropped rather than waited for).
+//!
+//! Replay republishes the samples of the chosen topics at their recorded pace divided by
+//! `--speed`, each with its recorded sequence number and a fresh header (capture time
+//! now, one `replay` hop), so that downstream stages see a live source.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use serde::{Deserialize, Serialize};
+use vg_interfaces::bus::{Bus, Publisher, wait_timeout};
+use vg_interfaces::codec::{
+    CodecError, FileKind, check_stream_header, decode_record, encode_record, stream_header,
+};
+use vg_interfaces::messages::{
+    CameraFrame, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand, RingView,
+    SensorReading, SimPose, TrialReport,
+};
+use vg_interfaces::topics::{self, Topic};
+use vg_interfaces::{Header, StageId, ZeroCopySend, monotonic_ns};
+
+use crate::error::input;
+
+/// The recording file.
+pub const RECORDING: FileKind = FileKind {
+    magic: *b"VGREC\0\0\x01",
+    version: 1,
+    what: "recording",
+};
+
+/// A sample's payload as recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Payload {
+    /// camera/frame: the used pixels only.
+    Frame {
+        /// Its header.
+        header: Header,
+        /// Width, pixels.
+        width: u32,
+        /// Height, pixels.
+        height: u32,
+        /// Row-major grey pixels.
+        pixels: Vec<u8>,
+    },
+    /// vision/ring.
+    Ring {
+        /// Its header.
+        header: Header,
+        /// The samples in use.
+        samples: Vec<f32>,
+    },
+    /// homing/goal.
+    Goal {
+        /// Its header.
+        header: Header,
+        /// The goal id.
+        goal_id: u64,
+        /// The raw command.
+        command: u32,
+        /// The snapshot in use.
+        snapshot: Vec<f32>,
+    },
+    /// homing/vector.
+    Vector(HomingVector),
+    /// robot/motion.
+    Motion(MotionCommand),
+    /// robot/sensors.
+    Sensors(SensorReading),
+    /// sim/pose.
+    Pose(SimPose),
+    /// graph/event.
+    Event(GraphEvent),
+    /// graph/command.
+    Command(GraphCommand),
+    /// graph/trial.
+    Trial(TrialReport),
+}
+
+impl Payload {
+    /// The header the sample carried.
+    pub fn header(&self) -> &Header {
+        match self {
+            Payload::Frame { header, .. }
+            | Payload::Ring { header, .. }
+            | Payload::Goal { header, .. } => header,
+            Payload::Vector(m) => &m.header,
+            Payload::Motion(m) => &m.header,
+            Payload::Sensors(m) => &m.header,
+            Payload::Pose(m) => &m.header,
+            Payload::Event(m) => &m.header,
+            Payload::Command(m) => &m.header,
+            Payload::Trial(m) => &m.header,
+        }
+    }
+}
+
+/// A message type that can be recorded.
+pub trait Recordable: std::fmt::Debug + ZeroCopySend + 'static {
+    /// Its recorded form.
+    fn payload(&self) -> Payload;
+}
+
+impl Recordable for CameraFrame {
+    fn payload(&self) -> Payload {
+        Payload::Frame {
+            header: self.header,
+            width: self.width_px,
+            height: self.height_px,
+            pixels: self.pixels().to_vec(),
+        }
+    }
+}
+impl Recordable for RingView {
+    fn payload(&self) -> Payload {
+        Payload::Ring {
+            header: self.header,
+            samples: self.samples().to_vec(),
+        }
+    }
+}
+impl Recordable for HomingGoal {
+    fn payload(&self) -> Payload {
+        Payload::Goal {
+            header: self.header,
+            goal_id: self.goal_id,
+            command: self.command,
+            snapshot: self.snapshot().to_vec(),
+        }
+    }
+}
+macro_rules! plain {
+    ($t:ty, $v:ident) => {
+        impl Recordable for $t {
+            fn payload(&self) -> Payload {
+                Payload::$v(*self)
+            }
+        }
+    };
+}
+plain!(HomingVector, Vector);
+plain!(MotionCommand, Motion);
+plain!(SensorReading, Sensors);
+plain!(SimPose, Pose);
+plain!(GraphEvent, Event);
+plain!(GraphCommand, Command);
+plain!(TrialReport, Trial);
+
+/// Where a sample is: (byte offset, topic index, t_ns).
+pub type IndexEntry = (u64, u16, u64);
+
+/// One record of a recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Record {
+    /// First: what was recorded.
+    Meta {
+        /// The topics, in the order `Sample::topic` indexes.
+        topics: Vec<String>,
+        /// The deployment's prefix.
+        prefix: String,
+    },
+    /// One sample.
+    Sample {
+        /// Index into the meta's topics.
+        topic: u16,
+        /// When it arrived, ns since recording started.
+        t_ns: u64,
+        /// The sample.
+        payload: Box<Payload>,
+    },
+    /// Last, on a clean stop: where each sample is.
+    Index {
+        /// Every sample, in file order.
+        entries: Vec<IndexEntry>,
+        /// Samples the writer could not keep up with.
+        dropped: u64,
+    },
+}
+
+/// A recording read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    /// The topics recorded.
+    pub topics: Vec<String>,
+    /// The prefix they were recorded on.
+    pub prefix: String,
+    /// (topic index, t_ns, payload) in order.
+    pub samples: Vec<(u16, u64, Payload)>,
+    /// Each sample's byte offset in the file.
+    pub offsets: Vec<u64>,
+    /// Whether the recording ended cleanly (with its index).
+    pub complete: bool,
+    /// Samples dropped while recording (known only from a complete recording).
+    pub dropped: u64,
+}
+
+impl Recording {
+    /// Reads `path`. A recording cut short reads up to its last whole sample; anything
+    /// else wrong is an input error naming the file and the byte.
+    pub fn read(path: &Path) -> Result<Recording> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| input(format!("{}: cannot read: {e}", path.display())))?;
+        let bad = |what: String| input(format!("{}: {what}", path.display()));
+        let mut at = check_stream_header(&RECORDING, &bytes).map_err(|e| bad(e.to_string()))?;
+        let mut meta = None;
+        let mut samples = Vec::new();
+        let mut offsets = Vec::new();
+        let (mut complete, mut dropped) = (false, 0);
+        while at < bytes.len() {
+            let (record, used) = match decode_record::<Record>(&bytes[at..]) {
+                Ok(r) => r,
+                // Cut short: the writer was killed part way through this record.
+                Err(CodecError::Truncated { .. }) => break,
+                Err(e) => return Err(bad(format!("record at byte {at}: {e}"))),
+            };
+            match record {
+                Record::Meta { topics, prefix } if meta.is_none() => meta = Some((topics, prefix)),
+                Record::Meta { .. } => return Err(bad(format!("second header at byte {at}"))),
+                Record::Sample {
+                    topic,
+                    t_ns,
+                    payload,
+                } => {
+                    let known = meta
+                        .as_ref()
+                        .is_some_and(|(t, _): &(Vec<String>, String)| (topic as usize) < t.len());
+                    if !known {
+                        return Err(bad(format!(
+                            "sample at byte {at} names topic {topic}, which the header does not"
+                        )));
+                    }
+                    samples.push((topic, t_ns, *payload));
+                    offsets.push(at as u64);
+                }
+                Record::Index {
+                    entries,
+                    dropped: d,
+                } => {
+                    if entries.len() != samples.len() {
+                        return Err(bad(format!(
+                            "the index lists {} samples, the file holds {}",
+                            entries.len(),
+                            samples.len()
+                        )));
+                    }
+                    complete = true;
+                    dropped = d;
+                    at += used;
+                    if at != bytes.len() {
+                        return Err(bad(format!("{} bytes after the index", bytes.len() - at)));
+                    }
+                    break;
+                }
+            }
+            at += used;
+        }
+        let (topics, prefix) = meta.ok_or_else(|| bad("no header record".into()))?;
+        Ok(Recording {
+            topics,
+            prefix,
+            samples,
+            offsets,
+            complete,
+            dropped,
+        })
+    }
+}
+
+/// Samples queued between the subscriber loop and the writer.
+const QUEUE: usize = 1024;
+
+fn parse_topics(list: &str) -> Result<Vec<String>> {
+    let names: Vec<String> = list
+        .split(',')
+        .map(|t| t.trim().to_owned())
+        .filter(|t| !t.is_empty())
+        .collect();
+    if names.is_empty() {
+        return Err(input("--topics: name at least one topic"));
+    }
+    for n in &names {
+        if !topics::TOPIC_NAMES.contains(&n.as_str()) {
+            return Err(input(format!(
+                "unknown topic {n:?}; the topics are {}",
+                topics::TOPIC_NAMES.join(", ")
+            )));
+        }
+    }
+    Ok(names)
+}
+
+/// A subscriber of one recorded topic, type erased.
+trait Tap {
+    fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<()>;
+    fn attach<'a>(
+        &'a self,
+        ws: &'a vg_interfaces::bus::Waiter,
+    ) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service>>;
+}
+
+impl<T: Recordable> Tap for vg_interfaces::bus::Subscriber<T> {
+    fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<()> {
+        while let Some(s) = self.receive()? {
+            let msg: &T = &s;
+            out(msg.payload());
+        }
+        Ok(())
+    }
+    fn attach<'a>(
+        &'a self,
+        ws: &'a vg_interfaces::bus::Waiter,
+    ) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service>> {
+        ws.attach_notification(self)
+            .map_err(|e| anyhow!("attaching to the WaitSet: {e:?}"))
+    }
+}
+
+fn tap<T: Recordable>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Tap>> {
+    Ok(Box::new(bus.subscriber(topic)?))
+}
+
+fn open_tap(bus: &Bus, name: &str) -> Result<Box<dyn Tap>> {
+    match name {
+        "camera/frame" => tap(bus, &topics::CAMERA_FRAME),
+        "vision/ring" => tap(bus, &topics::VISION_RING),
+        "homing/goal" => tap(bus, &topics::HOMING_GOAL),
+        "homing/vector" => tap(bus, &topics::HOMING_VECTOR),
+        "robot/motion" => tap(bus, &topics::ROBOT_MOTION),
+        "robot/sensors" => tap(bus, &topics::ROBOT_SENSORS),
+        "sim/pose" => tap(bus, &topics::SIM_POSE),
+        "graph/event" => tap(bus, &topics::GRAPH_EVENT),
+        "graph/command" => tap(bus, &topics::GRAPH_COMMAND),
+        "graph/trial" => tap(bus, &topics::GRAPH_TRIAL),
+        other => Err(input(format!("unknown topic {other:?}"))),
+    }
+}
+
+/// What `vg record` did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordSummary {
+    /// Samples written.
+    pub samples: u64,
+    /// Samples dropped because the writer fell behind.
+    pub dropped: u64,
+    /// Bytes written.
+    pub bytes: u64,
+    /// Seconds recorded.
+    pub seconds: f64,
+}
+
+/// Records `topic_list` (comma-separated) of deployment `prefix` into `path` until
+/// `seconds` have passed (or Ctrl-C, SIGTERM).
+pub fn record(
+    path: &Path,
+    topic_list: &str,
+    prefix: &str,
+    seconds: Option<f64>,
+    ready: &dyn Fn(),
+) -> Result<RecordSummary> {
+    let names = parse_topics(topic_list)?;
+    if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+        return Err(input("--seconds must be a positive number"));
+    }
+    let file =
+        File::create(path).map_err(|e| input(format!("{}: cannot create: {e}", path.display())))?;
+    let bus = Bus::open(prefix, "record")?;
+    let taps: Vec<Box<dyn Tap>> = names
+        .iter()
+        .map(|n| open_tap(&bus, n))
+        .collect::<Result<_>>()?;
+    let ws = bus.waitset()?;
+    let _guards: Vec<_> = taps.iter().map(|t| t.attach(&ws)).collect::<Result<_>>()?;
+
+    let (tx, rx) = crossbeam::channel::bounded::<(u16, u64, Payload)>(QUEUE);
+    let meta = Record::Meta {
+        topics: names.clone(),
+        prefix: prefix.to_owned(),
+    };
+    let writer = std::thread::spawn(move || -> Result<(u64, Vec<IndexEntry>)> {
+        let mut out = BufWriter::new(file);
+        let head = stream_header(&RECORDING);
+        out.write_all(&head)?;
+        let mut written = head.len() as u64;
+        let put = |out: &mut BufWriter<File>, written: &mut u64, r: &Record| -> Result<u64> {
+            let bytes = encode_record(r)?;
+            out.write_all(&bytes)?;
+            let at = *written;
+            *written += bytes.len() as u64;
+            Ok(at)
+        };
+        put(&mut out, &mut written, &meta)?;
+        // Each sample is flushed as it is written: a recorder killed loses at most the
+        // sample it was writing.
+        out.flush()?;
+        let mut index = Vec::new();
+        for (topic, t_ns, payload) in rx {
+            let at = put(
+                &mut out,
+                &mut written,
+                &Record::Sample {
+                    topic,
+                    t_ns,
+                    payload: Box::new(payload),
+                },
+            )?;
+            out.flush()?;
+            index.push((at, topic, t_ns));
+        }
+        Ok((written, index))
+    });
+    ready();
+    let start = Instant::now();
+    let t0 = monotonic_ns();
+    let (mut samples, mut dropped) = (0u64, 0u64);
+    let end = seconds.map(|s| start + Duration::from_secs_f64(s));
+    let mut failed = None;
+    while end.is_none_or(|e| Instant::now() < e) {
+        match wait_timeout(&ws, Duration::from_millis(100)) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(e) => {
+                failed = Some(anyhow!(e));
+                break;
+            }
+        }
+        for (i, t) in taps.iter().enumerate() {
+            let r = t.drain(&mut |p| {
+                let now = monotonic_ns().saturating_sub(t0);
+                match tx.try_send((i as u16, now, p)) {
+                    Ok(()) => samples += 1,
+                    Err(_) => dropped += 1,
+                }
+            });
+            if let Err(e) = r {
+                failed = Some(e);
+            }
+        }
+        if failed.is_some() {
+            break;
+        }
+    }
+    drop(tx);
+    let (written, index) = writer
+        .join()
+        .map_err(|_| anyhow!("the recording writer panicked"))??;
+    // The index last: a clean stop.
+    let mut file = std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .with_context(|| format!("{}: reopening to write the index", path.display()))?;
+    let tail = encode_record(&Record::Index {
+        entries: index,
+        dropped,
+    })?;
+    file.write_all(&tail)?;
+    file.sync_all()?;
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    Ok(RecordSummary {
+        samples,
+        dropped,
+        bytes: written + tail.len() as u64,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// The publishers replay needs, opened as topics first appear.
+#[derive(Default)]
+struct Outlets {
+    frame: Option<Publisher<CameraFrame>>,
+    ring: Option<Publisher<RingView>>,
+    goal: Option<Publisher<HomingGoal>>,
+    vector: Option<Publisher<HomingVector>>,
+    motion: Option<Publisher<MotionCommand>>,
+    sensors: Option<Publisher<SensorReading>>,
+    pose: Option<Publisher<SimPose>>,
+    event: Option<Publisher<GraphEvent>>,
+    command: Option<Publisher<GraphCommand>>,
+    trial: Option<Publisher<TrialReport>>,
+}
+
+fn outlet<'a, T: std::fmt::Debug + ZeroCopySend + 'static>(
+    slot: &'a mut Option<Publisher<T>>,
+    bus: &Bus,
+    topic: &Topic<T>,
+) -> Result<&'a Publisher<T>> {
+    if slot.is_none() {
+        *slot = Some(bus.publisher(topic)?);
+    }
+    slot.as_ref().ok_or_else(|| anyhow!("no publisher"))
+}
+
+impl Outlets {
+    fn open(&mut self, bus: &Bus, name: &str) -> Result<()> {
+        match name {
+            "camera/frame" => outlet(&mut self.frame, bus, &topics::CAMERA_FRAME).map(|_| ()),
+            "vision/ring" => outlet(&mut self.ring, bus, &topics::VISION_RING).map(|_| ()),
+            "homing/goal" => outlet(&mut self.goal, bus, &topics::HOMING_GOAL).map(|_| ()),
+            "homing/vector" => outlet(&mut self.vector, bus, &topics::HOMING_VECTOR).map(|_| ()),
+            "robot/motion" => outlet(&mut self.motion, bus, &topics::ROBOT_MOTION).map(|_| ()),
+            "robot/sensors" => outlet(&mut self.sensors, bus, &topics::ROBOT_SENSORS).map(|_| ()),
+            "sim/pose" => outlet(&mut self.pose, bus, &topics::SIM_POSE).map(|_| ()),
+            "graph/event" => outlet(&mut self.event, bus, &topics::GRAPH_EVENT).map(|_| ()),
+            "graph/command" => outlet(&mut self.command, bus, &topics::GRAPH_COMMAND).map(|_| ()),
+            "graph/trial" => outlet(&mut self.trial, bus, &topics::GRAPH_TRIAL).map(|_| ()),
+            other => Err(input(format!("unknown topic {other:?}"))),
+        }
+    }
+
+    fn publish(&mut self, bus: &Bus, payload: &Payload) -> Result<()> {
+        let fresh = |h: &Header| {
+            let now = monotonic_ns();
+            let mut n = Header::new(h.seq, now);
+            n.push_hop(StageId::Replay, now, now);
+            n
+        };
+        match payload {
+            Payload::Frame {
+                header,
+                width,
+                height,
+                pixels,
+            } => outlet(&mut self.frame, bus, &topics::CAMERA_FRAME)?.send_frame(
+                *width,
+                *height,
+                |px| {
+                    let n = px.len().min(pixels.len());
+                    px[..n].copy_from_slice(&pixels[..n]);
+                    fresh(header)
+                },
+            )?,
+            Payload::Ring { header, samples } => outlet(&mut self.ring, bus, &topics::VISION_RING)?
+                .send(RingView::new(fresh(header), samples)?)?,
+            Payload::Goal {
+                header,
+                goal_id,
+                command,
+                snapshot,
+            } => {
+                let mut g = HomingGoal::home(fresh(header), *goal_id, snapshot)?;
+                g.command = *command;
+                outlet(&mut self.goal, bus, &topics::HOMING_GOAL)?.send(g)?
+            }
+            Payload::Vector(m) => {
+                outlet(&mut self.vector, bus, &topics::HOMING_VECTOR)?.send(HomingVector {
+                    header: fresh(&m.header),
+                    ..*m
+                })?
+            }
+            Payload::Motion(m) => {
+                outlet(&mut self.motion, bus, &topics::ROBOT_MOTION)?.send(MotionCommand {
+                    header: fresh(&m.header),
+                    ..*m
+                })?
+            }
+            Payload::Sensors(m) => {
+                outlet(&mut self.sensors, bus, &topics::ROBOT_SENSORS)?.send(SensorReading {
+                    header: fresh(&m.header),
+                    ..*m
+                })?
+            }
+            Payload::Pose(m) => outlet(&mut self.pose, bus, &topics::SIM_POSE)?.send(SimPose {
+                header: fresh(&m.header),
+                ..*m
+            })?,
+            Payload::Event(m) => {
+                outlet(&mut self.event, bus, &topics::GRAPH_EVENT)?.send(GraphEvent {
+                    header: fresh(&m.header),
+                    ..*m
+                })?
+            }
+            Payload::Command(m) => {
+                outlet(&mut self.command, bus, &topics::GRAPH_COMMAND)?.send(GraphCommand {
+                    header: fresh(&m.header),
+                    ..*m
+                })?
+            }
+            Payload::Trial(m) => {
+                outlet(&mut self.trial, bus, &topics::GRAPH_TRIAL)?.send(TrialReport {
+                    header: fresh(&m.header),
+                    ..*m
+                })?
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What `vg replay` did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReplaySummary {
+    /// Samples published.
+    pub samples: u64,
+    /// Seconds it took.
+    pub seconds: f64,
+    /// Whether the recording ended cleanly.
+    pub complete: bool,
+}
+
+/// Replays `path` onto deployment `prefix` at `speed` × the recorded pace, publishing
+/// only `only` (comma-separated; all recorded topics if `None`) and only samples of
+/// sequence number `from_seq` on. Waits up to `wait_s`
+/// for each replayed topic to have a subscriber first.
+pub fn replay(
+    path: &Path,
+    prefix: &str,
+    speed: f64,
+    only: Option<&str>,
+    from_seq: u64,
+    wait_s: f64,
+) -> Result<ReplaySummary> {
+    if !(speed.is_finite() && speed > 0.0) {
+        return Err(input("--speed must be a positive number"));
+    }
+    let rec = Recording::read(path)?;
+    let wanted: Vec<bool> = match only {
+        Some(list) => {
+            let names = parse_topics(list)?;
+            for n in &names {
+                if !rec.topics.contains(n) {
+                    return Err(input(format!(
+                        "{}: {n} was not recorded (it holds {})",
+                        path.display(),
+                        rec.topics.join(", ")
+                    )));
+                }
+            }
+            rec.topics.iter().map(|t| names.contains(t)).collect()
+        }
+        None => vec![true; rec.topics.len()],
+    };
+    let bus = Bus::open(prefix, "replay")?;
+    let mut outlets = Outlets::default();
+    // Open the publishers first and give subscribers a moment to connect, so that the
+    // first samples are not sent to nobody.
+    for (t, w) in rec.topics.iter().zip(&wanted) {
+        if *w {
+            outlets.open(&bus, t)?;
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs_f64(wait_s.max(0.0));
+    let start_topics: Vec<&str> = rec
+        .topics
+        .iter()
+        .zip(&wanted)
+        .filter(|(_, w)| **w)
+        .map(|(t, _)| t.as_str())
+        .collect();
+    while Instant::now() < deadline {
+        let mut all = true;
+        for t in &start_topics {
+            all &= crate::topic_cmd::subscribers(&bus, t)? > 0;
+        }
+        if all {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let start = Instant::now();
+    let mut n = 0;
+    let mut t_first = None;
+    for (topic, t_ns, payload) in &rec.samples {
+        if !wanted[*topic as usize] || payload.header().seq < from_seq {
+            continue;
+        }
+        let t_first = *t_first.get_or_insert(*t_ns);
+        let due = start + Duration::from_secs_f64((t_ns - t_first) as f64 / 1e9 / speed);
+        if let Some(d) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+        outlets.publish(&bus, payload)?;
+        n += 1;
+    }
+    Ok(ReplaySummary {
+        samples: n,
+        seconds: start.elapsed().as_secs_f64(),
+        complete: rec.complete,
+    })
+}

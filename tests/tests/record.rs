@@ -1,0 +1,257 @@
+//! Record and replay with the real binaries: camera frames recorded from the running
+//! simulator and replayed in its place through unwarp, homing and graph give the same
+//! rings, bit for bit; a recording cut short by kill -9 reads up to its last sample; a
+//! corrupted one, or an unknown topic, is one line and exit status 2.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::Signal;
+use vg::record::{Payload, Recording};
+use vg_tests::{Proc, run, unique_prefix};
+
+fn temp(prefix: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(prefix);
+    std::fs::create_dir_all(&d).expect("temp folder");
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// Waits until `proc` has written `text` to stderr.
+fn wait_for_line(proc: &Proc, text: &str) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !proc.stderr_so_far().contains(text) {
+        assert!(
+            Instant::now() < deadline,
+            "no {text:?} in {}",
+            proc.stderr_so_far()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The rings of a recording by sequence number.
+fn rings(r: &Recording) -> BTreeMap<u64, Vec<u32>> {
+    r.samples
+        .iter()
+        .filter_map(|(_, _, p)| match p {
+            Payload::Ring { header, samples } => {
+                Some((header.seq, samples.iter().map(|v| v.to_bits()).collect()))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn replayed_frames_give_the_same_rings_bit_for_bit() {
+    let live = unique_prefix("rec-live");
+    let dir = temp(&live);
+    let original = dir.join("live.rec");
+    // The recorder first, so that it sees the loop from its first frame.
+    let recorder = Proc::start(
+        "vg",
+        &[
+            "record",
+            s(&original),
+            "--topics",
+            "camera/frame,vision/ring",
+            "--prefix",
+            &live,
+            "--seconds",
+            "6",
+        ],
+    );
+    wait_for_line(&recorder, "vg record: recording");
+    let launch = Proc::start(
+        "vg",
+        &[
+            "launch",
+            "launch/sim.toml",
+            "--clock",
+            "realtime",
+            "--prefix",
+            &live,
+            "--out",
+            s(&dir.join("out")),
+        ],
+    );
+    let (status, out, err) = recorder.wait_output(Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    assert!(out.contains("0 dropped"), "{out}");
+    drop(launch);
+    let rec = Recording::read(&original).expect("the recording reads");
+    assert!(rec.complete);
+    let live_rings = rings(&rec);
+    assert!(live_rings.len() >= 100, "{} rings in 6 s", live_rings.len());
+    let first = *live_rings.keys().next().expect("a ring");
+
+    // The same frames, replayed in the simulator's place.
+    let replayed = unique_prefix("rec-replay");
+    let copy = dir.join("replay.rec");
+    let recorder = Proc::start(
+        "vg",
+        &[
+            "record",
+            s(&copy),
+            "--topics",
+            "vision/ring",
+            "--prefix",
+            &replayed,
+        ],
+    );
+    wait_for_line(&recorder, "vg record: recording");
+    let _unwarp = Proc::start("vg-unwarp", &["--prefix", &replayed]);
+    let _homing = Proc::start("vg-homing", &["--prefix", &replayed]);
+    let _graph = Proc::start(
+        "vg-graph",
+        &[
+            "--prefix",
+            &replayed,
+            "--out",
+            s(&dir.join("g")),
+            "--close",
+            "4.8",
+        ],
+    );
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "replay",
+            s(&original),
+            "--prefix",
+            &replayed,
+            "--topics",
+            "camera/frame",
+            "--from-seq",
+            &first.to_string(),
+            "--json",
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(status.success(), "{err}");
+    let summary: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert!(summary["samples"].as_u64().expect("samples") >= live_rings.len() as u64);
+    std::thread::sleep(Duration::from_millis(500));
+    recorder.signal(Signal::SIGINT);
+    let (status, _, err) = recorder.wait_output(Duration::from_secs(30));
+    assert!(status.success(), "{err}");
+    let again = rings(&Recording::read(&copy).expect("the replay's recording"));
+    let mut compared = 0;
+    for (seq, ring) in &live_rings {
+        if let Some(r) = again.get(seq) {
+            assert_eq!(r, ring, "ring {seq} differs");
+            compared += 1;
+        }
+    }
+    assert!(
+        compared >= live_rings.len() * 95 / 100,
+        "only {compared} of {} rings came back",
+        live_rings.len()
+    );
+}
+
+#[test]
+fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
+    let prefix = unique_prefix("rec-cut");
+    let dir = temp(&prefix);
+    let file = dir.join("cut.rec");
+    let recorder = Proc::start(
+        "vg",
+        &[
+            "record",
+            s(&file),
+            "--topics",
+            "camera/frame,sim/pose",
+            "--prefix",
+            &prefix,
+        ],
+    );
+    wait_for_line(&recorder, "vg record: recording");
+    let launch = Proc::start(
+        "vg",
+        &[
+            "launch",
+            "launch/sim.toml",
+            "--clock",
+            "realtime",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&dir.join("out")),
+        ],
+    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while std::fs::metadata(&file).map_or(0, |m| m.len()) < 2_000_000 {
+        assert!(Instant::now() < deadline, "the recording does not grow");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    recorder.signal(Signal::SIGKILL);
+    let _ = recorder.wait_output(Duration::from_secs(10));
+    drop(launch);
+    let rec = Recording::read(&file).expect("a cut recording reads");
+    assert!(!rec.complete);
+    assert!(rec.samples.len() > 10, "{} samples", rec.samples.len());
+    let t = Duration::from_secs(60);
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "replay",
+            s(&file),
+            "--prefix",
+            &prefix,
+            "--speed",
+            "50",
+            "--wait-s",
+            "0",
+        ],
+        t,
+    );
+    assert!(status.success(), "{err}");
+    assert!(out.contains("cut short"), "{out}");
+
+    // One flipped byte among the pixels of a frame half way through.
+    let mut bytes = std::fs::read(&file).expect("read");
+    let k = (0..rec.samples.len())
+        .rev()
+        .skip(rec.samples.len() / 2)
+        .find(|&k| matches!(rec.samples[k].2, Payload::Frame { .. }))
+        .expect("a frame");
+    bytes[rec.offsets[k] as usize + 8 + 5000] ^= 0x5a;
+    let bad = dir.join("bad.rec");
+    std::fs::write(&bad, &bytes).expect("write");
+    let (status, _, err) = run("vg", &["replay", s(&bad), "--prefix", &prefix], t);
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("bad.rec") && err.contains("corrupted"),
+        "{err}"
+    );
+    // Not a recording at all.
+    let (status, _, err) = run(
+        "vg",
+        &["replay", "worlds/triangles.toml", "--prefix", &prefix],
+        t,
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(err.contains("not a recording"), "{err}");
+    // An unknown topic.
+    let (status, _, err) = run(
+        "vg",
+        &[
+            "record",
+            s(&dir.join("x.rec")),
+            "--topics",
+            "camera/frame,cam/era",
+            "--prefix",
+            &prefix,
+        ],
+        t,
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(err.contains("cam/era"), "{err}");
+}
