@@ -27,7 +27,7 @@ use vg_interfaces::{Header, StageId, ZeroCopySend, monotonic_ns};
 use crate::error::input;
 
 /// The frames of `bench bus` on our layer.
-const BENCH_FRAME: Topic<CameraFrame> = Topic::new("bench/frame", 4, 0);
+const BENCH_FRAME: Topic<CameraFrame> = Topic::new("bench/frame", 16, 0);
 /// The raw iceoryx2 service's name (under the prefix).
 const RAW_SERVICE: &str = "bench/raw";
 
@@ -118,15 +118,21 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
     let mut lat = Vec::with_capacity(frames);
     let mut corrupt = 0;
     let deadline = Instant::now() + Duration::from_secs(120);
+    // Frames lost on a loaded machine (a receiver descheduled past its buffer) are not
+    // waited for: a second without frames after the first ends the run.
+    let mut last = Instant::now();
+    let idle =
+        |lat: &Vec<u64>, last: Instant| !lat.is_empty() && last.elapsed() > Duration::from_secs(1);
     match transport {
         Transport::ZeroCopy => {
             let bus = Bus::open(prefix, "bench-peer")?;
             let sub = bus.subscriber(&BENCH_FRAME)?;
             println!("ready");
-            while lat.len() < frames && Instant::now() < deadline {
+            while lat.len() < frames && Instant::now() < deadline && !idle(&lat, last) {
                 if let Some(f) = sub.receive_timeout(Duration::from_millis(200))? {
                     lat.push(monotonic_ns().saturating_sub(f.header.capture_ns));
                     corrupt += usize::from(!intact(f.pixels(), f.header.seq));
+                    last = Instant::now();
                 }
             }
         }
@@ -138,13 +144,14 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
                 .attach_notification(&sub)
                 .map_err(|e| anyhow!("attaching: {e:?}"))?;
             println!("ready");
-            while lat.len() < frames && Instant::now() < deadline {
+            while lat.len() < frames && Instant::now() < deadline && !idle(&lat, last) {
                 if !wait_timeout(&ws, Duration::from_millis(200))? {
                     break;
                 }
                 while let Some(f) = sub.receive()? {
                     lat.push(monotonic_ns().saturating_sub(f.header.capture_ns));
                     corrupt += usize::from(!intact(f.pixels(), f.header.seq));
+                    last = Instant::now();
                 }
             }
         }
@@ -160,6 +167,7 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
             let service = node
                 .service_builder(&name)
                 .publish_subscribe::<CameraFrame>()
+                .subscriber_max_buffer_size(BENCH_FRAME.buffer)
                 .open_or_create()
                 .map_err(|e| anyhow!("{e:?}"))?;
             let event = node
@@ -176,13 +184,14 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
                 .create()
                 .map_err(|e| anyhow!("{e:?}"))?;
             println!("ready");
-            while lat.len() < frames && Instant::now() < deadline {
+            while lat.len() < frames && Instant::now() < deadline && !idle(&lat, last) {
                 listener
                     .timed_wait(|_| {}, Duration::from_millis(200))
                     .map_err(|e| anyhow!("{e:?}"))?;
                 while let Some(f) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     lat.push(monotonic_ns().saturating_sub(f.header.capture_ns));
                     corrupt += usize::from(!intact(f.pixels(), f.header.seq));
+                    last = Instant::now();
                 }
             }
         }
@@ -315,6 +324,7 @@ fn send_all(
             let service = node
                 .service_builder(&name)
                 .publish_subscribe::<CameraFrame>()
+                .subscriber_max_buffer_size(BENCH_FRAME.buffer)
                 .open_or_create()
                 .map_err(|e| anyhow!("{e:?}"))?;
             let event = node
