@@ -24,6 +24,8 @@
 
 #![warn(missing_docs)]
 
+pub mod bus;
+
 use vg_interfaces::codec::{CodecError, FileKind, read_file, write_file_quick};
 use vg_interfaces::messages::{SimCommand, SimControlRequest, SimControlResponse, SimPose};
 use vg_interfaces::{Header, messages::SensorReading};

@@ -16,13 +16,12 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
+use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{SimDriver, WheelTimeline};
-use vg_interfaces::bus::{Bus, ControlServer, Publisher, Subscriber};
-use vg_interfaces::camera::MirrorCalibration;
-use vg_interfaces::messages::{CameraFrame, MotionCommand, SensorReading, SimPose};
+use vg_interfaces::bus::{Bus, ControlServer, Subscriber};
+use vg_interfaces::messages::MotionCommand;
 use vg_interfaces::process::{exit_with, input, parse_args};
-use vg_interfaces::{Header, StageId, monotonic_ns, topics};
-use vg_sim::{CameraConfig, SimConfig, Simulation, World};
+use vg_interfaces::{StageId, monotonic_ns, topics};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Clock {
@@ -34,33 +33,14 @@ enum Clock {
 #[derive(Debug, Parser)]
 #[command(name = "vg-driver-sim", version)]
 struct Args {
-    /// World file.
-    #[arg(long, default_value = "worlds/triangles.toml")]
-    world: PathBuf,
-    /// Seed of every noise source.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    #[command(flatten)]
+    sim: SimOptions,
     /// Service-name prefix of the deployment.
     #[arg(long)]
     prefix: Option<String>,
     /// Clock: lockstep (deterministic, as fast as the loop) or realtime.
     #[arg(long, value_enum, default_value = "lockstep")]
     clock: Clock,
-    /// Camera rate, Hz; in lockstep, simulated time advances 1/rate per frame.
-    #[arg(long, default_value_t = 30.0)]
-    rate_hz: f64,
-    /// Camera image size (square), pixels.
-    #[arg(long, default_value_t = 256)]
-    image_size: u32,
-    /// Gaussian pixel noise, grey levels.
-    #[arg(long, default_value_t = 0.0)]
-    noise: f64,
-    /// Sensor tilt from vertical, degrees.
-    #[arg(long, default_value_t = 0.0)]
-    tilt: f64,
-    /// Bearing the sensor leans towards, degrees counter-clockwise from the heading.
-    #[arg(long, default_value_t = 0.0)]
-    tilt_bearing: f64,
     /// Lockstep: re-send the current frame after this long without its motion command.
     #[arg(long, default_value_t = 250)]
     resend_ms: u64,
@@ -77,27 +57,7 @@ fn main() -> ExitCode {
 }
 
 fn build_driver(args: &Args) -> Result<SimDriver> {
-    let world = World::load(&args.world).map_err(|e| input(e.to_string()))?;
-    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 10_000.0) {
-        return Err(input(format!(
-            "--rate-hz {} must be in (0, 10000]",
-            args.rate_hz
-        )));
-    }
-    let config = SimConfig {
-        camera: CameraConfig {
-            width_px: args.image_size,
-            height_px: args.image_size,
-            mirror: MirrorCalibration::for_square_image(args.image_size),
-            noise_sigma: args.noise,
-            tilt_deg: args.tilt,
-            tilt_bearing_deg: args.tilt_bearing,
-            ..CameraConfig::default()
-        },
-        ..SimConfig::default()
-    };
-    let sim = Simulation::new(world, config, args.seed).map_err(|e| input(e.to_string()))?;
-    let mut driver = SimDriver::new(sim, 1.0 / args.rate_hz);
+    let mut driver = args.sim.driver().map_err(input)?;
     let restarted = std::env::var("VG_RESTARTS")
         .ok()
         .and_then(|v| v.parse::<u64>().ok())
@@ -122,9 +82,7 @@ fn build_driver(args: &Args) -> Result<SimDriver> {
 
 struct Ports {
     state: Option<PathBuf>,
-    frames: Publisher<CameraFrame>,
-    sensors: Publisher<SensorReading>,
-    poses: Publisher<SimPose>,
+    out: SimPorts,
     motion: Subscriber<MotionCommand>,
     control: ControlServer,
 }
@@ -133,34 +91,18 @@ impl Ports {
     fn open(bus: &Bus, state: Option<PathBuf>) -> Result<Ports> {
         Ok(Ports {
             state,
-            frames: bus.publisher(&topics::CAMERA_FRAME)?,
-            sensors: bus.publisher(&topics::ROBOT_SENSORS)?,
-            poses: bus.publisher(&topics::SIM_POSE)?,
+            out: SimPorts::open(bus, true, StageId::Sim)?,
             motion: bus.subscriber(&topics::ROBOT_MOTION)?,
             control: bus.control_server()?,
         })
     }
 
-    /// Publishes the driver's current frame: image, sensors, pose, all with its sequence
-    /// number. `received_ns` is when the input that led to this frame arrived.
+    /// Publishes the driver's current frame (see [`SimPorts::publish`]), the state file
+    /// first: a driver killed after sending frame k must come back at k, never at
+    /// k − 1, which every stage would drop as already answered.
     fn publish(&self, driver: &mut SimDriver, received_ns: u64) -> Result<()> {
-        // The state first: a driver killed after sending frame k must come back at k,
-        // never at k − 1, which every stage would drop as already answered.
         self.save(driver)?;
-        let capture_ns = monotonic_ns();
-        let (w, h) = driver.image_size();
-        let seq = driver.seq();
-        let mut render = Ok(());
-        let mut header = Header::new(seq, capture_ns);
-        self.frames.send_frame(w, h, |pixels| {
-            render = driver.render_frame(pixels);
-            header.push_hop(StageId::Sim, received_ns, monotonic_ns());
-            header
-        })?;
-        render.context("rendering the camera image")?;
-        self.sensors.send(driver.sensor_reading(header))?;
-        self.poses.send(driver.pose_message(header))?;
-        Ok(())
+        self.out.publish(driver, received_ns)
     }
 
     /// Writes the state file, if there is one.
@@ -253,7 +195,7 @@ fn realtime(
     driver: &mut SimDriver,
     args: &Args,
 ) -> Result<()> {
-    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
     let tick = waitset
         .attach_interval(period)
         .map_err(|e| anyhow::anyhow!("attaching the camera timer: {e:?}"))?;

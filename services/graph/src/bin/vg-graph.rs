@@ -279,18 +279,21 @@ fn run(args: &Args) -> Result<()> {
                 odometry_heading_rad: (s.right_odometry_m - s.left_odometry_m) / wheel_base,
                 pose: if args.record_poses { frame.pose } else { None },
             };
-            let header = Header::forward(&vh, StageId::Graph, received);
+            // The hop is stamped once the step is done, so that its send time closes
+            // the stage's compute.
+            let stamp = || Header::forward(&vh, StageId::Graph, received);
             if let Mode::Exploring { until } = mode
                 && seq >= until
             {
                 // A restart after exploration had ended: the graph is as it was saved.
-                end_exploration(&learner, &file, &ports, header)?;
+                end_exploration(&learner, &file, &ports, stamp())?;
                 mode = Mode::Holding;
             }
             let (wheels, goal) = match &mut mode {
                 Mode::Exploring { until } => {
                     let last = seq + 1 >= *until;
                     let step = learner.step(&input)?;
+                    let header = stamp();
                     // The goal first: homing applies it before the next frame's ring.
                     let goal = match &step.goal {
                         Some(g) => Some(ports.goal(header, g)?),
@@ -319,6 +322,7 @@ fn run(args: &Args) -> Result<()> {
                     start_seq,
                 } if seq >= *start_seq => {
                     let step = route.step(learner.graph(), &input)?;
+                    let header = stamp();
                     let goal = match &step.goal {
                         Some(g) => Some(ports.goal(header, g)?),
                         None => None,
@@ -337,7 +341,7 @@ fn run(args: &Args) -> Result<()> {
                 }
                 Mode::Holding | Mode::Trial { .. } => ((0.0, 0.0), None),
             };
-            let m = MotionCommand::new(header, wheels.0 as f32, wheels.1 as f32);
+            let m = MotionCommand::new(stamp(), wheels.0 as f32, wheels.1 as f32);
             ports.motion.send(m)?;
             once.done(seq, Answer { motion: m, goal });
             answered += 1;

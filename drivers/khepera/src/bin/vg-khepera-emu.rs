@@ -1,0 +1,295 @@
+//! `vg-khepera-emu`: a Khepera on a pseudo-terminal, backed by the simulator. It speaks
+//! the robot's serial protocol byte for byte on the pty (whose slave is linked at
+//! `--link`, where the driver opens it) and publishes what the emulated robot's camera
+//! sees (`camera/frame`), with `sim/pose` and `sim/control` for evaluation. It does not
+//! publish `robot/sensors`: the Khepera driver reads them over the serial line.
+//!
+//! Lockstep: frame k+1 is rendered once a `D` command (the motion for frame k) has
+//! arrived; if none comes within `--resend-ms`, frame k is sent again. Realtime: frames
+//! at `--rate-hz`, the wheels driving at the last speeds set (the robot has no deadman of
+//! its own; the driver's stops it).
+//!
+//! Fault injection, from `--fault-seed`: `--garble P` corrupts a byte of a reply,
+//! `--drop P` leaves a command unanswered, `--latency-ms N` delays every reply,
+//! `--disconnect-every N` hangs up the line after every N commands and offers a new one
+//! a second later (as a cable pulled and plugged back).
+
+use std::io::{Read, Write};
+use std::os::fd::AsFd;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use clap::{Parser, ValueEnum};
+use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+use nix::pty::{OpenptyResult, openpty};
+use nix::sys::termios;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vg_driver_khepera::Units;
+use vg_driver_khepera::protocol::{Command, Line, LineReader, Reply};
+use vg_driver_sim::SimDriver;
+use vg_driver_sim::bus::{SimOptions, SimPorts};
+use vg_interfaces::bus::{Bus, ControlServer};
+use vg_interfaces::messages::{SimCommand, SimControlRequest};
+use vg_interfaces::process::{exit_with, input, parse_args};
+use vg_interfaces::{StageId, monotonic_ns};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Clock {
+    Lockstep,
+    Realtime,
+}
+
+/// A Khepera on a pseudo-terminal, backed by the simulator.
+#[derive(Debug, Parser)]
+#[command(name = "vg-khepera-emu", version)]
+struct Args {
+    #[command(flatten)]
+    sim: SimOptions,
+    /// Service-name prefix of the deployment.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Where to link the pty's slave (the driver's --port).
+    #[arg(long)]
+    link: PathBuf,
+    /// Clock: lockstep (frame k+1 after the motion for frame k) or realtime.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    clock: Clock,
+    /// Lockstep: re-send the current frame after this long without a D command.
+    #[arg(long, default_value_t = 250)]
+    resend_ms: u64,
+    /// Probability of corrupting a reply.
+    #[arg(long, default_value_t = 0.0)]
+    garble: f64,
+    /// Probability of not answering a command.
+    #[arg(long, default_value_t = 0.0)]
+    drop: f64,
+    /// Delay before every reply, ms.
+    #[arg(long, default_value_t = 0)]
+    latency_ms: u64,
+    /// Hang up the line after every N commands (0: never).
+    #[arg(long, default_value_t = 0)]
+    disconnect_every: u64,
+    /// Seed of the injected faults.
+    #[arg(long, default_value_t = 1)]
+    fault_seed: u64,
+}
+
+fn main() -> ExitCode {
+    let args = parse_args::<Args>("vg-khepera-emu");
+    exit_with("vg-khepera-emu", run(&args))
+}
+
+/// A pseudo-terminal, its slave linked where the driver looks. Dropping it hangs up
+/// the line.
+struct Pty {
+    pty: OpenptyResult,
+    master: std::fs::File,
+}
+
+impl Pty {
+    fn open(link: &Path) -> Result<Pty> {
+        let pty = openpty(None, None).context("opening a pseudo-terminal")?;
+        let mut t = termios::tcgetattr(pty.slave.as_fd()).context("reading the pty's settings")?;
+        termios::cfmakeraw(&mut t);
+        termios::tcsetattr(pty.slave.as_fd(), termios::SetArg::TCSANOW, &t)
+            .context("making the pty raw")?;
+        let name = nix::unistd::ttyname(pty.slave.as_fd()).context("naming the pty")?;
+        let _ = std::fs::remove_file(link);
+        std::os::unix::fs::symlink(&name, link).map_err(|e| {
+            input(format!(
+                "{}: cannot link the pty there: {e}",
+                link.display()
+            ))
+        })?;
+        let master = std::fs::File::from(pty.master.try_clone().context("the pty's master")?);
+        Ok(Pty { pty, master })
+    }
+}
+
+/// The emulated robot's serial side.
+struct Robot {
+    units: Units,
+    /// Wheel speeds set, units.
+    speed: (i32, i32),
+    /// Counter readings at zero odometry (G moves them).
+    offset: (i64, i64),
+    faults: ChaCha8Rng,
+    commands: u64,
+}
+
+impl Robot {
+    /// The reply to `command`, and whether it was a motion command.
+    fn answer(&mut self, command: Command, driver: &SimDriver) -> (Reply, bool) {
+        let s = driver.sensors();
+        let counters = (
+            self.offset.0 + self.units.pulses(s.left_odometry_m),
+            self.offset.1 + self.units.pulses(s.right_odometry_m),
+        );
+        match command {
+            Command::SetSpeed(l, r) => {
+                let m = self.units.max_speed_units;
+                self.speed = (l.clamp(-m, m), r.clamp(-m, m));
+                (Reply::Ack, true)
+            }
+            Command::ReadSpeed => (Reply::Speeds(self.speed.0, self.speed.1), false),
+            Command::SetPosition(l, r) => {
+                self.offset = (
+                    l - self.units.pulses(s.left_odometry_m),
+                    r - self.units.pulses(s.right_odometry_m),
+                );
+                (Reply::Ack, false)
+            }
+            Command::ReadPosition => (Reply::Positions(counters.0, counters.1), false),
+            Command::ReadProximity => (Reply::Proximity(s.ir), false),
+        }
+    }
+
+    fn mps(&self) -> (f64, f64) {
+        (self.units.mps(self.speed.0), self.units.mps(self.speed.1))
+    }
+}
+
+fn run(args: &Args) -> Result<()> {
+    for (name, p) in [("--garble", args.garble), ("--drop", args.drop)] {
+        if !(0.0..=1.0).contains(&p) {
+            return Err(input(format!("{name} {p}: a probability in [0, 1]")));
+        }
+    }
+    let mut driver = args.sim.driver().map_err(input)?;
+    let mut line = Some(Pty::open(&args.link)?);
+    let prefix = args
+        .prefix
+        .clone()
+        .unwrap_or_else(vg_interfaces::topics::default_prefix);
+    let bus = Bus::open(&prefix, "khepera-emu").context("joining the bus")?;
+    let ports = SimPorts::open(&bus, false, StageId::Emulator)?;
+    let control: ControlServer = bus.control_server()?;
+    let mut robot = Robot {
+        units: Units::KHEPERA_I,
+        speed: (0, 0),
+        offset: (0, 0),
+        faults: ChaCha8Rng::seed_from_u64(args.fault_seed),
+        commands: 0,
+    };
+    let mut reader = LineReader::new();
+    let resend = Duration::from_millis(args.resend_ms.max(1));
+    let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
+    let mut last_tick = Instant::now();
+    ports.publish(&mut driver, monotonic_ns())?;
+    let mut published = Instant::now();
+    let mut moved = false;
+    let mut hung_up_until: Option<Instant> = None;
+    loop {
+        // Ctrl-C, SIGTERM.
+        if bus.node().wait(Duration::ZERO).is_err() {
+            return Ok(());
+        }
+        // Control requests (teleport stops the wheels, as the sim's does).
+        control.serve(|req: &SimControlRequest| {
+            if SimCommand::from_u32(req.command) == Some(SimCommand::Teleport) {
+                robot.speed = (0, 0);
+            }
+            driver.control(req)
+        })?;
+        if let Some(t) = hung_up_until {
+            if Instant::now() < t {
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            line = Some(Pty::open(&args.link)?);
+            reader.clear();
+            hung_up_until = None;
+            eprintln!("vg-khepera-emu: line back");
+        }
+        let Some(pty) = &mut line else {
+            continue;
+        };
+        let wait_ms = match args.clock {
+            Clock::Lockstep => resend.saturating_sub(published.elapsed()),
+            Clock::Realtime => period.saturating_sub(last_tick.elapsed()),
+        }
+        .min(Duration::from_millis(10));
+        let mut fds = [PollFd::new(pty.pty.master.as_fd(), PollFlags::POLLIN)];
+        let ready = poll(
+            &mut fds,
+            PollTimeout::try_from(wait_ms).unwrap_or(PollTimeout::ZERO),
+        )
+        .map(|n| n > 0)
+        .or_else(|e| {
+            if e == nix::errno::Errno::EINTR {
+                Ok(false)
+            } else {
+                Err(e)
+            }
+        })
+        .context("waiting on the pty")?;
+        if ready {
+            let mut buf = [0u8; 256];
+            let n = match pty.master.read(&mut buf) {
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => 0,
+                Err(e) => return Err(anyhow!("reading the pty: {e}")),
+            };
+            for l in reader.feed(&buf[..n]) {
+                let Line::Text(text) = l else { continue };
+                let Ok(command) = Command::parse(&text) else {
+                    // The real robot ignores what it does not understand.
+                    continue;
+                };
+                robot.commands += 1;
+                let (reply, motion) = robot.answer(command, &driver);
+                if robot.faults.random::<f64>() >= args.drop {
+                    let mut bytes = reply.encode(&command);
+                    if robot.faults.random::<f64>() < args.garble {
+                        let i = robot.faults.random_range(0..bytes.len());
+                        bytes[i] = robot.faults.random();
+                    }
+                    if args.latency_ms > 0 {
+                        std::thread::sleep(Duration::from_millis(args.latency_ms));
+                    }
+                    pty.master.write_all(&bytes).context("writing the pty")?;
+                }
+                moved |= motion;
+                if args.disconnect_every > 0 && robot.commands.is_multiple_of(args.disconnect_every)
+                {
+                    eprintln!("vg-khepera-emu: hanging up the line");
+                    hung_up_until = Some(Instant::now() + Duration::from_secs(1));
+                    break;
+                }
+            }
+        }
+        if hung_up_until.is_some() {
+            line = None;
+        }
+        if driver.paused() {
+            published = Instant::now();
+            continue;
+        }
+        match args.clock {
+            Clock::Lockstep => {
+                if moved {
+                    moved = false;
+                    let (l, r) = robot.mps();
+                    driver.advance(l, r);
+                    ports.publish(&mut driver, monotonic_ns())?;
+                    published = Instant::now();
+                } else if published.elapsed() >= resend {
+                    ports.publish(&mut driver, monotonic_ns())?;
+                    published = Instant::now();
+                }
+            }
+            Clock::Realtime => {
+                if last_tick.elapsed() >= period {
+                    let dt = last_tick.elapsed().as_secs_f64();
+                    last_tick = Instant::now();
+                    let (l, r) = robot.mps();
+                    driver.advance_by(l, r, dt);
+                    ports.publish(&mut driver, monotonic_ns())?;
+                }
+            }
+        }
+    }
+}
