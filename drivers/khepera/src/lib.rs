@@ -125,7 +125,10 @@ impl<P: Read + Write> Link<P> {
             self.port.flush()?;
             let deadline = Instant::now() + self.timeout;
             let mut buf = [0u8; 128];
-            while Instant::now() < deadline {
+            // A garbled reply is retried at once; a reply to another command (one that
+            // came after its timeout) is skipped and the wait goes on.
+            let mut garbled = false;
+            while Instant::now() < deadline && !garbled {
                 let n = match self.port.read(&mut buf) {
                     Ok(0) => {
                         return Err(LinkError::Io(std::io::Error::new(
@@ -149,12 +152,17 @@ impl<P: Read + Write> Link<P> {
                         Line::Text(t) => t,
                         Line::TooLong => {
                             last_garble = Some(ProtocolError::TooLong);
+                            garbled = true;
                             continue;
                         }
                     };
                     match parse_reply(&command, &text) {
                         Ok(r) => return Ok(r),
-                        Err(e) => last_garble = Some(e),
+                        Err(ProtocolError::WrongLetter { .. }) => {}
+                        Err(e) => {
+                            last_garble = Some(e);
+                            garbled = true;
+                        }
                     }
                 }
             }
@@ -330,7 +338,7 @@ mod tests {
             l.transact(Command::ReadPosition),
             Err(LinkError::Timeout { tries: 3, .. })
         ));
-        let mut l = link(&[b"x\r\n", b"e,1\r\n", b"\xff\xfe\r\n"]);
+        let mut l = link(&[b"e,x\r\n", b"e,1\r\n", b"\xff\xfe\r\n"]);
         assert!(matches!(
             l.transact(Command::ReadSpeed),
             Err(LinkError::Garbled { .. })

@@ -222,13 +222,12 @@ fn run(args: &Args) -> Result<()> {
         commanded: (0.0, 0.0),
         next_reconnect: Instant::now(),
     };
-    if let Some(link) = &mut robot.link {
-        link.set_speed(&units, 0.0, 0.0).map_err(|e| {
-            input(format!(
-                "{}: the robot does not answer: {e}",
-                args.port.display()
-            ))
-        })?;
+    // Wheels stopped before anything else; a robot that does not answer yet is
+    // reported and tried again, like one that stops answering later.
+    if let Some(link) = &mut robot.link
+        && let Err(e) = link.set_speed(&units, 0.0, 0.0)
+    {
+        robot.fault("stopping the wheels at start", &e);
     }
 
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
