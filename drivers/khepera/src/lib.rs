@@ -331,6 +331,23 @@ mod tests {
         );
     }
 
+    proptest::proptest! {
+        // Each silent try waits out its 5 ms timeout: fewer cases than the default.
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        /// Random bytes as the robot's replies: every transaction returns, with a reply
+        /// or an error, and never panics.
+        #[test]
+        fn random_replies_through_the_link_never_panic(
+            replies in proptest::collection::vec(proptest::collection::vec(proptest::prelude::any::<u8>(), 0..40), 0..6)
+        ) {
+            let refs: Vec<&[u8]> = replies.iter().map(Vec::as_slice).collect();
+            let mut l = link(&refs);
+            let _ = l.read_sensors();
+            let _ = l.set_speed(&Units::KHEPERA_I, 0.05, -0.05);
+            let _ = l.transact(Command::ReadSpeed);
+        }
+    }
+
     #[test]
     fn silence_and_nonsense_are_errors_not_panics() {
         let mut l = link(&[]);
