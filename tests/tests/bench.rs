@@ -23,7 +23,7 @@ fn bench_bus_times_three_transports_with_intact_frames() {
         "zero_copy_p50_us",
         "copy_p50_us",
         "raw_p50_us",
-        "waitset_p50_us",
+        "blocking_p50_us",
     ] {
         assert!(r[key].as_f64().expect(key) > 0.0, "{key}: {out}");
     }

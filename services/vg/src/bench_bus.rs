@@ -1,10 +1,11 @@
 //! `vg bench bus` and `vg bench loop`: what the transport costs.
 //!
 //! `bench bus`: one-way latency of one camera frame from this process to a receiver
-//! process (the `vg` binary again, `vg bench peer`), three ways in one run — our bus
-//! layer (loaned in shared memory, written in place, a WaitSet wake-up), raw iceoryx2 on
-//! the same payload (loan, send, a listener wake-up), and the frame serialised with the
-//! codec and written to a Unix domain socket. Latency is the receiver's clock at receipt
+//! process (the `vg` binary again, `vg bench peer`), in one run — our bus layer (loaned
+//! in shared memory, written in place, the receiver woken in a WaitSet as the pipeline's
+//! stages are, or blocked on the topic's event as tools are), raw iceoryx2 on the same
+//! payload (loan, send, a listener wake-up), and the frame serialised with the codec and
+//! written to a Unix domain socket. Latency is the receiver's clock at receipt
 //! minus the sender's just before the send (CLOCK_MONOTONIC is one clock for both).
 //!
 //! `bench loop`: lockstep frames per second of the whole deployment, and of a ring of
@@ -35,10 +36,11 @@ const RAW_SERVICE: &str = "bench/raw";
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Transport {
-    /// Our bus layer, the receiver blocked on the topic's own event.
+    /// Our bus layer, the receiver in a WaitSet, as every stage of the pipeline waits.
     ZeroCopy,
-    /// Our bus layer, the receiver in a WaitSet (as the pipeline's stages wait).
-    Waitset,
+    /// Our bus layer, the receiver blocked on the topic's own event
+    /// (`Subscriber::receive_timeout`, as tools wait).
+    Blocking,
     /// iceoryx2 directly.
     Raw,
     /// Serialised over a Unix domain socket.
@@ -49,7 +51,7 @@ impl Transport {
     fn name(self) -> &'static str {
         match self {
             Transport::ZeroCopy => "zero-copy",
-            Transport::Waitset => "waitset",
+            Transport::Blocking => "blocking",
             Transport::Raw => "raw",
             Transport::Socket => "socket",
         }
@@ -69,11 +71,13 @@ pub struct BusBench {
     pub ratio: f64,
     /// Raw iceoryx2's median, µs.
     pub raw_p50_us: f64,
-    /// Our layer / raw iceoryx2.
+    /// Our layer / raw iceoryx2: the median over rounds of the ratio of the two
+    /// medians in each round (they run back to back in every round).
     pub layer_over_raw: f64,
-    /// Our layer's median with the receiver in a WaitSet, as the stages wait, µs.
-    pub waitset_p50_us: f64,
-    /// 99th percentiles, µs: zero-copy, raw, socket, WaitSet.
+    /// Our layer's median with the receiver blocked on the topic's event, as tools
+    /// wait, µs.
+    pub blocking_p50_us: f64,
+    /// 99th percentiles, µs: zero-copy, raw, socket, blocking.
     pub p99_us: [f64; 4],
     /// Frames timed per transport.
     pub frames: usize,
@@ -124,7 +128,7 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
     let idle =
         |lat: &Vec<u64>, last: Instant| !lat.is_empty() && last.elapsed() > Duration::from_secs(1);
     match transport {
-        Transport::ZeroCopy => {
+        Transport::Blocking => {
             let bus = Bus::open(prefix, "bench-peer")?;
             let sub = bus.subscriber(&BENCH_FRAME)?;
             println!("ready");
@@ -136,7 +140,7 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
                 }
             }
         }
-        Transport::Waitset => {
+        Transport::ZeroCopy => {
             let bus = Bus::open(prefix, "bench-peer")?;
             let sub = bus.subscriber(&BENCH_FRAME)?;
             let ws = bus.waitset()?;
@@ -296,7 +300,7 @@ fn send_all(
         }
     };
     match transport {
-        Transport::ZeroCopy | Transport::Waitset => {
+        Transport::ZeroCopy | Transport::Blocking => {
             let bus = Bus::open(prefix, "bench")?;
             let publisher = bus.publisher(&BENCH_FRAME)?;
             wait_connected(|| Ok(bus.topic_ports(&BENCH_FRAME)?.is_some_and(|p| p.1 > 0)))?;
@@ -407,7 +411,7 @@ fn wait_connected(mut connected: impl FnMut() -> Result<bool>) -> Result<()> {
     Ok(())
 }
 
-fn median_us(v: &[u64], q: f64) -> f64 {
+fn quantile_us(v: &[u64], q: f64) -> f64 {
     let mut s = v.to_vec();
     s.sort_unstable();
     if s.is_empty() {
@@ -436,16 +440,20 @@ pub fn bus(bytes: usize, frames: usize, progress: &dyn Fn(&str)) -> Result<BusBe
     let socket = std::env::temp_dir().join(format!("{prefix}.sock"));
     // Rounds with the order rotated, so that no transport always runs first (cold) or
     // last; each round's first frames warm up and are not timed.
-    let (warm, rounds) = (10, 10);
+    let (warm, rounds) = (10, 20);
     let per_round = frames.div_ceil(rounds);
     let order = [
         Transport::ZeroCopy,
         Transport::Raw,
         Transport::Socket,
-        Transport::Waitset,
+        Transport::Blocking,
     ];
     let mut all: [Vec<u64>; 4] = Default::default();
+    // Our layer against raw iceoryx2, round by round: the two run back to back, so a
+    // machine that is slower in one round than another is slower for both.
+    let mut paired = Vec::with_capacity(rounds);
     for round in 0..rounds {
+        let mut round_p50 = [0.0; 4];
         for k in 0..order.len() {
             let i = (k + round) % order.len();
             let t = order[i];
@@ -470,19 +478,23 @@ pub fn bus(bytes: usize, frames: usize, progress: &dyn Fn(&str)) -> Result<BusBe
                     per_round + warm
                 ));
             }
+            round_p50[i] = quantile_us(&lat[warm..], 0.5);
             all[i].extend_from_slice(&lat[warm..]);
         }
+        paired.push(round_p50[0] / round_p50[1].max(1e-3));
     }
-    let p50: Vec<f64> = all.iter().map(|v| median_us(v, 0.5)).collect();
-    let p99: Vec<f64> = all.iter().map(|v| median_us(v, 0.99)).collect();
+    paired.sort_by(f64::total_cmp);
+    let layer_over_raw = paired[paired.len() / 2];
+    let p50: Vec<f64> = all.iter().map(|v| quantile_us(v, 0.5)).collect();
+    let p99: Vec<f64> = all.iter().map(|v| quantile_us(v, 0.99)).collect();
     Ok(BusBench {
         bytes,
         zero_copy_p50_us: p50[0],
         copy_p50_us: p50[2],
         ratio: p50[2] / p50[0].max(1e-3),
         raw_p50_us: p50[1],
-        layer_over_raw: p50[0] / p50[1].max(1e-3),
-        waitset_p50_us: p50[3],
+        layer_over_raw,
+        blocking_p50_us: p50[3],
         p99_us: [p99[0], p99[1], p99[2], p99[3]],
         frames: all[0].len(),
     })

@@ -844,13 +844,13 @@ fn bench(cmd: BenchCommand) -> Result<()> {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!(
-                    "{} B one way, median of {} frames: our bus {:.1} µs, raw iceoryx2 {:.1} µs, socket {:.1} µs, ours in a WaitSet {:.1} µs; socket / ours {:.1}x, ours / raw {:.2}x",
+                    "{} B one way, median of {} frames: our bus {:.1} µs, raw iceoryx2 {:.1} µs, socket {:.1} µs, ours blocking {:.1} µs; socket / ours {:.1}x, ours / raw {:.2}x",
                     r.bytes,
                     r.frames,
                     r.zero_copy_p50_us,
                     r.raw_p50_us,
                     r.copy_p50_us,
-                    r.waitset_p50_us,
+                    r.blocking_p50_us,
                     r.ratio,
                     r.layer_over_raw
                 );
