@@ -71,8 +71,7 @@ pub struct BusBench {
     pub ratio: f64,
     /// Raw iceoryx2's median, µs.
     pub raw_p50_us: f64,
-    /// Our layer / raw iceoryx2: the median over rounds of the ratio of the two
-    /// medians in each round (they run back to back in every round).
+    /// Our layer / raw iceoryx2 (their medians; the rounds interleave them).
     pub layer_over_raw: f64,
     /// Our layer's median with the receiver blocked on the topic's event, as tools
     /// wait, µs.
@@ -449,11 +448,7 @@ pub fn bus(bytes: usize, frames: usize, progress: &dyn Fn(&str)) -> Result<BusBe
         Transport::Blocking,
     ];
     let mut all: [Vec<u64>; 4] = Default::default();
-    // Our layer against raw iceoryx2, round by round: the two run back to back, so a
-    // machine that is slower in one round than another is slower for both.
-    let mut paired = Vec::with_capacity(rounds);
     for round in 0..rounds {
-        let mut round_p50 = [0.0; 4];
         for k in 0..order.len() {
             let i = (k + round) % order.len();
             let t = order[i];
@@ -478,13 +473,9 @@ pub fn bus(bytes: usize, frames: usize, progress: &dyn Fn(&str)) -> Result<BusBe
                     per_round + warm
                 ));
             }
-            round_p50[i] = quantile_us(&lat[warm..], 0.5);
             all[i].extend_from_slice(&lat[warm..]);
         }
-        paired.push(round_p50[0] / round_p50[1].max(1e-3));
     }
-    paired.sort_by(f64::total_cmp);
-    let layer_over_raw = paired[paired.len() / 2];
     let p50: Vec<f64> = all.iter().map(|v| quantile_us(v, 0.5)).collect();
     let p99: Vec<f64> = all.iter().map(|v| quantile_us(v, 0.99)).collect();
     Ok(BusBench {
@@ -493,7 +484,7 @@ pub fn bus(bytes: usize, frames: usize, progress: &dyn Fn(&str)) -> Result<BusBe
         copy_p50_us: p50[2],
         ratio: p50[2] / p50[0].max(1e-3),
         raw_p50_us: p50[1],
-        layer_over_raw,
+        layer_over_raw: p50[0] / p50[1].max(1e-3),
         blocking_p50_us: p50[3],
         p99_us: [p99[0], p99[1], p99[2], p99[3]],
         frames: all[0].len(),
