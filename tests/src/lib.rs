@@ -177,6 +177,18 @@ impl Proc {
     }
 }
 
+/// Starts `vg launch FILE --clock CLOCK --prefix PREFIX --out OUT` (FILE relative to the
+/// workspace, as the launch files' own relative paths are).
+pub fn launch(file: &str, clock: &str, prefix: &str, out: &Path) -> Proc {
+    let out = out.to_string_lossy();
+    Proc::start(
+        "vg",
+        &[
+            "launch", file, "--clock", clock, "--prefix", prefix, "--out", &out,
+        ],
+    )
+}
+
 /// The direct children of process `pid`: (pid, command name).
 pub fn children_of(pid: u32) -> Vec<(u32, String)> {
     let mut out = Vec::new();

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::Signal;
 use vg::record::{Payload, Recording};
-use vg_tests::{Proc, run, unique_prefix};
+use vg_tests::{Proc, launch, run, unique_prefix};
 
 fn temp(prefix: &str) -> PathBuf {
     let d = std::env::temp_dir().join(prefix);
@@ -47,8 +47,17 @@ fn rings(r: &Recording) -> BTreeMap<u64, Vec<u32>> {
         .collect()
 }
 
+/// Seconds recorded: 6 by default; `VG_RECORD_SECONDS=60` runs the full minute.
+fn record_seconds() -> u64 {
+    std::env::var("VG_RECORD_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(6)
+}
+
 #[test]
 fn replayed_frames_give_the_same_rings_bit_for_bit() {
+    let seconds = record_seconds();
     let live = unique_prefix("rec-live");
     let dir = temp(&live);
     let original = dir.join("live.rec");
@@ -63,31 +72,23 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
             "--prefix",
             &live,
             "--seconds",
-            "6",
+            &seconds.to_string(),
         ],
     );
     wait_for_line(&recorder, "vg record: recording");
-    let launch = Proc::start(
-        "vg",
-        &[
-            "launch",
-            "launch/sim.toml",
-            "--clock",
-            "realtime",
-            "--prefix",
-            &live,
-            "--out",
-            s(&dir.join("out")),
-        ],
-    );
-    let (status, out, err) = recorder.wait_output(Duration::from_secs(60));
+    let launch = launch("launch/sim.toml", "realtime", &live, &dir.join("out"));
+    let (status, out, err) = recorder.wait_output(Duration::from_secs(seconds + 60));
     assert!(status.success(), "{err}");
     assert!(out.contains("0 dropped"), "{out}");
     drop(launch);
     let rec = Recording::read(&original).expect("the recording reads");
     assert!(rec.complete);
     let live_rings = rings(&rec);
-    assert!(live_rings.len() >= 100, "{} rings in 6 s", live_rings.len());
+    assert!(
+        live_rings.len() as u64 >= 20 * seconds,
+        "{} rings in {seconds} s",
+        live_rings.len()
+    );
     let first = *live_rings.keys().next().expect("a ring");
 
     // The same frames, replayed in the simulator's place.
@@ -131,7 +132,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
             &first.to_string(),
             "--json",
         ],
-        Duration::from_secs(60),
+        Duration::from_secs(seconds + 60),
     );
     assert!(status.success(), "{err}");
     let summary: serde_json::Value = serde_json::from_str(&out).expect("JSON");
@@ -141,10 +142,31 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
     let (status, _, err) = recorder.wait_output(Duration::from_secs(30));
     assert!(status.success(), "{err}");
     let again = rings(&Recording::read(&copy).expect("the replay's recording"));
+    let gaps = |m: &BTreeMap<u64, Vec<u32>>| -> Vec<u64> {
+        m.keys()
+            .zip(m.keys().skip(1))
+            .filter(|(a, b)| **b != **a + 1)
+            .map(|(a, _)| *a + 1)
+            .collect()
+    };
+    let frames_recorded: BTreeMap<u64, Vec<u32>> = rec
+        .samples
+        .iter()
+        .filter_map(|(_, _, p)| match p {
+            Payload::Frame { header, .. } => Some((header.seq, Vec::new())),
+            _ => None,
+        })
+        .collect();
+    let why = format!(
+        "rings missing live at {:?}, after replay at {:?}, frames missing from the recording at {:?}",
+        gaps(&live_rings),
+        gaps(&again),
+        gaps(&frames_recorded)
+    );
     let mut compared = 0;
     for (seq, ring) in &live_rings {
         if let Some(r) = again.get(seq) {
-            assert_eq!(r, ring, "ring {seq} differs");
+            assert_eq!(r, ring, "ring {seq} differs; {why}");
             compared += 1;
         }
     }
@@ -153,6 +175,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
         "only {compared} of {} rings came back",
         live_rings.len()
     );
+    eprintln!("{compared} rings of {seconds} s identical after replay");
 }
 
 #[test]
@@ -172,19 +195,7 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
         ],
     );
     wait_for_line(&recorder, "vg record: recording");
-    let launch = Proc::start(
-        "vg",
-        &[
-            "launch",
-            "launch/sim.toml",
-            "--clock",
-            "realtime",
-            "--prefix",
-            &prefix,
-            "--out",
-            s(&dir.join("out")),
-        ],
-    );
+    let launch = launch("launch/sim.toml", "realtime", &prefix, &dir.join("out"));
     let deadline = Instant::now() + Duration::from_secs(60);
     while std::fs::metadata(&file).map_or(0, |m| m.len()) < 2_000_000 {
         assert!(Instant::now() < deadline, "the recording does not grow");

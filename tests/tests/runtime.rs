@@ -13,7 +13,7 @@ use nix::unistd::Pid;
 use vg_graph::ViewGraph;
 use vg_interfaces::bus::{Bus, services};
 use vg_interfaces::{monotonic_ns, topics};
-use vg_tests::{Proc, alive, run, unique_prefix, workspace};
+use vg_tests::{Proc, alive, launch, run, unique_prefix, workspace};
 
 fn temp(prefix: &str) -> PathBuf {
     let d = std::env::temp_dir().join(prefix);
@@ -362,19 +362,7 @@ fn realtime_wheels_stop_within_250_ms_of_the_graph_dying() {
             graph.replacen("restart = \"on-failure\"", "restart = \"never\"", 1)
         )
     });
-    let launch = Proc::start(
-        "vg",
-        &[
-            "launch",
-            s(&file),
-            "--clock",
-            "realtime",
-            "--prefix",
-            &prefix,
-            "--out",
-            s(&dir.join("out")),
-        ],
-    );
+    let launch = launch(s(&file), "realtime", &prefix, &dir.join("out"));
     let bus = Bus::open(&prefix, "test-deadman").expect("bus");
     let poses = bus.subscriber(&topics::SIM_POSE).expect("sim/pose");
     let mut seen = Vec::new();
@@ -450,19 +438,7 @@ fn cpu_s(pid: u32) -> f64 {
 fn realtime_processes_wait_instead_of_polling() {
     let prefix = unique_prefix("idle");
     let dir = temp(&prefix);
-    let launch = Proc::start(
-        "vg",
-        &[
-            "launch",
-            "launch/sim.toml",
-            "--clock",
-            "realtime",
-            "--prefix",
-            &prefix,
-            "--out",
-            s(&dir),
-        ],
-    );
+    let launch = launch("launch/sim.toml", "realtime", &prefix, &dir);
     wait_for_frame(&prefix, 30, Duration::from_secs(60));
     let mut pids: Vec<(u32, String)> = launch.children();
     pids.push((launch.pid(), "vg".to_owned()));
@@ -508,19 +484,7 @@ fn realtime_processes_wait_instead_of_polling() {
 fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     let prefix = unique_prefix("intro");
     let dir = temp(&prefix);
-    let _launch = Proc::start(
-        "vg",
-        &[
-            "launch",
-            "launch/sim.toml",
-            "--clock",
-            "realtime",
-            "--prefix",
-            &prefix,
-            "--out",
-            s(&dir),
-        ],
-    );
+    let _launch = launch("launch/sim.toml", "realtime", &prefix, &dir);
     wait_for_frame(&prefix, 10, Duration::from_secs(60));
     let t = Duration::from_secs(60);
     let (status, out, err) = run("vg", &["topic", "list", "--prefix", &prefix, "--json"], t);

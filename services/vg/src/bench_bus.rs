@@ -115,6 +115,35 @@ fn frame_size(bytes: usize) -> (u32, u32) {
     }
 }
 
+type RawPubSub =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, CameraFrame, ()>;
+type RawEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// The raw iceoryx2 frame service and its event, opened (or created) on a node of their
+/// own; the node must outlive the ports made from them.
+fn raw_services(prefix: &str) -> Result<(Node<ipc::Service>, RawPubSub, RawEvent)> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let node = NodeBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let name: ServiceName = format!("{prefix}/{RAW_SERVICE}")
+        .as_str()
+        .try_into()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let service = node
+        .service_builder(&name)
+        .publish_subscribe::<CameraFrame>()
+        .subscriber_max_buffer_size(BENCH_FRAME.buffer)
+        .open_or_create()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let event = node
+        .service_builder(&name)
+        .event()
+        .open_or_create()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    Ok((node, service, event))
+}
+
 /// The receiving end, run as `vg bench peer`: receives `frames` frames and prints the
 /// latencies as one JSON object.
 pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) -> Result<()> {
@@ -159,25 +188,7 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
             }
         }
         Transport::Raw => {
-            set_log_level_from_env_or(LogLevel::Error);
-            let node = NodeBuilder::new()
-                .create::<ipc::Service>()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let name: ServiceName = format!("{prefix}/{RAW_SERVICE}")
-                .as_str()
-                .try_into()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let service = node
-                .service_builder(&name)
-                .publish_subscribe::<CameraFrame>()
-                .subscriber_max_buffer_size(BENCH_FRAME.buffer)
-                .open_or_create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let event = node
-                .service_builder(&name)
-                .event()
-                .open_or_create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let (_node, service, event) = raw_services(prefix)?;
             let sub = service
                 .subscriber_builder()
                 .create()
@@ -316,25 +327,7 @@ fn send_all(
             }
         }
         Transport::Raw => {
-            set_log_level_from_env_or(LogLevel::Error);
-            let node = NodeBuilder::new()
-                .create::<ipc::Service>()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let name: ServiceName = format!("{prefix}/{RAW_SERVICE}")
-                .as_str()
-                .try_into()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let service = node
-                .service_builder(&name)
-                .publish_subscribe::<CameraFrame>()
-                .subscriber_max_buffer_size(BENCH_FRAME.buffer)
-                .open_or_create()
-                .map_err(|e| anyhow!("{e:?}"))?;
-            let event = node
-                .service_builder(&name)
-                .event()
-                .open_or_create()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let (_node, service, event) = raw_services(prefix)?;
             let publisher = service
                 .publisher_builder()
                 .create()

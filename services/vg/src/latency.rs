@@ -166,12 +166,7 @@ impl LatencyLog {
     /// Draws a histogram of each stage's latency and of the end-to-end latency, one
     /// panel each.
     pub fn draw_histograms(&self, png: &Path, title: &str) -> anyhow::Result<()> {
-        let mut series: Vec<(String, Vec<f64>)> = self
-            .stages
-            .iter()
-            .map(|s| (s.id.name().to_owned(), to_us_sorted(&s.total)))
-            .collect();
-        series.push(("end to end".to_owned(), to_us_sorted(&self.end_to_end_ns)));
+        let series = self.series();
         crate::plot::init_fonts();
         let root =
             BitMapBackend::new(png, (900, 220 * series.len() as u32 + 40)).into_drawing_area();
@@ -226,15 +221,21 @@ impl LatencyLog {
         Ok(())
     }
 
-    /// Draws the distribution of each stage's latency and the end-to-end latency as
-    /// cumulative curves.
-    pub fn draw(&self, png: &Path, title: &str) -> anyhow::Result<()> {
+    /// Each stage's latencies and the end-to-end ones, sorted, in µs.
+    fn series(&self) -> Vec<(String, Vec<f64>)> {
         let mut series: Vec<(String, Vec<f64>)> = self
             .stages
             .iter()
             .map(|s| (s.id.name().to_owned(), to_us_sorted(&s.total)))
             .collect();
         series.push(("end to end".to_owned(), to_us_sorted(&self.end_to_end_ns)));
+        series
+    }
+
+    /// Draws the distribution of each stage's latency and the end-to-end latency as
+    /// cumulative curves.
+    pub fn draw(&self, png: &Path, title: &str) -> anyhow::Result<()> {
+        let series = self.series();
         let top = series
             .iter()
             .filter_map(|(_, v)| quantile(v, 0.99))

@@ -538,16 +538,28 @@ impl Supervisor {
             .all(|s| s.child.is_none() && s.restart_at.is_none())
     }
 
-    /// Ends every process: SIGTERM, up to 5 s to exit, then SIGKILL; then cleans up
-    /// what they left on the bus.
+    /// Ends every process, the last started first (the services before the drivers
+    /// they talk to): SIGTERM, a second for each to exit before the next is asked, 5 s
+    /// in all, then SIGKILL; then cleans up what they left on the bus.
     pub fn shutdown(&mut self) {
-        for slot in &mut self.slots {
+        let deadline = Instant::now() + GRACE;
+        for slot in self.slots.iter_mut().rev() {
             slot.restart_at = None;
-            if let Some(child) = &slot.child {
-                let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+            let Some(child) = &mut slot.child else {
+                continue;
+            };
+            let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+            let own = (Instant::now() + Duration::from_secs(1)).min(deadline);
+            while Instant::now() < own {
+                if let Ok(Some(status)) = child.try_wait() {
+                    slot.status.last_exit = Some(describe(status));
+                    slot.status.running = false;
+                    slot.child = None;
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(2));
             }
         }
-        let deadline = Instant::now() + GRACE;
         loop {
             let mut left = false;
             for slot in &mut self.slots {
