@@ -334,19 +334,7 @@ fn tap<T: Recordable>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Tap>> {
 }
 
 fn open_tap(bus: &Bus, name: &str) -> Result<Box<dyn Tap>> {
-    match name {
-        "camera/frame" => tap(bus, &topics::CAMERA_FRAME),
-        "vision/ring" => tap(bus, &topics::VISION_RING),
-        "homing/goal" => tap(bus, &topics::HOMING_GOAL),
-        "homing/vector" => tap(bus, &topics::HOMING_VECTOR),
-        "robot/motion" => tap(bus, &topics::ROBOT_MOTION),
-        "robot/sensors" => tap(bus, &topics::ROBOT_SENSORS),
-        "sim/pose" => tap(bus, &topics::SIM_POSE),
-        "graph/event" => tap(bus, &topics::GRAPH_EVENT),
-        "graph/command" => tap(bus, &topics::GRAPH_COMMAND),
-        "graph/trial" => tap(bus, &topics::GRAPH_TRIAL),
-        other => Err(input(format!("unknown topic {other:?}"))),
-    }
+    crate::topic_cmd::with_topic!(name, |t| tap(bus, t))
 }
 
 /// What `vg record` did.

@@ -225,6 +225,8 @@ macro_rules! with_topic {
     };
 }
 
+pub(crate) use with_topic;
+
 /// One row of `vg topic list`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct TopicRow {
