@@ -207,6 +207,8 @@ struct Session<'a> {
     pending_reports: Vec<TrialReport>,
     events_seen: Vec<GraphEvent>,
     progress: &'a dyn Progress,
+    /// The processes' output lines, queued by the supervisor's reader threads.
+    log_lines: Arc<std::sync::Mutex<Vec<String>>>,
 }
 
 impl Session<'_> {
@@ -216,6 +218,7 @@ impl Session<'_> {
         if !wait_timeout(self.waitset, timeout)? {
             return Err(anyhow!("interrupted"));
         }
+        self.flush();
         while let Some(p) = self.poses.receive()? {
             if self.pose.is_none_or(|q| q.header.seq != p.header.seq) {
                 self.last_progress = Instant::now();
@@ -257,6 +260,15 @@ impl Session<'_> {
             ));
         }
         Ok(())
+    }
+
+    /// Prints the processes' queued lines through the progress display.
+    fn flush(&self) {
+        if let Ok(mut l) = self.log_lines.lock() {
+            for line in l.drain(..) {
+                self.progress.line(&line);
+            }
+        }
     }
 
     fn restarts(&self) -> u32 {
@@ -461,8 +473,6 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
 
     let frames = exploration_frames(d.duration_s, values.rate_hz);
     progress.phase("exploring", frames);
-    // The supervisor's reader threads queue the processes' lines; the session prints
-    // them through the progress bar.
     let log_lines = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
     let sink = log_lines.clone();
     let log: LogSink = Arc::new(move |line: &str| {
@@ -486,13 +496,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
         pending_reports: Vec::new(),
         events_seen: Vec::new(),
         progress,
-    };
-    let flush = |progress: &dyn Progress| {
-        if let Ok(mut l) = log_lines.lock() {
-            for line in l.drain(..) {
-                progress.line(&line);
-            }
-        }
+        log_lines,
     };
     let result = (|| -> Result<RunSummary> {
         // Exploration: until the graph process says it has saved the explored graph.
@@ -505,7 +509,6 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
         let mut next_growth = 10.0;
         let explored = loop {
             s.tick(Duration::from_millis(200))?;
-            flush(progress);
             let seq = s.pose.map_or(0, |p| p.header.seq);
             progress.set(seq.min(frames));
             let t = seq as f64 / values.rate_hz;
@@ -570,7 +573,6 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
                     succeeded += 1;
                 }
             }
-            flush(progress);
             progress.set(k as u64 + 1);
         }
         let link_test = LinkTest::new(links_to_test.len(), succeeded);
@@ -612,12 +614,11 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
                 },
             };
             outcomes.push(outcome);
-            flush(progress);
             progress.set(k as u64 + 1);
         }
         let navigation = NavigationResult::from_outcomes(&world, &outcomes);
         s.sup.shutdown();
-        flush(progress);
+        s.flush();
         Ok(RunSummary {
             nodes: graph.node_count(),
             links: graph.link_count(),
@@ -637,7 +638,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
         })
     })();
     s.sup.shutdown();
-    flush(progress);
+    s.flush();
     let summary = result?;
     let graph = ViewGraph::load(&d.out.join("graph.bin"), RING)?;
     write_outputs(
