@@ -472,6 +472,13 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
     let _g4 = waitset.attach_notification(&motion).map_err(attach)?;
 
     let frames = exploration_frames(d.duration_s, values.rate_hz);
+    progress.line(&format!(
+        "[run] {} on prefix {} (vg trace --prefix {} watches it); report in {}",
+        launch.path.display(),
+        values.prefix,
+        values.prefix,
+        d.out.display()
+    ));
     progress.phase("exploring", frames);
     let log_lines = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
     let sink = log_lines.clone();
