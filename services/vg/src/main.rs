@@ -434,14 +434,12 @@ fn main() -> ExitCode {
                 )
             })
             .and_then(|r| {
-                if json {
-                    println!("{}", serde_json::to_string(&r)?);
-                } else {
-                    println!(
+                report(json, &r, |r| {
+                    format!(
                         "{} samples ({} dropped), {} bytes in {:.1} s",
                         r.samples, r.dropped, r.bytes, r.seconds
-                    );
-                }
+                    )
+                })?;
                 Ok(())
             })
         }
@@ -457,10 +455,8 @@ fn main() -> ExitCode {
             let prefix = prefix_or_default(prefix);
             vg::record::replay(&file, &prefix, speed, topics.as_deref(), from_seq, wait_s).and_then(
                 |r| {
-                    if json {
-                        println!("{}", serde_json::to_string(&r)?);
-                    } else {
-                        println!(
+                    report(json, &r, |r| {
+                        format!(
                             "{} samples in {:.1} s{}",
                             r.samples,
                             r.seconds,
@@ -469,8 +465,8 @@ fn main() -> ExitCode {
                             } else {
                                 " (the recording was cut short)"
                             }
-                        );
-                    }
+                        )
+                    })?;
                     Ok(())
                 },
             )
@@ -589,6 +585,20 @@ fn run(opts: vg::run::RunOptions, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// Prints `value` as one JSON object (`--json`), or the line `human` makes of it.
+fn report<T: serde::Serialize>(
+    json: bool,
+    value: &T,
+    human: impl FnOnce(&T) -> String,
+) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(value)?);
+    } else {
+        println!("{}", human(value));
+    }
+    Ok(())
+}
+
 fn prefix_or_default(prefix: Option<String>) -> String {
     prefix.unwrap_or_else(vg_interfaces::topics::default_prefix)
 }
@@ -668,14 +678,12 @@ fn topic(cmd: TopicCommand) -> Result<()> {
         } => {
             let prefix = prefix_or_default(prefix);
             let r = vg::topic_cmd::hz(&prefix, &topic, seconds)?;
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
+            report(json, &r, |r| {
+                format!(
                     "{}: {:.2} Hz ({} samples in {:.1} s, {} sequence gaps)",
                     r.topic, r.hz, r.samples, r.seconds, r.gaps
-                );
-            }
+                )
+            })?;
             Ok(())
         }
     }
@@ -693,10 +701,8 @@ fn eval(cmd: EvalCommand) -> Result<()> {
                 return Err(input("--trials must be at least 1"));
             }
             let r = vg::navigation::run(&dir, trials, seed)?;
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
+            report(json, &r, |r| {
+                format!(
                     "navigation: {}/{} ({:.1}%), path efficiency {:.2}, {} replans; failed: {} no path, {} lost, {} off target",
                     r.succeeded,
                     r.trials,
@@ -706,8 +712,8 @@ fn eval(cmd: EvalCommand) -> Result<()> {
                     r.failures.no_path,
                     r.failures.lost,
                     r.failures.off_target
-                );
-            }
+                )
+            })?;
             Ok(())
         }
         EvalCommand::Classifier {
@@ -755,18 +761,16 @@ fn eval(cmd: EvalCommand) -> Result<()> {
                     &format!("view distances in {}", world.display()),
                 )?;
             }
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
+            report(json, &r, |r| {
+                format!(
                     "threshold {:.3}: {:.1}% errors; learned: {:.1}% errors ({} test pairs, {:.0}% close)",
                     r.threshold,
                     100.0 * r.threshold_error,
                     100.0 * r.learned_error,
                     r.n_test,
                     100.0 * r.close_fraction
-                );
-            }
+                )
+            })?;
             Ok(())
         }
         EvalCommand::Homing {
@@ -840,10 +844,8 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             json,
         } => {
             let r = vg::bench_bus::bus(bytes, frames, &|l| eprintln!("{l}"))?;
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
+            report(json, &r, |r| {
+                format!(
                     "{} B one way, median of {} frames: our bus {:.1} µs, raw iceoryx2 {:.1} µs, socket {:.1} µs, ours blocking {:.1} µs; socket / ours {:.1}x, ours / raw {:.2}x",
                     r.bytes,
                     r.frames,
@@ -853,8 +855,8 @@ fn bench(cmd: BenchCommand) -> Result<()> {
                     r.blocking_p50_us,
                     r.ratio,
                     r.layer_over_raw
-                );
-            }
+                )
+            })?;
             Ok(())
         }
         BenchCommand::Loop {
@@ -864,17 +866,15 @@ fn bench(cmd: BenchCommand) -> Result<()> {
             json,
         } => {
             let r = vg::bench_bus::bench_loop(&launch, &world, seconds, &|l| eprintln!("{l}"))?;
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
+            report(json, &r, |r| {
+                format!(
                     "lockstep loop {:.0} frames/s; header ring of {} processes {:.0} frames/s ({:.2} of it)",
                     r.loop_fps,
                     vg::bench_bus::RING_LEN,
                     r.ring_fps,
                     r.ratio
-                );
-            }
+                )
+            })?;
             Ok(())
         }
         BenchCommand::Ring { index, prefix } => vg::bench_bus::ring_peer(index, &prefix),
@@ -892,14 +892,12 @@ fn bench(cmd: BenchCommand) -> Result<()> {
         } => {
             let w = load_world(&world)?;
             let r = vg::bench::homing(&w, inputs, repeats, 1)?;
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
+            report(json, &r, |r| {
+                format!(
                     "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs, {:.0}x, same result: {}",
                     r.grid, r.ring, r.naive_us, r.fast_us, r.speedup, r.same_result
-                );
-            }
+                )
+            })?;
             Ok(())
         }
     }
@@ -947,10 +945,8 @@ fn explore(
         }
     })?;
     vg::explore::write_outputs(out, world, &w, &config, &graph, &result)?;
-    if json {
-        println!("{}", serde_json::to_string(&result)?);
-    } else {
-        println!(
+    report(json, &result, |result| {
+        format!(
             "{} nodes, {} links, {} non-links, {} components; link test {}/{} ({:.1}%) in {:.1} s",
             result.nodes,
             result.links,
@@ -960,8 +956,8 @@ fn explore(
             result.link_test.tried,
             100.0 * result.link_test.rate,
             started.elapsed().as_secs_f64()
-        );
-    }
+        )
+    })?;
     Ok(())
 }
 
