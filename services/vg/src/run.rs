@@ -228,6 +228,15 @@ impl Session<'_> {
         while let Some(m) = self.motion.receive()? {
             self.latency.add(&m.header);
         }
+        // A loop that runs without a simulator (hardware) has no true poses to judge
+        // trials by.
+        if self.pose.is_none() && self.latency.frames() >= 50 {
+            return Err(input(
+                "the deployment runs (robot/motion flows) but nothing publishes sim/pose: \
+                 vg run judges its trials by the simulator's true pose, so it needs \
+                 launch/sim.toml or launch/khepera-emu.toml; run hardware with vg launch",
+            ));
+        }
         while let Some(e) = self.events.receive()? {
             self.events_seen.push(*e);
         }
