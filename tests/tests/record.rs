@@ -34,6 +34,16 @@ fn wait_for_line(proc: &Proc, text: &str) {
     }
 }
 
+/// Starts `vg record FILE --topics TOPICS --prefix PREFIX [extra…]` and waits until it
+/// listens.
+fn start_recorder(file: &Path, topics: &str, prefix: &str, extra: &[&str]) -> Proc {
+    let mut args = vec!["record", s(file), "--topics", topics, "--prefix", prefix];
+    args.extend_from_slice(extra);
+    let recorder = Proc::start("vg", &args);
+    wait_for_line(&recorder, "vg record: recording");
+    recorder
+}
+
 /// The rings of a recording by sequence number.
 fn rings(r: &Recording) -> BTreeMap<u64, Vec<u32>> {
     r.samples
@@ -62,20 +72,12 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
     let dir = temp(&live);
     let original = dir.join("live.rec");
     // The recorder first, so that it sees the loop from its first frame.
-    let recorder = Proc::start(
-        "vg",
-        &[
-            "record",
-            s(&original),
-            "--topics",
-            "camera/frame,vision/ring",
-            "--prefix",
-            &live,
-            "--seconds",
-            &seconds.to_string(),
-        ],
+    let recorder = start_recorder(
+        &original,
+        "camera/frame,vision/ring",
+        &live,
+        &["--seconds", &seconds.to_string()],
     );
-    wait_for_line(&recorder, "vg record: recording");
     let launch = launch("launch/sim.toml", "realtime", &live, &dir.join("out"));
     let (status, out, err) = recorder.wait_output(Duration::from_secs(seconds + 60));
     assert!(status.success(), "{err}");
@@ -94,18 +96,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
     // The same frames, replayed in the simulator's place.
     let replayed = unique_prefix("rec-replay");
     let copy = dir.join("replay.rec");
-    let recorder = Proc::start(
-        "vg",
-        &[
-            "record",
-            s(&copy),
-            "--topics",
-            "vision/ring",
-            "--prefix",
-            &replayed,
-        ],
-    );
-    wait_for_line(&recorder, "vg record: recording");
+    let recorder = start_recorder(&copy, "vision/ring", &replayed, &[]);
     let _unwarp = Proc::start("vg-unwarp", &["--prefix", &replayed]);
     let _homing = Proc::start("vg-homing", &["--prefix", &replayed]);
     let _graph = Proc::start(
@@ -183,18 +174,7 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
     let prefix = unique_prefix("rec-cut");
     let dir = temp(&prefix);
     let file = dir.join("cut.rec");
-    let recorder = Proc::start(
-        "vg",
-        &[
-            "record",
-            s(&file),
-            "--topics",
-            "camera/frame,sim/pose",
-            "--prefix",
-            &prefix,
-        ],
-    );
-    wait_for_line(&recorder, "vg record: recording");
+    let recorder = start_recorder(&file, "camera/frame,sim/pose", &prefix, &[]);
     let launch = launch("launch/sim.toml", "realtime", &prefix, &dir.join("out"));
     let deadline = Instant::now() + Duration::from_secs(60);
     while std::fs::metadata(&file).map_or(0, |m| m.len()) < 2_000_000 {

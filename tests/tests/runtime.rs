@@ -146,6 +146,16 @@ fn launch_stops_everything_on_ctrl_c_and_leaves_nothing_behind() {
     assert!(out.join("graph.bin").exists());
 }
 
+/// The `stage` names of a latency report's `stages`, in order.
+fn stage_names(stages: &serde_json::Value) -> Vec<&str> {
+    stages
+        .as_array()
+        .expect("stages")
+        .iter()
+        .filter_map(|s| s["stage"].as_str())
+        .collect()
+}
+
 fn summary(dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("summary.json is JSON")
@@ -234,13 +244,10 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
         "{sum}"
     );
     assert!(sum["latency"]["frames"].as_u64().expect("frames") > 1000);
-    let stages: Vec<&str> = sum["latency"]["stages"]
-        .as_array()
-        .expect("stages")
-        .iter()
-        .filter_map(|s| s["stage"].as_str())
-        .collect();
-    assert_eq!(stages, ["sim", "unwarp", "homing", "graph"]);
+    assert_eq!(
+        stage_names(&sum["latency"]["stages"]),
+        ["sim", "unwarp", "homing", "graph"]
+    );
     assert_eq!(
         restarts(&sum),
         [("sim", 0), ("unwarp", 0), ("homing", 0), ("graph", 0)].map(|(n, r)| (n.to_owned(), r))
@@ -552,13 +559,10 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     assert!(status.success(), "{err}");
     let tr: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     assert!(tr["frames"].as_u64().expect("frames") >= 30, "{out}");
-    let stages: Vec<&str> = tr["stages"]
-        .as_array()
-        .expect("stages")
-        .iter()
-        .filter_map(|s| s["stage"].as_str())
-        .collect();
-    assert_eq!(stages, ["sim", "unwarp", "homing", "graph"]);
+    assert_eq!(
+        stage_names(&tr["stages"]),
+        ["sim", "unwarp", "homing", "graph"]
+    );
     for key in ["p50_us", "p99_us", "max_us"] {
         assert!(tr["end_to_end"][key].as_f64().expect(key) > 0.0);
     }

@@ -15,10 +15,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{SimDriver, WheelTimeline};
-use vg_interfaces::bus::{Bus, ControlServer, Subscriber};
+use vg_interfaces::bus::{Bus, ControlServer, Subscriber, stopping, wait_timeout};
 use vg_interfaces::messages::MotionCommand;
 use vg_interfaces::process::{exit_with, input, parse_args};
 use vg_interfaces::{StageId, monotonic_ns, topics};
@@ -142,14 +141,6 @@ fn run(args: &Args) -> Result<()> {
     }
 }
 
-/// Whether the WaitSet was told to stop (Ctrl-C, SIGTERM).
-fn stopping(result: WaitSetRunResult) -> bool {
-    matches!(
-        result,
-        WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
-    )
-}
-
 fn lockstep(
     ports: &Ports,
     waitset: &WaitSet<ipc::Service>,
@@ -161,11 +152,7 @@ fn lockstep(
     ports.publish(driver, monotonic_ns())?;
     let mut published_at = Instant::now();
     loop {
-        let left = resend.saturating_sub(published_at.elapsed());
-        let result = waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, left)
-            .map_err(|e| anyhow::anyhow!("waiting: {e:?}"))?;
-        if stopping(result) {
+        if !wait_timeout(waitset, resend.saturating_sub(published_at.elapsed()))? {
             return Ok(());
         }
         ports.serve(driver)?;
