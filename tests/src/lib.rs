@@ -179,14 +179,47 @@ impl Proc {
 
 /// Starts `vg launch FILE --clock CLOCK --prefix PREFIX --out OUT` (FILE relative to the
 /// workspace, as the launch files' own relative paths are).
+///
+/// The deployment starts at once with a ready threshold-only calibration
+/// ([`quick_calibration`]) instead of calibrating the classifier first.
 pub fn launch(file: &str, clock: &str, prefix: &str, out: &Path) -> Proc {
+    let calibration = quick_calibration(out);
     let out = out.to_string_lossy();
     Proc::start(
         "vg",
         &[
-            "launch", file, "--clock", clock, "--prefix", prefix, "--out", &out,
+            "launch",
+            file,
+            "--clock",
+            clock,
+            "--prefix",
+            prefix,
+            "--out",
+            &out,
+            "--calibration",
+            &calibration.to_string_lossy(),
         ],
     )
+}
+
+/// Writes a threshold-only calibration (the threshold a calibration in the default
+/// world gives, t_d a twentieth of its diagonal) into `dir` and returns its path: for
+/// tests of the runtime, which need a classifier but not a calibrated one.
+pub fn quick_calibration(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).expect("calibration folder");
+    let path = dir.join("test-calibration.json");
+    vg_graph::calibration::Calibration {
+        protocol: "fixed for tests".to_owned(),
+        t_d_m: 0.0707,
+        pairs: 0,
+        threshold: 3.9,
+        threshold_train_error: 0.0,
+        learned: None,
+        learned_train_error: None,
+    }
+    .save(&path)
+    .expect("calibration written");
+    path
 }
 
 /// The direct children of process `pid`: (pid, command name).

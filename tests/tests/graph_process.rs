@@ -4,13 +4,12 @@
 
 use std::time::Duration;
 
-use vg::explore::{RING, Robot, step_frame};
+use vg::explore::{ClassifierKind, LOOP_T_D, RING, Robot, calibrate, step_frame};
 use vg_graph::{Learner, LearnerConfig, Strategy, ViewGraph};
 use vg_sim::World;
 use vg_tests::{Proc, unique_prefix, world};
 
 const FRAMES: u64 = 900;
-const CLOSE: &str = "4.8";
 
 #[test]
 fn four_processes_learn_the_graph_the_harness_learns() {
@@ -18,6 +17,19 @@ fn four_processes_learn_the_graph_the_harness_learns() {
     let out = std::env::temp_dir().join(&prefix);
     let o = out.to_str().expect("utf-8");
     let frames = FRAMES.to_string();
+    // The classifiers the harness calibrates, the learned one included, through a file.
+    std::fs::create_dir_all(&out).expect("out");
+    let w = World::load(&world("triangles.toml")).expect("world");
+    let calibration = calibrate(
+        &w,
+        LOOP_T_D * w.diagonal_m(),
+        false,
+        ClassifierKind::Learned,
+        2,
+    )
+    .expect("calibration");
+    let file = out.join("calibration.json");
+    calibration.save(&file).expect("save");
     let _sim = Proc::start(
         "vg-driver-sim",
         &["--prefix", &prefix, "--seed", "2", "--rate-hz", "10"],
@@ -31,8 +43,8 @@ fn four_processes_learn_the_graph_the_harness_learns() {
             &prefix,
             "--out",
             o,
-            "--close",
-            CLOSE,
+            "--calibration",
+            file.to_str().expect("utf-8"),
             "--seed",
             "2",
             "--rate-hz",
@@ -46,14 +58,10 @@ fn four_processes_learn_the_graph_the_harness_learns() {
     assert!(status.success(), "{err}");
     let from_processes = std::fs::read(out.join("graph.bin")).expect("graph.bin");
 
-    let w = World::load(&world("triangles.toml")).expect("world");
     let mut robot = Robot::new(w, 2, 10.0, false).expect("robot");
-    let mut config = LearnerConfig::new(
-        CLOSE.parse().expect("number"),
-        Strategy::parse("default").expect("strategy"),
-        2,
-    );
-    config.max_spacing_m = 0.099;
+    let config =
+        LearnerConfig::from_calibration(&calibration, Strategy::parse("default").expect("s"), 2);
+    assert!(config.learned.is_some(), "the learned classifier runs");
     let mut learner = Learner::new(config, ViewGraph::new(RING));
     for _ in 0..FRAMES {
         step_frame(&mut robot, &mut learner).expect("frame");

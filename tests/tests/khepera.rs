@@ -214,7 +214,7 @@ fn a_missing_port_exits_2_naming_it() {
     assert!(err.contains("9600 or 38400"), "{err}");
 }
 
-fn link_rate(launch: &str, dir: &Path, prefix: &str) -> f64 {
+fn link_rate(launch: &str, dir: &Path, prefix: &str) -> (f64, f64) {
     let (status, _, err) = run(
         "vg",
         &[
@@ -242,7 +242,10 @@ fn link_rate(launch: &str, dir: &Path, prefix: &str) -> f64 {
         v["link_test"]["tried"].as_u64().expect("tried") >= 50,
         "{v}"
     );
-    v["link_test"]["rate"].as_f64().expect("rate")
+    (
+        v["link_test"]["rate"].as_f64().expect("rate"),
+        v["link_test"]["tried"].as_f64().expect("tried"),
+    )
 }
 
 #[test]
@@ -255,8 +258,15 @@ fn vg_run_through_the_serial_driver_tests_links_as_the_sim_driver_does() {
         &dir.join("sim"),
         &format!("{prefix}-sim"),
     );
+    // The two drivers learn different graphs (the serial link quantises speeds), so
+    // the rates differ by sampling alone: three standard deviations of the difference
+    // of two rates over these many tries.
+    let ((serial, n1), (sim, n2)) = (serial, sim);
+    let p = 0.5 * (serial + sim);
+    let margin = 3.0 * (p * (1.0 - p) * (1.0 / n1 + 1.0 / n2)).sqrt();
     assert!(
-        (serial - sim).abs() <= 0.03,
-        "link test {serial:.3} through the serial driver, {sim:.3} through the sim driver"
+        (serial - sim).abs() <= margin.max(0.01),
+        "link test {serial:.3} through the serial driver, {sim:.3} through the sim driver \
+         (3σ: {margin:.3})"
     );
 }

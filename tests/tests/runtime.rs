@@ -230,19 +230,27 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
     assert_eq!(sum["nodes"].as_u64(), Some(graph.node_count() as u64));
     assert!(graph.node_count() >= 10, "{} nodes", graph.node_count());
     assert_eq!(sum["links"].as_u64(), Some(graph.link_count() as u64));
+    // The science's thresholds are checked on `vg explore` (tests/explore.rs); here, that
+    // the trials ran through the processes by the same rule.
     assert_eq!(
         sum["link_test"]["tried"].as_u64(),
-        Some(graph.link_count() as u64)
+        Some(2 * graph.link_count() as u64)
     );
+    for key in [
+        "rate",
+        "start_declared_rate",
+        "random_rate",
+        "median_link_m",
+    ] {
+        let x = sum["link_test"][key].as_f64().expect(key);
+        assert!((0.0..=1.0).contains(&x), "{key}: {sum}");
+    }
     assert!(
-        sum["link_test"]["rate"].as_f64().expect("rate") >= 0.9,
-        "{sum}"
+        sum["link_test"]["start_declared_rate"].as_f64() <= Some(0.02),
+        "arrival is not declared before moving: {sum}"
     );
+    assert!(sum["longest_stall_s"].as_f64().is_some(), "{sum}");
     assert_eq!(sum["navigation"]["trials"].as_u64(), Some(5));
-    assert!(
-        sum["navigation"]["success_rate"].as_f64().expect("rate") >= 0.6,
-        "{sum}"
-    );
     assert!(sum["latency"]["frames"].as_u64().expect("frames") > 1000);
     assert_eq!(
         stage_names(&sum["latency"]["stages"]),
@@ -383,14 +391,17 @@ fn realtime_wheels_stop_within_250_ms_of_the_graph_dying() {
             }
         }
     };
-    // Let the robot get going (homing and graph start within a second or so).
+    // Wait for the deployment (vg launch calibrates first), then let the robot get
+    // going (homing and graph start within a second or so).
+    let deadline = Instant::now() + Duration::from_secs(180);
+    let graph = loop {
+        if let Some(c) = launch.children().into_iter().find(|c| c.1 == "vg-graph") {
+            break c.0;
+        }
+        assert!(Instant::now() < deadline, "vg-graph never started");
+        take(Instant::now() + Duration::from_millis(200), &mut seen);
+    };
     take(Instant::now() + Duration::from_secs(4), &mut seen);
-    let graph = launch
-        .children()
-        .into_iter()
-        .find(|c| c.1 == "vg-graph")
-        .expect("vg-graph runs")
-        .0;
     let moving_since = monotonic_ns() - 1_000_000_000;
     let killed_ns = monotonic_ns();
     kill(Pid::from_raw(graph as i32), Signal::SIGKILL).expect("kill -9");

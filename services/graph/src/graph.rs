@@ -55,6 +55,8 @@ pub enum Change {
     Node(Node),
     /// An edge was added (from, to, kind).
     Edge(u64, u64, EdgeKind),
+    /// A node's true pose was recorded (evaluation in simulation only).
+    Pose(u64, [f64; 3]),
 }
 
 /// The file form of a graph.
@@ -241,6 +243,24 @@ impl ViewGraph {
         Ok(id)
     }
 
+    /// Records node `id`'s true pose (x m, y m, heading rad), for evaluation only.
+    pub fn set_pose(&mut self, id: u64, pose: [f64; 3]) -> Result<(), GraphError> {
+        if self.node(id).is_none() {
+            return Err(GraphError::NoNode(id));
+        }
+        self.journal(&Change::Pose(id, pose))?;
+        self.insert_pose(id, pose)
+    }
+
+    fn insert_pose(&mut self, id: u64, pose: [f64; 3]) -> Result<(), GraphError> {
+        let node = self
+            .graph
+            .node_weight_mut(NodeIndex::new(id as usize))
+            .ok_or(GraphError::NoNode(id))?;
+        node.pose = Some(pose);
+        Ok(())
+    }
+
     fn insert_node(&mut self, node: Node) -> Result<(), GraphError> {
         if node.id != self.graph.node_count() as u64 {
             return Err(GraphError::Inconsistent(format!(
@@ -409,6 +429,7 @@ impl ViewGraph {
                             Change::Node(n) if (n.id as usize) < g.node_count() => {}
                             Change::Node(n) => g.insert_node(n)?,
                             Change::Edge(a, b, k) => g.insert_edge(a, b, k)?,
+                            Change::Pose(id, pose) => g.insert_pose(id, pose)?,
                         }
                     }
                     Err(CodecError::Truncated { .. }) => break,
@@ -529,5 +550,25 @@ mod tests {
         let back = ViewGraph::resume(&file, &journal, 72).expect("resume");
         assert_eq!(back.node_count(), 4);
         assert!(back.has(2, 3, EdgeKind::Link));
+    }
+
+    #[test]
+    fn a_recorded_pose_is_journaled_and_resumed() {
+        let dir = tempfile::tempdir().expect("dir");
+        let (file, journal) = (
+            dir.path().join("graph.bin"),
+            dir.path().join("graph.journal"),
+        );
+        let mut g = ViewGraph::resume(&file, &journal, 72).expect("fresh");
+        g.add_node(&ring(1), 0.0, None).expect("node");
+        g.add_node(&ring(2), 1.0, None).expect("node");
+        g.set_pose(1, [0.5, 0.25, 1.0]).expect("pose");
+        assert!(matches!(
+            g.set_pose(9, [0.0; 3]),
+            Err(GraphError::NoNode(9))
+        ));
+        let back = ViewGraph::resume(&file, &journal, 72).expect("resume");
+        assert_eq!(back.node(0).and_then(|n| n.pose), None);
+        assert_eq!(back.node(1).and_then(|n| n.pose), Some([0.5, 0.25, 1.0]));
     }
 }

@@ -10,14 +10,17 @@
 //! away on bumper or IR contact; no snapshots while an obstacle is near); and the
 //! exploration rules of [`Strategy`].
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::f64::consts::{PI, TAU};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vg_interfaces::messages::{IR_BEARINGS_DEG, IR_SENSORS};
+use vg_vision::classifier::{Learned, features};
 use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel};
 use vg_vision::view::aligned_distance;
+
+use crate::calibration::Calibration;
 
 use crate::graph::{EdgeKind, GraphError, ViewGraph};
 use crate::strategy::Strategy;
@@ -25,10 +28,17 @@ use crate::strategy::Strategy;
 /// How the learner is tuned.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LearnerConfig {
-    /// Aligned view distance below which two views are "close" (the classifier).
+    /// Aligned view distance below which two views are "close" (the paper's threshold
+    /// classifier).
     pub close: f32,
+    /// The learned classifier: where present, a node the threshold finds close is homed
+    /// to (verification, re-localisation) only if this confirms it.
+    pub learned: Option<Learned>,
     /// Aligned distance to the target below which homing has arrived.
     pub arrive: f32,
+    /// The classifier's spatial scale t_d as a distance, m: "close" means nearer than
+    /// this. It sets the homing time budget (never a true pose).
+    pub t_d_m: f64,
     /// Cruising speed, m/s.
     pub cruise_mps: f64,
     /// Wheel base, m.
@@ -41,16 +51,12 @@ pub struct LearnerConfig {
     pub ir_escape: u16,
     /// Seconds of backing off.
     pub backup_s: f64,
-    /// Give up homing to a node after this long, s.
-    pub home_timeout_s: f64,
-    /// Take a snapshot after this much travel since the last node whatever the views
-    /// say, m (odometry): keeps links inside the homing catchment where views change
-    /// slowly.
-    pub max_spacing_m: f64,
-    /// Verify only nodes whose view distance is below this fraction of `close`.
-    pub verify_fraction: f32,
-    /// Take a snapshot once the view is this fraction of `close` away from the last node.
-    pub route_fraction: f32,
+    /// With `open-angle`, a node whose largest open angle between links is below this
+    /// counts as fully explored (the paper's limited connectivity), rad.
+    pub min_open_angle_rad: f64,
+    /// An already-linked node found close lies "in the next exploration direction" when
+    /// its home direction is within this of straight ahead, rad.
+    pub ahead_rad: f64,
     /// The exploration rules.
     pub strategy: Strategy,
     /// Seed of every random choice.
@@ -58,25 +64,54 @@ pub struct LearnerConfig {
 }
 
 impl LearnerConfig {
-    /// A configuration with the given classifier threshold and strategy, the rest at
-    /// values suited to a Khepera in a 1 m arena.
-    pub fn new(close: f32, strategy: Strategy, seed: u64) -> LearnerConfig {
+    /// A configuration with the given classifier threshold, its spatial scale `t_d_m`
+    /// and strategy, the rest at values suited to a Khepera in a 1 m arena.
+    pub fn new(close: f32, t_d_m: f64, strategy: Strategy, seed: u64) -> LearnerConfig {
         LearnerConfig {
             close,
+            learned: None,
             arrive: 0.45 * close,
+            t_d_m,
             cruise_mps: 0.05,
             wheel_base_m: 0.053,
             turn_rad_s: 1.2,
             ir_near: 60,
             ir_escape: 250,
             backup_s: 0.6,
-            home_timeout_s: 40.0,
-            max_spacing_m: f64::INFINITY,
-            verify_fraction: 0.7,
-            route_fraction: 0.75,
+            min_open_angle_rad: 100f64.to_radians(),
+            ahead_rad: 45f64.to_radians(),
             strategy,
             seed,
         }
+    }
+
+    /// A configuration running `calibration`'s classifiers (the learned one confirming
+    /// homing targets where it has one), the rest as [`LearnerConfig::new`].
+    pub fn from_calibration(
+        calibration: &Calibration,
+        strategy: Strategy,
+        seed: u64,
+    ) -> LearnerConfig {
+        let mut c = LearnerConfig::new(calibration.threshold, calibration.t_d_m, strategy, seed);
+        c.learned = calibration.learned.clone();
+        c
+    }
+
+    /// Which classifiers decide, in a word (for reports): `threshold` (snapshots and
+    /// homing targets), or `threshold+learned` (the learned one confirms homing targets).
+    pub fn classifier_name(&self) -> &'static str {
+        if self.learned.is_some() {
+            "threshold+learned"
+        } else {
+            "threshold"
+        }
+    }
+
+    /// Time allowed for one homing run, s: three times the time to drive t_d straight,
+    /// plus 10 s for turning and escapes. Computed from the classifier's scale alone:
+    /// no pose goes into it.
+    pub fn home_budget_s(&self) -> f64 {
+        3.0 * self.t_d_m / self.cruise_mps + 10.0
     }
 }
 
@@ -102,7 +137,9 @@ pub struct VectorIn {
     pub arrived: bool,
 }
 
-/// One frame's input.
+/// One frame's input: what the robot senses, and nothing else. The true pose of a
+/// simulation is not here: evaluation code stores it with a new node through
+/// [`Learner::record_pose`], and no control decision can read it.
 #[derive(Debug, Clone, Copy)]
 pub struct Input<'a> {
     /// Time, s.
@@ -119,8 +156,6 @@ pub struct Input<'a> {
     pub odometry_m: f64,
     /// Heading change since start from the wheels' odometry ((right − left) / base), rad.
     pub odometry_heading_rad: f64,
-    /// Ground-truth pose, recorded in new nodes for evaluation only.
-    pub pose: Option<[f64; 3]>,
 }
 
 /// A homing goal command.
@@ -166,10 +201,13 @@ pub struct Output {
 /// Why homing to a node.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Purpose {
-    /// Link verification from `from` (None: lost).
-    Verify { from: Option<u64> },
-    /// Moving on to a less explored node (limited connectivity).
+    /// Link verification from the last node `from`.
+    Verify { from: u64 },
+    /// Moving on to a less explored node (limited connectivity), or to an already
+    /// linked node that lies ahead.
     Travel,
+    /// Lost: homing to a node found close to know where the robot is again (no link).
+    Relocalise,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -207,6 +245,9 @@ pub struct Navigator {
     /// Recent home directions in the odometry frame (unit vectors).
     recent: std::collections::VecDeque<(f64, f64)>,
 }
+
+/// Seconds for which the learned classifier's answer about a node is reused.
+pub const RECHECK_S: f64 = 1.0;
 
 /// Frames of home directions the navigator averages.
 const SMOOTHING: usize = 5;
@@ -282,10 +323,13 @@ pub struct Learner {
     prev_ring: Option<Vec<f32>>,
     prev_t: Option<f64>,
     grid: HomingGrid,
-    /// Path travelled (sum of odometry steps) since the last node was left, m.
-    path_since_last: f64,
-    /// Odometry of the current frame, m.
-    odometry_now: f64,
+    /// Already-linked nodes whose direction was checked since the last node was left.
+    ahead_checked: BTreeSet<u64>,
+    /// Lost: nodes re-localising on failed since.
+    relocalise_failed: BTreeSet<u64>,
+    /// The learned classifier's last answer per node (time asked, close), reused for
+    /// [`RECHECK_S`].
+    asked: BTreeMap<u64, (f64, bool)>,
     nav: Navigator,
     /// The node the robot last left, and how many travels it made in a row.
     travelled_from: Option<u64>,
@@ -308,8 +352,9 @@ impl Learner {
             prev_ring: None,
             prev_t: None,
             grid,
-            path_since_last: 0.0,
-            odometry_now: 0.0,
+            ahead_checked: BTreeSet::new(),
+            relocalise_failed: BTreeSet::new(),
+            asked: BTreeMap::new(),
             nav,
             travelled_from: None,
             travels_in_row: 0,
@@ -340,6 +385,10 @@ impl Learner {
                 purpose: Purpose::Travel,
                 ..
             } => "travel",
+            Mode::Home {
+                purpose: Purpose::Relocalise,
+                ..
+            } => "relocalise",
         }
     }
 
@@ -352,8 +401,6 @@ impl Learner {
         };
         self.prev_t = Some(input.t_s);
         self.prev_ring = Some(input.ring.to_vec());
-        self.path_since_last += (input.odometry_m - self.odometry_now).abs();
-        self.odometry_now = input.odometry_m;
         let mut out = Output {
             left_mps: 0.0,
             right_mps: 0.0,
@@ -361,9 +408,10 @@ impl Learner {
             events: Vec::new(),
         };
 
-        // Emergency: contact or an obstacle very near: back off, turn away, go on.
+        // Emergency: contact or an obstacle very near ahead: back off, turn away, go on.
+        // Contact behind needs nothing: driving on takes the robot away.
         let ir_max = input.ir.iter().copied().max().unwrap_or(0);
-        let contact = input.bumpers != 0 || ir_max >= self.config.ir_escape;
+        let contact = blocked_ahead(input, self.config.ir_escape);
         if contact && !matches!(self.mode, Mode::Backup { .. } | Mode::Turn { .. }) {
             let away = escape_turn(input, self.config.ir_escape);
             let resume = match &self.mode {
@@ -440,64 +488,85 @@ impl Learner {
     ) -> Result<Mode, GraphError> {
         out.left_mps = self.config.cruise_mps;
         out.right_mps = self.config.cruise_mps;
+        // Near an obstacle the view changes fast: no snapshot, no verification there.
         if ir_max >= self.config.ir_near {
             return Ok(Mode::Straight);
         }
-        let close = self.graph.index().within(input.ring, self.config.close)?;
-        let travelled = self.path_since_last;
-        // Route learning: every node is far, or the way back to the last node is
-        // getting long (in path or in view change) for homing to be sure of it.
-        let drifted = match self.last.and_then(|l| self.graph.node(l)) {
-            Some(last) => {
-                travelled > self.config.max_spacing_m
-                    || aligned_distance(input.ring, &last.ring)?.0
-                        > self.config.route_fraction * self.config.close
+        // The classifier: within the threshold (the pruned search), and, with a learned
+        // classifier, confirmed by it.
+        let mut close = Vec::new();
+        for m in self.graph.index().within(input.ring, self.config.close)? {
+            if self.confirmed(m.index as u64, input.ring, input.t_s)? {
+                close.push(m);
             }
-            None => false,
+        }
+        // Route learning: a snapshot when the classifier finds every node far; lost (no
+        // last node), it starts a new component.
+        if close.is_empty() {
+            return self.snapshot(input, out);
+        }
+        let Some(last) = self.last else {
+            // Lost: home to the nearest node found close (that has not failed since)
+            // to know where the robot is again; it links nothing.
+            if let Some(m) = close
+                .iter()
+                .find(|m| !self.relocalise_failed.contains(&(m.index as u64)))
+            {
+                let target = m.index as u64;
+                return Ok(self.start_homing(target, Purpose::Relocalise, input.t_s, out));
+            }
+            return self.kinesis(change_rate, dt);
         };
-        if close.is_empty() || drifted {
-            // Route learning: every node is far.
-            let id = self.graph.add_node(input.ring, input.t_s, input.pose)?;
-            out.events.push(Event::NodeAdded(id));
-            match self.last {
-                Some(last) => {
-                    self.graph.add_edge(last, id, EdgeKind::Link)?;
-                    out.events.push(Event::LinkAdded(last, id));
-                }
-                None => out.events.push(Event::NewComponent(id)),
-            }
-            self.last = Some(id);
-            return self.leave_node(id, input.ring, out);
-        }
-        // Link verification: a close node not yet linked to the last one.
-        // Verify from near the last node only: the link learnt is last–target, and the
-        // way homing takes from here must be the way from there.
-        let verify_below = self.config.verify_fraction * self.config.close;
-        let near_last = self.last.is_none() || travelled < 0.5 * self.config.max_spacing_m;
-        if let Some(m) = close
+        // The last node out of view: if one linked to it is in view, the robot is moving
+        // along a known link and goes on from that node; if none is, the way from the
+        // last node goes on with a snapshot here (nodes in view then are verified from
+        // it). Either way a link learnt next starts from a node near the robot, never
+        // from one left far behind.
+        let last = if close.iter().any(|m| m.index as u64 == last) {
+            last
+        } else if let Some(m) = close
             .iter()
-            .filter(|m| near_last && m.distance < verify_below)
-            .find(|m| {
-                let n = m.index as u64;
-                match self.last {
-                    Some(last) => {
-                        n != last
-                            && !self.graph.has(last, n, EdgeKind::Link)
-                            && !self.graph.has(last, n, EdgeKind::NonLink)
-                    }
-                    None => true,
-                }
-            })
+            .find(|m| self.graph.has(last, m.index as u64, EdgeKind::Link))
         {
-            let target = m.index as u64;
-            return Ok(self.start_homing(
-                target,
-                Purpose::Verify { from: self.last },
-                input.t_s,
-                out,
-            ));
+            let now = m.index as u64;
+            self.last = Some(now);
+            self.ahead_checked.clear();
+            now
+        } else {
+            return self.snapshot(input, out);
+        };
+        // Link verification: the nearest node the classifier finds close whose link to
+        // the last node is not yet known (nor known to fail).
+        for m in &close {
+            let n = m.index as u64;
+            if n != last
+                && !self.graph.has(last, n, EdgeKind::Link)
+                && !self.graph.has(last, n, EdgeKind::NonLink)
+            {
+                return Ok(self.start_homing(n, Purpose::Verify { from: last }, input.t_s, out));
+            }
         }
-        // Kinesis: turn more often where the view changes fast.
+        // An already-linked node found close in the direction of travel: home to it as
+        // well, so that links crossing known ones are less likely.
+        for m in &close {
+            let n = m.index as u64;
+            if n == last
+                || !self.graph.has(last, n, EdgeKind::Link)
+                || !self.ahead_checked.insert(n)
+            {
+                continue;
+            }
+            if let Some(bearing) = self.home_direction(n, input.ring)?
+                && crate::angle_between(bearing, 0.0) < self.config.ahead_rad
+            {
+                return Ok(self.start_homing(n, Purpose::Travel, input.t_s, out));
+            }
+        }
+        self.kinesis(change_rate, dt)
+    }
+
+    /// Kinesis: turn more often where the view changes fast.
+    fn kinesis(&mut self, change_rate: f64, dt: f64) -> Result<Mode, GraphError> {
         let p = self.config.strategy.turn_rate(change_rate) * dt;
         if p > 0.0 && self.rng.random::<f64>() < p {
             let turn = self.rng.random_range(-PI..PI);
@@ -508,6 +577,64 @@ impl Learner {
             });
         }
         Ok(Mode::Straight)
+    }
+
+    /// Whether the learned classifier confirms node `id` (found within the threshold)
+    /// close to `ring`; always, without one. Its answer for a node is reused for
+    /// [`RECHECK_S`]: features cost ≈ 1 ms, and only the few nodes within the threshold
+    /// are asked.
+    fn confirmed(&mut self, id: u64, ring: &[f32], t_s: f64) -> Result<bool, GraphError> {
+        let Some(model) = &self.config.learned else {
+            return Ok(true);
+        };
+        if let Some(&(at, close)) = self.asked.get(&id)
+            && t_s - at < RECHECK_S
+        {
+            return Ok(close);
+        }
+        let node = self.graph.node(id).ok_or(GraphError::NoNode(id))?;
+        let f = features(&node.ring, ring, &self.grid)
+            .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+        let close = model.close(&f);
+        self.asked.insert(id, (t_s, close));
+        Ok(close)
+    }
+
+    /// Takes a snapshot here, linked to the last node (route learning) or starting a new
+    /// component, and leaves it.
+    fn snapshot(&mut self, input: &Input<'_>, out: &mut Output) -> Result<Mode, GraphError> {
+        let id = self.graph.add_node(input.ring, input.t_s, None)?;
+        out.events.push(Event::NodeAdded(id));
+        match self.last {
+            Some(last) => {
+                self.graph.add_edge(last, id, EdgeKind::Link)?;
+                out.events.push(Event::LinkAdded(last, id));
+            }
+            None => out.events.push(Event::NewComponent(id)),
+        }
+        self.last = Some(id);
+        self.leave_node(id, input.ring, out)
+    }
+
+    /// The home direction (robot frame) to node `id` from the view `ring`, by the
+    /// warping search.
+    fn home_direction(&self, id: u64, ring: &[f32]) -> Result<Option<f64>, GraphError> {
+        let Some(node) = self.graph.node(id) else {
+            return Ok(None);
+        };
+        let prepared = PreparedSnapshot::new(&node.ring, &self.grid, WarpModel::Exact)
+            .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+        let est = prepared
+            .search(ring)
+            .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+        Ok(Some(est.home_direction_rad()))
+    }
+
+    /// Stores the true pose of node `id`: evaluation only (`--record-poses`), called by
+    /// the harness or the graph process after the node was added. Nothing the learner
+    /// decides reads it.
+    pub fn record_pose(&mut self, id: u64, pose: [f64; 3]) -> Result<(), GraphError> {
+        self.graph.set_pose(id, pose)
     }
 
     fn start_homing(&mut self, target: u64, purpose: Purpose, t_s: f64, out: &mut Output) -> Mode {
@@ -540,8 +667,7 @@ impl Learner {
         let vector = input.vector.filter(|v| v.goal_id == target);
         if arrived(input.ring, &node.ring, vector, self.config.arrive)? {
             out.goal = Some(GoalOut::Cancel);
-            if let Purpose::Verify { from: Some(from) } = purpose
-                && from != target
+            if let Purpose::Verify { from } = purpose
                 && self.graph.add_edge(from, target, EdgeKind::Link)?
             {
                 out.events.push(Event::LinkAdded(from, target));
@@ -549,16 +675,21 @@ impl Learner {
             self.last = Some(target);
             return self.leave_node(target, input.ring, out);
         }
-        if input.t_s - started_s > self.config.home_timeout_s {
+        if input.t_s - started_s > self.config.home_budget_s() {
             out.goal = Some(GoalOut::Cancel);
-            if let Purpose::Verify { from: Some(from) } = purpose
-                && from != target
+            // A failed verification is remembered as a non-link by the `nonlinks` rule
+            // only, so that the rule's effect can be measured.
+            if let Purpose::Verify { from } = purpose
+                && self.config.strategy.nonlinks
                 && self.graph.add_edge(from, target, EdgeKind::NonLink)?
             {
                 out.events.push(Event::NonLink(from, target));
             }
             // Lost: the next snapshot starts a new component.
             self.last = None;
+            if purpose == Purpose::Relocalise {
+                self.relocalise_failed.insert(target);
+            }
             let turn = self.rng.random_range(-PI..PI);
             return Ok(Mode::Turn {
                 remaining: turn,
@@ -580,7 +711,8 @@ impl Learner {
     /// At node `id` (just taken or just reached): pick the next direction by the
     /// strategy, or move on to a less explored neighbour.
     fn leave_node(&mut self, id: u64, ring: &[f32], out: &mut Output) -> Result<Mode, GraphError> {
-        self.path_since_last = 0.0;
+        self.ahead_checked.clear();
+        self.relocalise_failed.clear();
         let node_ring = self
             .graph
             .node(id)
@@ -591,11 +723,26 @@ impl Learner {
             f64::from(aligned_distance(&node_ring, ring)?.1 as u32) * TAU / ring.len() as f64;
         let links = self.graph.linked(id);
         let strategy = self.config.strategy.clone();
-        // Limited connectivity: a node with enough links is done; move on to the
-        // neighbour with the fewest, never straight back, and explore after two moves.
+        // The home directions to the linked nodes, for the open angle and for avoiding
+        // directions already linked.
+        let link_bearings = if strategy.open_angle || strategy.nonlinks {
+            let mut b = Vec::with_capacity(links.len());
+            for &n in &links {
+                b.extend(self.home_direction(n, ring)?);
+            }
+            b
+        } else {
+            Vec::new()
+        };
+        // Limited connectivity: a node with enough links, or whose largest open angle
+        // is small, is done; move on to the neighbour with the fewest links, never
+        // straight back, and explore after two moves.
+        let done = strategy.max_links.is_some_and(|max| links.len() >= max)
+            || strategy.open_angle
+                && link_bearings.len() >= 2
+                && crate::strategy::largest_gap(&link_bearings).0 < self.config.min_open_angle_rad;
         let came_from = self.travelled_from.replace(id);
-        if let Some(max) = strategy.max_links
-            && links.len() >= max
+        if done
             && self.travels_in_row < 2
             && let Some(&next) = links
                 .iter()
@@ -606,22 +753,6 @@ impl Learner {
             return Ok(self.start_homing(next, Purpose::Travel, self.prev_t.unwrap_or(0.0), out));
         }
         self.travels_in_row = 0;
-        let link_bearings = if strategy.open_angle && links.len() >= 2 {
-            let mut b = Vec::new();
-            for n in &links {
-                if let Some(node) = self.graph.node(*n) {
-                    let prepared = PreparedSnapshot::new(&node.ring, &self.grid, WarpModel::Exact)
-                        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
-                    let est = prepared
-                        .search(ring)
-                        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
-                    b.push(est.home_direction_rad());
-                }
-            }
-            b
-        } else {
-            Vec::new()
-        };
         let blocked: Vec<f64> = self
             .blocked
             .get(&id)
@@ -649,9 +780,25 @@ fn arrived(
     Ok(d < 0.5 * arrive || (d < arrive && vector.is_some_and(|v| v.arrived)))
 }
 
+/// The rear bumper sectors: 135°, 180° and 225° (sector i is i × 45° counter-clockwise
+/// from the front).
+pub const REAR_BUMPERS: u8 = 0b0011_1000;
+
+/// Whether driving on is blocked: a bumper anywhere but the rear sectors, or an IR
+/// sensor looking forward (less than 90° off the heading) at or above `ir_escape`.
+/// Contact behind alone is cleared by driving on.
+pub fn blocked_ahead(input: &Input<'_>, ir_escape: u16) -> bool {
+    input.bumpers & !REAR_BUMPERS != 0
+        || input
+            .ir
+            .iter()
+            .zip(IR_BEARINGS_DEG)
+            .any(|(&v, deg)| deg.abs() < 90.0 && v >= ir_escape)
+}
+
 /// Whether nothing is close behind (the two rear IR sensors and the rear bumpers).
 fn rear_clear(input: &Input<'_>, ir_escape: u16) -> bool {
-    input.ir[6] < ir_escape / 2 && input.ir[7] < ir_escape / 2 && input.bumpers & 0b0111_0000 == 0
+    input.ir[6] < ir_escape / 2 && input.ir[7] < ir_escape / 2 && input.bumpers & REAR_BUMPERS == 0
 }
 
 /// The turn (rad) towards free space after a contact: towards the sensor direction that
@@ -765,8 +912,7 @@ impl HomeRun {
             let half = 0.5 * self.config.wheel_base_m * w;
             return Ok(HomeState::Driving(-half, half));
         }
-        let ir_max = input.ir.iter().copied().max().unwrap_or(0);
-        if input.bumpers != 0 || ir_max >= self.config.ir_escape {
+        if blocked_ahead(input, self.config.ir_escape) {
             // Back off if the way back is clear, turn towards free space, and home on
             // from there.
             self.turn_left = escape_turn(input, self.config.ir_escape);
@@ -792,5 +938,317 @@ impl HomeRun {
             }
             None => HomeState::Driving(0.0, 0.0),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const N: usize = 72;
+    /// Threshold of the tests' classifier; arrival is at 0.45 of it.
+    const CLOSE: f32 = 5.0;
+
+    /// A ring of one spatial frequency: two of different frequencies are
+    /// √(N/2 + N/2) ≈ 8.5 apart at every rotation, far beyond `CLOSE`; their mean is
+    /// ≈ 4.2 from each, within it.
+    fn ring(freq: f64) -> Vec<f32> {
+        (0..N)
+            .map(|k| (freq * std::f64::consts::TAU * k as f64 / N as f64).sin() as f32)
+            .collect()
+    }
+
+    /// `base` moved by `by` in aligned distance (a cosine of another frequency added).
+    fn near(base: &[f32], by: f64) -> Vec<f32> {
+        let unit = (N as f64 / 2.0).sqrt();
+        base.iter()
+            .enumerate()
+            .map(|(k, &v)| {
+                v + (by / unit * (11.0 * std::f64::consts::TAU * k as f64 / N as f64).cos()) as f32
+            })
+            .collect()
+    }
+
+    fn mean(a: &[f32], b: &[f32]) -> Vec<f32> {
+        a.iter().zip(b).map(|(x, y)| 0.5 * (x + y)).collect()
+    }
+
+    fn input(t_s: f64, ring: &[f32]) -> Input<'_> {
+        Input {
+            t_s,
+            ring,
+            vector: None,
+            bumpers: 0,
+            ir: [0; IR_SENSORS],
+            odometry_m: 0.0,
+            odometry_heading_rad: 0.0,
+        }
+    }
+
+    struct Run {
+        learner: Learner,
+        t: f64,
+    }
+
+    impl Run {
+        fn new(strategy: &str) -> Run {
+            let config =
+                LearnerConfig::new(CLOSE, 0.07, Strategy::parse(strategy).expect("strategy"), 1);
+            Run {
+                learner: Learner::new(config, ViewGraph::new(N)),
+                t: 0.0,
+            }
+        }
+
+        fn step(&mut self, ring: &[f32]) -> Output {
+            self.t += 0.1;
+            self.learner.step(&input(self.t, ring)).expect("step")
+        }
+
+        /// Steps with `ring` until the learner explores straight again (turns done).
+        fn settle(&mut self, ring: &[f32]) -> Vec<Event> {
+            let mut events = Vec::new();
+            for _ in 0..200 {
+                events.extend(self.step(ring).events);
+                if self.learner.mode_name() == "explore" {
+                    return events;
+                }
+            }
+            panic!("still {} after 20 s", self.learner.mode_name());
+        }
+    }
+
+    #[test]
+    fn a_snapshot_is_taken_when_every_node_is_far_and_never_near_the_last() {
+        let mut run = Run::new("brownian");
+        let a = ring(1.0);
+        assert_eq!(
+            run.step(&a).events,
+            vec![Event::NodeAdded(0), Event::NewComponent(0)]
+        );
+        assert!(run.settle(&a).is_empty());
+        // Still close to node 0 (just under the threshold): no snapshot, however long.
+        let still = near(&a, 0.95 * f64::from(CLOSE));
+        for _ in 0..100 {
+            assert!(run.step(&still).events.is_empty());
+        }
+        // Far from every node: a snapshot at once, linked to the last one.
+        let b = ring(3.0);
+        assert_eq!(
+            run.step(&b).events,
+            vec![Event::NodeAdded(1), Event::LinkAdded(0, 1)]
+        );
+    }
+
+    #[test]
+    fn with_the_last_node_out_of_view_and_no_linked_one_in_view_the_route_goes_on() {
+        let mut run = Run::new("brownian");
+        let (a, b, c) = (ring(1.0), ring(3.0), ring(5.0));
+        for r in [&a, &b, &c] {
+            run.step(r);
+            run.settle(r);
+        }
+        // Only node 0 in view, which is not linked to the last node (2): no homing from
+        // a node left behind, but the next node of the route, here.
+        let out = run.step(&near(&a, 0.8 * f64::from(CLOSE)));
+        assert_eq!(
+            out.events,
+            vec![Event::NodeAdded(3), Event::LinkAdded(2, 3)]
+        );
+    }
+
+    #[test]
+    fn a_node_linked_to_the_last_one_in_view_becomes_the_last() {
+        let mut run = Run::new("brownian");
+        let (a, b, c) = (ring(1.0), ring(3.0), ring(5.0));
+        for r in [&a, &b] {
+            run.step(r);
+            run.settle(r);
+        }
+        // Back near node 0 (linked to the last, 1), then where 0 and a new view meet:
+        // the route goes on from node 0, so the new node links to 0, not to 1.
+        for _ in 0..3 {
+            assert!(
+                run.step(&near(&a, 0.5 * f64::from(CLOSE)))
+                    .events
+                    .is_empty()
+            );
+        }
+        let out = run.step(&c);
+        assert_eq!(
+            out.events,
+            vec![Event::NodeAdded(2), Event::LinkAdded(0, 2)]
+        );
+    }
+
+    #[test]
+    fn no_snapshot_is_taken_while_an_obstacle_is_near() {
+        let mut run = Run::new("brownian");
+        let a = ring(1.0);
+        run.step(&a);
+        run.settle(&a);
+        let b = ring(3.0);
+        let mut i = input(run.t + 0.1, &b);
+        i.ir[2] = run.learner.config().ir_near;
+        let out = run.learner.step(&i).expect("step");
+        assert!(out.events.is_empty(), "{:?}", out.events);
+    }
+
+    #[test]
+    fn a_failed_verification_starts_a_new_component() {
+        let mut run = Run::new("nonlinks");
+        let (a, b, c) = (ring(1.0), ring(3.0), ring(5.0));
+        run.step(&a);
+        run.settle(&a);
+        run.step(&b);
+        run.settle(&b);
+        run.step(&c);
+        run.settle(&c);
+        assert_eq!(run.learner.graph().node_count(), 3);
+        // Node 0 looks close again (above the arrival distance) and is not linked to
+        // the last node, 2, which is in view too: verification homes to it.
+        let looks_like_a = mean(&a, &c);
+        let out = run.step(&looks_like_a);
+        assert!(
+            matches!(out.goal, Some(GoalOut::Home { id: 0, .. })),
+            "{:?}",
+            out.goal
+        );
+        assert_eq!(run.learner.mode_name(), "verify");
+        // Homing never judges it reached: the budget runs out, a non-link is recorded.
+        let budget = run.learner.config().home_budget_s();
+        let mut events = Vec::new();
+        let frames = (budget / 0.1) as usize + 2;
+        for _ in 0..frames {
+            events.extend(run.step(&looks_like_a).events);
+        }
+        assert_eq!(events, vec![Event::NonLink(2, 0)]);
+        // Lost: the next snapshot (where every node is far) starts a new component.
+        let d = ring(7.0);
+        let events = run.settle(&d);
+        let events = if events.is_empty() {
+            run.step(&d).events
+        } else {
+            events
+        };
+        assert_eq!(events, vec![Event::NodeAdded(3), Event::NewComponent(3)]);
+        assert_eq!(run.learner.graph().component_count(), 2);
+    }
+
+    #[test]
+    fn a_verification_that_arrives_adds_the_link() {
+        let mut run = Run::new("brownian");
+        let (a, b, c) = (ring(1.0), ring(3.0), ring(5.0));
+        for r in [&a, &b, &c] {
+            run.step(r);
+            run.settle(r);
+        }
+        run.step(&mean(&a, &c));
+        assert_eq!(run.learner.mode_name(), "verify");
+        // Within half the arrival distance: arrived, whatever homing says.
+        let out = run.step(&near(&a, 0.2));
+        assert_eq!(out.events, vec![Event::LinkAdded(2, 0)]);
+        assert_eq!(out.goal, Some(GoalOut::Cancel));
+    }
+
+    fn contact(bumpers: u8) -> Input<'static> {
+        static RING: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+        let r = RING.get_or_init(|| ring(1.0));
+        Input {
+            bumpers,
+            ..input(1.0, r)
+        }
+    }
+
+    #[test]
+    fn the_rear_bumpers_are_the_sectors_behind() {
+        // Sector i points i × 45° counter-clockwise from the front.
+        for sector in 0..8u8 {
+            let bearing = f64::from(sector) * 45.0;
+            let behind = (135.0..=225.0).contains(&bearing);
+            assert_eq!(REAR_BUMPERS & (1 << sector) != 0, behind, "sector {sector}");
+        }
+    }
+
+    #[test]
+    fn contact_behind_drives_on_and_only_contact_behind_stops_backing_off() {
+        let ir_escape =
+            LearnerConfig::new(CLOSE, 0.07, Strategy::parse("brownian").expect("s"), 1).ir_escape;
+        // Rear contact alone: no escape, driving on clears it.
+        assert!(!blocked_ahead(&contact(1 << 4), ir_escape));
+        assert!(!blocked_ahead(&contact(REAR_BUMPERS), ir_escape));
+        // Front or side contact: escape; backing off only when nothing is behind.
+        for sector in [0u8, 1, 2, 6, 7] {
+            assert!(blocked_ahead(&contact(1 << sector), ir_escape), "{sector}");
+            assert!(rear_clear(&contact(1 << sector), ir_escape), "{sector}");
+        }
+        assert!(!rear_clear(&contact(1 | 1 << 4), ir_escape));
+        // In the learner: a front contact with the rear clear backs off first.
+        let mut run = Run::new("brownian");
+        run.step(&ring(1.0));
+        run.settle(&ring(1.0));
+        let out = run.learner.step(&Input {
+            t_s: run.t + 0.1,
+            ..contact(1)
+        });
+        assert!(out.expect("step").left_mps < 0.0);
+        assert_eq!(run.learner.mode_name(), "escape");
+        // With the rear blocked too it turns on the spot instead.
+        let mut run = Run::new("brownian");
+        run.step(&ring(1.0));
+        run.settle(&ring(1.0));
+        run.learner
+            .step(&Input {
+                t_s: run.t + 0.1,
+                ..contact(1 | 1 << 4)
+            })
+            .expect("step");
+        assert_eq!(run.learner.mode_name(), "turn");
+    }
+
+    #[test]
+    fn arrival_follows_the_documented_rule_and_never_at_a_links_start() {
+        let config = LearnerConfig::new(CLOSE, 0.07, Strategy::parse("brownian").expect("s"), 1);
+        let arrive = f64::from(config.arrive);
+        let target = ring(1.0);
+        let flag = |arrived| {
+            Some(VectorIn {
+                goal_id: 7,
+                direction_rad: 0.0,
+                arrived,
+            })
+        };
+        let at =
+            |by: f64, v| arrived(&near(&target, by), &target, v, config.arrive).expect("arrived");
+        // Very close: arrived, whatever homing says.
+        assert!(at(0.4 * arrive, None));
+        // Close: arrived only with homing's judgement.
+        assert!(!at(0.8 * arrive, None));
+        assert!(!at(0.8 * arrive, flag(false)));
+        assert!(at(0.8 * arrive, flag(true)));
+        // Beyond the arrival distance homing's word is not enough.
+        assert!(!at(1.2 * arrive, flag(true)));
+        // A link made by the snapshot rule joins views at least the threshold apart,
+        // beyond the arrival distance: at the link's start, no arrival is declared.
+        let mut run = Run::new("brownian");
+        let a = ring(1.0);
+        run.step(&a);
+        run.settle(&a);
+        let b = near(&a, 1.01 * f64::from(CLOSE));
+        assert_eq!(
+            run.step(&b).events,
+            vec![Event::NodeAdded(1), Event::LinkAdded(0, 1)]
+        );
+        let mut home = HomeRun::new(1, &b, config.clone());
+        let mut i = input(0.0, &a);
+        i.vector = Some(VectorIn {
+            goal_id: 1,
+            direction_rad: 0.0,
+            arrived: true,
+        });
+        assert!(matches!(
+            home.step(&i).expect("step"),
+            HomeState::Driving(..)
+        ));
     }
 }

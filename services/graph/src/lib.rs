@@ -3,6 +3,7 @@
 
 #![warn(missing_docs)]
 
+pub mod calibration;
 pub mod graph;
 
 pub use graph::{EdgeKind, GraphError, Node, ViewGraph};

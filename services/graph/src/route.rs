@@ -85,7 +85,6 @@ pub struct Route {
     plans: u32,
     replans: u32,
     driven_m: f64,
-    last: Option<[f64; 2]>,
     last_odometry: Option<f64>,
     state: State,
     cancelled: bool,
@@ -130,7 +129,6 @@ impl Route {
             plans: 0,
             replans: 0,
             driven_m: 0.0,
-            last: None,
             last_odometry: None,
             state,
             cancelled: false,
@@ -147,8 +145,7 @@ impl Route {
         self.replans
     }
 
-    /// Distance driven so far, m: from the recorded true poses where the input carries
-    /// them, else from wheel odometry.
+    /// Distance driven so far by wheel odometry, m.
     pub fn driven_m(&self) -> f64 {
         self.driven_m
     }
@@ -174,22 +171,6 @@ impl Route {
         })
     }
 
-    /// Time allowed for homing from where the robot is to node `to`: three times the
-    /// straight-line travel time plus 10 s. Without recorded poses the straight line is
-    /// taken as twice the snapshot spacing.
-    fn allowance_s(&self, graph: &ViewGraph, to: u64, input: &Input<'_>) -> f64 {
-        let spacing = if self.config.max_spacing_m.is_finite() {
-            self.config.max_spacing_m
-        } else {
-            0.1
-        };
-        let straight = match (input.pose, graph.node(to).and_then(|n| n.pose)) {
-            (Some(p), Some(q)) => (q[0] - p[0]).hypot(q[1] - p[1]),
-            _ => 2.0 * spacing,
-        };
-        3.0 * straight / self.config.cruise_mps + 10.0
-    }
-
     fn leg(&self, graph: &ViewGraph, to: u64) -> Result<(Leg, GoalOut), GraphError> {
         let node = graph.node(to).ok_or(GraphError::NoNode(to))?;
         Ok((
@@ -205,18 +186,8 @@ impl Route {
     }
 
     fn track(&mut self, input: &Input<'_>) {
-        match input.pose {
-            Some(p) => {
-                if let Some(q) = self.last {
-                    self.driven_m += (p[0] - q[0]).hypot(p[1] - q[1]);
-                }
-                self.last = Some([p[0], p[1]]);
-            }
-            None => {
-                if let Some(o) = self.last_odometry {
-                    self.driven_m += (input.odometry_m - o).abs();
-                }
-            }
+        if let Some(o) = self.last_odometry {
+            self.driven_m += (input.odometry_m - o).abs();
         }
         self.last_odometry = Some(input.odometry_m);
     }
@@ -240,7 +211,7 @@ impl Route {
                 (State::Done(end), still(goal, Some(end)))
             }
             State::Plan => self.plan(graph)?,
-            State::Single { mut leg } => match self.drive(graph, &mut leg, input)? {
+            State::Single { mut leg } => match self.drive(&mut leg, input)? {
                 Some(HomeState::Driving(l, r)) => (State::Single { leg }, drive(l, r)),
                 Some(HomeState::Arrived) => self.finish(RouteEnd::Arrived),
                 None => self.finish(RouteEnd::TimedOut),
@@ -250,7 +221,7 @@ impl Route {
                 index,
                 tries,
                 mut leg,
-            } => match self.drive(graph, &mut leg, input)? {
+            } => match self.drive(&mut leg, input)? {
                 Some(HomeState::Driving(l, r)) => (
                     State::Hop {
                         path,
@@ -294,7 +265,7 @@ impl Route {
                 candidates,
                 index,
                 mut leg,
-            } => match self.drive(graph, &mut leg, input)? {
+            } => match self.drive(&mut leg, input)? {
                 Some(HomeState::Driving(l, r)) => (
                     State::Recover {
                         candidates,
@@ -314,16 +285,12 @@ impl Route {
         Ok(out)
     }
 
-    /// Steps the leg's homing run; `None` once its time is up.
-    fn drive(
-        &self,
-        graph: &ViewGraph,
-        leg: &mut Leg,
-        input: &Input<'_>,
-    ) -> Result<Option<HomeState>, GraphError> {
+    /// Steps the leg's homing run; `None` once its time (the configuration's homing
+    /// budget, from the leg's first frame) is up.
+    fn drive(&self, leg: &mut Leg, input: &Input<'_>) -> Result<Option<HomeState>, GraphError> {
         let deadline = *leg
             .deadline_s
-            .get_or_insert_with(|| input.t_s + self.allowance_s(graph, leg.run.target(), input));
+            .get_or_insert_with(|| input.t_s + self.config.home_budget_s());
         if input.t_s >= deadline {
             return Ok(None);
         }
@@ -372,7 +339,8 @@ impl Route {
         ))
     }
 
-    /// Lost: the nearest snapshots to this frame's view, in the target's component.
+    /// Lost: the nearest snapshots to this frame's view, in the target's component, that
+    /// the learned classifier (where the configuration has one) confirms close.
     fn recover(
         &mut self,
         graph: &ViewGraph,
@@ -384,12 +352,24 @@ impl Route {
         }
         let components = graph.components();
         let component = |id: u64| components.get(id as usize).copied();
-        let candidates: Vec<u64> = found
-            .iter()
-            .take(RECOVERY_CANDIDATES)
-            .map(|m| m.index as u64)
-            .filter(|&id| component(id) == component(self.target))
-            .collect();
+        let grid = vg_vision::homing::HomingGrid::for_ring(graph.ring_len());
+        let mut candidates = Vec::new();
+        for m in &found {
+            let id = m.index as u64;
+            if candidates.len() == RECOVERY_CANDIDATES || component(id) != component(self.target) {
+                continue;
+            }
+            let confirmed = match (&self.config.learned, graph.node(id)) {
+                (Some(model), Some(node)) => model.close(
+                    &vg_vision::classifier::features(&node.ring, input.ring, &grid)
+                        .map_err(|e| GraphError::Inconsistent(e.to_string()))?,
+                ),
+                _ => true,
+            };
+            if confirmed {
+                candidates.push(id);
+            }
+        }
         self.try_candidate(graph, candidates, 0)
     }
 

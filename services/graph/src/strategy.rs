@@ -122,6 +122,18 @@ impl Strategy {
 
 /// The bisector of the largest angular gap between `bearings` (rad).
 pub fn largest_gap_bisector(bearings: &[f64]) -> f64 {
+    largest_gap(bearings).1
+}
+
+/// The largest angular gap between `bearings` and its bisector (rad); a full turn for
+/// fewer than two bearings.
+pub fn largest_gap(bearings: &[f64]) -> (f64, f64) {
+    if bearings.len() < 2 {
+        return (
+            TAU,
+            bearings.first().map_or(0.0, |b| vg_vision::wrap_pi(b + PI)),
+        );
+    }
     let mut b: Vec<f64> = bearings.iter().map(|x| x.rem_euclid(TAU)).collect();
     b.sort_by(f64::total_cmp);
     let mut best = (0.0, 0.0);
@@ -136,7 +148,7 @@ pub fn largest_gap_bisector(bearings: &[f64]) -> f64 {
             best = (next - a, a + 0.5 * (next - a));
         }
     }
-    vg_vision::wrap_pi(best.1)
+    (best.0, vg_vision::wrap_pi(best.1))
 }
 
 #[cfg(test)]

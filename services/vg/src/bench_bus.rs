@@ -629,6 +629,7 @@ pub fn bench_loop(
         prefix: Some(prefix.clone()),
         clock: Some(crate::launch::Clock::Lockstep),
         duration_s: f64::INFINITY,
+        calibration: None,
     };
     let (launch, values, _) = crate::run::prepare(&opts, prefix.clone())?;
     progress(&format!("vg bench loop: the deployment, {seconds} s"));

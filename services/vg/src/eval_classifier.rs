@@ -6,6 +6,7 @@
 
 use std::f64::consts::TAU;
 use std::path::Path;
+use vg_graph::calibration::Calibration;
 
 use anyhow::Result;
 use plotters::prelude::*;
@@ -52,6 +53,10 @@ pub struct ClassifierResult {
     pub threshold_error: f64,
     /// Test error of the learned classifier.
     pub learned_error: f64,
+    /// The views each classifier saw: the threshold classifier the paper's
+    /// (`samples`-sample rings), the learned one the robot's (`robot_samples`), on the
+    /// same pairs.
+    pub protocol: String,
     /// t_d, m.
     pub t_d_m: f64,
     /// Fraction of test pairs that are close.
@@ -103,8 +108,7 @@ fn free_travel(world: &World, from: &Pose, dir: f64, want: f64) -> f64 {
 }
 
 /// The snapshots' poses of an exploration of `count` segments.
-pub fn explore(world: &World, count: usize, rng: &mut ChaCha8Rng) -> Vec<Pose> {
-    let t_d = world.diagonal_m() / 10.0;
+pub fn explore(world: &World, count: usize, t_d: f64, rng: &mut ChaCha8Rng) -> Vec<Pose> {
     let mut at = world.start;
     let mut poses = vec![at];
     while poses.len() < count {
@@ -167,7 +171,12 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
         return Err(input("--train must be at least 2 and --test at least 1"));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(eval.seed);
-    let poses = explore(world, eval.n_train + eval.n_test + 1, &mut rng);
+    let poses = explore(
+        world,
+        eval.n_train + eval.n_test + 1,
+        world.diagonal_m() / 10.0,
+        &mut rng,
+    );
     let t_d = world.diagonal_m() / 10.0;
     let mut paper = ViewMaker::new(world.clone(), &eval.source, eval.seed)?;
     let robot_source = ViewSource {
@@ -208,6 +217,17 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
         threshold: threshold.threshold,
         threshold_error: th_err(&test_d, &test.close),
         learned_error: lr_err(&test),
+        protocol: format!(
+            "threshold: {}-sample views{}, in [-1, 1]; learned: the robot's {}-sample rings of \
+             the same pairs; consecutive segments U[0, 2 t_d], t_d = {t_d:.4} m",
+            eval.source.samples,
+            if eval.source.through_camera {
+                " through the camera"
+            } else {
+                " (ideal)"
+            },
+            eval.robot_samples
+        ),
         t_d_m: t_d,
         close_fraction: test.close.iter().filter(|c| **c).count() as f64 / test.close.len() as f64,
         threshold_train_error: th_err(&train_d, &train.close),
@@ -264,28 +284,62 @@ pub fn draw(png: &Path, test: &[(f64, bool)], threshold: f64, title: &str) -> Re
     finish(&mut chart, &root, png)
 }
 
-/// Trains the threshold classifier on the paper's protocol in `world`, on views from
-/// `source` (the views the robot will classify), with `pairs` training pairs: what the
-/// robot does in a new environment before it builds a graph there. Labels come from
-/// the length of each straight segment, which the robot knows from its odometry.
-pub fn calibrate_threshold(
+/// Longest span, in segments, of the calibration's multi-segment pairs.
+pub const CALIBRATION_SPAN: usize = 20;
+
+/// Calibrates the classifiers for graph learning in `world`, on views from `source`
+/// (the views the robot will classify), "close" meaning nearer than `t_d` m: the
+/// paper's protocol (`pairs` straight segments of length U[0, 2 t_d], a snapshot after
+/// each) with two pairs per segment — the segment's own two ends, as the paper, and its
+/// start with the snapshot 2…[`CALIBRATION_SPAN`] segments on. The paper's pairs are
+/// never more than 2 t_d apart, but the candidates the classifier judges during
+/// exploration can be anywhere, and views repeat far apart (the paper's Fig. 1); the
+/// longer pairs teach the classifier that. The displacement between two snapshots is
+/// the sum of the segments between them, what odometry gives; the segments' ends are
+/// placed in the simulated world (not yet driven by the robot itself). Both the
+/// threshold and the learned classifier are trained; `learned` false leaves the latter
+/// out.
+pub fn calibrate(
     world: &World,
     source: &ViewSource,
     pairs: usize,
+    t_d: f64,
+    learned: bool,
     seed: u64,
-) -> Result<f32> {
+) -> Result<Calibration> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_ca11);
-    let poses = explore(world, pairs + 1, &mut rng);
-    let t_d = world.diagonal_m() / 10.0;
+    let poses = explore(world, pairs + CALIBRATION_SPAN + 1, t_d, &mut rng);
     let mut maker = ViewMaker::new(world.clone(), source, seed)?;
-    let mut prev = maker.view(&poses[0])?;
-    let (mut d, mut close) = (Vec::with_capacity(pairs), Vec::with_capacity(pairs));
+    let grid = HomingGrid::for_ring(source.samples);
+    let views = poses
+        .iter()
+        .map(|p| maker.view(p))
+        .collect::<Result<Vec<_>>>()?;
+    let (mut d, mut rows, mut close) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..pairs {
-        let next = maker.view(&poses[i + 1])?;
-        d.push(f64::from(aligned_distance(&prev, &next)?.0));
-        close.push((poses[i + 1].position() - poses[i].position()).norm() < t_d);
-        prev = next;
+        for j in [i + 1, i + rng.random_range(2..=CALIBRATION_SPAN)] {
+            d.push(f64::from(aligned_distance(&views[i], &views[j])?.0));
+            if learned {
+                rows.push(features(&views[i], &views[j], &grid)?);
+            }
+            close.push((poses[j].position() - poses[i].position()).norm() < t_d);
+        }
     }
-    let t = Threshold::train(&d, &close).map_err(|e| input(e.to_string()))?;
-    Ok(t.threshold as f32)
+    let protocol = format!(
+        "{pairs} segments U[0, 2 t_d] placed in the world, t_d = {t_d:.4} m; pairs: each \
+         segment's ends and its start with the snapshot 2..{CALIBRATION_SPAN} segments on; \
+         {} views{}",
+        source.samples,
+        if source.through_camera {
+            " through the camera"
+        } else {
+            " (ideal rings)"
+        }
+    );
+    let c = if learned {
+        Calibration::train(&d, &rows, &close, t_d, &protocol)
+    } else {
+        Calibration::from_distances(&d, &close, t_d, &protocol)
+    };
+    c.map_err(|e| input(e.to_string()))
 }

@@ -115,6 +115,9 @@ fn one(job: &Job, duration_s: f64, trials: usize) -> Result<Run> {
         ideal_views: false,
         rate_hz: 10.0,
         close: None,
+        calibration: None,
+        classifier: crate::explore::ClassifierKind::Learned,
+        t_d: crate::explore::PAPER_T_D,
     };
     let (result, graph) = explore(&job.world, &config, &mut |_| {})?;
     let info = RunInfo {
@@ -124,6 +127,7 @@ fn one(job: &Job, duration_s: f64, trials: usize) -> Result<Run> {
         rate_hz: config.rate_hz,
         ideal_views: false,
         strategy: job.strategy.spec.clone(),
+        t_d_m: Some(result.t_d_m),
     };
     let navigation = if graph.node_count() >= 2 {
         run_on(&info, &job.world, &graph, trials, job.seed)?.success_rate

@@ -8,8 +8,9 @@ use std::path::Path;
 use anyhow::Result;
 use serde::Serialize;
 use vg_driver_sim::SimDriver;
+use vg_graph::calibration::Calibration;
 use vg_graph::learner::{Event, Input, Learner, LearnerConfig, VectorIn};
-use vg_graph::{EdgeKind, GoalOut, Route, RouteEnd, Strategy, ViewGraph};
+use vg_graph::{GoalOut, Route, RouteEnd, Strategy, ViewGraph};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_sim::{CameraConfig, Pose, SimConfig, Simulation, World};
 use vg_vision::homer::{ArrivalConfig, Homer};
@@ -18,6 +19,7 @@ use vg_vision::unwarp::{UnwarpConfig, Unwarper};
 use vg_vision::view::contrast_stretch;
 
 use crate::error::input;
+use crate::link_test::{self, LinkTest, LinkTry, TryOutcome};
 
 /// Ring samples of the robot's views.
 pub const RING: usize = 72;
@@ -35,8 +37,60 @@ pub struct ExploreConfig {
     pub ideal_views: bool,
     /// Control rate, Hz (simulated time per frame is its inverse).
     pub rate_hz: f64,
-    /// Classifier threshold; `None`: calibrate it in this world first.
+    /// Classifier threshold (the threshold classifier alone); `None`: calibrate in this
+    /// world first, or take `calibration`.
     pub close: Option<f32>,
+    /// A calibration to reuse (`--calibration F`).
+    pub calibration: Option<Calibration>,
+    /// Which classifier decides "close" when calibrating here.
+    pub classifier: ClassifierKind,
+    /// The classifier's spatial scale t_d as a fraction of the arena's diagonal (the
+    /// paper's Fig. 2: 0.1).
+    pub t_d: f64,
+}
+
+/// The paper's t_d, a tenth of the arena's diagonal (Fig. 2).
+pub const PAPER_T_D: f64 = 0.1;
+
+/// The t_d graph learning runs with by default, as a fraction of the diagonal: half the
+/// paper's, which gave the best link test and navigation of 0.03, 0.05, 0.07 and 0.1
+/// (the README's t_d table).
+pub const LOOP_T_D: f64 = 0.05;
+
+/// Training pairs of the calibration before exploring.
+pub const CALIBRATION_PAIRS: usize = 1000;
+
+/// Which classifier decides "close" in graph learning.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClassifierKind {
+    /// The threshold for snapshots; the learned classifier confirms homing targets.
+    Learned,
+    /// The paper's threshold on the aligned distance alone.
+    Threshold,
+}
+
+/// The calibration a run in `world` starts from: [`CALIBRATION_PAIRS`] pairs on the
+/// paper's protocol with "close" nearer than `t_d_m`, on the robot's own views.
+pub fn calibrate(
+    world: &World,
+    t_d_m: f64,
+    ideal_views: bool,
+    classifier: ClassifierKind,
+    seed: u64,
+) -> Result<Calibration> {
+    crate::eval_classifier::calibrate(
+        world,
+        &crate::views::ViewSource {
+            samples: RING,
+            through_camera: !ideal_views,
+            ..crate::views::ViewSource::default()
+        },
+        CALIBRATION_PAIRS,
+        t_d_m,
+        classifier == ClassifierKind::Learned,
+        seed,
+    )
 }
 
 /// One point of the growth curve.
@@ -48,17 +102,6 @@ pub struct Growth {
     pub nodes: usize,
     /// Links then.
     pub links: usize,
-}
-
-/// The link test's result.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct LinkTest {
-    /// Links tried.
-    pub tried: usize,
-    /// Links whose homing arrived near the end node.
-    pub succeeded: usize,
-    /// succeeded / tried.
-    pub rate: f64,
 }
 
 /// `vg explore`'s JSON (DESIGN §8).
@@ -76,10 +119,19 @@ pub struct ExploreResult {
     pub duration_s: f64,
     /// The link test.
     pub link_test: LinkTest,
+    /// The longest stretch of exploration with no node and no link added, s.
+    pub longest_stall_s: f64,
     /// Nodes and links over time.
     pub growth: Vec<Growth>,
     /// The classifier threshold used.
     pub close_threshold: f32,
+    /// The classifier's spatial scale t_d, m.
+    pub t_d_m: f64,
+    /// Which classifier decided "close": `learned` or `threshold`.
+    pub classifier: String,
+    /// The calibration explored with (written to calibration.json).
+    #[serde(skip)]
+    pub calibration: Calibration,
     /// The strategy spec.
     pub strategy: String,
     /// Frames stepped (exploration and link test).
@@ -165,10 +217,15 @@ impl Robot {
         Ok((ring, vector))
     }
 
-    /// The sensors and pose as the learner's input.
+    /// The true pose as a node records it (evaluation only).
+    pub fn pose(&self) -> [f64; 3] {
+        let p = self.driver.sim().pose();
+        [p.x_m, p.y_m, p.heading_rad]
+    }
+
+    /// The sensors as the learner's input.
     pub fn input<'a>(&self, ring: &'a [f32], vector: Option<VectorIn>) -> Input<'a> {
         let s = self.driver.sensors();
-        let p = self.driver.sim().pose();
         Input {
             // Frame time, as the processes count it: sequence number over rate.
             t_s: self.driver.seq() as f64 * self.driver.dt_s(),
@@ -179,7 +236,6 @@ impl Robot {
             odometry_m: 0.5 * (s.left_odometry_m + s.right_odometry_m),
             odometry_heading_rad: (s.right_odometry_m - s.left_odometry_m)
                 / vg_sim::BodyConfig::default().wheel_base_m,
-            pose: Some([p.x_m, p.y_m, p.heading_rad]),
         }
     }
 
@@ -213,10 +269,16 @@ impl Robot {
 }
 
 /// One lockstep frame: the robot senses (camera, unwarping, homing), the learner steps,
-/// its goal goes to homing for the next frame, its wheel command moves the robot.
+/// the true pose goes into any new node (evaluation, after the step), the goal goes to
+/// homing for the next frame, the wheel command moves the robot.
 pub fn step_frame(robot: &mut Robot, learner: &mut Learner) -> Result<vg_graph::Output> {
     let (ring, vector) = robot.sense()?;
     let out = learner.step(&robot.input(&ring, vector))?;
+    for e in &out.events {
+        if let Event::NodeAdded(n) = *e {
+            learner.record_pose(n, robot.pose())?;
+        }
+    }
     if let Some(g) = &out.goal {
         robot.goal(g)?;
     }
@@ -233,28 +295,37 @@ pub fn explore(
     if !(config.duration_s.is_finite() && config.duration_s > 0.0) {
         return Err(input("--duration must be a positive number of seconds"));
     }
-    let close = match config.close {
-        Some(c) => c,
-        None => crate::eval_classifier::calibrate_threshold(
+    if !(config.t_d.is_finite() && config.t_d > 0.0 && config.t_d <= 1.0) {
+        return Err(input("--t-d must be a fraction of the diagonal in (0, 1]"));
+    }
+    let calibration = match (&config.calibration, config.close) {
+        (Some(c), _) => c.clone(),
+        (None, Some(close)) => Calibration {
+            protocol: "--close".to_owned(),
+            t_d_m: config.t_d * world.diagonal_m(),
+            pairs: 0,
+            threshold: close,
+            threshold_train_error: f64::NAN,
+            learned: None,
+            learned_train_error: None,
+        },
+        (None, None) => calibrate(
             world,
-            &crate::views::ViewSource {
-                samples: RING,
-                through_camera: !config.ideal_views,
-                ..crate::views::ViewSource::default()
-            },
-            1000,
+            config.t_d * world.diagonal_m(),
+            config.ideal_views,
+            config.classifier,
             config.seed,
         )?,
     };
+    let (close, t_d_m) = (calibration.threshold, calibration.t_d_m);
     let mut robot = Robot::new(
         world.clone(),
         config.seed,
         config.rate_hz,
         config.ideal_views,
     )?;
-    let mut learner_config = LearnerConfig::new(close, config.strategy.clone(), config.seed);
-    // The protocol's t_d, which the calibration also used: a tenth of the diagonal.
-    learner_config.max_spacing_m = 0.7 * world.diagonal_m() / 10.0;
+    let learner_config =
+        LearnerConfig::from_calibration(&calibration, config.strategy.clone(), config.seed);
     let mut learner = Learner::new(learner_config.clone(), ViewGraph::new(RING));
     let mut growth = vec![Growth {
         t_s: 0.0,
@@ -263,6 +334,7 @@ pub fn explore(
     }];
     let mut frames = 0u64;
     let mut next_growth = 10.0;
+    let mut changes = Vec::new();
     for _ in 0..vg_graph::learner::exploration_frames(config.duration_s, config.rate_hz) {
         let out = step_frame(&mut robot, &mut learner)?;
         let changed = out
@@ -271,6 +343,9 @@ pub fn explore(
             .any(|e| matches!(e, Event::NodeAdded(_) | Event::LinkAdded(..)));
         frames += 1;
         let t = robot.t_s();
+        if changed {
+            changes.push(t);
+        }
         if changed || t >= next_growth {
             let g = learner.graph();
             growth.push(Growth {
@@ -285,8 +360,7 @@ pub fn explore(
         }
     }
     let graph = learner.graph().clone();
-    let (link_test, test_frames) =
-        link_test(&graph, &mut robot, &learner_config, world.diagonal_m())?;
+    let (link_test, test_frames) = link_test(&graph, &mut robot, world, &learner_config)?;
     let result = ExploreResult {
         nodes: graph.node_count(),
         links: graph.link_count(),
@@ -294,71 +368,67 @@ pub fn explore(
         components: graph.component_count(),
         duration_s: config.duration_s,
         link_test,
+        longest_stall_s: link_test::longest_stall_s(&changes, config.duration_s),
         growth,
         close_threshold: close,
+        t_d_m,
+        classifier: learner_config.classifier_name().to_owned(),
+        calibration,
         strategy: config.strategy.spec.clone(),
         frames: frames + test_frames,
     };
     Ok((result, graph))
 }
 
-/// Homes from each link's start node (teleported to its true pose) to its end node.
-/// Success: the run judges itself arrived within 3× the straight-line travel time + 10 s,
-/// and is then within 0.05 × diagonal of the end node's true position.
+/// The link test (see [`link_test`](crate::link_test)): each link in both directions,
+/// from the source node's recorded pose, through the same pipeline as exploration.
 pub fn link_test(
     graph: &ViewGraph,
     robot: &mut Robot,
+    world: &World,
     config: &LearnerConfig,
-    diagonal_m: f64,
 ) -> Result<(LinkTest, u64)> {
-    let links = test_links(graph);
-    let mut succeeded = 0;
+    let tries = link_test::tries(graph);
+    let mut outcomes = Vec::with_capacity(tries.len());
     let mut frames = 0;
-    for &(_, b, start, goal) in &links {
-        robot.teleport(start)?;
-        let mut route = Route::home(graph, b, config.clone())?;
-        let (end, f) = run_route(robot, graph, &mut route)?;
-        frames += f;
-        if end == RouteEnd::Arrived && off_by(robot.sim().pose(), goal) <= 0.05 * diagonal_m {
-            succeeded += 1;
-        }
+    for t in &tries {
+        let o = try_link(graph, robot, config, t)?;
+        frames += o.frames;
+        outcomes.push(Some(o));
     }
-    Ok((LinkTest::new(links.len(), succeeded), frames))
+    let random = link_test::random_baseline(
+        world,
+        &tries,
+        config.home_budget_s(),
+        config.cruise_mps,
+        config.seed,
+    )?;
+    Ok((
+        link_test::score(&tries, &outcomes, random, world.diagonal_m()),
+        frames,
+    ))
 }
 
-/// The links the link test tries, in graph order, each as (start node, end node, the
-/// start node's true pose, the end node's true position). Links without recorded poses
-/// are skipped.
-pub fn test_links(graph: &ViewGraph) -> Vec<(u64, u64, Pose, [f64; 2])> {
-    graph
-        .edges()
-        .filter(|e| e.2 == EdgeKind::Link)
-        .filter_map(|&(a, b, _)| {
-            let pa = graph.node(a)?.pose?;
-            let pb = graph.node(b)?.pose?;
-            Some((a, b, Pose::new(pa[0], pa[1], pa[2]), [pb[0], pb[1]]))
-        })
-        .collect()
+/// One directed try of the link test in the harness.
+pub fn try_link(
+    graph: &ViewGraph,
+    robot: &mut Robot,
+    config: &LearnerConfig,
+    t: &LinkTry,
+) -> Result<TryOutcome> {
+    robot.teleport(t.start)?;
+    let mut route = Route::home(graph, t.to, config.clone())?;
+    let (end, frames) = run_route(robot, graph, &mut route)?;
+    Ok(TryOutcome {
+        declared: end == RouteEnd::Arrived,
+        frames,
+        off_m: off_by(robot.sim().pose(), t.goal),
+    })
 }
 
 /// How far `pose` is from `xy`, m.
 pub fn off_by(pose: Pose, xy: [f64; 2]) -> f64 {
     (pose.x_m - xy[0]).hypot(pose.y_m - xy[1])
-}
-
-impl LinkTest {
-    /// The result of `succeeded` out of `tried`.
-    pub fn new(tried: usize, succeeded: usize) -> LinkTest {
-        LinkTest {
-            tried,
-            succeeded,
-            rate: if tried == 0 {
-                0.0
-            } else {
-                succeeded as f64 / tried as f64
-            },
-        }
-    }
 }
 
 /// Drives `route` on the robot until it ends, frame by frame as the graph process does:
@@ -398,6 +468,7 @@ pub fn write_outputs(
     result: &ExploreResult,
 ) -> Result<()> {
     graph.save(&dir.join("graph.bin"))?;
+    result.calibration.save(&dir.join("calibration.json"))?;
     let info = crate::navigation::RunInfo {
         world: world_path.display().to_string(),
         seed: config.seed,
@@ -405,6 +476,7 @@ pub fn write_outputs(
         rate_hz: config.rate_hz,
         ideal_views: config.ideal_views,
         strategy: config.strategy.spec.clone(),
+        t_d_m: Some(result.t_d_m),
     };
     vg_interfaces::codec::write_atomic(
         &dir.join("run.json"),

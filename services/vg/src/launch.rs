@@ -108,13 +108,14 @@ pub struct ProcessSpec {
 }
 
 /// The placeholders a launch file may use in `args`.
-pub const PLACEHOLDERS: [&str; 9] = [
+pub const PLACEHOLDERS: [&str; 10] = [
     "world",
     "seed",
     "out",
     "prefix",
     "close",
-    "spacing_m",
+    "calibration",
+    "t_d_m",
     "duration",
     "clock",
     "rate_hz",
@@ -285,9 +286,12 @@ pub struct Values {
     pub prefix: String,
     /// `{close}`: the classifier threshold.
     pub close: f32,
-    /// `{spacing_m}`: the longest travel between snapshots, a tenth of the world's
+    /// `{calibration}`: the calibration file (threshold, pruning radius, learned
+    /// classifier, t_d) `vg run` / `vg launch` wrote for this deployment.
+    pub calibration: PathBuf,
+    /// `{t_d_m}`: the classifier's spatial scale t_d, a tenth of the world's
     /// diagonal × 0.7 (the harness's setting).
-    pub spacing_m: f64,
+    pub t_d_m: f64,
     /// `{duration}`: seconds of exploration (infinite: until stopped).
     pub duration_s: f64,
     /// `{clock}`.
@@ -309,7 +313,8 @@ impl Values {
             .replace("{out}", &self.out.display().to_string())
             .replace("{prefix}", &self.prefix)
             .replace("{close}", &self.close.to_string())
-            .replace("{spacing_m}", &self.spacing_m.to_string())
+            .replace("{calibration}", &self.calibration.display().to_string())
+            .replace("{t_d_m}", &self.t_d_m.to_string())
             .replace("{duration}", &duration)
             .replace("{clock}", self.clock.name())
             .replace("{rate_hz}", &self.rate_hz.to_string())
@@ -681,7 +686,8 @@ mod tests {
             out: "o".into(),
             prefix: "p".into(),
             close: 0.25,
-            spacing_m: 0.1,
+            calibration: PathBuf::from("calibration.json"),
+            t_d_m: 0.1,
             duration_s: f64::INFINITY,
             clock: Clock::Realtime,
             rate_hz: 30.0,

@@ -48,6 +48,10 @@ enum Command {
         /// Navigation trials.
         #[arg(long, default_value_t = 50)]
         trials: usize,
+        /// Reuse a calibration (a run folder's calibration.json, {calibration}) instead of
+        /// calibrating the classifier before starting.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
         /// Service-name prefix (default: one of this run's own).
         #[arg(long)]
         prefix: Option<String>,
@@ -77,6 +81,10 @@ enum Command {
         /// Simulated seconds of exploration ({duration}); default: until stopped.
         #[arg(long, default_value_t = f64::INFINITY, allow_hyphen_values = true)]
         duration: f64,
+        /// Reuse a calibration (a run folder's calibration.json, {calibration}) instead of
+        /// calibrating the classifier before starting.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
     },
     /// Per-stage and end-to-end latency of the running loop, from the hop trace of
     /// robot/motion.
@@ -145,6 +153,11 @@ enum Command {
         command: world_cmd::WorldCommand,
     },
     /// The paper's evaluations.
+    /// A learnt graph: export it for other tools.
+    Graph {
+        #[command(subcommand)]
+        command: GraphCommand,
+    },
     Eval {
         #[command(subcommand)]
         command: EvalCommand,
@@ -178,6 +191,18 @@ enum Command {
         /// this world on the paper's protocol.
         #[arg(long)]
         close: Option<f32>,
+        /// The classifier's spatial scale t_d as a fraction of the arena's diagonal:
+        /// "close" means nearer than this. The default is half the paper's Fig. 2 value
+        /// (0.1), which makes links too long to home along reliably.
+        #[arg(long, default_value_t = vg::explore::LOOP_T_D)]
+        t_d: f64,
+        /// Which classifier decides "close": the learned one on the few nodes the
+        /// pruned distance search leaves, or the paper's threshold alone.
+        #[arg(long, value_enum, default_value = "learned")]
+        classifier: vg::explore::ClassifierKind,
+        /// Reuse a calibration (a run folder's calibration.json) instead of calibrating.
+        #[arg(long, conflicts_with_all = ["close", "t_d"])]
+        calibration: Option<PathBuf>,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -232,6 +257,22 @@ enum TopicCommand {
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum GraphCommand {
+    /// Nodes, links and non-links of DIR/graph.bin as networkx node-link JSON
+    /// (`networkx.node_link_graph(data, edges="links")`), Graphviz DOT or GraphML.
+    Export {
+        /// A run folder (vg explore, vg run).
+        dir: PathBuf,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "json")]
+        format: vg::graph_cmd::Format,
+        /// Write here instead of stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
 }
 
@@ -478,6 +519,7 @@ fn main() -> ExitCode {
             seed,
             out,
             trials,
+            calibration,
             prefix,
             json,
         } => run(
@@ -490,6 +532,7 @@ fn main() -> ExitCode {
                     prefix,
                     clock: None,
                     duration_s: duration,
+                    calibration,
                 },
                 trials,
             },
@@ -503,6 +546,7 @@ fn main() -> ExitCode {
             out,
             prefix,
             duration,
+            calibration,
         } => vg::run::launch(&vg::run::DeployOptions {
             launch: file,
             world,
@@ -511,8 +555,12 @@ fn main() -> ExitCode {
             prefix,
             clock,
             duration_s: duration,
+            calibration,
         }),
         Command::World { command } => world_cmd::run(command),
+        Command::Graph {
+            command: GraphCommand::Export { dir, format, out },
+        } => vg::graph_cmd::export(&dir, format, out.as_deref()),
         Command::Eval { command } => eval(command),
         Command::Bench { command } => bench(command),
         Command::Experiment { command } => experiment(command),
@@ -525,16 +573,25 @@ fn main() -> ExitCode {
             ideal_views,
             rate_hz,
             close,
+            t_d,
+            classifier,
+            calibration,
             json,
         } => explore(
             &world,
-            duration,
-            strategy,
-            seed,
             &out,
-            ideal_views,
-            rate_hz,
-            close,
+            vg::explore::ExploreConfig {
+                duration_s: duration,
+                strategy,
+                seed,
+                ideal_views,
+                rate_hz,
+                close,
+                calibration: None,
+                classifier,
+                t_d,
+            },
+            calibration.as_deref(),
             json,
         ),
     };
@@ -903,19 +960,19 @@ fn bench(cmd: BenchCommand) -> Result<()> {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn explore(
     world: &std::path::Path,
-    duration: f64,
-    strategy: vg_graph::Strategy,
-    seed: u64,
     out: &std::path::Path,
-    ideal_views: bool,
-    rate_hz: f64,
-    close: Option<f32>,
+    mut config: vg::explore::ExploreConfig,
+    calibration: Option<&std::path::Path>,
     json: bool,
 ) -> Result<()> {
     let w = load_world(world)?;
+    if let Some(file) = calibration {
+        config.calibration =
+            Some(vg_graph::calibration::Calibration::load(file).map_err(|e| input(e.to_string()))?);
+    }
+    let (duration, rate_hz, close) = (config.duration_s, config.rate_hz, config.close);
     if !(duration.is_finite() && duration > 0.0) {
         return Err(input("--duration must be a positive number of seconds"));
     }
@@ -927,14 +984,6 @@ fn explore(
     }
     std::fs::create_dir_all(out)
         .map_err(|e| input(format!("{}: cannot create: {e}", out.display())))?;
-    let config = vg::explore::ExploreConfig {
-        duration_s: duration,
-        strategy,
-        seed,
-        ideal_views,
-        rate_hz,
-        close,
-    };
     let started = std::time::Instant::now();
     let mut last = -1i64;
     let (result, graph) = vg::explore::explore(&w, &config, &mut |f| {
@@ -947,7 +996,9 @@ fn explore(
     vg::explore::write_outputs(out, world, &w, &config, &graph, &result)?;
     report(json, &result, |result| {
         format!(
-            "{} nodes, {} links, {} non-links, {} components; link test {}/{} ({:.1}%) in {:.1} s",
+            "{} nodes, {} links, {} non-links, {} components; link test {}/{} ({:.1}%; \
+             median link {:.1} cm; baselines: declared at the start {:.1}%, random {:.1}%); \
+             longest stall {:.0} s; in {:.1} s",
             result.nodes,
             result.links,
             result.nonlinks,
@@ -955,6 +1006,10 @@ fn explore(
             result.link_test.succeeded,
             result.link_test.tried,
             100.0 * result.link_test.rate,
+            100.0 * result.link_test.median_link_m,
+            100.0 * result.link_test.start_declared_rate,
+            100.0 * result.link_test.random_rate,
+            result.longest_stall_s,
             started.elapsed().as_secs_f64()
         )
     })?;

@@ -1,8 +1,11 @@
-//! `vg eval navigation`: plan and drive between random node pairs of a learned graph.
-//! A path of links is planned (shortest on the graph), then the robot homes node to
-//! node; a hop is retried once, then its link is marked, the robot finds the node
-//! whose snapshot is nearest its view (place recognition), homes to it and replans. Success: the robot judges itself at the goal node and is within
-//! 0.05 × diagonal of its true position.
+//! `vg eval navigation`: plan and drive between random node pairs of a learned graph,
+//! drawn uniformly among all pairs at least [`MIN_TRIAL_HOPS`] links apart (a pair in
+//! different components is a `no_path` failure). A path of links is planned (shortest
+//! on the graph), then the robot homes node to node; a hop is retried once, then its
+//! link is marked, the robot finds the node whose snapshot is nearest its view (place
+//! recognition), homes to it and replans. Success is the link test's rule: the robot
+//! declares arrival at the goal node and ends within min(0.5 × the last planned link's
+//! length, 0.05 × diagonal) of its recorded position.
 
 use std::collections::BinaryHeap;
 use std::path::Path;
@@ -34,6 +37,10 @@ pub struct RunInfo {
     pub ideal_views: bool,
     /// The strategy spec.
     pub strategy: String,
+    /// The classifier's spatial scale t_d, m (absent in folders from before it was
+    /// recorded: a tenth of the diagonal, as they used).
+    #[serde(default)]
+    pub t_d_m: Option<f64>,
 }
 
 /// `vg eval navigation`'s JSON (DESIGN §8).
@@ -60,7 +67,7 @@ pub struct Failures {
     pub no_path: usize,
     /// A hop and the way back to a known node both failed.
     pub lost: usize,
-    /// The robot judged itself at the goal but was more than 0.05 × diagonal off.
+    /// The robot judged itself at the goal but was off by more than the tolerance.
     pub off_target: usize,
 }
 
@@ -177,61 +184,113 @@ pub fn run_on(
         ) else {
             continue;
         };
-        robot.teleport(Pose::new(pa[0], pa[1], pa[2]))?;
-        let mut route = Route::navigate(graph, a, b, config.clone())?;
-        let (end, _) = run_route(&mut robot, graph, &mut route)?;
-        outcomes.push(Outcome {
-            end,
-            off_m: off_by(robot.sim().pose(), [pb[0], pb[1]]),
-            driven_m: route.driven_m(),
-            replans: route.replans(),
+        let mut outcome = Outcome {
+            end: RouteEnd::NoPath,
+            off_m: f64::INFINITY,
+            driven_m: 0.0,
+            replans: 0,
             start: [pa[0], pa[1]],
             goal: [pb[0], pb[1]],
-        });
+            tolerance_m: goal_tolerance_m(graph, a, b, world.diagonal_m()),
+        };
+        // Nodes of different components: no path, nothing to drive.
+        if graph.path(a, b, &Default::default()).is_some() {
+            robot.teleport(Pose::new(pa[0], pa[1], pa[2]))?;
+            let mut route = Route::navigate(graph, a, b, config.clone())?;
+            let (end, _) = run_route(&mut robot, graph, &mut route)?;
+            outcome.end = end;
+            outcome.off_m = off_by(robot.sim().pose(), [pb[0], pb[1]]);
+            outcome.driven_m = route.driven_m();
+            outcome.replans = route.replans();
+        }
+        outcomes.push(outcome);
     }
     Ok(NavigationResult::from_outcomes(world, &outcomes))
 }
 
-/// The learner settings trials run with: the run's threshold and strategy, its snapshot
-/// spacing.
+/// The learner settings trials run with: the run's threshold, t_d and strategy.
 pub fn trial_config(info: &RunInfo, world: &World, seed: u64) -> Result<LearnerConfig> {
     let strategy = Strategy::parse(&info.strategy).map_err(input)?;
-    let mut config = LearnerConfig::new(info.close_threshold, strategy, seed);
-    config.max_spacing_m = 0.7 * world.diagonal_m() / 10.0;
-    Ok(config)
+    let t_d_m = info
+        .t_d_m
+        .unwrap_or(crate::explore::PAPER_T_D * world.diagonal_m());
+    // (Folders from before t_d was recorded were explored with the paper's tenth.)
+    Ok(LearnerConfig::new(
+        info.close_threshold,
+        t_d_m,
+        strategy,
+        seed,
+    ))
 }
 
-/// `trials` random pairs of distinct nodes of one component, both with recorded poses,
-/// drawn from `seed`.
+/// Fewest links between a trial's start and goal nodes.
+pub const MIN_TRIAL_HOPS: usize = 3;
+
+/// Hops between every pair of nodes (`usize::MAX`: different components), by
+/// breadth-first search over the links.
+fn hops(graph: &ViewGraph) -> Vec<Vec<usize>> {
+    let n = graph.node_count();
+    let adjacent: Vec<Vec<u64>> = (0..n as u64).map(|i| graph.linked(i)).collect();
+    (0..n)
+        .map(|s| {
+            let mut d = vec![usize::MAX; n];
+            d[s] = 0;
+            let mut queue = std::collections::VecDeque::from([s]);
+            while let Some(i) = queue.pop_front() {
+                for &j in &adjacent[i] {
+                    let j = j as usize;
+                    if d[j] == usize::MAX {
+                        d[j] = d[i] + 1;
+                        queue.push_back(j);
+                    }
+                }
+            }
+            d
+        })
+        .collect()
+}
+
+/// `trials` random pairs of nodes with recorded poses, drawn uniformly from `seed` among
+/// all pairs at least [`MIN_TRIAL_HOPS`] links apart; a pair in different components is
+/// drawn too (and counts as a failure, `no_path`).
 pub fn trial_pairs(graph: &ViewGraph, trials: usize, seed: u64) -> Result<Vec<(u64, u64)>> {
-    let components = graph.components();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let hops = hops(graph);
     let nodes: Vec<u64> = graph
         .nodes()
         .filter(|n| n.pose.is_some())
         .map(|n| n.id)
         .collect();
-    let pairable = nodes.iter().any(|&a| {
-        nodes
-            .iter()
-            .any(|&b| a != b && components[a as usize] == components[b as usize])
-    });
-    if !pairable {
-        return Err(input(
-            "the graph has no two nodes of one component to navigate between",
-        ));
+    let apart = |a: u64, b: u64| hops[a as usize][b as usize] >= MIN_TRIAL_HOPS;
+    let candidates: Vec<(u64, u64)> = nodes
+        .iter()
+        .flat_map(|&a| nodes.iter().map(move |&b| (a, b)))
+        .filter(|&(a, b)| apart(a, b))
+        .collect();
+    if candidates.is_empty() {
+        return Err(input(format!(
+            "the graph has no two nodes {MIN_TRIAL_HOPS} or more links apart to navigate between"
+        )));
     }
     Ok((0..trials)
-        .map(|_| {
-            loop {
-                let a = nodes[rng.random_range(0..nodes.len())];
-                let b = nodes[rng.random_range(0..nodes.len())];
-                if a != b && components[a as usize] == components[b as usize] {
-                    break (a, b);
-                }
-            }
-        })
+        .map(|_| candidates[rng.random_range(0..candidates.len())])
         .collect())
+}
+
+/// How close to goal `b` a trial from `a` must end: min(0.5 × the length of the last
+/// link of the path planned from `a`, 0.05 × diagonal), from the recorded positions
+/// (the link test's rule).
+pub fn goal_tolerance_m(graph: &ViewGraph, a: u64, b: u64, diagonal_m: f64) -> f64 {
+    let last_link = graph
+        .path(a, b, &Default::default())
+        .filter(|p| p.len() >= 2)
+        .and_then(|p| {
+            let q = graph.node(p[p.len() - 2])?.pose?;
+            let g = graph.node(b)?.pose?;
+            Some((q[0] - g[0]).hypot(q[1] - g[1]))
+        })
+        .unwrap_or(f64::INFINITY);
+    (0.5 * last_link).min(0.05 * diagonal_m)
 }
 
 /// How one navigation trial ended.
@@ -249,20 +308,21 @@ pub struct Outcome {
     pub start: [f64; 2],
     /// The goal node's true position.
     pub goal: [f64; 2],
+    /// How close to the goal counts as arrived, m ([`goal_tolerance_m`]).
+    pub tolerance_m: f64,
 }
 
 impl NavigationResult {
     /// The result of these trials in `world`. Success: the route judged itself arrived
-    /// within 0.05 × diagonal of the goal node's true position.
+    /// within the trial's tolerance of the goal node's true position.
     pub fn from_outcomes(world: &World, outcomes: &[Outcome]) -> NavigationResult {
-        let diag = world.diagonal_m();
         let (mut succeeded, mut replans) = (0, 0);
         let mut failures = Failures::default();
         let mut efficiency = Vec::new();
         for o in outcomes {
             replans += o.replans as usize;
             match o.end {
-                RouteEnd::Arrived if o.off_m <= 0.05 * diag => {
+                RouteEnd::Arrived if o.off_m <= o.tolerance_m => {
                     succeeded += 1;
                     if let Some(shortest) = free_space_distance(world, o.start, o.goal, 0.0275)
                         && o.driven_m > 0.0

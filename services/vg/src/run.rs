@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use serde::Serialize;
+use vg_graph::calibration::Calibration;
 use vg_graph::learner::exploration_frames;
 use vg_graph::{RouteEnd, ViewGraph};
 use vg_interfaces::bus::{Bus, ControlClient, Publisher, Subscriber, Waiter, wait_timeout};
@@ -27,10 +28,11 @@ use vg_interfaces::{Header, monotonic_ns, topics};
 use vg_sim::{Pose, World};
 
 use crate::error::input;
-use crate::explore::{Growth, LinkTest, RING, off_by, test_links};
+use crate::explore::{ClassifierKind, Growth, LOOP_T_D, RING, off_by};
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
-use crate::navigation::{NavigationResult, Outcome, RunInfo, trial_pairs};
+use crate::link_test::{self, LinkTest, TryOutcome};
+use crate::navigation::{NavigationResult, Outcome, RunInfo, goal_tolerance_m, trial_pairs};
 
 /// The default deployment.
 pub const DEFAULT_LAUNCH: &str = "launch/sim.toml";
@@ -52,6 +54,8 @@ pub struct DeployOptions {
     pub clock: Option<Clock>,
     /// `{duration}`, simulated seconds of exploration.
     pub duration_s: f64,
+    /// A calibration to reuse; `None`: calibrate in the world first.
+    pub calibration: Option<PathBuf>,
 }
 
 /// A launch file checked and its placeholders' values worked out: everything that can
@@ -79,24 +83,28 @@ pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, 
         Clock::Lockstep => launch.file.lockstep_rate_hz,
         Clock::Realtime => launch.file.rate_hz,
     };
-    // The threshold `vg explore` calibrates, so that both learn the same graph.
-    let close = crate::eval_classifier::calibrate_threshold(
-        &world,
-        &crate::views::ViewSource {
-            samples: RING,
-            through_camera: true,
-            ..crate::views::ViewSource::default()
-        },
-        1000,
-        opts.seed,
-    )?;
+    // The calibration `vg explore` makes, so that both learn the same graph; the graph
+    // process reads it from the file.
+    let calibration = match &opts.calibration {
+        Some(file) => Calibration::load(file).map_err(|e| input(e.to_string()))?,
+        None => crate::explore::calibrate(
+            &world,
+            LOOP_T_D * world.diagonal_m(),
+            false,
+            ClassifierKind::Learned,
+            opts.seed,
+        )?,
+    };
+    let calibration_file = opts.out.join("calibration.json");
+    calibration.save(&calibration_file)?;
     let values = Values {
         world: opts.world.clone(),
         seed: opts.seed,
         out: opts.out.clone(),
         prefix,
-        close,
-        spacing_m: 0.7 * world.diagonal_m() / 10.0,
+        close: calibration.threshold,
+        calibration: calibration_file,
+        t_d_m: calibration.t_d_m,
         duration_s: opts.duration_s,
         clock,
         rate_hz,
@@ -165,10 +173,14 @@ pub struct RunSummary {
     pub duration_s: f64,
     /// Frames of exploration.
     pub exploration_frames: u64,
+    /// The longest stretch of exploration with no node and no link added, s.
+    pub longest_stall_s: f64,
     /// Nodes and links over time.
     pub growth: Vec<Growth>,
     /// The classifier threshold.
     pub close_threshold: f32,
+    /// The classifier's spatial scale t_d, m.
+    pub t_d_m: f64,
     /// The deployment's service-name prefix.
     pub prefix: String,
     /// The clock.
@@ -346,8 +358,8 @@ impl Session<'_> {
     }
 
     /// One trial through the processes: pause, teleport to `start`, command, resume,
-    /// wait for the end. Returns the final report and true pose, or `None` if no attempt
-    /// got through.
+    /// wait for the end. Returns the final report, the true pose and the trial's first
+    /// frame, or `None` if no attempt got through.
     fn trial(
         &mut self,
         id: u64,
@@ -355,7 +367,7 @@ impl Session<'_> {
         from: u64,
         target: u64,
         start: Pose,
-    ) -> Result<Option<(TrialReport, SimPose)>> {
+    ) -> Result<Option<(TrialReport, SimPose, u64)>> {
         for attempt in 0..ATTEMPTS {
             let trial = id * ATTEMPTS + attempt;
             let restarts = self.restarts();
@@ -400,7 +412,7 @@ impl Session<'_> {
                         && let Some(r) = started
                         && let Some(p) = self.pose_from(r.header.seq)?
                     {
-                        return Ok(Some((r, p)));
+                        return Ok(Some((r, p, start_seq)));
                     }
                     continue;
                 }
@@ -425,7 +437,7 @@ impl Session<'_> {
             let Some(pose) = self.pose_from(end.header.seq)? else {
                 continue;
             };
-            return Ok(Some((end, pose)));
+            return Ok(Some((end, pose, start_seq)));
         }
         Ok(None)
     }
@@ -514,6 +526,15 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
         progress,
         log_lines,
     };
+    let info = RunInfo {
+        world: d.world.display().to_string(),
+        seed: d.seed,
+        close_threshold: values.close,
+        rate_hz: values.rate_hz,
+        ideal_views: false,
+        strategy: strategy_of(&launch),
+        t_d_m: Some(values.t_d_m),
+    };
     let result = (|| -> Result<RunSummary> {
         // Exploration: until the graph process says it has saved the explored graph.
         let mut growth = vec![Growth {
@@ -523,6 +544,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
         }];
         let (mut nodes, mut links) = (0usize, 0usize);
         let mut next_growth = 10.0;
+        let mut changes = Vec::new();
         let explored = loop {
             s.tick(Duration::from_millis(200))?;
             let seq = s.pose.map_or(0, |p| p.header.seq);
@@ -540,6 +562,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
                     }
                     _ => continue,
                 }
+                changes.push(at);
                 growth.push(Growth {
                     t_s: at,
                     nodes,
@@ -577,21 +600,30 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
 
         // The link test, as `vg explore` runs it, through the processes.
         let diag = world.diagonal_m();
-        let links_to_test = test_links(&graph);
-        progress.phase("link test", links_to_test.len() as u64);
-        let mut succeeded = 0;
+        let tries = link_test::tries(&graph);
+        progress.phase("link test", tries.len() as u64);
+        let mut outcomes = Vec::with_capacity(tries.len());
         let mut id = 0u64;
-        for (k, &(_, b, start, goal)) in links_to_test.iter().enumerate() {
+        for (k, t) in tries.iter().enumerate() {
             id += 1;
-            if let Some((r, p)) = s.trial(id, TrialKind::Home, 0, b, start)? {
-                let pose = Pose::new(p.x_m, p.y_m, p.heading_rad);
-                if r.state == TrialState::Arrived as u32 && off_by(pose, goal) <= 0.05 * diag {
-                    succeeded += 1;
-                }
-            }
+            outcomes.push(s.trial(id, TrialKind::Home, 0, t.to, t.start)?.map(
+                |(r, p, start_seq)| TryOutcome {
+                    declared: r.state == TrialState::Arrived as u32,
+                    frames: (r.header.seq + 1).saturating_sub(start_seq),
+                    off_m: off_by(Pose::new(p.x_m, p.y_m, p.heading_rad), t.goal),
+                },
+            ));
             progress.set(k as u64 + 1);
         }
-        let link_test = LinkTest::new(links_to_test.len(), succeeded);
+        let config = crate::navigation::trial_config(&info, &world, d.seed)?;
+        let random = link_test::random_baseline(
+            &world,
+            &tries,
+            config.home_budget_s(),
+            config.cruise_mps,
+            config.seed,
+        )?;
+        let link_test = link_test::score(&tries, &outcomes, random, diag);
 
         // Navigation between random node pairs, as `vg eval navigation` runs it.
         let pairs = trial_pairs(&graph, opts.trials, d.seed)?;
@@ -605,30 +637,31 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
             ) else {
                 continue;
             };
-            let start = Pose::new(pa[0], pa[1], pa[2]);
-            let outcome = match s.trial(id, TrialKind::Navigate, a, b, start)? {
-                Some((r, p)) => Outcome {
-                    end: match TrialState::from_u32(r.state) {
+            let mut outcome = Outcome {
+                end: RouteEnd::NoPath,
+                off_m: f64::INFINITY,
+                driven_m: 0.0,
+                replans: 0,
+                start: [pa[0], pa[1]],
+                goal: [pb[0], pb[1]],
+                tolerance_m: goal_tolerance_m(&graph, a, b, diag),
+            };
+            // Nodes of different components: no path, nothing to drive.
+            if graph.path(a, b, &Default::default()).is_some() {
+                let start = Pose::new(pa[0], pa[1], pa[2]);
+                outcome.end = RouteEnd::Lost;
+                if let Some((r, p, _)) = s.trial(id, TrialKind::Navigate, a, b, start)? {
+                    outcome.end = match TrialState::from_u32(r.state) {
                         Some(TrialState::Arrived) => RouteEnd::Arrived,
                         Some(TrialState::NoPath) => RouteEnd::NoPath,
                         Some(TrialState::TimedOut) => RouteEnd::TimedOut,
                         _ => RouteEnd::Lost,
-                    },
-                    off_m: off_by(Pose::new(p.x_m, p.y_m, p.heading_rad), [pb[0], pb[1]]),
-                    driven_m: r.driven_m,
-                    replans: r.replans,
-                    start: [pa[0], pa[1]],
-                    goal: [pb[0], pb[1]],
-                },
-                None => Outcome {
-                    end: RouteEnd::Lost,
-                    off_m: f64::INFINITY,
-                    driven_m: 0.0,
-                    replans: 0,
-                    start: [pa[0], pa[1]],
-                    goal: [pb[0], pb[1]],
-                },
-            };
+                    };
+                    outcome.off_m = off_by(Pose::new(p.x_m, p.y_m, p.heading_rad), [pb[0], pb[1]]);
+                    outcome.driven_m = r.driven_m;
+                    outcome.replans = r.replans;
+                }
+            }
             outcomes.push(outcome);
             progress.set(k as u64 + 1);
         }
@@ -646,8 +679,10 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
             components: graph.component_count(),
             duration_s: d.duration_s,
             exploration_frames: frames,
+            longest_stall_s: link_test::longest_stall_s(&changes, d.duration_s),
             growth,
             close_threshold: values.close,
+            t_d_m: values.t_d_m,
             prefix: values.prefix.clone(),
             clock: values.clock,
             wall_s: began.elapsed().as_secs_f64(),
@@ -657,21 +692,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
     s.flush();
     let summary = result?;
     let graph = ViewGraph::load(&d.out.join("graph.bin"), RING)?;
-    write_outputs(
-        &d.out,
-        &world,
-        &graph,
-        &summary,
-        &RunInfo {
-            world: d.world.display().to_string(),
-            seed: d.seed,
-            close_threshold: values.close,
-            rate_hz: values.rate_hz,
-            ideal_views: false,
-            strategy: strategy_of(&launch),
-        },
-        &s.latency,
-    )?;
+    write_outputs(&d.out, &world, &graph, &summary, &info, &s.latency)?;
     Ok(summary)
 }
 

@@ -225,8 +225,13 @@ impl Learned {
             let z = &x * &w;
             let p = z.map(sigmoid);
             let s = p.map(|p| (p * (1.0 - p)).max(1e-9));
-            // Newton step: (Xᵀ S X + λI) Δ = Xᵀ (y − p) − λ w.
-            let mut h = x.transpose() * DMatrix::from_diagonal(&s) * &x;
+            // Newton step: (Xᵀ S X + λI) Δ = Xᵀ (y − p) − λ w, with Xᵀ S X as (√S X)ᵀ (√S X):
+            // n·d² work, never an n × n matrix.
+            let mut xs = x.clone();
+            for (i, mut row) in xs.row_iter_mut().enumerate() {
+                row *= s[i].sqrt();
+            }
+            let mut h = xs.transpose() * &xs;
             for d in 1..dim {
                 h[(d, d)] += ridge;
             }

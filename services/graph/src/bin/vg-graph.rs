@@ -17,6 +17,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
+use vg_graph::calibration::Calibration;
 use vg_graph::learner::{
     Event, GoalOut, Input, Learner, LearnerConfig, VectorIn, exploration_frames,
 };
@@ -39,9 +40,14 @@ struct Args {
     /// Folder of graph.bin and its journal (created if missing).
     #[arg(long)]
     out: PathBuf,
-    /// Classifier threshold on the aligned view distance.
-    #[arg(long)]
-    close: f32,
+    /// The calibration file (`calibration.json`, as `vg run` and `vg explore` write it):
+    /// the classifier that decides "close" and t_d.
+    #[arg(long, conflicts_with = "close")]
+    calibration: Option<PathBuf>,
+    /// Instead of a calibration: the threshold classifier alone, on the aligned view
+    /// distance (with --t-d-m).
+    #[arg(long, required_unless_present = "calibration")]
+    close: Option<f32>,
     /// Exploration rules (see `vg explore --help`).
     #[arg(long, default_value = "default", value_parser = Strategy::parse)]
     strategy: Strategy,
@@ -51,9 +57,10 @@ struct Args {
     /// Control rate, Hz: frame k happens at k / rate seconds.
     #[arg(long, default_value_t = 10.0)]
     rate_hz: f64,
-    /// Snapshot after this much travel since the last node, m.
-    #[arg(long, default_value_t = 0.099)]
-    max_spacing_m: f64,
+    /// With --close: the classifier's spatial scale t_d as a distance, m (it sets the
+    /// homing time budget: 3 t_d / cruise speed + 10 s).
+    #[arg(long, default_value_t = 0.1414)]
+    t_d_m: f64,
     /// Ring samples.
     #[arg(long, default_value_t = 72)]
     samples: usize,
@@ -159,7 +166,7 @@ impl Ports {
 }
 
 fn run(args: &Args) -> Result<()> {
-    if !(args.close.is_finite() && args.close > 0.0) {
+    if args.close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
         return Err(input("--close must be a positive number"));
     }
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) {
@@ -173,8 +180,21 @@ fn run(args: &Args) -> Result<()> {
     let (file, journal) = (args.out.join("graph.bin"), args.out.join("graph.journal"));
     let graph =
         ViewGraph::resume(&file, &journal, args.samples).map_err(|e| input(e.to_string()))?;
-    let mut config = LearnerConfig::new(args.close, args.strategy.clone(), args.seed);
-    config.max_spacing_m = args.max_spacing_m;
+    if !(args.t_d_m.is_finite() && args.t_d_m > 0.0) {
+        return Err(input("--t-d-m must be a positive distance"));
+    }
+    let config = match (&args.calibration, args.close) {
+        (Some(file), _) => {
+            let c = Calibration::load(file).map_err(|e| input(e.to_string()))?;
+            LearnerConfig::from_calibration(&c, args.strategy.clone(), args.seed)
+        }
+        (None, close) => LearnerConfig::new(
+            close.unwrap_or_default(),
+            args.t_d_m,
+            args.strategy.clone(),
+            args.seed,
+        ),
+    };
     let wheel_base = config.wheel_base_m;
     let mut learner = Learner::new(config.clone(), graph);
 
@@ -277,8 +297,8 @@ fn run(args: &Args) -> Result<()> {
                 ir: s.ir_proximity,
                 odometry_m: 0.5 * (s.left_odometry_m + s.right_odometry_m),
                 odometry_heading_rad: (s.right_odometry_m - s.left_odometry_m) / wheel_base,
-                pose: if args.record_poses { frame.pose } else { None },
             };
+            let pose = if args.record_poses { frame.pose } else { None };
             // The hop is stamped once the step is done, so that its send time closes
             // the stage's compute.
             let stamp = || Header::forward(&vh, StageId::Graph, received);
@@ -293,6 +313,15 @@ fn run(args: &Args) -> Result<()> {
                 Mode::Exploring { until } => {
                     let last = seq + 1 >= *until;
                     let step = learner.step(&input)?;
+                    // Evaluation only: the true pose goes into the new node after the
+                    // step that made it, never into the step.
+                    if let Some(p) = pose {
+                        for e in &step.events {
+                            if let Event::NodeAdded(n) = *e {
+                                learner.record_pose(n, p)?;
+                            }
+                        }
+                    }
                     let header = stamp();
                     // The goal first: homing applies it before the next frame's ring.
                     let goal = match &step.goal {

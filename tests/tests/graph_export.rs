@@ -1,0 +1,120 @@
+//! `vg graph export` as a user runs it: a learnt graph in networkx's node-link JSON (read
+//! back by networkx itself where it is installed; `.ci/run` installs it), DOT and GraphML,
+//! and bad input.
+
+use std::time::Duration;
+
+use serde_json::Value;
+use vg_tests::{run, unique_prefix};
+
+const T: Duration = Duration::from_secs(300);
+
+#[test]
+fn an_explored_graph_exports_to_json_dot_and_graphml() {
+    let dir = std::env::temp_dir().join(unique_prefix("export"));
+    let d = dir.to_str().expect("utf-8");
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "explore",
+            "--duration",
+            "300",
+            "--seed",
+            "2",
+            "--out",
+            d,
+            "--json",
+        ],
+        T,
+    );
+    assert!(status.success(), "{err}");
+    let explored: Value = serde_json::from_str(out.trim()).expect("JSON");
+    let (status, json, err) = run("vg", &["graph", "export", d, "--format", "json"], T);
+    assert!(status.success(), "{err}");
+    let v: Value = serde_json::from_str(&json).expect("node-link JSON");
+    assert_eq!(v["directed"], false);
+    let nodes = v["nodes"].as_array().expect("nodes");
+    let links = v["links"].as_array().expect("links");
+    assert_eq!(
+        nodes.len() as u64,
+        explored["nodes"].as_u64().expect("nodes")
+    );
+    let count = |kind: &str| links.iter().filter(|l| l["kind"] == kind).count() as u64;
+    assert_eq!(count("link"), explored["links"].as_u64().expect("links"));
+    assert_eq!(
+        count("nonlink"),
+        explored["nonlinks"].as_u64().expect("nonlinks")
+    );
+    for n in nodes {
+        for key in ["id", "component", "t_s", "x_m", "y_m", "heading_deg"] {
+            assert!(n.get(key).is_some(), "{key} missing: {n}");
+        }
+    }
+    // The outside check: networkx reads what we wrote.
+    let file = dir.join("graph.json");
+    std::fs::write(&file, &json).expect("write");
+    let script = format!(
+        "import json, networkx as nx\n\
+         g = nx.node_link_graph(json.load(open({:?})), edges='links')\n\
+         print(g.number_of_nodes(), sum(1 for *_, k in g.edges(data='kind') if k == 'link'))",
+        file.display().to_string()
+    );
+    match std::process::Command::new("python3")
+        .args(["-c", &script])
+        .output()
+    {
+        Ok(o) if o.status.success() => {
+            let text = String::from_utf8_lossy(&o.stdout);
+            let want = format!("{} {}", explored["nodes"], explored["links"]);
+            assert_eq!(text.trim(), want, "networkx reads the graph");
+        }
+        Ok(o) => eprintln!(
+            "networkx check skipped: {}",
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        ),
+        Err(e) => eprintln!("networkx check skipped: {e}"),
+    }
+    let out_file = dir.join("graph.graphml");
+    let (status, _, err) = run(
+        "vg",
+        &[
+            "graph",
+            "export",
+            d,
+            "--format",
+            "graphml",
+            "--out",
+            out_file.to_str().expect("utf-8"),
+        ],
+        T,
+    );
+    assert!(status.success(), "{err}");
+    let xml = std::fs::read_to_string(&out_file).expect("graphml");
+    assert_eq!(xml.matches("<node ").count(), nodes.len());
+    assert_eq!(xml.matches("<edge ").count(), links.len());
+    let (status, dot, err) = run("vg", &["graph", "export", d, "--format", "dot"], T);
+    assert!(status.success(), "{err}");
+    assert_eq!(dot.matches(" -- ").count(), links.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn exporting_a_missing_or_damaged_graph_exits_2_with_one_line() {
+    let dir = std::env::temp_dir().join(unique_prefix("export-bad"));
+    std::fs::create_dir_all(&dir).expect("dir");
+    std::fs::write(dir.join("graph.bin"), b"not a graph").expect("write");
+    for args in [
+        vec!["graph", "export", "/no/such/dir"],
+        vec!["graph", "export", dir.to_str().expect("utf-8")],
+        vec!["graph", "export", "/tmp", "--format", "svg"],
+    ] {
+        let (status, out, err) = run("vg", &args, Duration::from_secs(60));
+        assert_eq!(status.code(), Some(2), "{args:?}: {err}");
+        assert!(out.is_empty(), "{args:?}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
