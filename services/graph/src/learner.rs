@@ -5,10 +5,16 @@
 //!
 //! Behaviour, after the paper: route learning (a snapshot when the classifier finds
 //! every node far, linked to the last one); link verification (home to a node the
-//! classifier finds close and not yet linked to the last one; a link on success, a
-//! non-link and a new component on failure); emergency behaviours (back off and turn
-//! away on bumper or IR contact; no snapshots while an obstacle is near); and the
-//! exploration rules of [`Strategy`].
+//! classifier finds close and not yet linked to the last one; a link on success; on
+//! failure the robot is lost and its next snapshot starts a new component, a non-link
+//! recorded under the `nonlinks` rule); homing to an already-linked node that lies
+//! ahead; emergency behaviours (back off and turn away on contact ahead or at the
+//! sides; no snapshots while an obstacle is near); and the exploration rules of
+//! [`Strategy`]. Two additions, each for a failure measured without it (see
+//! `docs/graph-learning.md`): while lost, the robot re-localises by homing to a node
+//! found close; and when the last node drops out of view, a node linked to it in view
+//! becomes the last one, or, with none, the route goes on with a snapshot, so that no
+//! link is learnt from a node left far behind.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::f64::consts::{PI, TAU};

@@ -117,7 +117,7 @@ fn one(job: &Job, duration_s: f64, trials: usize) -> Result<Run> {
         close: None,
         calibration: None,
         classifier: crate::explore::ClassifierKind::Learned,
-        t_d: crate::explore::PAPER_T_D,
+        t_d: crate::explore::LOOP_T_D,
     };
     let (result, graph) = explore(&job.world, &config, &mut |_| {})?;
     let info = RunInfo {

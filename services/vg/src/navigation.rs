@@ -178,28 +178,16 @@ pub fn run_on(
     let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
     let mut outcomes = Vec::new();
     for (a, b) in trial_pairs(graph, trials, seed)? {
-        let (Some(pa), Some(pb)) = (
-            graph.node(a).and_then(|n| n.pose),
-            graph.node(b).and_then(|n| n.pose),
-        ) else {
+        let Some((mut outcome, start)) = Outcome::undriven(graph, a, b, world.diagonal_m()) else {
             continue;
-        };
-        let mut outcome = Outcome {
-            end: RouteEnd::NoPath,
-            off_m: f64::INFINITY,
-            driven_m: 0.0,
-            replans: 0,
-            start: [pa[0], pa[1]],
-            goal: [pb[0], pb[1]],
-            tolerance_m: goal_tolerance_m(graph, a, b, world.diagonal_m()),
         };
         // Nodes of different components: no path, nothing to drive.
         if graph.path(a, b, &Default::default()).is_some() {
-            robot.teleport(Pose::new(pa[0], pa[1], pa[2]))?;
+            robot.teleport(start)?;
             let mut route = Route::navigate(graph, a, b, config.clone())?;
             let (end, _) = run_route(&mut robot, graph, &mut route)?;
             outcome.end = end;
-            outcome.off_m = off_by(robot.sim().pose(), [pb[0], pb[1]]);
+            outcome.off_m = off_by(robot.sim().pose(), outcome.goal);
             outcome.driven_m = route.driven_m();
             outcome.replans = route.replans();
         }
@@ -310,6 +298,26 @@ pub struct Outcome {
     pub goal: [f64; 2],
     /// How close to the goal counts as arrived, m ([`goal_tolerance_m`]).
     pub tolerance_m: f64,
+}
+
+impl Outcome {
+    /// A trial from node `a` to node `b` before it is driven (`NoPath`, infinitely far
+    /// off), and the start pose: `a`'s recorded one. `None` when either node has no
+    /// recorded pose.
+    pub fn undriven(graph: &ViewGraph, a: u64, b: u64, diagonal_m: f64) -> Option<(Outcome, Pose)> {
+        let pa = graph.node(a)?.pose?;
+        let pb = graph.node(b)?.pose?;
+        let outcome = Outcome {
+            end: RouteEnd::NoPath,
+            off_m: f64::INFINITY,
+            driven_m: 0.0,
+            replans: 0,
+            start: [pa[0], pa[1]],
+            goal: [pb[0], pb[1]],
+            tolerance_m: goal_tolerance_m(graph, a, b, diagonal_m),
+        };
+        Some((outcome, Pose::new(pa[0], pa[1], pa[2])))
+    }
 }
 
 impl NavigationResult {

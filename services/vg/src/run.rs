@@ -32,7 +32,7 @@ use crate::explore::{ClassifierKind, Growth, LOOP_T_D, RING, off_by};
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
 use crate::link_test::{self, LinkTest, TryOutcome};
-use crate::navigation::{NavigationResult, Outcome, RunInfo, goal_tolerance_m, trial_pairs};
+use crate::navigation::{NavigationResult, Outcome, RunInfo, trial_pairs};
 
 /// The default deployment.
 pub const DEFAULT_LAUNCH: &str = "launch/sim.toml";
@@ -631,24 +631,11 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
         let mut outcomes = Vec::new();
         for (k, &(a, b)) in pairs.iter().enumerate() {
             id += 1;
-            let (Some(pa), Some(pb)) = (
-                graph.node(a).and_then(|n| n.pose),
-                graph.node(b).and_then(|n| n.pose),
-            ) else {
+            let Some((mut outcome, start)) = Outcome::undriven(&graph, a, b, diag) else {
                 continue;
-            };
-            let mut outcome = Outcome {
-                end: RouteEnd::NoPath,
-                off_m: f64::INFINITY,
-                driven_m: 0.0,
-                replans: 0,
-                start: [pa[0], pa[1]],
-                goal: [pb[0], pb[1]],
-                tolerance_m: goal_tolerance_m(&graph, a, b, diag),
             };
             // Nodes of different components: no path, nothing to drive.
             if graph.path(a, b, &Default::default()).is_some() {
-                let start = Pose::new(pa[0], pa[1], pa[2]);
                 outcome.end = RouteEnd::Lost;
                 if let Some((r, p, _)) = s.trial(id, TrialKind::Navigate, a, b, start)? {
                     outcome.end = match TrialState::from_u32(r.state) {
@@ -657,7 +644,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
                         Some(TrialState::TimedOut) => RouteEnd::TimedOut,
                         _ => RouteEnd::Lost,
                     };
-                    outcome.off_m = off_by(Pose::new(p.x_m, p.y_m, p.heading_rad), [pb[0], pb[1]]);
+                    outcome.off_m = off_by(Pose::new(p.x_m, p.y_m, p.heading_rad), outcome.goal);
                     outcome.driven_m = r.driven_m;
                     outcome.replans = r.replans;
                 }
