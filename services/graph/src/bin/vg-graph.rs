@@ -58,8 +58,9 @@ struct Args {
     #[arg(long, default_value_t = 10.0)]
     rate_hz: f64,
     /// With --close: the classifier's spatial scale t_d as a distance, m (it sets the
-    /// homing time budget: 3 t_d / cruise speed + 10 s).
-    #[arg(long, default_value_t = 0.1414)]
+    /// homing time budget: 3 t_d / cruise speed + 10 s); the default is the loop's,
+    /// a twentieth of the default arena's diagonal.
+    #[arg(long, default_value_t = 0.0707)]
     t_d_m: f64,
     /// Ring samples.
     #[arg(long, default_value_t = 72)]
