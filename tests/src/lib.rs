@@ -208,17 +208,9 @@ pub fn launch(file: &str, clock: &str, prefix: &str, out: &Path) -> Proc {
 pub fn quick_calibration(dir: &Path) -> PathBuf {
     std::fs::create_dir_all(dir).expect("calibration folder");
     let path = dir.join("test-calibration.json");
-    vg_graph::calibration::Calibration {
-        protocol: "fixed for tests".to_owned(),
-        t_d_m: 0.0707,
-        pairs: 0,
-        threshold: 3.9,
-        threshold_train_error: 0.0,
-        learned: None,
-        learned_train_error: None,
-    }
-    .save(&path)
-    .expect("calibration written");
+    vg_graph::calibration::Calibration::threshold_only(3.9, 0.0707, "fixed for tests")
+        .save(&path)
+        .expect("calibration written");
     path
 }
 

@@ -3,10 +3,10 @@
 //!
 //! Two classifiers are trained on the same pairs: the paper's threshold on the
 //! rotation-aligned distance, and the learned one ([`Learned`], logistic regression on
-//! features of the pair, ≈ 1 ms a pair). The threshold decides when to take a snapshot
-//! (the paper's rule) and prunes the candidates for homing; where the learned one is
-//! present, it must confirm a candidate before the robot homes to it, which keeps the
-//! robot from homing to look-alike views far away.
+//! features of the pair, ≈ 1 ms a pair). The threshold prunes (the view index's search);
+//! where the learned one is present, a node counts as close only if it confirms it, for
+//! the snapshot rule and for homing targets alike, which keeps the robot from homing to
+//! look-alike views far away.
 //!
 //! ```
 //! use vg_graph::calibration::Calibration;
@@ -33,8 +33,8 @@ pub struct Calibration {
     pub pairs: usize,
     /// The paper's threshold on the aligned distance.
     pub threshold: f32,
-    /// Its training error.
-    pub threshold_train_error: f64,
+    /// Its training error (`None`: given, not trained).
+    pub threshold_train_error: Option<f64>,
     /// The learned classifier, if trained.
     pub learned: Option<Learned>,
     /// Its training error.
@@ -84,10 +84,23 @@ impl Calibration {
             t_d_m,
             pairs: distances.len(),
             threshold: t.threshold as f32,
-            threshold_train_error: errors as f64 / distances.len() as f64,
+            threshold_train_error: Some(errors as f64 / distances.len() as f64),
             learned: None,
             learned_train_error: None,
         })
+    }
+
+    /// A given threshold alone, untrained (`--close`, tests).
+    pub fn threshold_only(threshold: f32, t_d_m: f64, protocol: &str) -> Calibration {
+        Calibration {
+            protocol: protocol.to_owned(),
+            t_d_m,
+            pairs: 0,
+            threshold,
+            threshold_train_error: None,
+            learned: None,
+            learned_train_error: None,
+        }
     }
 
     /// Both classifiers: the threshold from the distances, the learned one from the
@@ -176,6 +189,9 @@ mod tests {
         .expect("calibration");
         c.save(&path).expect("save");
         assert_eq!(Calibration::load(&path).expect("load"), c);
+        let given = Calibration::threshold_only(4.8, 0.07, "--close");
+        given.save(&path).expect("save");
+        assert_eq!(Calibration::load(&path).expect("load"), given);
         std::fs::write(&path, "{\"threshold\": 1}").expect("write");
         assert!(matches!(
             Calibration::load(&path),

@@ -37,8 +37,8 @@ pub struct LearnerConfig {
     /// Aligned view distance below which two views are "close" (the paper's threshold
     /// classifier).
     pub close: f32,
-    /// The learned classifier: where present, a node the threshold finds close is homed
-    /// to (verification, re-localisation) only if this confirms it.
+    /// The learned classifier: where present, a node the threshold finds close counts as
+    /// close (for the snapshot rule and as a homing target) only if this confirms it.
     pub learned: Option<Learned>,
     /// Aligned distance to the target below which homing has arrived.
     pub arrive: f32,
@@ -92,7 +92,8 @@ impl LearnerConfig {
     }
 
     /// A configuration running `calibration`'s classifiers (the learned one confirming
-    /// homing targets where it has one), the rest as [`LearnerConfig::new`].
+    /// what the threshold finds close, where it has one), the rest as
+    /// [`LearnerConfig::new`].
     pub fn from_calibration(
         calibration: &Calibration,
         strategy: Strategy,
@@ -103,8 +104,8 @@ impl LearnerConfig {
         c
     }
 
-    /// Which classifiers decide, in a word (for reports): `threshold` (snapshots and
-    /// homing targets), or `threshold+learned` (the learned one confirms homing targets).
+    /// Which classifiers decide "close", in a word (for reports): `threshold`, or
+    /// `threshold+learned` (the learned one confirms what the threshold finds close).
     pub fn classifier_name(&self) -> &'static str {
         if self.learned.is_some() {
             "threshold+learned"
@@ -250,6 +251,17 @@ pub struct Navigator {
     committed: f64,
     /// Recent home directions in the odometry frame (unit vectors).
     recent: std::collections::VecDeque<(f64, f64)>,
+}
+
+/// Whether `model` finds the view `ring` close to the snapshot `node_ring`.
+pub fn learned_close(
+    model: &Learned,
+    node_ring: &[f32],
+    ring: &[f32],
+    grid: &HomingGrid,
+) -> Result<bool, GraphError> {
+    let f = features(node_ring, ring, grid).map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+    Ok(model.close(&f))
 }
 
 /// Seconds for which the learned classifier's answer about a node is reused.
@@ -599,9 +611,7 @@ impl Learner {
             return Ok(close);
         }
         let node = self.graph.node(id).ok_or(GraphError::NoNode(id))?;
-        let f = features(&node.ring, ring, &self.grid)
-            .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
-        let close = model.close(&f);
+        let close = learned_close(model, &node.ring, ring, &self.grid)?;
         self.asked.insert(id, (t_s, close));
         Ok(close)
     }

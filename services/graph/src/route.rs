@@ -360,10 +360,9 @@ impl Route {
                 continue;
             }
             let confirmed = match (&self.config.learned, graph.node(id)) {
-                (Some(model), Some(node)) => model.close(
-                    &vg_vision::classifier::features(&node.ring, input.ring, &grid)
-                        .map_err(|e| GraphError::Inconsistent(e.to_string()))?,
-                ),
+                (Some(model), Some(node)) => {
+                    crate::learner::learned_close(model, &node.ring, input.ring, &grid)?
+                }
                 _ => true,
             };
             if confirmed {

@@ -64,7 +64,7 @@ pub const CALIBRATION_PAIRS: usize = 1000;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ClassifierKind {
-    /// The threshold for snapshots; the learned classifier confirms homing targets.
+    /// Within the threshold and confirmed by the learned classifier.
     Learned,
     /// The paper's threshold on the aligned distance alone.
     Threshold,
@@ -300,15 +300,9 @@ pub fn explore(
     }
     let calibration = match (&config.calibration, config.close) {
         (Some(c), _) => c.clone(),
-        (None, Some(close)) => Calibration {
-            protocol: "--close".to_owned(),
-            t_d_m: config.t_d * world.diagonal_m(),
-            pairs: 0,
-            threshold: close,
-            threshold_train_error: f64::NAN,
-            learned: None,
-            learned_train_error: None,
-        },
+        (None, Some(close)) => {
+            Calibration::threshold_only(close, config.t_d * world.diagonal_m(), "--close")
+        }
         (None, None) => calibrate(
             world,
             config.t_d * world.diagonal_m(),
@@ -334,7 +328,6 @@ pub fn explore(
     }];
     let mut frames = 0u64;
     let mut next_growth = 10.0;
-    let mut changes = Vec::new();
     for _ in 0..vg_graph::learner::exploration_frames(config.duration_s, config.rate_hz) {
         let out = step_frame(&mut robot, &mut learner)?;
         let changed = out
@@ -343,9 +336,6 @@ pub fn explore(
             .any(|e| matches!(e, Event::NodeAdded(_) | Event::LinkAdded(..)));
         frames += 1;
         let t = robot.t_s();
-        if changed {
-            changes.push(t);
-        }
         if changed || t >= next_growth {
             let g = learner.graph();
             growth.push(Growth {
@@ -368,7 +358,7 @@ pub fn explore(
         components: graph.component_count(),
         duration_s: config.duration_s,
         link_test,
-        longest_stall_s: link_test::longest_stall_s(&changes, config.duration_s),
+        longest_stall_s: link_test::longest_stall_s(&growth, config.duration_s),
         growth,
         close_threshold: close,
         t_d_m,

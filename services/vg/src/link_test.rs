@@ -16,6 +16,8 @@ use serde::Serialize;
 use vg_graph::{EdgeKind, ViewGraph};
 use vg_sim::{Pose, SimConfig, Simulation, World};
 
+use crate::explore::Growth;
+
 /// Frames at the source within which a declared arrival counts as "before moving".
 pub const START_FRAMES: u64 = 5;
 
@@ -194,9 +196,13 @@ pub fn median(v: &[f64]) -> f64 {
 }
 
 /// The longest stretch of exploration with no node and no link added, s: between the
-/// times of the changes in `growth`, from 0 to `duration_s`.
-pub fn longest_stall_s(change_times: &[f64], duration_s: f64) -> f64 {
-    let mut t: Vec<f64> = change_times.to_vec();
+/// points of `growth` (in time order) where the counts change, from 0 to `duration_s`.
+pub fn longest_stall_s(growth: &[Growth], duration_s: f64) -> f64 {
+    let mut t: Vec<f64> = growth
+        .windows(2)
+        .filter(|w| (w[0].nodes, w[0].links) != (w[1].nodes, w[1].links))
+        .map(|w| w[1].t_s)
+        .collect();
     t.push(0.0);
     t.push(duration_s);
     t.sort_by(f64::total_cmp);
@@ -251,11 +257,33 @@ mod tests {
         assert!(succeeded(&t, &good, 1.414));
     }
 
+    /// A growth curve with a change at each of `at` (and unchanged points between).
+    fn growth(at: &[f64]) -> Vec<Growth> {
+        let mut g = vec![Growth {
+            t_s: 0.0,
+            nodes: 0,
+            links: 0,
+        }];
+        for (k, &t) in at.iter().enumerate() {
+            // A periodic point that changes nothing, then the change.
+            g.push(Growth {
+                t_s: t - 0.5,
+                ..g[g.len() - 1]
+            });
+            g.push(Growth {
+                t_s: t,
+                nodes: k + 1,
+                links: k,
+            });
+        }
+        g
+    }
+
     #[test]
     fn stalls_count_from_the_start_and_to_the_end() {
-        assert_eq!(longest_stall_s(&[], 100.0), 100.0);
-        assert_eq!(longest_stall_s(&[10.0, 20.0, 70.0], 100.0), 50.0);
-        assert_eq!(longest_stall_s(&[5.0, 90.0], 100.0), 85.0);
+        assert_eq!(longest_stall_s(&growth(&[]), 100.0), 100.0);
+        assert_eq!(longest_stall_s(&growth(&[10.0, 20.0, 70.0]), 100.0), 50.0);
+        assert_eq!(longest_stall_s(&growth(&[5.0, 90.0]), 100.0), 85.0);
     }
 
     #[test]

@@ -544,7 +544,6 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
         }];
         let (mut nodes, mut links) = (0usize, 0usize);
         let mut next_growth = 10.0;
-        let mut changes = Vec::new();
         let explored = loop {
             s.tick(Duration::from_millis(200))?;
             let seq = s.pose.map_or(0, |p| p.header.seq);
@@ -562,7 +561,6 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
                     }
                     _ => continue,
                 }
-                changes.push(at);
                 growth.push(Growth {
                     t_s: at,
                     nodes,
@@ -666,7 +664,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
             components: graph.component_count(),
             duration_s: d.duration_s,
             exploration_frames: frames,
-            longest_stall_s: link_test::longest_stall_s(&changes, d.duration_s),
+            longest_stall_s: link_test::longest_stall_s(&growth, d.duration_s),
             growth,
             close_threshold: values.close,
             t_d_m: values.t_d_m,
