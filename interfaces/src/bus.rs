@@ -16,7 +16,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use crate::messages::{CameraFrame, SimControlRequest, SimControlResponse};
+use crate::messages::{CameraFrame, FrameSlots, SimControlRequest, SimControlResponse};
 use crate::topics::{self, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, Topic};
 use crate::{Header, MessageError};
 
@@ -234,6 +234,7 @@ impl Bus {
             service: full,
             publisher,
             notifier,
+            frame_slots: std::sync::Mutex::new(FrameSlots::new()),
         })
     }
 
@@ -423,6 +424,8 @@ pub struct Publisher<T: std::fmt::Debug + ZeroCopySend + 'static> {
     service: String,
     publisher: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
     notifier: Notifier<Ipc>,
+    /// Camera frames: the shared-memory slots zeroed so far (unused for other payloads).
+    frame_slots: std::sync::Mutex<FrameSlots>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + 'static> Publisher<T> {
@@ -468,12 +471,19 @@ impl Publisher<CameraFrame> {
             .loan_uninit()
             .map_err(|e| self.send_err(reason(e)))?;
         let slot: &mut MaybeUninit<CameraFrame> = sample.payload_mut();
-        CameraFrame::init_in_place(slot, width, height, fill).map_err(|e| BusError::Message {
+        let mut slots = self
+            .frame_slots
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        // SAFETY: the slot is one of this publisher's data segment, which stays mapped
+        // at one address while the publisher (and so `frame_slots`) lives; only this
+        // publisher writes it, through `frame_slots`, and subscribers map it read-only.
+        unsafe { slots.init(slot, width, height, fill) }.map_err(|e| BusError::Message {
             service: self.service.clone(),
             source: e,
         })?;
-        // SAFETY: `init_in_place` returned Ok, so every field of the frame is initialised
-        // (the pixel array is MaybeUninit and its used part was written).
+        drop(slots);
+        // SAFETY: `init` returned Ok, so every field of the frame is initialised.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| self.send_err(reason(e)))?;
         self.notify()
@@ -708,7 +718,7 @@ mod tests {
         let sub = bus.subscriber(&topics::CAMERA_FRAME).expect("subscriber");
         assert_eq!(
             frames.service(),
-            format!("{}/camera/frame", prefix("frames"))
+            topics::service_name(&prefix("frames"), topics::CAMERA_FRAME.name)
         );
         frames
             .send_frame(4, 2, |px| {
@@ -720,8 +730,8 @@ mod tests {
             .receive_timeout(Duration::from_secs(10))
             .expect("receive")
             .expect("a frame");
-        assert_eq!((f.width_px, f.height_px, f.header.seq), (4, 2, 9));
-        assert_eq!(f.pixels(), &[1, 2, 3, 4, 5, 6, 7, 8]);
+        assert_eq!((f.width_px(), f.height_px(), f.header.seq), (4, 2, 9));
+        assert_eq!(f.image().expect("fits"), &[1, 2, 3, 4, 5, 6, 7, 8]);
         let too_big = frames.send_frame(10_000, 10_000, |_| Header::new(0, 0));
         assert!(matches!(too_big, Err(BusError::Message { .. })));
     }

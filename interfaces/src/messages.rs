@@ -21,6 +21,9 @@ pub const IR_BEARINGS_DEG: [f64; IR_SENSORS] =
     [90.0, 45.0, 10.0, -10.0, -45.0, -90.0, -165.0, 165.0];
 /// Full-scale IR reading (touching), Khepera units.
 pub const IR_MAX: u16 = 1023;
+/// The Khepera's wheel base (distance between the wheels' contact points), m: the
+/// simulated body's, and what the graph turns odometry into a heading with.
+pub const WHEEL_BASE_M: f64 = 0.053;
 
 /// Why a message could not be built from the values given.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -41,70 +44,146 @@ pub enum MessageError {
 /// A grey camera image, u8, row-major, `width_px`×`height_px` (DESIGN: `camera/frame`).
 ///
 /// Frames are large (the payload is sized for 640×480), so they are written in place in
-/// shared memory with [`CameraFrame::init_in_place`], never built on the stack.
+/// shared memory, never built on the stack: [`CameraFrame::init_in_place`] for a slot of
+/// unknown content, [`FrameSlots`] for a publisher's slots, zeroed once each. The pixel
+/// storage is always initialised; the size is private, so safe code cannot make the
+/// image outgrow it, and [`CameraFrame::image`] rejects a size beyond capacity that
+/// another process wrote.
 #[derive(Clone, Copy, ZeroCopySend)]
 #[type_name("vg::CameraFrame")]
 #[repr(C)]
 pub struct CameraFrame {
     /// The common header.
     pub header: Header,
-    /// Image width, pixels.
-    pub width_px: u32,
-    /// Image height, pixels.
-    pub height_px: u32,
+    width_px: u32,
+    height_px: u32,
     /// Pixel storage; only the first `width_px * height_px` bytes are meaningful.
-    pixels: [MaybeUninit<u8>; MAX_FRAME_PIXELS],
+    pixels: [u8; MAX_FRAME_PIXELS],
+}
+
+/// Pixels of a `width`×`height` image, if they fit a frame.
+fn frame_pixels(width: u32, height: u32) -> Result<usize, MessageError> {
+    (width as usize)
+        .checked_mul(height as usize)
+        .filter(|&n| n <= MAX_FRAME_PIXELS)
+        .ok_or(MessageError::FrameTooLarge { width, height })
 }
 
 impl CameraFrame {
-    /// Initialises a frame in place: sets the size, zeroes the image, lets `fill` write
-    /// its `width * height` pixels and return the header, which is written last (so a
-    /// hop's sent time can follow the fill). Nothing is copied through the stack.
+    /// Initialises a frame in a slot of unknown content: zeroes the whole pixel storage,
+    /// sets the size, lets `fill` write its `width * height` pixels and return the
+    /// header, which is written last (so a hop's sent time can follow the fill). Nothing
+    /// is copied through the stack.
     pub fn init_in_place(
         slot: &mut MaybeUninit<CameraFrame>,
         width: u32,
         height: u32,
         fill: impl FnOnce(&mut [u8]) -> Header,
     ) -> Result<&mut CameraFrame, MessageError> {
-        let n = (width as usize)
-            .checked_mul(height as usize)
-            .filter(|&n| n <= MAX_FRAME_PIXELS)
-            .ok_or(MessageError::FrameTooLarge { width, height })?;
+        let n = frame_pixels(width, height)?;
         let p = slot.as_mut_ptr();
-        // SAFETY: `p` points to writable memory for one CameraFrame. Every scalar field is
-        // written before the frame is assumed initialised; `pixels` is an array of
-        // MaybeUninit and needs no initialisation as a whole. Its first `n` bytes are
-        // zeroed before a `&mut [u8]` is formed over them, so the slice only ever covers
-        // initialised bytes.
-        unsafe {
-            std::ptr::addr_of_mut!((*p).width_px).write(width);
-            std::ptr::addr_of_mut!((*p).height_px).write(height);
-            let px = std::ptr::addr_of_mut!((*p).pixels).cast::<u8>();
-            std::ptr::write_bytes(px, 0, n);
-            let header = fill(std::slice::from_raw_parts_mut(px, n));
-            std::ptr::addr_of_mut!((*p).header).write(header);
-            Ok(slot.assume_init_mut())
+        // SAFETY: `p` points to writable memory for one CameraFrame (we hold the `&mut`);
+        // a place projection to its pixel storage reads nothing, and zeroing its
+        // MAX_FRAME_PIXELS bytes initialises all of them.
+        unsafe { std::ptr::write_bytes((&raw mut (*p).pixels).cast::<u8>(), 0, MAX_FRAME_PIXELS) };
+        // SAFETY: the pixel storage was just initialised, which is what `write_frame`
+        // requires.
+        Ok(unsafe { write_frame(slot, width, height, n, fill) })
+    }
+
+    /// Image width, pixels (as written: check it with [`CameraFrame::image`]).
+    pub fn width_px(&self) -> u32 {
+        self.width_px
+    }
+
+    /// Image height, pixels (as written: check it with [`CameraFrame::image`]).
+    pub fn height_px(&self) -> u32 {
+        self.height_px
+    }
+
+    /// The image, `width_px * height_px` bytes row-major; a size beyond the frame's
+    /// capacity (only another process can write one) is an error.
+    pub fn image(&self) -> Result<&[u8], MessageError> {
+        let n = frame_pixels(self.width_px, self.height_px)?;
+        Ok(&self.pixels[..n])
+    }
+
+    /// Mutable access to the image (none when the size is beyond capacity).
+    pub fn image_mut(&mut self) -> Result<&mut [u8], MessageError> {
+        let n = frame_pixels(self.width_px, self.height_px)?;
+        Ok(&mut self.pixels[..n])
+    }
+}
+
+/// Writes a frame's size, its `n` pixels through `fill` and its header into `slot`.
+///
+/// # Safety
+///
+/// The slot's pixel storage (all MAX_FRAME_PIXELS bytes) must be initialised.
+unsafe fn write_frame(
+    slot: &mut MaybeUninit<CameraFrame>,
+    width: u32,
+    height: u32,
+    n: usize,
+    fill: impl FnOnce(&mut [u8]) -> Header,
+) -> &mut CameraFrame {
+    let p = slot.as_mut_ptr();
+    // SAFETY: `p` points to writable memory for one CameraFrame (we hold the `&mut`).
+    // The pixel storage is initialised (the caller's promise), so the slice over its
+    // first `n` ≤ MAX_FRAME_PIXELS bytes covers initialised bytes; the scalar fields and
+    // the header are written before the frame is assumed initialised, and a header is
+    // plain data with no invalid bit patterns to leave behind.
+    unsafe {
+        std::ptr::addr_of_mut!((*p).width_px).write(width);
+        std::ptr::addr_of_mut!((*p).height_px).write(height);
+        let px = std::ptr::addr_of_mut!((*p).pixels).cast::<u8>();
+        let header = fill(std::slice::from_raw_parts_mut(px, n));
+        std::ptr::addr_of_mut!((*p).header).write(header);
+        slot.assume_init_mut()
+    }
+}
+
+/// A publisher's memory of which shared-memory slots it has zeroed: a slot's pixel
+/// storage is zeroed the first time it is loaned and only written in place after that,
+/// so a frame costs its own pixels, not the frame's capacity.
+#[derive(Debug, Default)]
+pub struct FrameSlots {
+    zeroed: std::collections::HashSet<usize>,
+}
+
+impl FrameSlots {
+    /// No slot zeroed yet.
+    pub fn new() -> FrameSlots {
+        FrameSlots::default()
+    }
+
+    /// Initialises a frame in `slot` as [`CameraFrame::init_in_place`] does, zeroing its
+    /// pixel storage only if this is the first time the slot is seen.
+    ///
+    /// # Safety
+    ///
+    /// `slot` must be a slot of one shared-memory segment that stays mapped at the same
+    /// address while this `FrameSlots` is used, written by nothing but this `FrameSlots`
+    /// (subscribers only read): then a slot seen before still holds the bytes written
+    /// into it, all initialised.
+    pub unsafe fn init<'a>(
+        &mut self,
+        slot: &'a mut MaybeUninit<CameraFrame>,
+        width: u32,
+        height: u32,
+        fill: impl FnOnce(&mut [u8]) -> Header,
+    ) -> Result<&'a mut CameraFrame, MessageError> {
+        let n = frame_pixels(width, height)?;
+        let address = slot.as_ptr() as usize;
+        if !self.zeroed.contains(&address) {
+            let frame = CameraFrame::init_in_place(slot, width, height, fill)?;
+            self.zeroed.insert(address);
+            return Ok(frame);
         }
-    }
-
-    /// The image, `width_px * height_px` bytes row-major.
-    pub fn pixels(&self) -> &[u8] {
-        let n = self.pixel_count();
-        // SAFETY: `init_in_place` initialises exactly the first `width * height` bytes and
-        // bounds that product by MAX_FRAME_PIXELS; `pixel_count` clamps it again for frames
-        // written by other means.
-        unsafe { std::slice::from_raw_parts(self.pixels.as_ptr().cast::<u8>(), n) }
-    }
-
-    /// Mutable access to the image.
-    pub fn pixels_mut(&mut self) -> &mut [u8] {
-        let n = self.pixel_count();
-        // SAFETY: as for `pixels`.
-        unsafe { std::slice::from_raw_parts_mut(self.pixels.as_mut_ptr().cast::<u8>(), n) }
-    }
-
-    fn pixel_count(&self) -> usize {
-        (self.width_px as usize * self.height_px as usize).min(MAX_FRAME_PIXELS)
+        // SAFETY: the slot was zeroed through this FrameSlots and, by the caller's
+        // promise, has only been written in place since: its pixel storage is
+        // initialised.
+        Ok(unsafe { write_frame(slot, width, height, n, fill) })
     }
 }
 
@@ -323,6 +402,22 @@ pub struct SensorReading {
     pub left_speed_mps: f32,
     /// Measured right wheel speed, m/s.
     pub right_speed_mps: f32,
+}
+
+impl SensorReading {
+    /// A robot at rest at its start: nothing pressed, nothing near, no odometry.
+    pub fn at_rest(header: Header) -> SensorReading {
+        SensorReading {
+            header,
+            bumpers: 0,
+            reserved: [0; 7],
+            ir_proximity: [0; IR_SENSORS],
+            left_odometry_m: 0.0,
+            right_odometry_m: 0.0,
+            left_speed_mps: 0.0,
+            right_speed_mps: 0.0,
+        }
+    }
 }
 
 /// Ground-truth pose (DESIGN: `sim/pose`; for evaluation, never read by the services).
@@ -657,10 +752,40 @@ mod tests {
             Header::new(4, 9)
         })
         .expect("fits");
-        assert_eq!(frame.pixels(), &[0, 10, 20, 30, 40, 50]);
+        assert_eq!(frame.image().expect("fits"), &[0, 10, 20, 30, 40, 50]);
         assert_eq!(frame.header.seq, 4);
         let err = CameraFrame::init_in_place(&mut slot, 1000, 1000, |_| Header::new(0, 0));
         assert!(matches!(err, Err(MessageError::FrameTooLarge { .. })));
+    }
+
+    #[test]
+    fn a_reused_slot_is_written_without_zeroing_and_a_size_beyond_capacity_is_refused() {
+        let mut slot = Box::new(MaybeUninit::<CameraFrame>::uninit());
+        let mut slots = FrameSlots::new();
+        // SAFETY: the boxed slot stays at one address and only `slots` writes it.
+        let first = unsafe {
+            slots.init(&mut slot, 4, 1, |px| {
+                px.fill(7);
+                Header::new(1, 0)
+            })
+        };
+        assert_eq!(first.expect("fits").image().expect("fits"), &[7; 4]);
+        // SAFETY: as above.
+        let second = unsafe {
+            slots.init(&mut slot, 2, 1, |px| {
+                assert_eq!(px, &[7, 7], "the slot keeps what was written");
+                Header::new(2, 0)
+            })
+        };
+        let frame = second.expect("fits");
+        assert_eq!(frame.image().expect("fits"), &[7, 7]);
+        // What another process could write: a size the storage does not have.
+        frame.width_px = 1000;
+        frame.height_px = 1000;
+        assert!(matches!(
+            frame.image(),
+            Err(MessageError::FrameTooLarge { .. })
+        ));
     }
 
     #[test]

@@ -40,42 +40,125 @@ pub const MAX_PUBLISHERS: usize = 4;
 /// Most nodes attached to one service.
 pub const MAX_NODES: usize = 20;
 
-/// Grey camera images: camera driver → unwarp.
-pub const CAMERA_FRAME: Topic<CameraFrame> = Topic::new("camera/frame", 4, 1);
-/// Ring views: unwarp → homing, graph.
-pub const VISION_RING: Topic<RingView> = Topic::new("vision/ring", 8, 1);
-/// Homing targets: graph → homing.
-pub const HOMING_GOAL: Topic<HomingGoal> = Topic::new("homing/goal", 8, 1);
-/// Home vectors: homing → graph.
-pub const HOMING_VECTOR: Topic<HomingVector> = Topic::new("homing/vector", 8, 1);
-/// Wheel commands: graph → motor driver.
-pub const ROBOT_MOTION: Topic<MotionCommand> = Topic::new("robot/motion", 8, 1);
-/// Bumpers, IR and odometry: motor driver → graph.
-pub const ROBOT_SENSORS: Topic<SensorReading> = Topic::new("robot/sensors", 8, 1);
-/// Ground truth: sim → tools.
-pub const SIM_POSE: Topic<SimPose> = Topic::new("sim/pose", 8, 1);
-/// Graph changes: graph → tools.
-pub const GRAPH_EVENT: Topic<GraphEvent> = Topic::new("graph/event", 64, 16);
-/// Trials after exploration (link test, navigation): tools → graph.
-pub const GRAPH_COMMAND: Topic<GraphCommand> = Topic::new("graph/command", 8, 0);
-/// How trials stand: graph → tools.
-pub const GRAPH_TRIAL: Topic<TrialReport> = Topic::new("graph/trial", 16, 0);
+/// One row of the topic table: what a bridge, a recorder or a reader of the
+/// deployment needs to know of a topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicInfo {
+    /// The topic's name, without the deployment prefix.
+    pub name: &'static str,
+    /// The payload's Rust type.
+    pub payload: &'static str,
+    /// Samples a subscriber buffers.
+    pub buffer: usize,
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+    /// The processes that publish it.
+    pub publishers: &'static [&'static str],
+    /// The processes that subscribe to it.
+    pub subscribers: &'static [&'static str],
+}
+
+/// Declares the topic table once: a constant per topic, [`TABLE`], and the
+/// `with_topic!` visitor, all from the same rows.
+macro_rules! topic_table {
+    ($d:tt $(
+        $(#[doc = $doc:literal])*
+        $konst:ident: $t:ty = $name:literal,
+            buffer $b:literal, history $h:literal,
+            publishers [$($p:literal),* $(,)?],
+            subscribers [$($s:literal),* $(,)?];
+    )*) => {
+        $(
+            $(#[doc = $doc])*
+            pub const $konst: Topic<$t> = Topic::new($name, $b, $h);
+        )*
+
+        /// Every publish-subscribe topic, in loop order.
+        pub const TABLE: &[TopicInfo] = &[$(
+            TopicInfo {
+                name: $name,
+                payload: stringify!($t),
+                buffer: $b,
+                history: $h,
+                publishers: &[$($p),*],
+                subscribers: &[$($s),*],
+            },
+        )*];
+
+        /// Visits the topic named by a string: `with_topic!(name, |t| body, otherwise)`
+        /// evaluates `body` with `t` bound to `&Topic<T>` of that topic (a fresh
+        /// instance of `body` per payload type, so any trait of the caller's crate
+        /// applies), or `otherwise` when no topic has that name.
+        #[macro_export]
+        macro_rules! with_topic {
+            ($d name:expr, |$d t:ident| $d body:expr, $d otherwise:expr) => {
+                match $d name {
+                    $( $name => {
+                        let $d t = &$crate::topics::$konst;
+                        $d body
+                    } )*
+                    _ => $d otherwise,
+                }
+            };
+        }
+    };
+}
+
+topic_table! { $
+    /// Grey camera images: camera driver → unwarp.
+    CAMERA_FRAME: CameraFrame = "camera/frame", buffer 4, history 1,
+        publishers ["vg-driver-sim", "vg-driver-v4l", "vg replay"],
+        subscribers ["vg-unwarp", "vg record", "vg topic"];
+    /// Ring views: unwarp → homing, graph.
+    VISION_RING: RingView = "vision/ring", buffer 8, history 1,
+        publishers ["vg-unwarp", "vg replay"],
+        subscribers ["vg-homing", "vg-graph", "vg record", "vg topic"];
+    /// Homing targets: graph → homing.
+    HOMING_GOAL: HomingGoal = "homing/goal", buffer 8, history 1,
+        publishers ["vg-graph", "vg replay"],
+        subscribers ["vg-homing", "vg record", "vg topic"];
+    /// Home vectors: homing → graph.
+    HOMING_VECTOR: HomingVector = "homing/vector", buffer 8, history 1,
+        publishers ["vg-homing", "vg replay"],
+        subscribers ["vg-graph", "vg record", "vg topic"];
+    /// Wheel commands: graph → motor driver.
+    ROBOT_MOTION: MotionCommand = "robot/motion", buffer 8, history 1,
+        publishers ["vg-graph", "vg replay"],
+        subscribers ["vg-driver-sim", "vg-driver-khepera", "vg trace", "vg record", "vg topic"];
+    /// Bumpers, IR and odometry: motor driver → graph.
+    ROBOT_SENSORS: SensorReading = "robot/sensors", buffer 8, history 1,
+        publishers ["vg-driver-sim", "vg-driver-khepera", "vg replay"],
+        subscribers ["vg-graph", "vg record", "vg topic"];
+    /// Ground truth: sim → tools (and vg-graph with --record-poses, for evaluation).
+    SIM_POSE: SimPose = "sim/pose", buffer 8, history 1,
+        publishers ["vg-driver-sim", "vg replay"],
+        subscribers ["vg-graph", "vg run", "vg record", "vg topic"];
+    /// Graph changes: graph → tools.
+    GRAPH_EVENT: GraphEvent = "graph/event", buffer 64, history 16,
+        publishers ["vg-graph", "vg replay"],
+        subscribers ["vg run", "vg record", "vg topic"];
+    /// Trials after exploration (link test, navigation): tools → graph.
+    GRAPH_COMMAND: GraphCommand = "graph/command", buffer 8, history 0,
+        publishers ["vg run", "vg replay"],
+        subscribers ["vg-graph", "vg record", "vg topic"];
+    /// How trials stand: graph → tools.
+    GRAPH_TRIAL: TrialReport = "graph/trial", buffer 16, history 0,
+        publishers ["vg-graph", "vg replay"],
+        subscribers ["vg run", "vg record", "vg topic"];
+}
+
 /// Request-response control of the simulator: tools → sim.
 pub const SIM_CONTROL: &str = "sim/control";
 
 /// Every publish-subscribe topic name, in loop order.
-pub const TOPIC_NAMES: [&str; 10] = [
-    CAMERA_FRAME.name,
-    VISION_RING.name,
-    HOMING_GOAL.name,
-    HOMING_VECTOR.name,
-    ROBOT_MOTION.name,
-    ROBOT_SENSORS.name,
-    SIM_POSE.name,
-    GRAPH_EVENT.name,
-    GRAPH_COMMAND.name,
-    GRAPH_TRIAL.name,
-];
+pub fn topic_names() -> impl Iterator<Item = &'static str> {
+    TABLE.iter().map(|t| t.name)
+}
+
+/// The row of the topic named `name`.
+pub fn info(name: &str) -> Option<&'static TopicInfo> {
+    TABLE.iter().find(|t| t.name == name)
+}
 
 /// The service name of `topic` in the deployment `prefix`.
 pub fn service_name(prefix: &str, topic: &str) -> String {
@@ -96,8 +179,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_visitor_and_the_table_agree() {
+        for row in TABLE {
+            let (name, buffer): (&str, usize) =
+                with_topic!(row.name, |t| (t.name, t.buffer), ("", 0));
+            assert_eq!((name, buffer), (row.name, row.buffer));
+            assert!(!row.publishers.is_empty() && !row.subscribers.is_empty());
+        }
+        assert_eq!(with_topic!("camera/frames", |t| t.name, "none"), "none");
+    }
+
+    #[test]
     fn topic_names_are_unique_and_prefixed() {
-        let mut names = TOPIC_NAMES.to_vec();
+        let mut names: Vec<&str> = topic_names().collect();
         names.push(SIM_CONTROL);
         let n = names.len();
         names.sort_unstable();

@@ -3,19 +3,11 @@
 use nalgebra::Point2;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use vg_interfaces::messages::IR_SENSORS;
+use vg_interfaces::messages::{IR_BEARINGS_DEG, IR_MAX, IR_SENSORS, WHEEL_BASE_M};
 
 use crate::geometry::{Pose, Segment, wrap_pi};
 use crate::raycast::Caster;
 use crate::world::World;
-
-/// Bearings of the eight IR sensors, degrees counter-clockwise from the heading, in the
-/// Khepera's order: 0–5 across the front from left to right, 6 and 7 at the back.
-pub const IR_BEARINGS_DEG: [f64; IR_SENSORS] =
-    [90.0, 45.0, 10.0, -10.0, -45.0, -90.0, -165.0, 165.0];
-
-/// Full-scale IR reading (touching), Khepera units.
-pub const IR_MAX: f64 = 1023.0;
 
 /// How the body is built.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,7 +32,7 @@ impl Default for BodyConfig {
     fn default() -> Self {
         BodyConfig {
             radius_m: 0.0275,
-            wheel_base_m: 0.053,
+            wheel_base_m: WHEEL_BASE_M,
             max_wheel_speed_mps: 0.2,
             ir_decay_m: 0.01,
             ir_noise: 3.0,
@@ -240,11 +232,12 @@ impl Body {
                 let b = self.pose.heading_rad + (deg + spread).to_radians();
                 let d = caster.range_m(p, b) - radius;
                 let weight = if spread == 0.0 { 1.0 } else { 0.7 };
-                best = best.max(weight * IR_MAX * (-d.max(0.0) / self.config.ir_decay_m).exp());
+                best = best
+                    .max(weight * f64::from(IR_MAX) * (-d.max(0.0) / self.config.ir_decay_m).exp());
             }
             let noisy =
                 best + self.config.ir_noise * (rng.random::<f64>() * 2.0 - 1.0) * 3f64.sqrt();
-            ir[k] = noisy.round().clamp(0.0, IR_MAX) as u16;
+            ir[k] = noisy.round().clamp(0.0, f64::from(IR_MAX)) as u16;
         }
         SensorState {
             bumpers,

@@ -1,6 +1,6 @@
-//! Golden outputs: `vg explore` for {triangles, hall, open} × seeds 1–2 × 600 s must
-//! write the very graph.bin and print the very JSON pinned here, byte for byte. A
-//! refactor keeps them; a deliberate change of the science regenerates them in its own
+//! Golden outputs: `vg explore` for {triangles, hall, open} × seeds 1–2 × 600 s, and 30
+//! navigation trials on the first, must write the very graph.bin and print the very
+//! JSON pinned here, byte for byte. A refactor keeps them; a deliberate change of the science regenerates them in its own
 //! commit, saying why:
 //!
 //! ```text
@@ -14,6 +14,10 @@ use std::time::Duration;
 
 use sha2::{Digest, Sha256};
 use vg_tests::{run, unique_prefix, world};
+
+/// `vg eval navigation --trials 30 --json` on the triangles seed-1 folder: the trials
+/// drive the same machine, so they are pinned too.
+const GOLDEN_NAVIGATION: &str = "3ef6a5ac302bd635c70e91e953b90e0d1001fecb9f759e5656be407e1991cc43";
 
 /// (world, seed, sha256 of graph.bin, sha256 of the `--json` output).
 const GOLDEN: &[(&str, u64, &str, &str)] = &[
@@ -103,6 +107,26 @@ fn explore_writes_the_golden_graphs_and_json() {
         if j != json {
             wrong.push(format!("{name} seed {seed}: JSON {j}, pinned {json}"));
         }
+    }
+    let dir = base.join("triangles1");
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "eval",
+            "navigation",
+            "--dir",
+            dir.to_str().expect("utf-8"),
+            "--trials",
+            "30",
+            "--json",
+        ],
+        Duration::from_secs(600),
+    );
+    assert!(status.success(), "vg eval navigation: {err}");
+    let n = sha256(out.as_bytes());
+    table += &format!("navigation: {n}\n");
+    if n != GOLDEN_NAVIGATION {
+        wrong.push(format!("navigation JSON {n}, pinned {GOLDEN_NAVIGATION}"));
     }
     let _ = std::fs::remove_dir_all(&base);
     if std::env::var_os("VG_GOLDEN_PRINT").is_some() {

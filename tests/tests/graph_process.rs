@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use vg::explore::{ClassifierKind, LOOP_T_D, RING, Robot, calibrate, step_frame};
-use vg_graph::{Learner, LearnerConfig, Strategy, ViewGraph};
+use vg_graph::{LearnerConfig, Machine, MachineConfig, Strategy, ViewGraph};
 use vg_sim::World;
 use vg_tests::{Proc, unique_prefix, world};
 
@@ -62,11 +62,14 @@ fn four_processes_learn_the_graph_the_harness_learns() {
     let config =
         LearnerConfig::from_calibration(&calibration, Strategy::parse("default").expect("s"), 2);
     assert!(config.learned.is_some(), "the learned classifier runs");
-    let mut learner = Learner::new(config, ViewGraph::new(RING));
+    let mut machine = Machine::new(
+        MachineConfig::new(config, 10.0, f64::INFINITY),
+        ViewGraph::new(RING),
+    );
     for _ in 0..FRAMES {
-        step_frame(&mut robot, &mut learner).expect("frame");
+        step_frame(&mut robot, &mut machine).expect("frame");
     }
-    let here = learner.graph();
+    let here = machine.graph();
     assert!(here.node_count() >= 5, "{} nodes", here.node_count());
     let bytes = here.to_bytes().expect("bytes");
     let back = ViewGraph::load(&out.join("graph.bin"), RING).expect("load");

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::Signal;
 use vg::record::{Payload, Recording};
+use vg_interfaces::topics::{CAMERA_FRAME, SIM_POSE, VISION_RING};
 use vg_tests::{Proc, launch, run, unique_prefix};
 
 fn temp(prefix: &str) -> PathBuf {
@@ -74,7 +75,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
     // The recorder first, so that it sees the loop from its first frame.
     let recorder = start_recorder(
         &original,
-        "camera/frame,vision/ring",
+        &format!("{},{}", CAMERA_FRAME.name, VISION_RING.name),
         &live,
         &["--seconds", &seconds.to_string()],
     );
@@ -96,7 +97,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
     // The same frames, replayed in the simulator's place.
     let replayed = unique_prefix("rec-replay");
     let copy = dir.join("replay.rec");
-    let recorder = start_recorder(&copy, "vision/ring", &replayed, &[]);
+    let recorder = start_recorder(&copy, VISION_RING.name, &replayed, &[]);
     let _unwarp = Proc::start("vg-unwarp", &["--prefix", &replayed]);
     let _homing = Proc::start("vg-homing", &["--prefix", &replayed]);
     let _graph = Proc::start(
@@ -118,7 +119,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
             "--prefix",
             &replayed,
             "--topics",
-            "camera/frame",
+            CAMERA_FRAME.name,
             "--from-seq",
             &first.to_string(),
             "--json",
@@ -174,7 +175,12 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
     let prefix = unique_prefix("rec-cut");
     let dir = temp(&prefix);
     let file = dir.join("cut.rec");
-    let recorder = start_recorder(&file, "camera/frame,sim/pose", &prefix, &[]);
+    let recorder = start_recorder(
+        &file,
+        &format!("{},{}", CAMERA_FRAME.name, SIM_POSE.name),
+        &prefix,
+        &[],
+    );
     let launch = launch("launch/sim.toml", "realtime", &prefix, &dir.join("out"));
     let deadline = Instant::now() + Duration::from_secs(60);
     while std::fs::metadata(&file).map_or(0, |m| m.len()) < 2_000_000 {
@@ -237,7 +243,7 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
             "record",
             s(&dir.join("x.rec")),
             "--topics",
-            "camera/frame,cam/era",
+            &format!("{},cam/era", CAMERA_FRAME.name),
             "--prefix",
             &prefix,
         ],

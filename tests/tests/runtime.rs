@@ -98,7 +98,9 @@ fn bad_launch_files_exit_2_before_anything_starts() {
 /// Waits until a sample of sim/pose with seq ≥ `seq` arrives on `prefix`.
 fn wait_for_frame(prefix: &str, seq: u64, timeout: Duration) -> u64 {
     let bus = Bus::open(prefix, "test-watch").expect("bus");
-    let poses = bus.subscriber(&topics::SIM_POSE).expect("sim/pose");
+    let poses = bus
+        .subscriber(&topics::SIM_POSE)
+        .expect("the pose subscriber");
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
         if let Some(p) = poses
@@ -379,7 +381,9 @@ fn realtime_wheels_stop_within_250_ms_of_the_graph_dying() {
     });
     let launch = launch(s(&file), "realtime", &prefix, &dir.join("out"));
     let bus = Bus::open(&prefix, "test-deadman").expect("bus");
-    let poses = bus.subscriber(&topics::SIM_POSE).expect("sim/pose");
+    let poses = bus
+        .subscriber(&topics::SIM_POSE)
+        .expect("the pose subscriber");
     let mut seen = Vec::new();
     let take = |until: Instant, seen: &mut Vec<(u64, [f64; 3])>| {
         while Instant::now() < until {
@@ -479,7 +483,7 @@ fn realtime_processes_wait_instead_of_polling() {
     }
     // Paused, nothing arrives: every process must be asleep.
     let bus = Bus::open(&prefix, "test-idle").expect("bus");
-    let control = bus.control_client().expect("sim/control");
+    let control = bus.control_client().expect("the control client");
     let paused = control
         .request(
             vg_interfaces::messages::SimControlRequest::simple(
@@ -514,9 +518,13 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
             .find(|r| r["topic"] == name)
             .unwrap_or_else(|| panic!("{name} missing from {out}"))
     };
-    assert_eq!(row("camera/frame")["publishers"], 1);
-    assert_eq!(row("vision/ring")["subscribers"], 2, "homing and graph");
-    assert_eq!(row("robot/motion")["publishers"], 1);
+    assert_eq!(row(topics::CAMERA_FRAME.name)["publishers"], 1);
+    assert_eq!(
+        row(topics::VISION_RING.name)["subscribers"],
+        2,
+        "homing and graph"
+    );
+    assert_eq!(row(topics::ROBOT_MOTION.name)["publishers"], 1);
     assert!(err.is_empty(), "nothing on stderr: {err}");
 
     let (status, out, err) = run(
@@ -524,7 +532,7 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
         &[
             "topic",
             "hz",
-            "camera/frame",
+            topics::CAMERA_FRAME.name,
             "--prefix",
             &prefix,
             "--seconds",
@@ -541,15 +549,22 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     let (status, out, err) = run(
         "vg",
         &[
-            "topic", "echo", "sim/pose", "--prefix", &prefix, "--count", "3",
+            "topic",
+            "echo",
+            topics::SIM_POSE.name,
+            "--prefix",
+            &prefix,
+            "--count",
+            "3",
         ],
         t,
     );
     assert!(status.success(), "{err}");
     assert_eq!(out.lines().count(), 3, "{out}");
     assert!(
-        out.lines()
-            .all(|l| l.starts_with("sim/pose seq ") && l.contains(" x "))
+        out.lines().all(
+            |l| l.starts_with(&format!("{} seq ", topics::SIM_POSE.name)) && l.contains(" x ")
+        )
     );
 
     let png = dir.join("trace.png");
@@ -579,13 +594,10 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     }
     assert!(png.exists());
 
-    let (status, _, err) = run(
-        "vg",
-        &["topic", "echo", "camera/frames", "--prefix", &prefix],
-        t,
-    );
+    let wrong = format!("{}s", topics::CAMERA_FRAME.name);
+    let (status, _, err) = run("vg", &["topic", "echo", &wrong, "--prefix", &prefix], t);
     assert_eq!(status.code(), Some(2), "{err}");
-    assert!(err.contains("unknown topic \"camera/frames\""), "{err}");
+    assert!(err.contains(&format!("unknown topic {wrong:?}")), "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
 
     // iceoryx2's own tool sees the same services, where it is installed

@@ -76,10 +76,10 @@ fn frames_reach_another_process_intact_and_in_sequence() {
             continue; // a re-send of a frame already answered
         }
         assert_eq!(frame.header.seq, seq, "sequence numbers are consecutive");
-        assert_eq!((frame.width_px, frame.height_px), (256, 256));
+        assert_eq!((frame.width_px(), frame.height_px()), (256, 256));
         local.render_frame(&mut expected).expect("render");
         assert!(
-            frame.pixels() == expected.as_slice(),
+            frame.image().expect("fits") == expected.as_slice(),
             "frame {seq} arrived altered"
         );
         let hops = frame.header.hops();
@@ -154,7 +154,7 @@ fn lockstep_resends_an_unanswered_frame_unchanged() {
         .expect("a re-send");
     assert_eq!(first.header.seq, 0);
     assert_eq!(again.header.seq, 0, "no motion command, no new frame");
-    assert!(first.pixels() == again.pixels());
+    assert!(first.image().expect("fits") == again.image().expect("fits"));
 }
 
 #[test]

@@ -93,7 +93,7 @@ fn a_real_camera_streams_frames_into_camera_frame() {
             .receive_timeout(Duration::from_millis(200))
             .expect("receive")
         {
-            assert_eq!((f.width_px, f.height_px), (320, 240));
+            assert_eq!((f.width_px(), f.height_px()), (320, 240));
             seqs.push(f.header.seq);
         }
     }

@@ -129,12 +129,15 @@ fn run(args: &Args) -> Result<()> {
     let bus = Bus::open(&prefix, "sim").context("joining the bus")?;
     let ports = Ports::open(&bus, args.state.clone())?;
     let waitset = bus.waitset()?;
-    let _motion_guard = waitset
-        .attach_notification(&ports.motion)
-        .map_err(|e| anyhow::anyhow!("attaching robot/motion to the WaitSet: {e:?}"))?;
+    let _motion_guard = waitset.attach_notification(&ports.motion).map_err(|e| {
+        anyhow::anyhow!(
+            "attaching {} to the WaitSet: {e:?}",
+            topics::ROBOT_MOTION.name
+        )
+    })?;
     let _control_guard = waitset
         .attach_notification(&ports.control)
-        .map_err(|e| anyhow::anyhow!("attaching sim/control to the WaitSet: {e:?}"))?;
+        .map_err(|e| anyhow::anyhow!("attaching {} to the WaitSet: {e:?}", topics::SIM_CONTROL))?;
     match args.clock {
         Clock::Lockstep => lockstep(&ports, &waitset, &mut driver, args),
         Clock::Realtime => realtime(&ports, &waitset, &mut driver, args),

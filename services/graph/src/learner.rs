@@ -21,7 +21,7 @@ use std::f64::consts::{PI, TAU};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vg_interfaces::messages::{IR_BEARINGS_DEG, IR_SENSORS};
+use vg_interfaces::messages::{IR_BEARINGS_DEG, IR_SENSORS, WHEEL_BASE_M};
 use vg_vision::classifier::{Learned, features};
 use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel};
 use vg_vision::view::aligned_distance;
@@ -79,7 +79,7 @@ impl LearnerConfig {
             arrive: 0.45 * close,
             t_d_m,
             cruise_mps: 0.05,
-            wheel_base_m: 0.053,
+            wheel_base_m: WHEEL_BASE_M,
             turn_rad_s: 1.2,
             ir_near: 60,
             ir_escape: 250,

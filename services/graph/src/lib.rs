@@ -8,12 +8,14 @@ pub mod graph;
 
 pub use graph::{EdgeKind, GraphError, Node, ViewGraph};
 pub mod learner;
+pub mod machine;
 pub mod route;
 pub mod strategy;
 
 pub use learner::{
     GoalOut, HomeRun, HomeState, Input, Learner, LearnerConfig, Navigator, Output, VectorIn,
 };
+pub use machine::{Machine, MachineConfig};
 pub use route::{Route, RouteEnd, RouteStep};
 pub use strategy::Strategy;
 

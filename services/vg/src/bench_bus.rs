@@ -21,7 +21,7 @@ use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 use vg_interfaces::bus::{Bus, wait_timeout};
-use vg_interfaces::messages::{CameraFrame, MAX_FRAME_PIXELS};
+use vg_interfaces::messages::{CameraFrame, FrameSlots, MAX_FRAME_PIXELS};
 use vg_interfaces::topics::Topic;
 use vg_interfaces::{Header, StageId, ZeroCopySend, monotonic_ns};
 
@@ -163,7 +163,7 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
             while lat.len() < frames && Instant::now() < deadline && !idle(&lat, last) {
                 if let Some(f) = sub.receive_timeout(Duration::from_millis(200))? {
                     lat.push(monotonic_ns().saturating_sub(f.header.capture_ns));
-                    corrupt += usize::from(!intact(f.pixels(), f.header.seq));
+                    corrupt += usize::from(!intact(f.image().unwrap_or_default(), f.header.seq));
                     last = Instant::now();
                 }
             }
@@ -182,7 +182,7 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
                 }
                 while let Some(f) = sub.receive()? {
                     lat.push(monotonic_ns().saturating_sub(f.header.capture_ns));
-                    corrupt += usize::from(!intact(f.pixels(), f.header.seq));
+                    corrupt += usize::from(!intact(f.image().unwrap_or_default(), f.header.seq));
                     last = Instant::now();
                 }
             }
@@ -204,7 +204,7 @@ pub fn peer(transport: Transport, prefix: &str, socket: &Path, frames: usize) ->
                     .map_err(|e| anyhow!("{e:?}"))?;
                 while let Some(f) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     lat.push(monotonic_ns().saturating_sub(f.header.capture_ns));
-                    corrupt += usize::from(!intact(f.pixels(), f.header.seq));
+                    corrupt += usize::from(!intact(f.image().unwrap_or_default(), f.header.seq));
                     last = Instant::now();
                 }
             }
@@ -338,17 +338,23 @@ fn send_all(
                 .map_err(|e| anyhow!("{e:?}"))?;
             wait_connected(|| Ok(service.dynamic_config().number_of_subscribers() > 0))?;
             let start = Instant::now();
+            let mut slots = FrameSlots::new();
             for k in 0..frames {
                 pace(k, start);
                 let mut sample = publisher.loan_uninit().map_err(|e| anyhow!("{e:?}"))?;
-                CameraFrame::init_in_place(sample.payload_mut(), w, h, |px| {
-                    fill(px, k as u64);
-                    let mut hd = Header::new(k as u64, 0);
-                    hd.push_hop(StageId::Camera, 0, 0);
-                    hd.capture_ns = monotonic_ns();
-                    hd
-                })?;
-                // SAFETY: init_in_place succeeded, so the frame is initialised.
+                // SAFETY: the slot is one of `publisher`'s data segment, mapped at one
+                // address while the publisher lives (longer than `slots`) and written by
+                // nothing but `slots`; subscribers map it read-only.
+                unsafe {
+                    slots.init(sample.payload_mut(), w, h, |px| {
+                        fill(px, k as u64);
+                        let mut hd = Header::new(k as u64, 0);
+                        hd.push_hop(StageId::Camera, 0, 0);
+                        hd.capture_ns = monotonic_ns();
+                        hd
+                    })
+                }?;
+                // SAFETY: init succeeded, so the frame is initialised.
                 let sample = unsafe { sample.assume_init() };
                 sample.send().map_err(|e| anyhow!("{e:?}"))?;
                 notifier.notify().map_err(|e| anyhow!("{e:?}"))?;

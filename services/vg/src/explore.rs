@@ -9,9 +9,12 @@ use anyhow::Result;
 use serde::Serialize;
 use vg_driver_sim::SimDriver;
 use vg_graph::calibration::Calibration;
-use vg_graph::learner::{Event, Input, Learner, LearnerConfig, VectorIn};
-use vg_graph::{GoalOut, Route, RouteEnd, Strategy, ViewGraph};
+use vg_graph::learner::{Event, LearnerConfig, VectorIn};
+use vg_graph::machine::{Frame, Machine, MachineConfig, Reply, Report, Trial, TrialRequest};
+use vg_graph::{GoalOut, Strategy, ViewGraph};
+use vg_interfaces::Header;
 use vg_interfaces::camera::MirrorCalibration;
+use vg_interfaces::messages::{SensorReading, TrialState};
 use vg_sim::{CameraConfig, Pose, SimConfig, Simulation, World};
 use vg_vision::homer::{ArrivalConfig, Homer};
 use vg_vision::homing::{HomingGrid, WarpModel};
@@ -223,20 +226,15 @@ impl Robot {
         [p.x_m, p.y_m, p.heading_rad]
     }
 
-    /// The sensors as the learner's input.
-    pub fn input<'a>(&self, ring: &'a [f32], vector: Option<VectorIn>) -> Input<'a> {
-        let s = self.driver.sensors();
-        Input {
-            // Frame time, as the processes count it: sequence number over rate.
-            t_s: self.driver.seq() as f64 * self.driver.dt_s(),
-            ring,
-            vector,
-            bumpers: s.bumpers,
-            ir: s.ir,
-            odometry_m: 0.5 * (s.left_odometry_m + s.right_odometry_m),
-            odometry_heading_rad: (s.right_odometry_m - s.left_odometry_m)
-                / vg_sim::BodyConfig::default().wheel_base_m,
-        }
+    /// Sequence number of the current frame.
+    pub fn seq(&self) -> u64 {
+        self.driver.seq()
+    }
+
+    /// The current frame's sensors, as the driver publishes them on `robot/sensors`.
+    pub fn sensors(&self) -> SensorReading {
+        self.driver
+            .sensor_reading(Header::new(self.driver.seq(), 0))
     }
 
     /// Applies a goal command to homing (effective from the next frame, as over the bus).
@@ -268,22 +266,58 @@ impl Robot {
     }
 }
 
-/// One lockstep frame: the robot senses (camera, unwarping, homing), the learner steps,
-/// the true pose goes into any new node (evaluation, after the step), the goal goes to
-/// homing for the next frame, the wheel command moves the robot.
-pub fn step_frame(robot: &mut Robot, learner: &mut Learner) -> Result<vg_graph::Output> {
+/// One lockstep frame: the robot senses (camera, unwarping, homing), the graph's
+/// machine steps — as in the `vg-graph` process, with the true pose for new nodes
+/// (evaluation) — the goal goes to homing for the next frame, and the wheel command
+/// moves the robot, unless a trial ended on this frame: the robot is then left where
+/// it ended.
+pub fn step_frame(robot: &mut Robot, machine: &mut Machine) -> Result<Reply> {
     let (ring, vector) = robot.sense()?;
-    let out = learner.step(&robot.input(&ring, vector))?;
-    for e in &out.events {
-        if let Event::NodeAdded(n) = *e {
-            learner.record_pose(n, robot.pose())?;
-        }
-    }
-    if let Some(g) = &out.goal {
+    let sensors = robot.sensors();
+    let reply = machine.frame(&Frame {
+        seq: robot.seq(),
+        ring: &ring,
+        vector,
+        sensors: &sensors,
+        pose: Some(robot.pose()),
+    })?;
+    if let Some(g) = &reply.goal {
         robot.goal(g)?;
     }
-    robot.advance(out.left_mps, out.right_mps);
-    Ok(out)
+    if reply.report.is_none() {
+        robot.advance(reply.left_mps, reply.right_mps);
+    }
+    Ok(reply)
+}
+
+/// Runs trial `id` on the machine, frame by frame as the graph process does: the
+/// request, its first goal before the first frame, then [`step_frame`] until the trial
+/// ends. Returns its final report and the frames used.
+pub fn run_trial(
+    robot: &mut Robot,
+    machine: &mut Machine,
+    id: u64,
+    trial: Trial,
+) -> Result<(Report, u64)> {
+    let reply = machine.command(&TrialRequest {
+        trial: id,
+        start_seq: robot.seq(),
+        trial_kind: trial,
+    });
+    if let Some(why) = reply.refused {
+        return Err(anyhow::anyhow!("trial {id} refused: {why}"));
+    }
+    if let Some(g) = &reply.goal {
+        robot.goal(g)?;
+    }
+    let mut frames = 0;
+    loop {
+        let reply = step_frame(robot, machine)?;
+        frames += 1;
+        if let Some(report) = reply.report {
+            return Ok((report, frames));
+        }
+    }
 }
 
 /// Explores `world` for `config.duration_s` and runs the link test.
@@ -320,7 +354,10 @@ pub fn explore(
     )?;
     let learner_config =
         LearnerConfig::from_calibration(&calibration, config.strategy.clone(), config.seed);
-    let mut learner = Learner::new(learner_config.clone(), ViewGraph::new(RING));
+    let machine_config =
+        MachineConfig::new(learner_config.clone(), config.rate_hz, config.duration_s);
+    let explore_frames = machine_config.explore_frames;
+    let mut machine = Machine::new(machine_config, ViewGraph::new(RING));
     let mut growth = vec![Growth {
         t_s: 0.0,
         nodes: 0,
@@ -328,16 +365,16 @@ pub fn explore(
     }];
     let mut frames = 0u64;
     let mut next_growth = 10.0;
-    for _ in 0..vg_graph::learner::exploration_frames(config.duration_s, config.rate_hz) {
-        let out = step_frame(&mut robot, &mut learner)?;
-        let changed = out
-            .events
+    for _ in 0..explore_frames {
+        let reply = step_frame(&mut robot, &mut machine)?;
+        let changed = reply
+            .changes
             .iter()
-            .any(|e| matches!(e, Event::NodeAdded(_) | Event::LinkAdded(..)));
+            .any(|c| matches!(c.event, Event::NodeAdded(_) | Event::LinkAdded(..)));
         frames += 1;
         let t = robot.t_s();
         if changed || t >= next_growth {
-            let g = learner.graph();
+            let g = machine.graph();
             growth.push(Growth {
                 t_s: t,
                 nodes: g.node_count(),
@@ -349,8 +386,8 @@ pub fn explore(
             }
         }
     }
-    let graph = learner.graph().clone();
-    let (link_test, test_frames) = link_test(&graph, &mut robot, world, &learner_config)?;
+    let graph = machine.graph().clone();
+    let (link_test, test_frames) = link_test(&mut machine, &mut robot, world)?;
     let result = ExploreResult {
         nodes: graph.node_count(),
         links: graph.link_count(),
@@ -371,21 +408,22 @@ pub fn explore(
 }
 
 /// The link test (see [`link_test`](crate::link_test)): each link in both directions,
-/// from the source node's recorded pose, through the same pipeline as exploration.
+/// from the source node's recorded pose, through the same pipeline and machine as
+/// exploration.
 pub fn link_test(
-    graph: &ViewGraph,
+    machine: &mut Machine,
     robot: &mut Robot,
     world: &World,
-    config: &LearnerConfig,
 ) -> Result<(LinkTest, u64)> {
-    let tries = link_test::tries(graph);
+    let tries = link_test::tries(machine.graph());
     let mut outcomes = Vec::with_capacity(tries.len());
     let mut frames = 0;
-    for t in &tries {
-        let o = try_link(graph, robot, config, t)?;
+    for (id, t) in tries.iter().enumerate() {
+        let o = try_link(machine, robot, id as u64, t)?;
         frames += o.frames;
         outcomes.push(Some(o));
     }
+    let config = &machine.config().learner;
     let random = link_test::random_baseline(
         world,
         &tries,
@@ -399,18 +437,17 @@ pub fn link_test(
     ))
 }
 
-/// One directed try of the link test in the harness.
+/// One directed try of the link test in the harness: trial `id`, from the try's start.
 pub fn try_link(
-    graph: &ViewGraph,
+    machine: &mut Machine,
     robot: &mut Robot,
-    config: &LearnerConfig,
+    id: u64,
     t: &LinkTry,
 ) -> Result<TryOutcome> {
     robot.teleport(t.start)?;
-    let mut route = Route::home(graph, t.to, config.clone())?;
-    let (end, frames) = run_route(robot, graph, &mut route)?;
+    let (report, frames) = run_trial(robot, machine, id, Trial::Home { target: t.to })?;
     Ok(TryOutcome {
-        declared: end == RouteEnd::Arrived,
+        declared: report.state == TrialState::Arrived,
         frames,
         off_m: off_by(robot.sim().pose(), t.goal),
     })
@@ -419,32 +456,6 @@ pub fn try_link(
 /// How far `pose` is from `xy`, m.
 pub fn off_by(pose: Pose, xy: [f64; 2]) -> f64 {
     (pose.x_m - xy[0]).hypot(pose.y_m - xy[1])
-}
-
-/// Drives `route` on the robot until it ends, frame by frame as the graph process does:
-/// its first goal before the first frame, then sense, step, goal, wheels. The robot is
-/// left where the route ended. Returns the end and the frames used.
-pub fn run_route(
-    robot: &mut Robot,
-    graph: &ViewGraph,
-    route: &mut Route,
-) -> Result<(RouteEnd, u64)> {
-    if let Some(g) = route.first_goal(graph) {
-        robot.goal(&g)?;
-    }
-    let mut frames = 0;
-    loop {
-        let (ring, vector) = robot.sense()?;
-        frames += 1;
-        let step = route.step(graph, &robot.input(&ring, vector))?;
-        if let Some(g) = &step.goal {
-            robot.goal(g)?;
-        }
-        if let Some(end) = step.end {
-            return Ok((end, frames));
-        }
-        robot.advance(step.left_mps, step.right_mps);
-    }
 }
 
 /// Writes graph.bin, graph.png, growth.png and run.json (what later commands need to

@@ -665,11 +665,12 @@ fn trace(seconds: f64, prefix: Option<String>, png: Option<PathBuf>, json: bool)
         vg::plot::check_png_path(p)?;
     }
     let prefix = prefix_or_default(prefix);
-    eprintln!("vg trace: listening to {prefix}/robot/motion for {seconds} s");
+    let motion = vg_interfaces::topics::ROBOT_MOTION.name;
+    eprintln!("vg trace: listening to {prefix}/{motion} for {seconds} s");
     let log = vg::topic_cmd::trace(&prefix, seconds)?;
     if log.frames() == 0 {
         return Err(input(format!(
-            "no frames on {prefix}/robot/motion in {seconds} s: is a deployment running (vg launch)?"
+            "no frames on {prefix}/{motion} in {seconds} s: is a deployment running (vg launch)?"
         )));
     }
     let r = log.report();

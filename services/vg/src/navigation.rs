@@ -15,11 +15,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use vg_graph::learner::LearnerConfig;
-use vg_graph::{Route, RouteEnd, Strategy, ViewGraph};
+use vg_graph::machine::{Machine, MachineConfig, Trial};
+use vg_graph::{RouteEnd, Strategy, ViewGraph};
 use vg_sim::{Pose, World};
 
 use crate::error::input;
-use crate::explore::{RING, Robot, off_by, run_route};
+use crate::explore::{RING, Robot, off_by, run_trial};
 
 /// What `vg explore` records next to graph.bin so that later commands use the same world
 /// and settings.
@@ -176,20 +177,22 @@ pub fn run_on(
 ) -> Result<NavigationResult> {
     let config = trial_config(info, world, seed)?;
     let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
+    let mut machine =
+        Machine::for_trials(MachineConfig::new(config, info.rate_hz, 0.0), graph.clone());
     let mut outcomes = Vec::new();
-    for (a, b) in trial_pairs(graph, trials, seed)? {
+    for (id, (a, b)) in trial_pairs(graph, trials, seed)?.into_iter().enumerate() {
         let Some((mut outcome, start)) = Outcome::undriven(graph, a, b, world.diagonal_m()) else {
             continue;
         };
         // Nodes of different components: no path, nothing to drive.
         if graph.path(a, b, &Default::default()).is_some() {
             robot.teleport(start)?;
-            let mut route = Route::navigate(graph, a, b, config.clone())?;
-            let (end, _) = run_route(&mut robot, graph, &mut route)?;
-            outcome.end = end;
+            let trial = Trial::Navigate { from: a, target: b };
+            let (report, _) = run_trial(&mut robot, &mut machine, id as u64, trial)?;
+            outcome.end = RouteEnd::from_state(report.state).unwrap_or(RouteEnd::Lost);
             outcome.off_m = off_by(robot.sim().pose(), outcome.goal);
-            outcome.driven_m = route.driven_m();
-            outcome.replans = route.replans();
+            outcome.driven_m = report.driven_m;
+            outcome.replans = report.replans;
         }
         outcomes.push(outcome);
     }

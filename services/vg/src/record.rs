@@ -110,44 +110,93 @@ impl Payload {
 }
 
 /// A message type that can be recorded.
-pub trait Recordable: std::fmt::Debug + ZeroCopySend + 'static {
-    /// Its recorded form.
-    fn payload(&self) -> Payload;
+pub trait Recordable: std::fmt::Debug + ZeroCopySend + Sized + 'static {
+    /// Its recorded form; `None` for a malformed sample (not recorded, counted).
+    fn payload(&self) -> Option<Payload>;
+    /// Publishes a recorded `payload` of this type with a fresh `header`; `false` when
+    /// the payload is of another type.
+    fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool>;
 }
 
 impl Recordable for CameraFrame {
-    fn payload(&self) -> Payload {
-        Payload::Frame {
+    fn payload(&self) -> Option<Payload> {
+        Some(Payload::Frame {
             header: self.header,
-            width: self.width_px,
-            height: self.height_px,
-            pixels: self.pixels().to_vec(),
-        }
+            width: self.width_px(),
+            height: self.height_px(),
+            pixels: self.image().ok()?.to_vec(),
+        })
+    }
+    fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
+        let Payload::Frame {
+            width,
+            height,
+            pixels,
+            ..
+        } = payload
+        else {
+            return Ok(false);
+        };
+        out.send_frame(*width, *height, |px| {
+            let n = px.len().min(pixels.len());
+            px[..n].copy_from_slice(&pixels[..n]);
+            header
+        })?;
+        Ok(true)
     }
 }
 impl Recordable for RingView {
-    fn payload(&self) -> Payload {
-        Payload::Ring {
+    fn payload(&self) -> Option<Payload> {
+        Some(Payload::Ring {
             header: self.header,
             samples: self.samples().to_vec(),
-        }
+        })
+    }
+    fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
+        let Payload::Ring { samples, .. } = payload else {
+            return Ok(false);
+        };
+        out.send(RingView::new(header, samples)?)?;
+        Ok(true)
     }
 }
 impl Recordable for HomingGoal {
-    fn payload(&self) -> Payload {
-        Payload::Goal {
+    fn payload(&self) -> Option<Payload> {
+        Some(Payload::Goal {
             header: self.header,
             goal_id: self.goal_id,
             command: self.command,
             snapshot: self.snapshot().to_vec(),
-        }
+        })
+    }
+    fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
+        let Payload::Goal {
+            goal_id,
+            command,
+            snapshot,
+            ..
+        } = payload
+        else {
+            return Ok(false);
+        };
+        let mut g = HomingGoal::home(header, *goal_id, snapshot)?;
+        g.command = *command;
+        out.send(g)?;
+        Ok(true)
     }
 }
 macro_rules! plain {
     ($t:ty, $v:ident) => {
         impl Recordable for $t {
-            fn payload(&self) -> Payload {
-                Payload::$v(*self)
+            fn payload(&self) -> Option<Payload> {
+                Some(Payload::$v(*self))
+            }
+            fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
+                let Payload::$v(m) = payload else {
+                    return Ok(false);
+                };
+                out.send(Self { header, ..*m })?;
+                Ok(true)
             }
         }
     };
@@ -293,11 +342,8 @@ fn parse_topics(list: &str) -> Result<Vec<String>> {
         return Err(input("--topics: name at least one topic"));
     }
     for n in &names {
-        if !topics::TOPIC_NAMES.contains(&n.as_str()) {
-            return Err(input(format!(
-                "unknown topic {n:?}; the topics are {}",
-                topics::TOPIC_NAMES.join(", ")
-            )));
+        if topics::info(n).is_none() {
+            return Err(crate::topic_cmd::unknown_topic(n));
         }
     }
     Ok(names)
@@ -305,7 +351,8 @@ fn parse_topics(list: &str) -> Result<Vec<String>> {
 
 /// A subscriber of one recorded topic, type erased.
 trait Tap {
-    fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<()>;
+    /// Hands every waiting sample to `out`; returns how many were malformed.
+    fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<u64>;
     fn attach<'a>(
         &'a self,
         ws: &'a vg_interfaces::bus::Waiter,
@@ -313,12 +360,16 @@ trait Tap {
 }
 
 impl<T: Recordable> Tap for vg_interfaces::bus::Subscriber<T> {
-    fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<()> {
+    fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<u64> {
+        let mut rejected = 0;
         while let Some(s) = self.receive()? {
             let msg: &T = &s;
-            out(msg.payload());
+            match msg.payload() {
+                Some(p) => out(p),
+                None => rejected += 1,
+            }
         }
-        Ok(())
+        Ok(rejected)
     }
     fn attach<'a>(
         &'a self,
@@ -334,7 +385,11 @@ fn tap<T: Recordable>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Tap>> {
 }
 
 fn open_tap(bus: &Bus, name: &str) -> Result<Box<dyn Tap>> {
-    crate::topic_cmd::with_topic!(name, |t| tap(bus, t))
+    vg_interfaces::with_topic!(
+        name,
+        |t| tap(bus, t),
+        Err(crate::topic_cmd::unknown_topic(name))
+    )
 }
 
 /// What `vg record` did.
@@ -344,6 +399,8 @@ pub struct RecordSummary {
     pub samples: u64,
     /// Samples dropped because the writer fell behind.
     pub dropped: u64,
+    /// Malformed samples not recorded (a camera frame larger than its storage).
+    pub rejected: u64,
     /// Bytes written.
     pub bytes: u64,
     /// Seconds recorded.
@@ -413,7 +470,7 @@ pub fn record(
     ready();
     let start = Instant::now();
     let t0 = monotonic_ns();
-    let (mut samples, mut dropped) = (0u64, 0u64);
+    let (mut samples, mut dropped, mut rejected) = (0u64, 0u64, 0u64);
     let end = seconds.map(|s| start + Duration::from_secs_f64(s));
     let mut failed = None;
     while end.is_none_or(|e| Instant::now() < e) {
@@ -433,8 +490,9 @@ pub fn record(
                     Err(_) => dropped += 1,
                 }
             });
-            if let Err(e) = r {
-                failed = Some(e);
+            match r {
+                Ok(n) => rejected += n,
+                Err(e) => failed = Some(e),
             }
         }
         if failed.is_some() {
@@ -462,132 +520,78 @@ pub fn record(
     Ok(RecordSummary {
         samples,
         dropped,
+        rejected,
         bytes: written + tail.len() as u64,
         seconds: start.elapsed().as_secs_f64(),
     })
 }
 
 /// The publishers replay needs, opened as topics first appear.
-#[derive(Default)]
-struct Outlets {
-    frame: Option<Publisher<CameraFrame>>,
-    ring: Option<Publisher<RingView>>,
-    goal: Option<Publisher<HomingGoal>>,
-    vector: Option<Publisher<HomingVector>>,
-    motion: Option<Publisher<MotionCommand>>,
-    sensors: Option<Publisher<SensorReading>>,
-    pose: Option<Publisher<SimPose>>,
-    event: Option<Publisher<GraphEvent>>,
-    command: Option<Publisher<GraphCommand>>,
-    trial: Option<Publisher<TrialReport>>,
+/// A publisher of one replayed topic, type erased.
+trait Outlet {
+    /// Publishes `payload` with `header`; `false` when it is not this topic's type.
+    fn publish(&self, payload: &Payload, header: Header) -> Result<bool>;
 }
 
-fn outlet<'a, T: std::fmt::Debug + ZeroCopySend + 'static>(
-    slot: &'a mut Option<Publisher<T>>,
-    bus: &Bus,
-    topic: &Topic<T>,
-) -> Result<&'a Publisher<T>> {
-    if slot.is_none() {
-        *slot = Some(bus.publisher(topic)?);
+impl<T: Recordable> Outlet for Publisher<T> {
+    fn publish(&self, payload: &Payload, header: Header) -> Result<bool> {
+        T::replay(payload, header, self)
     }
-    slot.as_ref().ok_or_else(|| anyhow!("no publisher"))
+}
+
+fn outlet<T: Recordable>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Outlet>> {
+    Ok(Box::new(bus.publisher(topic)?))
+}
+
+/// The publishers of a replay, by recorded topic index.
+struct Outlets {
+    names: Vec<String>,
+    open: Vec<Option<Box<dyn Outlet>>>,
 }
 
 impl Outlets {
-    fn open(&mut self, bus: &Bus, name: &str) -> Result<()> {
-        match name {
-            "camera/frame" => outlet(&mut self.frame, bus, &topics::CAMERA_FRAME).map(|_| ()),
-            "vision/ring" => outlet(&mut self.ring, bus, &topics::VISION_RING).map(|_| ()),
-            "homing/goal" => outlet(&mut self.goal, bus, &topics::HOMING_GOAL).map(|_| ()),
-            "homing/vector" => outlet(&mut self.vector, bus, &topics::HOMING_VECTOR).map(|_| ()),
-            "robot/motion" => outlet(&mut self.motion, bus, &topics::ROBOT_MOTION).map(|_| ()),
-            "robot/sensors" => outlet(&mut self.sensors, bus, &topics::ROBOT_SENSORS).map(|_| ()),
-            "sim/pose" => outlet(&mut self.pose, bus, &topics::SIM_POSE).map(|_| ()),
-            "graph/event" => outlet(&mut self.event, bus, &topics::GRAPH_EVENT).map(|_| ()),
-            "graph/command" => outlet(&mut self.command, bus, &topics::GRAPH_COMMAND).map(|_| ()),
-            "graph/trial" => outlet(&mut self.trial, bus, &topics::GRAPH_TRIAL).map(|_| ()),
-            other => Err(input(format!("unknown topic {other:?}"))),
+    fn new(names: &[String]) -> Outlets {
+        Outlets {
+            names: names.to_vec(),
+            open: names.iter().map(|_| None).collect(),
         }
     }
 
-    fn publish(&mut self, bus: &Bus, payload: &Payload) -> Result<()> {
-        let fresh = |h: &Header| {
-            let now = monotonic_ns();
-            let mut n = Header::new(h.seq, now);
-            n.push_hop(StageId::Replay, now, now);
-            n
-        };
-        match payload {
-            Payload::Frame {
-                header,
-                width,
-                height,
-                pixels,
-            } => outlet(&mut self.frame, bus, &topics::CAMERA_FRAME)?.send_frame(
-                *width,
-                *height,
-                |px| {
-                    let n = px.len().min(pixels.len());
-                    px[..n].copy_from_slice(&pixels[..n]);
-                    fresh(header)
-                },
-            )?,
-            Payload::Ring { header, samples } => outlet(&mut self.ring, bus, &topics::VISION_RING)?
-                .send(RingView::new(fresh(header), samples)?)?,
-            Payload::Goal {
-                header,
-                goal_id,
-                command,
-                snapshot,
-            } => {
-                let mut g = HomingGoal::home(fresh(header), *goal_id, snapshot)?;
-                g.command = *command;
-                outlet(&mut self.goal, bus, &topics::HOMING_GOAL)?.send(g)?
-            }
-            Payload::Vector(m) => {
-                outlet(&mut self.vector, bus, &topics::HOMING_VECTOR)?.send(HomingVector {
-                    header: fresh(&m.header),
-                    ..*m
-                })?
-            }
-            Payload::Motion(m) => {
-                outlet(&mut self.motion, bus, &topics::ROBOT_MOTION)?.send(MotionCommand {
-                    header: fresh(&m.header),
-                    ..*m
-                })?
-            }
-            Payload::Sensors(m) => {
-                outlet(&mut self.sensors, bus, &topics::ROBOT_SENSORS)?.send(SensorReading {
-                    header: fresh(&m.header),
-                    ..*m
-                })?
-            }
-            Payload::Pose(m) => outlet(&mut self.pose, bus, &topics::SIM_POSE)?.send(SimPose {
-                header: fresh(&m.header),
-                ..*m
-            })?,
-            Payload::Event(m) => {
-                outlet(&mut self.event, bus, &topics::GRAPH_EVENT)?.send(GraphEvent {
-                    header: fresh(&m.header),
-                    ..*m
-                })?
-            }
-            Payload::Command(m) => {
-                outlet(&mut self.command, bus, &topics::GRAPH_COMMAND)?.send(GraphCommand {
-                    header: fresh(&m.header),
-                    ..*m
-                })?
-            }
-            Payload::Trial(m) => {
-                outlet(&mut self.trial, bus, &topics::GRAPH_TRIAL)?.send(TrialReport {
-                    header: fresh(&m.header),
-                    ..*m
-                })?
-            }
+    fn open(&mut self, bus: &Bus, topic: usize) -> Result<&dyn Outlet> {
+        let name = self.names.get(topic).ok_or_else(|| {
+            input(format!(
+                "a sample of topic #{topic}, which was not recorded"
+            ))
+        })?;
+        let slot = &mut self.open[topic];
+        if slot.is_none() {
+            *slot = Some(vg_interfaces::with_topic!(
+                name.as_str(),
+                |t| outlet(bus, t),
+                Err(crate::topic_cmd::unknown_topic(name))
+            )?);
+        }
+        slot.as_deref()
+            .ok_or_else(|| anyhow!("the publisher of {name} did not open"))
+    }
+
+    fn publish(&mut self, bus: &Bus, topic: usize, payload: &Payload) -> Result<()> {
+        let h = payload.header();
+        let now = monotonic_ns();
+        let mut header = Header::new(h.seq, now);
+        header.push_hop(StageId::Replay, now, now);
+        if !self.open(bus, topic)?.publish(payload, header)? {
+            return Err(input(format!(
+                "a sample recorded as {} holds another message type",
+                self.names[topic]
+            )));
         }
         Ok(())
     }
 }
+
+/// How long replay keeps its publishers after the last sample.
+const REPLAY_LINGER: Duration = Duration::from_millis(250);
 
 /// What `vg replay` did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -633,10 +637,10 @@ pub fn replay(
         None => vec![true; rec.topics.len()],
     };
     let bus = Bus::open(prefix, "replay")?;
-    let mut outlets = Outlets::default();
+    let mut outlets = Outlets::new(&rec.topics);
     // Open the publishers first and give subscribers a moment to connect, so that the
     // first samples are not sent to nobody.
-    for (t, w) in rec.topics.iter().zip(&wanted) {
+    for (t, w) in wanted.iter().enumerate() {
         if *w {
             outlets.open(&bus, t)?;
         }
@@ -663,7 +667,8 @@ pub fn replay(
     let mut n = 0;
     let mut t_first = None;
     for (topic, t_ns, payload) in &rec.samples {
-        if !wanted[*topic as usize] || payload.header().seq < from_seq {
+        if !wanted.get(*topic as usize).copied().unwrap_or(true) || payload.header().seq < from_seq
+        {
             continue;
         }
         let t_first = *t_first.get_or_insert(*t_ns);
@@ -671,9 +676,12 @@ pub fn replay(
         if let Some(d) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(d);
         }
-        outlets.publish(&bus, payload)?;
+        outlets.publish(&bus, *topic as usize, payload)?;
         n += 1;
     }
+    // A publisher's samples go with its shared memory: hold it a moment so that
+    // subscribers take the last ones before the process ends.
+    std::thread::sleep(REPLAY_LINGER);
     Ok(ReplaySummary {
         samples: n,
         seconds: start.elapsed().as_secs_f64(),

@@ -243,11 +243,13 @@ impl Session<'_> {
         // A loop that runs without a simulator (hardware) has no true poses to judge
         // trials by.
         if self.pose.is_none() && self.latency.frames() >= 50 {
-            return Err(input(
-                "the deployment runs (robot/motion flows) but nothing publishes sim/pose: \
-                 vg run judges its trials by the simulator's true pose, so it needs \
-                 launch/sim.toml or launch/khepera-emu.toml; run hardware with vg launch",
-            ));
+            return Err(input(format!(
+                "the deployment runs ({} flows) but nothing publishes {}: vg run judges \
+                 its trials by the simulator's true pose, so it needs launch/sim.toml or \
+                 launch/khepera-emu.toml; run hardware with vg launch",
+                topics::ROBOT_MOTION.name,
+                topics::SIM_POSE.name
+            )));
         }
         while let Some(e) = self.events.receive()? {
             self.events_seen.push(*e);
@@ -636,12 +638,9 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
             if graph.path(a, b, &Default::default()).is_some() {
                 outcome.end = RouteEnd::Lost;
                 if let Some((r, p, _)) = s.trial(id, TrialKind::Navigate, a, b, start)? {
-                    outcome.end = match TrialState::from_u32(r.state) {
-                        Some(TrialState::Arrived) => RouteEnd::Arrived,
-                        Some(TrialState::NoPath) => RouteEnd::NoPath,
-                        Some(TrialState::TimedOut) => RouteEnd::TimedOut,
-                        _ => RouteEnd::Lost,
-                    };
+                    outcome.end = TrialState::from_u32(r.state)
+                        .and_then(RouteEnd::from_state)
+                        .unwrap_or(RouteEnd::Lost);
                     outcome.off_m = off_by(Pose::new(p.x_m, p.y_m, p.heading_rad), outcome.goal);
                     outcome.driven_m = r.driven_m;
                     outcome.replans = r.replans;

@@ -10,7 +10,7 @@ use vg_interfaces::messages::{
     RingView, SensorReading, SimPose, TrialReport, TrialState,
 };
 use vg_interfaces::topics::{self, Topic};
-use vg_interfaces::{Header, ZeroCopySend};
+use vg_interfaces::{Header, ZeroCopySend, with_topic};
 
 use crate::error::input;
 
@@ -27,9 +27,14 @@ impl Describe for CameraFrame {
         &self.header
     }
     fn describe(&self) -> String {
-        let px = self.pixels();
-        let mean = px.iter().map(|&p| f64::from(p)).sum::<f64>() / px.len().max(1) as f64;
-        format!("{}x{} grey, mean {mean:.1}", self.width_px, self.height_px)
+        let (w, h) = (self.width_px(), self.height_px());
+        match self.image() {
+            Ok(px) => {
+                let mean = px.iter().map(|&p| f64::from(p)).sum::<f64>() / px.len().max(1) as f64;
+                format!("{w}x{h} grey, mean {mean:.1}")
+            }
+            Err(e) => format!("malformed: {e}"),
+        }
     }
 }
 
@@ -172,60 +177,13 @@ impl Describe for TrialReport {
     }
 }
 
-/// Calls `$body` with `$t` bound to the topic named `$name`, or fails with an input
-/// error naming the topics there are.
-macro_rules! with_topic {
-    ($name:expr, |$t:ident| $body:expr) => {
-        match $name {
-            "camera/frame" => {
-                let $t = &topics::CAMERA_FRAME;
-                $body
-            }
-            "vision/ring" => {
-                let $t = &topics::VISION_RING;
-                $body
-            }
-            "homing/goal" => {
-                let $t = &topics::HOMING_GOAL;
-                $body
-            }
-            "homing/vector" => {
-                let $t = &topics::HOMING_VECTOR;
-                $body
-            }
-            "robot/motion" => {
-                let $t = &topics::ROBOT_MOTION;
-                $body
-            }
-            "robot/sensors" => {
-                let $t = &topics::ROBOT_SENSORS;
-                $body
-            }
-            "sim/pose" => {
-                let $t = &topics::SIM_POSE;
-                $body
-            }
-            "graph/event" => {
-                let $t = &topics::GRAPH_EVENT;
-                $body
-            }
-            "graph/command" => {
-                let $t = &topics::GRAPH_COMMAND;
-                $body
-            }
-            "graph/trial" => {
-                let $t = &topics::GRAPH_TRIAL;
-                $body
-            }
-            other => Err(input(format!(
-                "unknown topic {other:?}; the topics are {}",
-                topics::TOPIC_NAMES.join(", ")
-            ))),
-        }
-    };
+/// The error for a topic name the table lacks, naming the topics there are.
+pub fn unknown_topic(name: &str) -> anyhow::Error {
+    input(format!(
+        "unknown topic {name:?}; the topics are {}",
+        topics::topic_names().collect::<Vec<_>>().join(", ")
+    ))
 }
-
-pub(crate) use with_topic;
 
 /// One row of `vg topic list`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
@@ -253,8 +211,9 @@ pub fn list(prefix: &str) -> Result<(Vec<TopicRow>, Vec<String>)> {
     let names = services(prefix)?;
     let bus = Bus::open(prefix, "vg-topic")?;
     let mut rows = Vec::new();
-    for name in topics::TOPIC_NAMES {
-        let found: Option<(usize, usize)> = with_topic!(name, |t| ports(&bus, t))?;
+    for name in topics::topic_names() {
+        let found: Option<(usize, usize)> =
+            with_topic!(name, |t| ports(&bus, t), Err(unknown_topic(name)))?;
         if let Some((p, s)) = found {
             rows.push(TopicRow {
                 topic: name.to_owned(),
@@ -274,7 +233,8 @@ pub fn list(prefix: &str) -> Result<(Vec<TopicRow>, Vec<String>)> {
 
 /// Subscribers of topic `name` now (0 if it does not exist).
 pub fn subscribers(bus: &Bus, name: &str) -> Result<usize> {
-    let found: Option<(usize, usize)> = with_topic!(name, |t| ports(bus, t))?;
+    let found: Option<(usize, usize)> =
+        with_topic!(name, |t| ports(bus, t), Err(unknown_topic(name)))?;
     Ok(found.map_or(0, |p| p.1))
 }
 
@@ -326,7 +286,11 @@ pub fn echo(
     out: &mut dyn FnMut(String),
 ) -> Result<u64> {
     let bus = Bus::open(prefix, "vg-topic")?;
-    with_topic!(topic, |t| echo_topic(&bus, t, count, seconds, out))
+    with_topic!(
+        topic,
+        |t| echo_topic(&bus, t, count, seconds, out),
+        Err(unknown_topic(topic))
+    )
 }
 
 /// `vg topic hz`'s measurement.
@@ -397,7 +361,11 @@ pub fn hz(prefix: &str, topic: &str, seconds: f64) -> Result<Rate> {
         return Err(input("--seconds must be a positive number"));
     }
     let bus = Bus::open(prefix, "vg-topic")?;
-    with_topic!(topic, |t| hz_topic(&bus, t, seconds))
+    with_topic!(
+        topic,
+        |t| hz_topic(&bus, t, seconds),
+        Err(unknown_topic(topic))
+    )
 }
 
 /// `vg trace`: the hop traces of robot/motion (the end of the loop) for `seconds`.

@@ -593,7 +593,7 @@ unsafe fn gemm_avx512(w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usi
     for rb in (0..rows).step_by(4) {
         let mut cb = 0;
         while cb + 32 <= m {
-            // SAFETY (whole block): rb + 3 < rows, c < n and cb + 32 <= m keep every
+            // SAFETY: (the whole block) rb + 3 < rows, c < n and cb + 32 <= m keep every
             // pointer inside the slices whose lengths `gemm` checked.
             unsafe {
                 let mut acc = [_mm512_setzero_ps(); 8];

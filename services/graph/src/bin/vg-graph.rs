@@ -11,22 +11,17 @@
 //! The graph lives in `--out`: graph.bin plus a journal of every change since, so a
 //! restarted process resumes with every node and link it had committed.
 
-use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use vg_graph::calibration::Calibration;
-use vg_graph::learner::{
-    Event, GoalOut, Input, Learner, LearnerConfig, VectorIn, exploration_frames,
-};
-use vg_graph::{Route, RouteEnd, Strategy, ViewGraph};
+use vg_graph::learner::{Event, GoalOut, LearnerConfig};
+use vg_graph::machine::{CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest};
+use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::bus::{Bus, Publisher, wait};
-use vg_interfaces::messages::{
-    GraphCommand, GraphEvent, GraphEventKind, HomingGoal, MotionCommand, SensorReading, TrialKind,
-    TrialReport, TrialState,
-};
+use vg_interfaces::messages::{GraphEvent, GraphEventKind, HomingGoal, MotionCommand, TrialReport};
 use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 
@@ -82,33 +77,11 @@ fn main() -> ExitCode {
     exit_with("vg-graph", run(&args))
 }
 
-#[derive(Debug, Default)]
-struct Frame {
-    ring: Option<Vec<f32>>,
-    vector: Option<Option<VectorIn>>,
-    vector_header: Option<Header>,
-    sensors: Option<SensorReading>,
-    pose: Option<[f64; 3]>,
-}
-
+/// What was sent for a frame, sent again if the frame comes again.
 #[derive(Debug, Clone, Copy)]
 struct Answer {
     motion: MotionCommand,
     goal: Option<HomingGoal>,
-}
-
-/// What the process is doing.
-enum Mode {
-    /// Learning the graph, until frame `until` (exclusive).
-    Exploring { until: u64 },
-    /// Exploration over: holding still between trials.
-    Holding,
-    /// A trial under way from frame `start_seq`.
-    Trial {
-        id: u64,
-        route: Box<Route>,
-        start_seq: u64,
-    },
 }
 
 struct Ports {
@@ -128,45 +101,37 @@ impl Ports {
         Ok(g)
     }
 
-    fn report(
-        &self,
-        header: Header,
-        id: u64,
-        state: TrialState,
-        route: &Route,
-    ) -> Result<TrialReport> {
-        let r = TrialReport {
+    fn report(&self, header: Header, r: &Report) -> Result<()> {
+        self.reports.send(TrialReport {
             header,
-            trial: id,
-            state: state as u32,
-            replans: route.replans(),
-            driven_m: route.driven_m(),
-        };
-        self.reports.send(r)?;
-        Ok(r)
+            trial: r.trial,
+            state: r.state as u32,
+            replans: r.replans,
+            driven_m: r.driven_m,
+        })?;
+        Ok(())
     }
 
     fn event(
         &self,
         header: Header,
         kind: GraphEventKind,
-        a: u64,
-        b: u64,
+        ab: (u64, u64),
         component: u64,
     ) -> Result<()> {
         self.events.send(GraphEvent {
             header,
             kind: kind as u32,
             reserved: 0,
-            node_a: a,
-            node_b: b,
+            node_a: ab.0,
+            node_b: ab.1,
             component,
         })?;
         Ok(())
     }
 }
 
-fn run(args: &Args) -> Result<()> {
+fn config(args: &Args) -> Result<MachineConfig> {
     if args.close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
         return Err(input("--close must be a positive number"));
     }
@@ -176,15 +141,10 @@ fn run(args: &Args) -> Result<()> {
     if args.explore_s.is_nan() || args.explore_s < 0.0 {
         return Err(input("--explore-s must be a number of seconds or inf"));
     }
-    std::fs::create_dir_all(&args.out)
-        .map_err(|e| input(format!("{}: cannot create: {e}", args.out.display())))?;
-    let (file, journal) = (args.out.join("graph.bin"), args.out.join("graph.journal"));
-    let graph =
-        ViewGraph::resume(&file, &journal, args.samples).map_err(|e| input(e.to_string()))?;
     if !(args.t_d_m.is_finite() && args.t_d_m > 0.0) {
         return Err(input("--t-d-m must be a positive distance"));
     }
-    let config = match (&args.calibration, args.close) {
+    let learner = match (&args.calibration, args.close) {
         (Some(file), _) => {
             let c = Calibration::load(file).map_err(|e| input(e.to_string()))?;
             LearnerConfig::from_calibration(&c, args.strategy.clone(), args.seed)
@@ -196,8 +156,17 @@ fn run(args: &Args) -> Result<()> {
             args.seed,
         ),
     };
-    let wheel_base = config.wheel_base_m;
-    let mut learner = Learner::new(config.clone(), graph);
+    Ok(MachineConfig::new(learner, args.rate_hz, args.explore_s))
+}
+
+fn run(args: &Args) -> Result<()> {
+    let config = config(args)?;
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| input(format!("{}: cannot create: {e}", args.out.display())))?;
+    let (file, journal) = (args.out.join("graph.bin"), args.out.join("graph.journal"));
+    let graph =
+        ViewGraph::resume(&file, &journal, args.samples).map_err(|e| input(e.to_string()))?;
+    let mut machine = Machine::new(config, graph);
 
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
     let bus = Bus::open(&prefix, "graph").context("joining the bus")?;
@@ -220,60 +189,38 @@ fn run(args: &Args) -> Result<()> {
     let _g4 = waitset.attach_notification(&poses).map_err(attach)?;
     let _g5 = waitset.attach_notification(&commands).map_err(attach)?;
 
-    let mut mode = Mode::Exploring {
-        until: exploration_frames(args.explore_s, args.rate_hz),
-    };
-    // The last report of each trial, so that a repeated command is answered again.
-    let mut last_report: Option<TrialReport> = None;
-    let mut frames: BTreeMap<u64, Frame> = BTreeMap::new();
+    let mut join = FrameJoin::new(args.record_poses);
     let mut once = OnePerSeq::<Answer>::new();
     let mut answered = 0u64;
-    loop {
-        if !wait(&waitset)? {
-            break;
-        }
+    while wait(&waitset)? {
         while let Some(c) = commands.receive()? {
-            take_command(
-                &c,
-                &mut mode,
-                &mut last_report,
-                learner.graph(),
-                &config,
-                &ports,
-            )?;
+            let header = Header::new(c.start_seq, monotonic_ns());
+            let reply = match TrialRequest::from_message(&c) {
+                Ok(request) => machine.command(&request),
+                Err(why) => CommandReply::refusal(c.trial, why),
+            };
+            if let Some(why) = &reply.refused {
+                eprintln!("vg-graph: trial {} refused: {why}", c.trial);
+            }
+            // Homing gets the first goal before the trial's first frame exists.
+            if let Some(g) = &reply.goal {
+                ports.goal(header, g)?;
+            }
+            ports.report(header, &reply.report)?;
         }
         while let Some(p) = poses.receive()? {
-            frames.entry(p.header.seq).or_default().pose = Some([p.x_m, p.y_m, p.heading_rad]);
+            join.pose(p.header.seq, [p.x_m, p.y_m, p.heading_rad]);
         }
         while let Some(s) = sensors.receive()? {
-            frames.entry(s.header.seq).or_default().sensors = Some(*s);
+            join.sensors(&s);
         }
         while let Some(r) = rings.receive()? {
-            frames.entry(r.header.seq).or_default().ring = Some(r.samples().to_vec());
+            join.ring(r.header.seq, r.samples());
         }
         while let Some(v) = vectors.receive()? {
-            let f = frames.entry(v.header.seq).or_default();
-            f.vector = Some((v.active == 1).then_some(VectorIn {
-                goal_id: v.goal_id,
-                direction_rad: f64::from(v.direction_rad),
-                arrived: v.arrived == 1,
-            }));
-            f.vector_header = Some(v.header);
+            join.vector(&v);
         }
-        let ready: Vec<u64> = frames
-            .iter()
-            .filter(|(_, f)| {
-                f.ring.is_some()
-                    && f.vector.is_some()
-                    && f.sensors.is_some()
-                    && (!args.record_poses || f.pose.is_some())
-            })
-            .map(|(k, _)| *k)
-            .collect();
-        for seq in ready {
-            let Some(frame) = frames.remove(&seq) else {
-                continue;
-            };
+        for frame in join.take_ready() {
             let received = monotonic_ns();
             let resend = |a: &Answer| {
                 if let Some(g) = a.goal {
@@ -281,187 +228,57 @@ fn run(args: &Args) -> Result<()> {
                 }
                 ports.motion.send(a.motion)
             };
-            if !once.is_new(seq, resend)? {
+            if !once.is_new(frame.seq, resend)? {
                 continue;
             }
-            let (Some(ring), Some(vector), Some(s), Some(vh)) =
-                (frame.ring, frame.vector, frame.sensors, frame.vector_header)
-            else {
-                continue;
-            };
-            let input = Input {
-                // seq × (1 / rate), as the simulator and the harness count it, to the bit.
-                t_s: seq as f64 * (1.0 / args.rate_hz),
-                ring: &ring,
-                vector,
-                bumpers: s.bumpers,
-                ir: s.ir_proximity,
-                odometry_m: 0.5 * (s.left_odometry_m + s.right_odometry_m),
-                odometry_heading_rad: (s.right_odometry_m - s.left_odometry_m) / wheel_base,
-            };
-            let pose = if args.record_poses { frame.pose } else { None };
+            let reply = machine.frame(&frame.frame())?;
             // The hop is stamped once the step is done, so that its send time closes
             // the stage's compute.
-            let stamp = || Header::forward(&vh, StageId::Graph, received);
-            if let Mode::Exploring { until } = mode
-                && seq >= until
-            {
-                // A restart after exploration had ended: the graph is as it was saved.
-                end_exploration(&learner, &file, &ports, stamp())?;
-                mode = Mode::Holding;
-            }
-            let (wheels, goal) = match &mut mode {
-                Mode::Exploring { until } => {
-                    let last = seq + 1 >= *until;
-                    let step = learner.step(&input)?;
-                    // Evaluation only: the true pose goes into the new node after the
-                    // step that made it, never into the step.
-                    if let Some(p) = pose {
-                        for e in &step.events {
-                            if let Event::NodeAdded(n) = *e {
-                                learner.record_pose(n, p)?;
-                            }
-                        }
-                    }
-                    let header = stamp();
-                    // The goal first: homing applies it before the next frame's ring.
-                    let goal = match &step.goal {
-                        Some(g) => Some(ports.goal(header, g)?),
-                        None => None,
-                    };
-                    let components = learner.graph().components();
-                    for e in &step.events {
-                        let (kind, a, b) = match *e {
-                            Event::NodeAdded(n) => (GraphEventKind::NodeAdded, n, 0),
-                            Event::LinkAdded(a, b) => (GraphEventKind::LinkAdded, a, b),
-                            Event::NonLink(a, b) => (GraphEventKind::NonLink, a, b),
-                            Event::NewComponent(n) => (GraphEventKind::NewComponent, n, 0),
-                        };
-                        let component = components.get(a as usize).copied().unwrap_or(a);
-                        ports.event(header, kind, a, b, component)?;
-                    }
-                    if last {
-                        end_exploration(&learner, &file, &ports, header)?;
-                        mode = Mode::Holding;
-                    }
-                    ((step.left_mps, step.right_mps), goal)
-                }
-                Mode::Trial {
-                    id,
-                    route,
-                    start_seq,
-                } if seq >= *start_seq => {
-                    let step = route.step(learner.graph(), &input)?;
-                    let header = stamp();
-                    let goal = match &step.goal {
-                        Some(g) => Some(ports.goal(header, g)?),
-                        None => None,
-                    };
-                    if let Some(end) = step.end {
-                        let state = match end {
-                            RouteEnd::Arrived => TrialState::Arrived,
-                            RouteEnd::TimedOut => TrialState::TimedOut,
-                            RouteEnd::NoPath => TrialState::NoPath,
-                            RouteEnd::Lost => TrialState::Lost,
-                        };
-                        last_report = Some(ports.report(header, *id, state, route)?);
-                        mode = Mode::Holding;
-                    }
-                    ((step.left_mps, step.right_mps), goal)
-                }
-                Mode::Holding | Mode::Trial { .. } => ((0.0, 0.0), None),
+            let header = Header::forward(&frame.vector_header, StageId::Graph, received);
+            // The goal first: homing applies it before the next frame's ring.
+            let goal = match &reply.goal {
+                Some(g) => Some(ports.goal(header, g)?),
+                None => None,
             };
-            let m = MotionCommand::new(stamp(), wheels.0 as f32, wheels.1 as f32);
+            for c in &reply.changes {
+                let (kind, ab) = match c.event {
+                    Event::NodeAdded(n) => (GraphEventKind::NodeAdded, (n, 0)),
+                    Event::LinkAdded(a, b) => (GraphEventKind::LinkAdded, (a, b)),
+                    Event::NonLink(a, b) => (GraphEventKind::NonLink, (a, b)),
+                    Event::NewComponent(n) => (GraphEventKind::NewComponent, (n, 0)),
+                };
+                ports.event(header, kind, ab, c.component)?;
+            }
+            if reply.explored {
+                end_exploration(machine.graph(), &file, &ports, header)?;
+            }
+            if let Some(r) = &reply.report {
+                ports.report(header, r)?;
+            }
+            let m = MotionCommand::new(header, reply.left_mps as f32, reply.right_mps as f32);
             ports.motion.send(m)?;
-            once.done(seq, Answer { motion: m, goal });
+            once.done(frame.seq, Answer { motion: m, goal });
             answered += 1;
             if args.max_frames.is_some_and(|max| answered >= max) {
-                learner.graph().checkpoint(&file)?;
-                return Ok(());
+                break;
             }
         }
-        // Frames far behind the newest can no longer complete (a restart upstream).
-        if let Some(&newest) = frames.keys().next_back() {
-            frames.retain(|&k, _| k + 64 > newest);
+        if args.max_frames.is_some_and(|max| answered >= max) {
+            break;
         }
     }
-    learner.graph().checkpoint(&file)?;
+    machine.graph().checkpoint(&file)?;
     Ok(())
 }
 
 /// Saves the explored graph and says so on `graph/event`.
-fn end_exploration(
-    learner: &Learner,
-    file: &std::path::Path,
-    ports: &Ports,
-    header: Header,
-) -> Result<()> {
-    let g = learner.graph();
+fn end_exploration(g: &ViewGraph, file: &Path, ports: &Ports, header: Header) -> Result<()> {
     g.checkpoint(file)?;
+    let counts = (g.node_count() as u64, g.link_count() as u64);
     ports.event(
         header,
         GraphEventKind::Explored,
-        g.node_count() as u64,
-        g.link_count() as u64,
+        counts,
         g.component_count() as u64,
     )
-}
-
-/// Takes a trial command: refused while exploring or for nodes the graph lacks; a repeat
-/// of the trial under way or just ended is answered with its last report.
-fn take_command(
-    c: &GraphCommand,
-    mode: &mut Mode,
-    last_report: &mut Option<TrialReport>,
-    graph: &ViewGraph,
-    config: &LearnerConfig,
-    ports: &Ports,
-) -> Result<()> {
-    let header = Header::new(c.start_seq, monotonic_ns());
-    let refuse = |why: &str| -> Result<()> {
-        eprintln!("vg-graph: trial {} refused: {why}", c.trial);
-        ports.reports.send(TrialReport {
-            header,
-            trial: c.trial,
-            state: TrialState::Refused as u32,
-            replans: 0,
-            driven_m: 0.0,
-        })?;
-        Ok(())
-    };
-    match mode {
-        Mode::Exploring { .. } => return refuse("exploration has not ended"),
-        Mode::Trial { id, route, .. } if *id == c.trial => {
-            ports.report(header, c.trial, TrialState::Started, route)?;
-            return Ok(());
-        }
-        _ => {}
-    }
-    if let Some(r) = last_report.filter(|r| r.trial == c.trial) {
-        ports.reports.send(r)?;
-        return Ok(());
-    }
-    let route = match TrialKind::from_u32(c.kind) {
-        Some(TrialKind::Home) => Route::home(graph, c.target, config.clone()),
-        Some(TrialKind::Navigate) if graph.node(c.from).is_some() => {
-            Route::navigate(graph, c.from, c.target, config.clone())
-        }
-        Some(TrialKind::Navigate) => return refuse(&format!("the graph has no node {}", c.from)),
-        None => return refuse(&format!("unknown trial kind {}", c.kind)),
-    };
-    let route = match route {
-        Ok(r) => r,
-        Err(e) => return refuse(&e.to_string()),
-    };
-    // Homing gets the first goal before the trial's first frame exists.
-    if let Some(g) = route.first_goal(graph) {
-        ports.goal(header, &g)?;
-    }
-    ports.report(header, c.trial, TrialState::Started, &route)?;
-    *mode = Mode::Trial {
-        id: c.trial,
-        route: Box::new(route),
-        start_seq: c.start_seq,
-    };
-    Ok(())
 }

@@ -87,12 +87,18 @@ fn run(args: &Args) -> Result<()> {
     let goals = bus.subscriber(&topics::HOMING_GOAL)?;
     let vectors = bus.publisher(&topics::HOMING_VECTOR)?;
     let waitset = bus.waitset()?;
-    let _rings = waitset
-        .attach_notification(&rings)
-        .map_err(|e| anyhow!("attaching vision/ring to the WaitSet: {e:?}"))?;
-    let _goals = waitset
-        .attach_notification(&goals)
-        .map_err(|e| anyhow!("attaching homing/goal to the WaitSet: {e:?}"))?;
+    let _rings = waitset.attach_notification(&rings).map_err(|e| {
+        anyhow!(
+            "attaching {} to the WaitSet: {e:?}",
+            topics::VISION_RING.name
+        )
+    })?;
+    let _goals = waitset.attach_notification(&goals).map_err(|e| {
+        anyhow!(
+            "attaching {} to the WaitSet: {e:?}",
+            topics::HOMING_GOAL.name
+        )
+    })?;
     let mut once = OnePerSeq::<HomingVector>::new();
     loop {
         if !wait(&waitset)? {

@@ -65,9 +65,11 @@ fn run(args: &Args) -> Result<()> {
     let waitset = bus.waitset()?;
     let _guard = waitset
         .attach_notification(&frames)
-        .map_err(|e| anyhow!("attaching camera/frame to the WaitSet: {e:?}"))?;
+        .map_err(|e| anyhow!("attaching {} to the WaitSet: {e:?}", frames.service()))?;
     let mut unwarper: Option<Unwarper> = None;
     let mut size = (0, 0);
+    // Frames whose size is beyond a frame's storage (only a faulty publisher sends one).
+    let mut rejected = 0u64;
     let mut once = OnePerSeq::<RingView>::new();
     loop {
         if !wait(&waitset)? {
@@ -79,7 +81,17 @@ fn run(args: &Args) -> Result<()> {
             if !once.is_new(seq, |out| rings.send(*out))? {
                 continue;
             }
-            let (w, h) = (frame.width_px, frame.height_px);
+            let (w, h) = (frame.width_px(), frame.height_px());
+            let pixels = match frame.image() {
+                Ok(p) => p,
+                Err(e) => {
+                    rejected += 1;
+                    if rejected.is_power_of_two() {
+                        eprintln!("vg-unwarp: frame {seq} rejected ({rejected} so far): {e}");
+                    }
+                    continue;
+                }
+            };
             if unwarper.is_none() || size != (w, h) {
                 let m = mirror.unwrap_or_else(|| MirrorCalibration::for_square_image(w.min(h)));
                 let u = Unwarper::new(&m, w, h, config.clone())
@@ -90,7 +102,7 @@ fn run(args: &Args) -> Result<()> {
             let Some(u) = unwarper.as_mut() else {
                 continue;
             };
-            let ring = u.step(frame.pixels(), w, h)?;
+            let ring = u.step(pixels, w, h)?;
             let msg = RingView::new(
                 Header::forward(&frame.header, StageId::Unwarp, received),
                 &ring,
