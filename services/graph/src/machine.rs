@@ -169,13 +169,6 @@ pub struct Report {
     pub driven_m: f64,
 }
 
-impl Report {
-    /// Whether the trial is over.
-    pub fn is_final(&self) -> bool {
-        !matches!(self.state, TrialState::Started)
-    }
-}
-
 impl From<RouteEnd> for TrialState {
     fn from(end: RouteEnd) -> TrialState {
         match end {
@@ -321,11 +314,6 @@ impl Machine {
     /// The graph so far.
     pub fn graph(&self) -> &ViewGraph {
         self.learner.graph()
-    }
-
-    /// The learner (its graph and settings).
-    pub fn learner(&self) -> &Learner {
-        &self.learner
     }
 
     /// The settings.
