@@ -350,7 +350,12 @@ impl Machine {
                         }
                     }
                 }
-                let components = self.learner.graph().components();
+                // Components only on frames that change the graph (most change nothing).
+                let components = if step.events.is_empty() {
+                    Vec::new()
+                } else {
+                    self.learner.graph().components()
+                };
                 let changes = step
                     .events
                     .iter()
