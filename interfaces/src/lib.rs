@@ -36,3 +36,14 @@ pub use header::{Header, Hop, MAX_HOPS, StageId};
 pub use iceoryx2::prelude::ZeroCopySend;
 pub use messages::MessageError;
 pub use time::monotonic_ns;
+
+/// Wraps an angle to (−π, π]: how every bearing and heading in a message is expressed
+/// (the simulator, vision and the graph all wrap with this one function).
+pub fn wrap_pi(a: f64) -> f64 {
+    let w = a.rem_euclid(std::f64::consts::TAU);
+    if w > std::f64::consts::PI {
+        w - std::f64::consts::TAU
+    } else {
+        w
+    }
+}

@@ -40,15 +40,7 @@ pub fn wrap_tau(a: f64) -> f64 {
     a.rem_euclid(std::f64::consts::TAU)
 }
 
-/// Wraps an angle to (−π, π].
-pub fn wrap_pi(a: f64) -> f64 {
-    let w = wrap_tau(a);
-    if w > std::f64::consts::PI {
-        w - std::f64::consts::TAU
-    } else {
-        w
-    }
-}
+pub use vg_interfaces::wrap_pi;
 
 /// A line segment from `a` to `b`.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,6 +1,7 @@
 //! `vg bench homing`: the fast exhaustive homing search against the plain reference, on
 //! the same inputs, in one run.
 
+use crate::stats::median;
 use std::f64::consts::TAU;
 use std::time::Instant;
 
@@ -32,19 +33,6 @@ pub struct HomingBench {
     pub inputs: usize,
     /// Median time to prepare a snapshot's warp tables (once per goal), µs.
     pub prepare_us: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        return f64::NAN;
-    }
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// Times both searches on `inputs` random pairs of views of `world`.
@@ -83,7 +71,7 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
                 == (want.rho_index, want.alpha_index, want.psi_index);
         }
     }
-    let (naive_us, fast_us) = (median(naive), median(fast));
+    let (naive_us, fast_us) = (median(&naive), median(&fast));
     Ok(HomingBench {
         ring: source.samples,
         grid: format!("{}x{}x{}", grid.rho.len(), grid.alphas, grid.psis),
@@ -92,6 +80,6 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         speedup: naive_us / fast_us,
         same_result: same,
         inputs: inputs.max(1),
-        prepare_us: median(prep),
+        prepare_us: median(&prep),
     })
 }

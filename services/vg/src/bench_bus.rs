@@ -412,11 +412,7 @@ fn wait_connected(mut connected: impl FnMut() -> Result<bool>) -> Result<()> {
 fn quantile_us(v: &[u64], q: f64) -> f64 {
     let mut s = v.to_vec();
     s.sort_unstable();
-    if s.is_empty() {
-        return 0.0;
-    }
-    let rank = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len());
-    s[rank - 1] as f64 / 1000.0
+    crate::stats::quantile(&s, q).map_or(0.0, |ns| ns as f64 / 1000.0)
 }
 
 /// Runs `vg bench bus`: `frames` frames of `bytes` pixels each way, after 20 warm-up

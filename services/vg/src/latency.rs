@@ -276,14 +276,7 @@ fn to_us_sorted(ns: &[u64]) -> Vec<f64> {
     v
 }
 
-/// The `q` quantile of sorted `v` (nearest rank).
-fn quantile(v: &[f64], q: f64) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
-    Some(v[rank - 1])
-}
+use crate::stats::quantile;
 
 fn percentiles(ns: &[u64]) -> Percentiles {
     let v = to_us_sorted(ns);

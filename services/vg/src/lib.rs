@@ -30,6 +30,7 @@ pub mod navigation;
 pub mod plot;
 pub mod record;
 pub mod run;
+pub mod stats;
 pub mod topic_cmd;
 pub mod views;
 pub mod world_cmd;

@@ -180,20 +180,7 @@ fn share(k: usize, n: usize) -> f64 {
     if n == 0 { 0.0 } else { k as f64 / n as f64 }
 }
 
-/// The median of `v` (0 when empty; infinities sort last).
-pub fn median(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let m = s.len() / 2;
-    if s.len() % 2 == 1 {
-        s[m]
-    } else {
-        0.5 * (s[m - 1] + s[m])
-    }
-}
+pub use crate::stats::median;
 
 /// The longest stretch of exploration with no node and no link added, s: between the
 /// points of `growth` (in time order) where the counts change, from 0 to `duration_s`.

@@ -26,12 +26,4 @@ pub mod homing;
 pub mod unwarp;
 pub mod view;
 
-/// Wraps an angle to (−π, π].
-pub fn wrap_pi(a: f64) -> f64 {
-    let w = a.rem_euclid(std::f64::consts::TAU);
-    if w > std::f64::consts::PI {
-        w - std::f64::consts::TAU
-    } else {
-        w
-    }
-}
+pub use vg_interfaces::wrap_pi;
