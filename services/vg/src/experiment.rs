@@ -12,7 +12,8 @@ use vg_graph::{Strategy, ViewGraph};
 use vg_sim::World;
 
 use crate::explore::{ExploreConfig, explore};
-use crate::navigation::{RunInfo, run_on};
+use crate::navigation::run_on;
+use crate::run_info::RunInfo;
 
 /// The strategies compared when none are named.
 pub const STRATEGIES: [&str; 7] = [
@@ -117,7 +118,7 @@ fn one(job: &Job, duration_s: f64, trials: usize) -> Result<Run> {
         close: None,
         calibration: None,
         classifier: crate::explore::ClassifierKind::Learned,
-        t_d: crate::explore::LOOP_T_D,
+        t_d: crate::harness::LOOP_T_D,
     };
     let (result, graph) = explore(&job.world, &config, &mut |_| {})?;
     let info = RunInfo {

@@ -1,31 +1,20 @@
-//! `vg explore`: the in-process harness. The simulated robot, unwarping, homing and the
-//! graph learner are stepped in lockstep in one process, with no bus: the very step
-//! functions the deployment's processes run. Then the link test: from each link's start
-//! node (teleported there) home to its end node.
+//! `vg explore`: exploration in the in-process harness ([`crate::harness`]), then the
+//! link test: from each link's start node (teleported there) home to its end node.
 
 use std::path::Path;
 
 use anyhow::Result;
 use serde::Serialize;
-use vg_driver_sim::SimDriver;
 use vg_graph::calibration::Calibration;
-use vg_graph::learner::{Event, LearnerConfig, VectorIn};
-use vg_graph::machine::{Frame, Machine, MachineConfig, Reply, Report, Trial, TrialRequest};
-use vg_graph::{GoalOut, Strategy, ViewGraph};
-use vg_interfaces::Header;
-use vg_interfaces::camera::MirrorCalibration;
-use vg_interfaces::messages::{SensorReading, TrialState};
-use vg_sim::{CameraConfig, Pose, SimConfig, Simulation, World};
-use vg_vision::homer::{ArrivalConfig, Homer};
-use vg_vision::homing::{HomingGrid, WarpModel};
-use vg_vision::unwarp::{UnwarpConfig, Unwarper};
-use vg_vision::view::contrast_stretch;
+use vg_graph::learner::{Event, LearnerConfig};
+use vg_graph::machine::{Machine, MachineConfig, Trial};
+use vg_graph::{Strategy, ViewGraph};
+use vg_interfaces::messages::TrialState;
+use vg_sim::World;
 
 use crate::error::input;
+use crate::harness::{Growth, RING, Robot, off_by, run_trial, step_frame};
 use crate::link_test::{self, LinkTest, LinkTry, TryOutcome};
-
-/// Ring samples of the robot's views.
-pub const RING: usize = 72;
 
 /// The settings of one exploration.
 #[derive(Debug, Clone, PartialEq)]
@@ -51,14 +40,6 @@ pub struct ExploreConfig {
     /// paper's Fig. 2: 0.1).
     pub t_d: f64,
 }
-
-/// The paper's t_d, a tenth of the arena's diagonal (Fig. 2).
-pub const PAPER_T_D: f64 = 0.1;
-
-/// The t_d graph learning runs with by default, as a fraction of the diagonal: half the
-/// paper's, which gave the best link test and navigation of 0.03, 0.05, 0.07 and 0.1
-/// (the README's t_d table).
-pub const LOOP_T_D: f64 = 0.05;
 
 /// Training pairs of the calibration before exploring.
 pub const CALIBRATION_PAIRS: usize = 1000;
@@ -96,17 +77,6 @@ pub fn calibrate(
     )
 }
 
-/// One point of the growth curve.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Growth {
-    /// Time, s.
-    pub t_s: f64,
-    /// Nodes then.
-    pub nodes: usize,
-    /// Links then.
-    pub links: usize,
-}
-
 /// `vg explore`'s JSON (DESIGN §8).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ExploreResult {
@@ -139,185 +109,6 @@ pub struct ExploreResult {
     pub strategy: String,
     /// Frames stepped (exploration and link test).
     pub frames: u64,
-}
-
-/// The robot and its vision pipeline, stepped in lockstep.
-pub struct Robot {
-    driver: SimDriver,
-    unwarp: Option<Unwarper>,
-    homer: Homer,
-    image: Vec<u8>,
-}
-
-impl Robot {
-    /// A robot in `world`.
-    pub fn new(world: World, seed: u64, rate_hz: f64, ideal_views: bool) -> Result<Robot> {
-        let camera = CameraConfig {
-            mirror: MirrorCalibration::for_square_image(256),
-            ..CameraConfig::default()
-        };
-        let config = SimConfig {
-            camera: camera.clone(),
-            ..SimConfig::default()
-        };
-        let sim = Simulation::new(world, config, seed).map_err(|e| input(e.to_string()))?;
-        let unwarp = if ideal_views {
-            None
-        } else {
-            Some(Unwarper::new(
-                &camera.mirror,
-                256,
-                256,
-                UnwarpConfig::default(),
-            )?)
-        };
-        let driver = SimDriver::new(sim, 1.0 / rate_hz);
-        let image = vec![0u8; driver.image_len()];
-        Ok(Robot {
-            driver,
-            unwarp,
-            homer: Homer::new(
-                HomingGrid::for_ring(RING),
-                WarpModel::Exact,
-                ArrivalConfig::default(),
-            ),
-            image,
-        })
-    }
-
-    /// The simulation.
-    pub fn sim(&self) -> &Simulation {
-        self.driver.sim()
-    }
-
-    /// Simulated time, s.
-    pub fn t_s(&self) -> f64 {
-        self.driver.sim().time_s()
-    }
-
-    /// This frame's ring and home vector (what vg-unwarp and vg-homing publish).
-    pub fn sense(&mut self) -> Result<(Vec<f32>, Option<VectorIn>)> {
-        let ring = match &mut self.unwarp {
-            Some(u) => {
-                self.driver.render_frame(&mut self.image)?;
-                u.step(&self.image, 256, 256)?
-            }
-            None => {
-                let p = self.driver.sim().pose();
-                let mut r = self.driver.sim_mut().ideal_ring_at(&p);
-                contrast_stretch(&mut r);
-                r
-            }
-        };
-        let v = self.homer.step(&ring)?;
-        // At the precision homing/vector carries (f32), so that this harness and the
-        // processes compute the same.
-        let vector = v.goal_id.map(|id| VectorIn {
-            goal_id: id,
-            direction_rad: f64::from(v.direction_rad as f32),
-            arrived: v.arrived,
-        });
-        Ok((ring, vector))
-    }
-
-    /// The true pose as a node records it (evaluation only).
-    pub fn pose(&self) -> [f64; 3] {
-        let p = self.driver.sim().pose();
-        [p.x_m, p.y_m, p.heading_rad]
-    }
-
-    /// Sequence number of the current frame.
-    pub fn seq(&self) -> u64 {
-        self.driver.seq()
-    }
-
-    /// The current frame's sensors, as the driver publishes them on `robot/sensors`.
-    pub fn sensors(&self) -> SensorReading {
-        self.driver
-            .sensor_reading(Header::new(self.driver.seq(), 0))
-    }
-
-    /// Applies a goal command to homing (effective from the next frame, as over the bus).
-    pub fn goal(&mut self, goal: &GoalOut) -> Result<()> {
-        match goal {
-            GoalOut::Home { id, snapshot } => self.homer.set_goal(*id, snapshot)?,
-            GoalOut::Cancel => self.homer.cancel(),
-        }
-        Ok(())
-    }
-
-    /// Drives the wheels for one frame, at the precision robot/motion carries (f32).
-    pub fn advance(&mut self, left: f64, right: f64) {
-        self.driver
-            .advance(f64::from(left as f32), f64::from(right as f32));
-    }
-
-    /// Teleports the robot (and forgets the unwarping filter's past).
-    pub fn teleport(&mut self, pose: Pose) -> Result<()> {
-        self.driver
-            .sim_mut()
-            .teleport(pose)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if let Some(u) = &mut self.unwarp {
-            u.reset();
-        }
-        self.homer.cancel();
-        Ok(())
-    }
-}
-
-/// One lockstep frame: the robot senses (camera, unwarping, homing), the graph's
-/// machine steps — as in the `vg-graph` process, with the true pose for new nodes
-/// (evaluation) — the goal goes to homing for the next frame, and the wheel command
-/// moves the robot, unless a trial ended on this frame: the robot is then left where
-/// it ended.
-pub fn step_frame(robot: &mut Robot, machine: &mut Machine) -> Result<Reply> {
-    let (ring, vector) = robot.sense()?;
-    let sensors = robot.sensors();
-    let reply = machine.frame(&Frame {
-        seq: robot.seq(),
-        ring: &ring,
-        vector,
-        sensors: &sensors,
-        pose: Some(robot.pose()),
-    })?;
-    if let Some(g) = &reply.goal {
-        robot.goal(g)?;
-    }
-    if reply.report.is_none() {
-        robot.advance(reply.left_mps, reply.right_mps);
-    }
-    Ok(reply)
-}
-
-/// Runs trial `id` on the machine, frame by frame as the graph process does: the
-/// request, its first goal before the first frame, then [`step_frame`] until the trial
-/// ends. Returns its final report and the frames used.
-pub fn run_trial(
-    robot: &mut Robot,
-    machine: &mut Machine,
-    id: u64,
-    trial: Trial,
-) -> Result<(Report, u64)> {
-    let reply = machine.command(&TrialRequest {
-        trial: id,
-        start_seq: robot.seq(),
-        trial_kind: trial,
-    });
-    if let Some(why) = reply.refused {
-        return Err(anyhow::anyhow!("trial {id} refused: {why}"));
-    }
-    if let Some(g) = &reply.goal {
-        robot.goal(g)?;
-    }
-    let mut frames = 0;
-    loop {
-        let reply = step_frame(robot, machine)?;
-        frames += 1;
-        if let Some(report) = reply.report {
-            return Ok((report, frames));
-        }
-    }
 }
 
 /// Explores `world` for `config.duration_s` and runs the link test.
@@ -453,11 +244,6 @@ pub fn try_link(
     })
 }
 
-/// How far `pose` is from `xy`, m.
-pub fn off_by(pose: Pose, xy: [f64; 2]) -> f64 {
-    (pose.x_m - xy[0]).hypot(pose.y_m - xy[1])
-}
-
 /// Writes graph.bin, graph.png, growth.png and run.json (what later commands need to
 /// know of this run) into `dir`.
 pub fn write_outputs(
@@ -470,7 +256,7 @@ pub fn write_outputs(
 ) -> Result<()> {
     graph.save(&dir.join("graph.bin"))?;
     result.calibration.save(&dir.join("calibration.json"))?;
-    let info = crate::navigation::RunInfo {
+    let info = crate::run_info::RunInfo {
         world: world_path.display().to_string(),
         seed: config.seed,
         close_threshold: result.close_threshold,

@@ -11,7 +11,7 @@ use serde::Serialize;
 use vg_graph::{EdgeKind, ViewGraph};
 
 use crate::error::input;
-use crate::explore::RING;
+use crate::harness::RING;
 
 /// An export format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -8,7 +8,7 @@ use plotters::prelude::*;
 use vg_graph::{EdgeKind, ViewGraph};
 use vg_sim::World;
 
-use crate::explore::Growth;
+use crate::harness::Growth;
 use crate::plot::{chart, finish, plot_error};
 use crate::world_cmd::{paint_world, to_px, top_view_size};
 

@@ -16,7 +16,7 @@ use serde::Serialize;
 use vg_graph::{EdgeKind, ViewGraph};
 use vg_sim::{Pose, SimConfig, Simulation, World};
 
-use crate::explore::Growth;
+use crate::harness::Growth;
 
 /// Frames at the source within which a declared arrival counts as "before moving".
 pub const START_FRAMES: u64 = 5;

@@ -194,7 +194,7 @@ enum Command {
         /// The classifier's spatial scale t_d as a fraction of the arena's diagonal:
         /// "close" means nearer than this. The default is half the paper's Fig. 2 value
         /// (0.1), which makes links too long to home along reliably.
-        #[arg(long, default_value_t = vg::explore::LOOP_T_D)]
+        #[arg(long, default_value_t = vg::harness::LOOP_T_D)]
         t_d: f64,
         /// Which classifier decides "close": the learned one on the few nodes the
         /// pruned distance search leaves, or the paper's threshold alone.

@@ -13,36 +13,15 @@ use std::path::Path;
 use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use vg_graph::learner::LearnerConfig;
 use vg_graph::machine::{Machine, MachineConfig, Trial};
 use vg_graph::{RouteEnd, Strategy, ViewGraph};
 use vg_sim::{Pose, World};
 
 use crate::error::input;
-use crate::explore::{RING, Robot, off_by, run_trial};
-
-/// What `vg explore` records next to graph.bin so that later commands use the same world
-/// and settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunInfo {
-    /// The world file.
-    pub world: String,
-    /// The exploration's seed.
-    pub seed: u64,
-    /// The classifier threshold.
-    pub close_threshold: f32,
-    /// Control rate, Hz.
-    pub rate_hz: f64,
-    /// Whether views skipped the camera.
-    pub ideal_views: bool,
-    /// The strategy spec.
-    pub strategy: String,
-    /// The classifier's spatial scale t_d, m (absent in folders from before it was
-    /// recorded: a tenth of the diagonal, as they used).
-    #[serde(default)]
-    pub t_d_m: Option<f64>,
-}
+use crate::harness::{PAPER_T_D, Robot, off_by, run_trial};
+use crate::run_info::{RunInfo, load};
 
 /// `vg eval navigation`'s JSON (DESIGN §8).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -70,23 +49,6 @@ pub struct Failures {
     pub lost: usize,
     /// The robot judged itself at the goal but was off by more than the tolerance.
     pub off_target: usize,
-}
-
-/// Reads DIR/run.json and DIR/graph.bin; every fault is an input error naming the file.
-pub fn load(dir: &Path) -> Result<(RunInfo, World, ViewGraph)> {
-    let info_path = dir.join("run.json");
-    let text = std::fs::read_to_string(&info_path).map_err(|e| {
-        input(format!(
-            "{}: cannot read: {e} (is {} a vg explore folder?)",
-            info_path.display(),
-            dir.display()
-        ))
-    })?;
-    let info: RunInfo =
-        serde_json::from_str(&text).map_err(|e| input(format!("{}: {e}", info_path.display())))?;
-    let world = crate::world_cmd::load_world(Path::new(&info.world))?;
-    let graph = ViewGraph::load(&dir.join("graph.bin"), RING).map_err(|e| input(e.to_string()))?;
-    Ok((info, world, graph))
 }
 
 /// Shortest path length (m) between two points through the free space of `world` (for a
@@ -202,9 +164,7 @@ pub fn run_on(
 /// The learner settings trials run with: the run's threshold, t_d and strategy.
 pub fn trial_config(info: &RunInfo, world: &World, seed: u64) -> Result<LearnerConfig> {
     let strategy = Strategy::parse(&info.strategy).map_err(input)?;
-    let t_d_m = info
-        .t_d_m
-        .unwrap_or(crate::explore::PAPER_T_D * world.diagonal_m());
+    let t_d_m = info.t_d_m.unwrap_or(PAPER_T_D * world.diagonal_m());
     // (Folders from before t_d was recorded were explored with the paper's tenth.)
     Ok(LearnerConfig::new(
         info.close_threshold,

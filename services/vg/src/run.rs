@@ -28,11 +28,13 @@ use vg_interfaces::{Header, monotonic_ns, topics};
 use vg_sim::{Pose, World};
 
 use crate::error::input;
-use crate::explore::{ClassifierKind, Growth, LOOP_T_D, RING, off_by};
+use crate::explore::ClassifierKind;
+use crate::harness::{Growth, LOOP_T_D, RING, off_by};
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
 use crate::link_test::{self, LinkTest, TryOutcome};
-use crate::navigation::{NavigationResult, Outcome, RunInfo, trial_pairs};
+use crate::navigation::{NavigationResult, Outcome, trial_pairs};
+use crate::run_info::RunInfo;
 
 /// The default deployment.
 pub const DEFAULT_LAUNCH: &str = "launch/sim.toml";
