@@ -5,6 +5,13 @@
 //! so tests never see each other's samples, and every process a test starts is killed by
 //! pid when its [`Proc`] is dropped, pass or fail; the dead nodes it leaves in iceoryx2
 //! are cleaned up then.
+//!
+//! ```
+//! let a = vg_tests::unique_prefix("doc");
+//! let b = vg_tests::unique_prefix("doc");
+//! assert!(a.starts_with("vgt-") && a.ends_with("-doc"));
+//! assert_ne!(a, b, "no two tests share a prefix");
+//! ```
 
 #![warn(missing_docs)]
 

@@ -3,6 +3,17 @@
 //! `vg-driver-khepera` process moves samples between the bus and a [`Link`]; the
 //! `vg-khepera-emu` process plays the robot on a pseudo-terminal, backed by the
 //! simulator.
+//!
+//! ```
+//! use vg_driver_khepera::protocol::{Command, Reply, parse_reply};
+//!
+//! let ask = Command::ReadPosition;
+//! assert_eq!(ask.encode(), b"H\n");
+//! // The robot's answer, without its line end; line noise is an error, never a panic.
+//! assert_eq!(parse_reply(&ask, b"h,120,-40")?, Reply::Positions(120, -40));
+//! assert!(parse_reply(&ask, b"h,12x,4").is_err());
+//! # Ok::<(), vg_driver_khepera::protocol::ProtocolError>(())
+//! ```
 
 #![warn(missing_docs)]
 

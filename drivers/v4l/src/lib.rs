@@ -1,6 +1,17 @@
 //! What the V4L2 camera driver does to a captured buffer: GREY is copied row by row
 //! (dropping any row padding), YUYV keeps its luma bytes. The capture itself (the `v4l`
 //! crate, mmap streaming) is in the `vg-driver-v4l` process.
+//!
+//! ```
+//! use vg_driver_v4l::{PixelFormat, to_grey};
+//!
+//! // Two YUYV rows of two pixels, each row padded to 6 bytes: only the luma is kept.
+//! let buffer = [10, 128, 20, 128, 0, 0, 30, 128, 40, 128];
+//! let mut grey = [0u8; 4];
+//! to_grey(PixelFormat::Yuyv, &buffer, 2, 2, 6, &mut grey)?;
+//! assert_eq!(grey, [10, 20, 30, 40]);
+//! # Ok::<(), vg_driver_v4l::ConvertError>(())
+//! ```
 
 #![warn(missing_docs)]
 

@@ -1,5 +1,23 @@
 //! Graph learning after the paper: the view graph, route learning, link verification,
 //! exploration strategies, emergency behaviours and planning.
+//!
+//! - [`graph`]: the view graph (nodes with snapshots, links, non-links), saved and
+//!   journaled.
+//! - [`learner`]: the learner's step function; [`route`]: homing along planned links.
+//! - [`machine`]: explore → hold → trial, the one state machine the `vg-graph` process
+//!   and the in-process harness both run.
+//!
+//! ```
+//! use vg_graph::{EdgeKind, ViewGraph};
+//!
+//! let mut g = ViewGraph::new(4);
+//! let a = g.add_node(&[0.1, 0.2, 0.3, 0.4], 0.0, None)?;
+//! let b = g.add_node(&[0.2, 0.3, 0.4, 0.5], 1.0, None)?;
+//! g.add_edge(a, b, EdgeKind::Link)?;
+//! assert_eq!((g.node_count(), g.link_count(), g.component_count()), (2, 1, 1));
+//! assert_eq!(g.path(a, b, &Default::default()), Some(vec![a, b]));
+//! # Ok::<(), vg_graph::GraphError>(())
+//! ```
 
 #![warn(missing_docs)]
 

@@ -198,7 +198,7 @@ pub fn explore(
     Ok((result, graph))
 }
 
-/// The link test (see [`link_test`](crate::link_test)): each link in both directions,
+/// The link test (see [`crate::link_test`]): each link in both directions,
 /// from the source node's recorded pose, through the same pipeline and machine as
 /// exploration.
 pub fn link_test(

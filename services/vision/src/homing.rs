@@ -9,7 +9,7 @@
 //! by the sum of squared differences; the home direction in the robot's frame is
 //! β = α − ψ + π.
 //!
-//! [`reference`] is the plain nested loop, obviously right. [`PreparedSnapshot::search`]
+//! [`reference()`] is the plain nested loop, obviously right. [`PreparedSnapshot::search`]
 //! is the fast exhaustive one. With α and ψ on the ring's own grid, the warp for α is the
 //! warp for α = 0 shifted by α, so for each (ρ, α) the ψ loop is a circular correlation
 //! of the current view with a warp table of the snapshot. Those tables are computed once
@@ -319,7 +319,7 @@ impl PreparedSnapshot {
     }
 
     /// The fast exhaustive search of the whole grid; returns the same cell as
-    /// [`reference`].
+    /// [`reference()`].
     pub fn search(&self, current: &[f32]) -> Result<Estimate, HomingError> {
         check_pair(&self.snapshot, current)?;
         let v = self.rotations(current);
