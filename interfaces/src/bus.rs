@@ -27,52 +27,57 @@ pub type Ipc = ipc::Service;
 pub type Received<T> = Sample<Ipc, T, ()>;
 
 /// What went wrong on the bus. Each variant names the service it is about.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum BusError {
     /// The node (this process's handle on iceoryx2) could not be created.
-    #[error("cannot create iceoryx2 node `{name}`: {reason}")]
+    #[error("cannot create iceoryx2 node `{name}`: {source}")]
     Node {
         /// Node name.
         name: String,
-        /// iceoryx2's reason.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Cause,
     },
     /// The prefix and topic do not make a valid service name.
     #[error("invalid service name `{0}`")]
     InvalidName(String),
     /// The service could not be opened or created (for instance: another deployment
     /// created it with a different payload type or size).
-    #[error("cannot open service `{service}`: {reason}")]
+    #[error("cannot open service `{service}`: {source}")]
     Service {
         /// Service name.
         service: String,
-        /// iceoryx2's reason.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Cause,
     },
     /// A port (publisher, subscriber, notifier, listener, client, server) could not be
     /// created.
-    #[error("cannot create a port on `{service}`: {reason}")]
+    #[error("cannot create a port on `{service}`: {source}")]
     Port {
         /// Service name.
         service: String,
-        /// iceoryx2's reason.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Cause,
     },
     /// Sending failed.
-    #[error("cannot send on `{service}`: {reason}")]
+    #[error("cannot send on `{service}`: {source}")]
     Send {
         /// Service name.
         service: String,
-        /// iceoryx2's reason.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Cause,
     },
     /// Receiving failed.
-    #[error("cannot receive on `{service}`: {reason}")]
+    #[error("cannot receive on `{service}`: {source}")]
     Receive {
         /// Service name.
         service: String,
-        /// iceoryx2's reason.
-        reason: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Cause,
     },
     /// A message could not be built.
     #[error("on `{service}`: {source}")]
@@ -81,6 +86,15 @@ pub enum BusError {
         service: String,
         /// What was wrong with it.
         source: MessageError,
+    },
+    /// A port could not be attached to a WaitSet.
+    #[error("cannot attach `{service}` to the WaitSet: {source}")]
+    Attach {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Cause,
     },
     /// No answer within the time allowed.
     #[error("no answer on `{service}` within {timeout_ms} ms")]
@@ -92,8 +106,11 @@ pub enum BusError {
     },
 }
 
-fn reason(e: impl std::fmt::Debug) -> String {
-    format!("{e:?}")
+/// iceoryx2's error behind a [`BusError`], kept as its source.
+pub type Cause = std::sync::Arc<dyn std::error::Error + Send + Sync>;
+
+fn cause(e: impl std::error::Error + Send + Sync + 'static) -> Cause {
+    std::sync::Arc::new(e)
 }
 
 /// One process's attachment to a deployment: an iceoryx2 node and the service prefix.
@@ -107,18 +124,18 @@ impl Bus {
     /// Joins the deployment `prefix` as node `node_name`, first removing what dead
     /// processes left behind.
     pub fn open(prefix: &str, node_name: &str) -> Result<Bus, BusError> {
-        let node_err = |reason: String| BusError::Node {
+        let node_err = |source: Cause| BusError::Node {
             name: node_name.to_owned(),
-            reason,
+            source,
         };
         // iceoryx2 warns on stderr when it runs without a config file, which is how we
         // run it; its errors still show (IOX2_LOG_LEVEL overrides).
         set_log_level_from_env_or(LogLevel::Error);
-        let name = NodeName::new(node_name).map_err(|e| node_err(reason(e)))?;
+        let name = NodeName::new(node_name).map_err(|e| node_err(cause(e)))?;
         let node = NodeBuilder::new()
             .name(&name)
             .create::<Ipc>()
-            .map_err(|e| node_err(reason(e)))?;
+            .map_err(|e| node_err(cause(e)))?;
         node.try_cleanup_dead_nodes();
         Ok(Bus {
             node,
@@ -158,7 +175,7 @@ impl Bus {
             .open_or_create()
             .map_err(|e| BusError::Service {
                 service: full.to_owned(),
-                reason: reason(e),
+                source: cause(e),
             })
     }
 
@@ -179,7 +196,7 @@ impl Bus {
             .open_or_create()
             .map_err(|e| BusError::Service {
                 service: full.clone(),
-                reason: reason(e),
+                source: cause(e),
             })?;
         let event = self.event(&full, &sn)?;
         Ok((full, service, event))
@@ -207,7 +224,7 @@ impl Bus {
             }
             Err(e) => Err(BusError::Service {
                 service: full,
-                reason: reason(e),
+                source: cause(e),
             }),
         }
     }
@@ -218,18 +235,18 @@ impl Bus {
         topic: &Topic<T>,
     ) -> Result<Publisher<T>, BusError> {
         let (full, service, event) = self.pubsub(topic)?;
-        let port = |e: String| BusError::Port {
+        let port = |e: Cause| BusError::Port {
             service: full.clone(),
-            reason: e,
+            source: e,
         };
         let publisher = service
             .publisher_builder()
             .create()
-            .map_err(|e| port(reason(e)))?;
+            .map_err(|e| port(cause(e)))?;
         let notifier = event
             .notifier_builder()
             .create()
-            .map_err(|e| port(reason(e)))?;
+            .map_err(|e| port(cause(e)))?;
         Ok(Publisher {
             service: full,
             publisher,
@@ -244,18 +261,18 @@ impl Bus {
         topic: &Topic<T>,
     ) -> Result<Subscriber<T>, BusError> {
         let (full, service, event) = self.pubsub(topic)?;
-        let port = |e: String| BusError::Port {
+        let port = |e: Cause| BusError::Port {
             service: full.clone(),
-            reason: e,
+            source: e,
         };
         let subscriber = service
             .subscriber_builder()
             .create()
-            .map_err(|e| port(reason(e)))?;
+            .map_err(|e| port(cause(e)))?;
         let listener = event
             .listener_builder()
             .create()
-            .map_err(|e| port(reason(e)))?;
+            .map_err(|e| port(cause(e)))?;
         Ok(Subscriber {
             service: full,
             subscriber,
@@ -285,7 +302,7 @@ impl Bus {
             .open_or_create()
             .map_err(|e| BusError::Service {
                 service: full.clone(),
-                reason: reason(e),
+                source: cause(e),
             })?;
         let requests = self.event(&full, &sn)?;
         let (rfull, rsn) = self.name(&format!("{}/response", topics::SIM_CONTROL))?;
@@ -296,23 +313,23 @@ impl Bus {
     /// The simulator's end of `sim/control`.
     pub fn control_server(&self) -> Result<ControlServer, BusError> {
         let (full, service, requests, responses) = self.control()?;
-        let port = |e: String| BusError::Port {
+        let port = |e: Cause| BusError::Port {
             service: full.clone(),
-            reason: e,
+            source: e,
         };
         Ok(ControlServer {
             server: service
                 .server_builder()
                 .create()
-                .map_err(|e| port(reason(e)))?,
+                .map_err(|e| port(cause(e)))?,
             listener: requests
                 .listener_builder()
                 .create()
-                .map_err(|e| port(reason(e)))?,
+                .map_err(|e| port(cause(e)))?,
             notifier: responses
                 .notifier_builder()
                 .create()
-                .map_err(|e| port(reason(e)))?,
+                .map_err(|e| port(cause(e)))?,
             service: full,
         })
     }
@@ -320,23 +337,23 @@ impl Bus {
     /// A tool's end of `sim/control`.
     pub fn control_client(&self) -> Result<ControlClient, BusError> {
         let (full, service, requests, responses) = self.control()?;
-        let port = |e: String| BusError::Port {
+        let port = |e: Cause| BusError::Port {
             service: full.clone(),
-            reason: e,
+            source: e,
         };
         Ok(ControlClient {
             client: service
                 .client_builder()
                 .create()
-                .map_err(|e| port(reason(e)))?,
+                .map_err(|e| port(cause(e)))?,
             notifier: requests
                 .notifier_builder()
                 .create()
-                .map_err(|e| port(reason(e)))?,
+                .map_err(|e| port(cause(e)))?,
             listener: responses
                 .listener_builder()
                 .create()
-                .map_err(|e| port(reason(e)))?,
+                .map_err(|e| port(cause(e)))?,
             service: full,
         })
     }
@@ -347,7 +364,7 @@ impl Bus {
             .create::<Ipc>()
             .map_err(|e| BusError::Port {
                 service: "waitset".into(),
-                reason: reason(e),
+                source: cause(e),
             })
     }
 }
@@ -368,7 +385,7 @@ pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
         .wait_and_process_once(|_| CallbackProgression::Continue)
         .map_err(|e| BusError::Receive {
             service: "waitset".into(),
-            reason: reason(e),
+            source: cause(e),
         })?;
     Ok(!stopping(result))
 }
@@ -388,7 +405,7 @@ pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
     })
     .map_err(|e| BusError::Receive {
         service: format!("{prefix}/*"),
-        reason: reason(e),
+        source: cause(e),
     })?;
     Ok(names.into_iter().collect())
 }
@@ -399,7 +416,7 @@ pub fn wait_timeout(waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool, B
         .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
         .map_err(|e| BusError::Receive {
             service: "waitset".into(),
-            reason: reason(e),
+            source: cause(e),
         })?;
     Ok(!stopping(result))
 }
@@ -438,7 +455,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Publisher<T> {
     pub fn send(&self, value: T) -> Result<(), BusError> {
         self.publisher
             .send_copy(value)
-            .map_err(|e| self.send_err(reason(e)))?;
+            .map_err(|e| self.send_err(cause(e)))?;
         self.notify()
     }
 
@@ -446,13 +463,13 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Publisher<T> {
         self.notifier
             .notify()
             .map(|_| ())
-            .map_err(|e| self.send_err(reason(e)))
+            .map_err(|e| self.send_err(cause(e)))
     }
 
-    fn send_err(&self, reason: String) -> BusError {
+    fn send_err(&self, source: Cause) -> BusError {
         BusError::Send {
             service: self.service.clone(),
-            reason,
+            source,
         }
     }
 }
@@ -469,7 +486,7 @@ impl Publisher<CameraFrame> {
         let mut sample = self
             .publisher
             .loan_uninit()
-            .map_err(|e| self.send_err(reason(e)))?;
+            .map_err(|e| self.send_err(cause(e)))?;
         let slot: &mut MaybeUninit<CameraFrame> = sample.payload_mut();
         let mut slots = self
             .frame_slots
@@ -485,7 +502,7 @@ impl Publisher<CameraFrame> {
         drop(slots);
         // SAFETY: `init` returned Ok, so every field of the frame is initialised.
         let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(|e| self.send_err(reason(e)))?;
+        sample.send().map_err(|e| self.send_err(cause(e)))?;
         self.notify()
     }
 }
@@ -512,14 +529,14 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Subscriber<T> {
         let take = || {
             self.subscriber
                 .receive()
-                .map_err(|e| self.receive_err(reason(e)))
+                .map_err(|e| self.receive_err(cause(e)))
         };
         if let Some(s) = take()? {
             return Ok(Some(s));
         }
         self.listener
             .try_wait(|_| {})
-            .map_err(|e| self.receive_err(reason(e)))?;
+            .map_err(|e| self.receive_err(cause(e)))?;
         take()
     }
 
@@ -537,14 +554,14 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Subscriber<T> {
             }
             self.listener
                 .timed_wait(|_| {}, left.min(Duration::from_millis(50)))
-                .map_err(|e| self.receive_err(reason(e)))?;
+                .map_err(|e| self.receive_err(cause(e)))?;
         }
     }
 
-    fn receive_err(&self, reason: String) -> BusError {
+    fn receive_err(&self, source: Cause) -> BusError {
         BusError::Receive {
             service: self.service.clone(),
-            reason,
+            source,
         }
     }
 }
@@ -572,24 +589,24 @@ impl ControlServer {
         &self,
         mut answer: impl FnMut(&SimControlRequest) -> SimControlResponse,
     ) -> Result<usize, BusError> {
-        let err = |r: String| BusError::Receive {
+        let err = |r: Cause| BusError::Receive {
             service: self.service.clone(),
-            reason: r,
+            source: r,
         };
-        self.listener.try_wait(|_| {}).map_err(|e| err(reason(e)))?;
+        self.listener.try_wait(|_| {}).map_err(|e| err(cause(e)))?;
         let mut n = 0;
-        while let Some(req) = self.server.receive().map_err(|e| err(reason(e)))? {
+        while let Some(req) = self.server.receive().map_err(|e| err(cause(e)))? {
             let resp = answer(req.payload());
             req.send_copy(resp).map_err(|e| BusError::Send {
                 service: self.service.clone(),
-                reason: reason(e),
+                source: cause(e),
             })?;
             n += 1;
         }
         if n > 0 {
             self.notifier.notify().map_err(|e| BusError::Send {
                 service: self.service.clone(),
-                reason: reason(e),
+                source: cause(e),
             })?;
         }
         Ok(n)
@@ -603,6 +620,51 @@ impl FileDescriptorBased for ControlServer {
 }
 
 impl SynchronousMultiplexing for ControlServer {}
+
+/// A port a process waits on: a subscriber or the control server.
+pub trait Waitable: SynchronousMultiplexing + std::fmt::Debug {
+    /// The service name.
+    fn service(&self) -> &str;
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + 'static> Waitable for Subscriber<T> {
+    fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+impl Waitable for ControlServer {
+    fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+/// Attaches a timer to `waitset` that wakes the loop every `period` (deadmen, pacing).
+pub fn attach_interval<'a>(
+    waitset: &'a Waiter,
+    period: Duration,
+) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'static, Ipc>, BusError> {
+    waitset
+        .attach_interval(period)
+        .map_err(|e| BusError::Attach {
+            service: format!("a {} ms timer", period.as_millis()),
+            source: cause(e),
+        })
+}
+
+/// Attaches `port` to `waitset`, so that a sample (or request) on it wakes the loop; the
+/// guard detaches it when dropped.
+pub fn attach<'a>(
+    waitset: &'a Waiter,
+    port: &'a impl Waitable,
+) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, Ipc>, BusError> {
+    waitset
+        .attach_notification(port)
+        .map_err(|e| BusError::Attach {
+            service: port.service().to_owned(),
+            source: cause(e),
+        })
+}
 
 /// A tool's end of `sim/control`.
 #[derive(Debug)]
@@ -620,20 +682,17 @@ impl ControlClient {
         request: SimControlRequest,
         timeout: Duration,
     ) -> Result<SimControlResponse, BusError> {
-        let send = |r: String| BusError::Send {
+        let send = |r: Cause| BusError::Send {
             service: self.service.clone(),
-            reason: r,
+            source: r,
         };
-        let pending = self
-            .client
-            .send_copy(request)
-            .map_err(|e| send(reason(e)))?;
-        self.notifier.notify().map_err(|e| send(reason(e)))?;
+        let pending = self.client.send_copy(request).map_err(|e| send(cause(e)))?;
+        self.notifier.notify().map_err(|e| send(cause(e)))?;
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(resp) = pending.receive().map_err(|e| BusError::Receive {
                 service: self.service.clone(),
-                reason: reason(e),
+                source: cause(e),
             })? {
                 return Ok(*resp.payload());
             }

@@ -129,15 +129,8 @@ fn run(args: &Args) -> Result<()> {
     let bus = Bus::open(&prefix, "sim").context("joining the bus")?;
     let ports = Ports::open(&bus, args.state.clone())?;
     let waitset = bus.waitset()?;
-    let _motion_guard = waitset.attach_notification(&ports.motion).map_err(|e| {
-        anyhow::anyhow!(
-            "attaching {} to the WaitSet: {e:?}",
-            topics::ROBOT_MOTION.name
-        )
-    })?;
-    let _control_guard = waitset
-        .attach_notification(&ports.control)
-        .map_err(|e| anyhow::anyhow!("attaching {} to the WaitSet: {e:?}", topics::SIM_CONTROL))?;
+    let _motion_guard = vg_interfaces::bus::attach(&waitset, &ports.motion)?;
+    let _control_guard = vg_interfaces::bus::attach(&waitset, &ports.control)?;
     match args.clock {
         Clock::Lockstep => lockstep(&ports, &waitset, &mut driver, args),
         Clock::Realtime => realtime(&ports, &waitset, &mut driver, args),
@@ -186,9 +179,7 @@ fn realtime(
     args: &Args,
 ) -> Result<()> {
     let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
-    let tick = waitset
-        .attach_interval(period)
-        .map_err(|e| anyhow::anyhow!("attaching the camera timer: {e:?}"))?;
+    let tick = vg_interfaces::bus::attach_interval(waitset, period)?;
     let epoch = Instant::now();
     let secs = |t: Instant| t.duration_since(epoch).as_secs_f64();
     let mut wheels = WheelTimeline::new(0.0);

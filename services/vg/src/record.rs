@@ -375,8 +375,7 @@ impl<T: Recordable> Tap for vg_interfaces::bus::Subscriber<T> {
         &'a self,
         ws: &'a vg_interfaces::bus::Waiter,
     ) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service>> {
-        ws.attach_notification(self)
-            .map_err(|e| anyhow!("attaching to the WaitSet: {e:?}"))
+        Ok(vg_interfaces::bus::attach(ws, self)?)
     }
 }
 

@@ -490,11 +490,10 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
     let commands = bus.publisher(&topics::GRAPH_COMMAND)?;
     let control = bus.control_client()?;
     let waitset = bus.waitset()?;
-    let attach = |e| anyhow!("attaching to the WaitSet: {e:?}");
-    let _g1 = waitset.attach_notification(&poses).map_err(attach)?;
-    let _g2 = waitset.attach_notification(&events).map_err(attach)?;
-    let _g3 = waitset.attach_notification(&reports).map_err(attach)?;
-    let _g4 = waitset.attach_notification(&motion).map_err(attach)?;
+    let _g1 = vg_interfaces::bus::attach(&waitset, &poses)?;
+    let _g2 = vg_interfaces::bus::attach(&waitset, &events)?;
+    let _g3 = vg_interfaces::bus::attach(&waitset, &reports)?;
+    let _g4 = vg_interfaces::bus::attach(&waitset, &motion)?;
 
     let frames = exploration_frames(d.duration_s, values.rate_hz);
     progress.line(&format!(

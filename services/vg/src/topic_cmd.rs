@@ -247,9 +247,7 @@ fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<u64> {
     let sub = bus.subscriber(topic)?;
     let waitset = bus.waitset()?;
-    let _g = waitset
-        .attach_notification(&sub)
-        .map_err(|e| anyhow::anyhow!("attaching to the WaitSet: {e:?}"))?;
+    let _g = vg_interfaces::bus::attach(&waitset, &sub)?;
     let end = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let mut n = 0;
     loop {
@@ -315,9 +313,7 @@ fn hz_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<Rate> {
     let sub = bus.subscriber(topic)?;
     let waitset = bus.waitset()?;
-    let _g = waitset
-        .attach_notification(&sub)
-        .map_err(|e| anyhow::anyhow!("attaching to the WaitSet: {e:?}"))?;
+    let _g = vg_interfaces::bus::attach(&waitset, &sub)?;
     let start = Instant::now();
     let end = start + Duration::from_secs_f64(seconds);
     let (mut n, mut gaps, mut last) = (0u64, 0u64, None::<u64>);
@@ -376,9 +372,7 @@ pub fn trace(prefix: &str, seconds: f64) -> Result<crate::latency::LatencyLog> {
     let bus = Bus::open(prefix, "vg-trace")?;
     let sub = bus.subscriber(&topics::ROBOT_MOTION)?;
     let waitset = bus.waitset()?;
-    let _g = waitset
-        .attach_notification(&sub)
-        .map_err(|e| anyhow::anyhow!("attaching to the WaitSet: {e:?}"))?;
+    let _g = vg_interfaces::bus::attach(&waitset, &sub)?;
     let end = Instant::now() + Duration::from_secs_f64(seconds);
     let mut log = crate::latency::LatencyLog::new();
     while Instant::now() < end {

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use vg_driver_khepera::{Link, LinkError, Readings, Units, bumpers_from_ir};
 use vg_interfaces::bus::{Bus, Publisher, wait};
@@ -236,13 +236,10 @@ fn run(args: &Args) -> Result<()> {
     let motion = bus.subscriber(&topics::ROBOT_MOTION)?;
     let sensors: Publisher<SensorReading> = bus.publisher(&topics::ROBOT_SENSORS)?;
     let waitset = bus.waitset()?;
-    let attach = |e| anyhow!("attaching to the WaitSet: {e:?}");
-    let _g1 = waitset.attach_notification(&frames).map_err(attach)?;
-    let _g2 = waitset.attach_notification(&motion).map_err(attach)?;
+    let _g1 = vg_interfaces::bus::attach(&waitset, &frames)?;
+    let _g2 = vg_interfaces::bus::attach(&waitset, &motion)?;
     // Wakes the loop for the deadman when nothing else does.
-    let _tick = waitset
-        .attach_interval(Duration::from_millis(50))
-        .map_err(attach)?;
+    let _tick = vg_interfaces::bus::attach_interval(&waitset, Duration::from_millis(50))?;
     let mut once = OnePerSeq::<SensorReading>::new();
     let mut pending: BTreeMap<u64, Header> = BTreeMap::new();
     loop {

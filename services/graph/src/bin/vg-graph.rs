@@ -14,7 +14,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use clap::Parser;
 use vg_graph::calibration::Calibration;
 use vg_graph::learner::{Event, GoalOut, LearnerConfig};
@@ -182,12 +182,11 @@ fn run(args: &Args) -> Result<()> {
         reports: bus.publisher(&topics::GRAPH_TRIAL)?,
     };
     let waitset = bus.waitset()?;
-    let attach = |e| anyhow!("attaching to the WaitSet: {e:?}");
-    let _g1 = waitset.attach_notification(&rings).map_err(attach)?;
-    let _g2 = waitset.attach_notification(&vectors).map_err(attach)?;
-    let _g3 = waitset.attach_notification(&sensors).map_err(attach)?;
-    let _g4 = waitset.attach_notification(&poses).map_err(attach)?;
-    let _g5 = waitset.attach_notification(&commands).map_err(attach)?;
+    let _g1 = vg_interfaces::bus::attach(&waitset, &rings)?;
+    let _g2 = vg_interfaces::bus::attach(&waitset, &vectors)?;
+    let _g3 = vg_interfaces::bus::attach(&waitset, &sensors)?;
+    let _g4 = vg_interfaces::bus::attach(&waitset, &poses)?;
+    let _g5 = vg_interfaces::bus::attach(&waitset, &commands)?;
 
     let mut join = FrameJoin::new(args.record_poses);
     let mut once = OnePerSeq::<Answer>::new();

@@ -3,7 +3,7 @@
 
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use vg_interfaces::bus::{Bus, Subscriber, wait};
 use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
@@ -87,18 +87,8 @@ fn run(args: &Args) -> Result<()> {
     let goals = bus.subscriber(&topics::HOMING_GOAL)?;
     let vectors = bus.publisher(&topics::HOMING_VECTOR)?;
     let waitset = bus.waitset()?;
-    let _rings = waitset.attach_notification(&rings).map_err(|e| {
-        anyhow!(
-            "attaching {} to the WaitSet: {e:?}",
-            topics::VISION_RING.name
-        )
-    })?;
-    let _goals = waitset.attach_notification(&goals).map_err(|e| {
-        anyhow!(
-            "attaching {} to the WaitSet: {e:?}",
-            topics::HOMING_GOAL.name
-        )
-    })?;
+    let _rings = vg_interfaces::bus::attach(&waitset, &rings)?;
+    let _goals = vg_interfaces::bus::attach(&waitset, &goals)?;
     let mut once = OnePerSeq::<HomingVector>::new();
     loop {
         if !wait(&waitset)? {

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use clap::Parser;
 use vg_interfaces::bus::{Bus, wait};
 use vg_interfaces::camera::MirrorCalibration;
@@ -63,9 +63,7 @@ fn run(args: &Args) -> Result<()> {
     let frames = bus.subscriber(&topics::CAMERA_FRAME)?;
     let rings = bus.publisher(&topics::VISION_RING)?;
     let waitset = bus.waitset()?;
-    let _guard = waitset
-        .attach_notification(&frames)
-        .map_err(|e| anyhow!("attaching {} to the WaitSet: {e:?}", frames.service()))?;
+    let _guard = vg_interfaces::bus::attach(&waitset, &frames)?;
     let mut unwarper: Option<Unwarper> = None;
     let mut size = (0, 0);
     // Frames whose size is beyond a frame's storage (only a faulty publisher sends one).
