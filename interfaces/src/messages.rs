@@ -587,6 +587,29 @@ pub struct TrialReport {
     pub driven_m: f64,
 }
 
+/// A process's counters (DESIGN: `diagnostics`), published about once a second: what it
+/// answered, what it answered again, what it refused, what it gave up on, and how often
+/// the supervisor has restarted it.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[type_name("vg::Diagnostics")]
+#[repr(C)]
+pub struct Diagnostics {
+    /// The common header (its sequence number: the last frame the process answered).
+    pub header: Header,
+    /// Raw [`StageId`](crate::StageId) of the process.
+    pub stage: u32,
+    /// Times the supervisor restarted it (`VG_RESTARTS`).
+    pub restarts: u32,
+    /// Frames answered since it started.
+    pub frames: u64,
+    /// Frames that came again and were answered with the first answer (`OnePerSeq`).
+    pub repeats: u64,
+    /// Malformed samples refused (a frame larger than its storage, a bad ring).
+    pub rejected: u64,
+    /// Frames given up incomplete (a join that never completed).
+    pub dropped: u64,
+}
+
 /// What a [`SimControlRequest`] asks the simulator to do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
@@ -737,6 +760,8 @@ mod tests {
         assert_eq!(size_of::<GraphCommand>(), H + 40);
         assert_eq!(offset_of!(TrialReport, driven_m), H + 16);
         assert_eq!(size_of::<TrialReport>(), H + 24);
+        assert_eq!(offset_of!(Diagnostics, frames), H + 8);
+        assert_eq!(size_of::<Diagnostics>(), H + 40);
         assert_eq!(size_of::<SimControlRequest>(), 32);
         assert_eq!(offset_of!(SimControlResponse, next_seq), 8);
         assert_eq!(size_of::<SimControlResponse>(), 48);

@@ -4,8 +4,8 @@
 use std::marker::PhantomData;
 
 use crate::messages::{
-    CameraFrame, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand, RingView,
-    SensorReading, SimPose, TrialReport,
+    CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand,
+    RingView, SensorReading, SimPose, TrialReport,
 };
 
 /// A publish-subscribe topic carrying `T`.
@@ -145,6 +145,11 @@ topic_table! { $
     GRAPH_TRIAL: TrialReport = "graph/trial", buffer 16, history 0,
         publishers ["vg-graph", "vg replay"],
         subscribers ["vg run", "vg record", "vg topic"];
+    /// Per-process counters (frames, repeats, rejected and dropped samples, restarts):
+    /// the services → tools.
+    DIAGNOSTICS: Diagnostics = "diagnostics", buffer 16, history 4,
+        publishers ["vg-unwarp", "vg-homing", "vg-graph", "vg replay"],
+        subscribers ["vg record", "vg topic"];
 }
 
 /// Request-response control of the simulator: tools → sim.

@@ -567,6 +567,36 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
         )
     );
 
+    // Each service counts what it answered, once a second, on the diagnostics topic.
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "topic",
+            "echo",
+            topics::DIAGNOSTICS.name,
+            "--prefix",
+            &prefix,
+            "--seconds",
+            "3",
+        ],
+        t,
+    );
+    assert!(status.success(), "{err}");
+    for stage in ["unwarp", "homing", "graph"] {
+        let line = out
+            .lines()
+            .find(|l| l.contains(&format!(": {stage}: ")))
+            .unwrap_or_else(|| panic!("no counters of {stage} in {out}"));
+        let frames: u64 = line
+            .split(&format!("{stage}: "))
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no frame count in {line}"));
+        assert!(frames > 0, "{line}");
+        assert!(line.contains(" 0 rejected, "), "{line}");
+    }
+
     let png = dir.join("trace.png");
     let (status, out, err) = run(
         "vg",

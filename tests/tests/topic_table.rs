@@ -9,8 +9,8 @@ use nix::sys::signal::Signal;
 use vg::record::Recording;
 use vg_interfaces::bus::{Bus, Publisher, Subscriber};
 use vg_interfaces::messages::{
-    CameraFrame, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand, RingView,
-    SensorReading, SimPose, TrialReport,
+    CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand,
+    RingView, SensorReading, SimPose, TrialReport,
 };
 use vg_interfaces::topics::{self, TABLE};
 use vg_interfaces::{Header, with_topic};
@@ -128,6 +128,15 @@ example!(GraphCommand, |h| GraphCommand {
     from: 0,
     target: 2,
     start_seq: 9,
+});
+example!(Diagnostics, |h| Diagnostics {
+    header: h,
+    stage: 3,
+    restarts: 0,
+    frames: 10,
+    repeats: 1,
+    rejected: 0,
+    dropped: 0,
 });
 example!(TrialReport, |h| TrialReport {
     header: h,

@@ -515,6 +515,7 @@ struct Partial {
 pub struct FrameJoin {
     frames: BTreeMap<u64, Partial>,
     with_pose: bool,
+    dropped: u64,
 }
 
 /// How far behind the newest sequence number an incomplete frame is kept.
@@ -526,6 +527,7 @@ impl FrameJoin {
         FrameJoin {
             frames: BTreeMap::new(),
             with_pose,
+            dropped: 0,
         }
     }
 
@@ -585,9 +587,16 @@ impl FrameJoin {
             }
         }
         if let Some(&newest) = self.frames.keys().next_back() {
+            let before = self.frames.len();
             self.frames.retain(|&k, _| k + JOIN_WINDOW > newest);
+            self.dropped += (before - self.frames.len()) as u64;
         }
         out
+    }
+
+    /// Frames dropped incomplete so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 }
 
@@ -655,5 +664,6 @@ mod tests {
         j.ring(10 + JOIN_WINDOW, &[1.0; 4]);
         j.take_ready();
         assert_eq!(j.frames.len(), 1, "frame 10 is too far behind");
+        assert_eq!(j.dropped(), 1);
     }
 }

@@ -28,8 +28,8 @@ use vg_interfaces::codec::{
     CodecError, FileKind, check_stream_header, decode_record, encode_record, stream_header,
 };
 use vg_interfaces::messages::{
-    CameraFrame, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand, RingView,
-    SensorReading, SimPose, TrialReport,
+    CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand,
+    RingView, SensorReading, SimPose, TrialReport,
 };
 use vg_interfaces::topics::{self, Topic};
 use vg_interfaces::{Header, StageId, ZeroCopySend, monotonic_ns};
@@ -89,6 +89,8 @@ pub enum Payload {
     Command(GraphCommand),
     /// graph/trial.
     Trial(TrialReport),
+    /// diagnostics (last, so that recordings made before it read unchanged).
+    Diagnostics(Diagnostics),
 }
 
 impl Payload {
@@ -105,6 +107,7 @@ impl Payload {
             Payload::Event(m) => &m.header,
             Payload::Command(m) => &m.header,
             Payload::Trial(m) => &m.header,
+            Payload::Diagnostics(m) => &m.header,
         }
     }
 }
@@ -206,6 +209,7 @@ plain!(MotionCommand, Motion);
 plain!(SensorReading, Sensors);
 plain!(SimPose, Pose);
 plain!(GraphEvent, Event);
+plain!(Diagnostics, Diagnostics);
 plain!(GraphCommand, Command);
 plain!(TrialReport, Trial);
 

@@ -6,8 +6,8 @@ use anyhow::Result;
 use serde::Serialize;
 use vg_interfaces::bus::{Bus, services, wait_timeout};
 use vg_interfaces::messages::{
-    CameraFrame, GraphCommand, GraphEvent, GraphEventKind, HomingGoal, HomingVector, MotionCommand,
-    RingView, SensorReading, SimPose, TrialReport, TrialState,
+    CameraFrame, Diagnostics, GraphCommand, GraphEvent, GraphEventKind, HomingGoal, HomingVector,
+    MotionCommand, RingView, SensorReading, SimPose, TrialReport, TrialState,
 };
 use vg_interfaces::topics::{self, Topic};
 use vg_interfaces::{Header, ZeroCopySend, with_topic};
@@ -158,6 +158,20 @@ impl Describe for GraphCommand {
         format!(
             "trial {} kind {} from {} to {} at frame {}",
             self.trial, self.kind, self.from, self.target, self.start_seq
+        )
+    }
+}
+
+impl Describe for Diagnostics {
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn describe(&self) -> String {
+        let stage = vg_interfaces::StageId::from_u32(self.stage)
+            .map_or_else(|| format!("stage {}", self.stage), |s| s.name().to_owned());
+        format!(
+            "{stage}: {} frames, {} repeats, {} rejected, {} dropped, {} restarts",
+            self.frames, self.repeats, self.rejected, self.dropped, self.restarts
         )
     }
 }

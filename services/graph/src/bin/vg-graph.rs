@@ -22,7 +22,7 @@ use vg_graph::machine::{CommandReply, FrameJoin, Machine, MachineConfig, Report,
 use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::bus::{Bus, Publisher, wait};
 use vg_interfaces::messages::{GraphEvent, GraphEventKind, HomingGoal, MotionCommand, TrialReport};
-use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 
 /// Graph learning on the bus.
@@ -181,6 +181,8 @@ fn run(args: &Args) -> Result<()> {
         events: bus.publisher(&topics::GRAPH_EVENT)?,
         reports: bus.publisher(&topics::GRAPH_TRIAL)?,
     };
+    let diagnostics = bus.publisher(&topics::DIAGNOSTICS)?;
+    let mut counters = Counters::new(StageId::Graph);
     let waitset = bus.waitset()?;
     let _g1 = vg_interfaces::bus::attach(&waitset, &rings)?;
     let _g2 = vg_interfaces::bus::attach(&waitset, &vectors)?;
@@ -228,6 +230,7 @@ fn run(args: &Args) -> Result<()> {
                 ports.motion.send(a.motion)
             };
             if !once.is_new(frame.seq, resend)? {
+                counters.now.repeats += 1;
                 continue;
             }
             let reply = machine.frame(&frame.frame())?;
@@ -258,6 +261,11 @@ fn run(args: &Args) -> Result<()> {
             ports.motion.send(m)?;
             once.done(frame.seq, Answer { motion: m, goal });
             answered += 1;
+            counters.now.frames = answered;
+            counters.now.dropped = join.dropped();
+            if let Some(d) = counters.due(frame.seq) {
+                diagnostics.send(d)?;
+            }
             if args.max_frames.is_some_and(|max| answered >= max) {
                 break;
             }

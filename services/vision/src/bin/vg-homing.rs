@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use vg_interfaces::bus::{Bus, Subscriber, wait};
 use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
-use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_vision::homer::{ArrivalConfig, Homer};
 use vg_vision::homing::{HomingGrid, WarpModel};
@@ -87,6 +87,8 @@ fn run(args: &Args) -> Result<()> {
     let goals = bus.subscriber(&topics::HOMING_GOAL)?;
     let vectors = bus.publisher(&topics::HOMING_VECTOR)?;
     let waitset = bus.waitset()?;
+    let diagnostics = bus.publisher(&topics::DIAGNOSTICS)?;
+    let mut counters = Counters::new(StageId::Homing);
     let _rings = vg_interfaces::bus::attach(&waitset, &rings)?;
     let _goals = vg_interfaces::bus::attach(&waitset, &goals)?;
     let mut once = OnePerSeq::<HomingVector>::new();
@@ -103,6 +105,7 @@ fn run(args: &Args) -> Result<()> {
             apply_goals(&goals, &mut homer)?;
             let seq = ring.header.seq;
             if !once.is_new(seq, |out| vectors.send(*out))? {
+                counters.now.repeats += 1;
                 continue;
             }
             let answer = match homer.step(ring.samples()) {
@@ -110,6 +113,7 @@ fn run(args: &Args) -> Result<()> {
                 Err(e) => {
                     // A ring the goal cannot be compared with: say so, stop homing, and
                     // keep the loop going with an inactive vector.
+                    counters.now.rejected += 1;
                     eprintln!("vg-homing: frame {seq}: {e}; goal cancelled");
                     homer.cancel();
                     homer.step(ring.samples())?
@@ -121,6 +125,10 @@ fn run(args: &Args) -> Result<()> {
             );
             vectors.send(msg)?;
             once.done(seq, msg);
+            counters.now.frames += 1;
+            if let Some(d) = counters.due(seq) {
+                diagnostics.send(d)?;
+            }
         }
         // A goal with no ring yet: take it now (and consume its wake-up).
         apply_goals(&goals, &mut homer)?;

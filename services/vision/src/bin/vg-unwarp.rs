@@ -8,7 +8,7 @@ use clap::Parser;
 use vg_interfaces::bus::{Bus, wait};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::messages::RingView;
-use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
+use vg_interfaces::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_vision::unwarp::{UnwarpConfig, Unwarper};
 
@@ -63,11 +63,11 @@ fn run(args: &Args) -> Result<()> {
     let frames = bus.subscriber(&topics::CAMERA_FRAME)?;
     let rings = bus.publisher(&topics::VISION_RING)?;
     let waitset = bus.waitset()?;
+    let diagnostics = bus.publisher(&topics::DIAGNOSTICS)?;
     let _guard = vg_interfaces::bus::attach(&waitset, &frames)?;
     let mut unwarper: Option<Unwarper> = None;
     let mut size = (0, 0);
-    // Frames whose size is beyond a frame's storage (only a faulty publisher sends one).
-    let mut rejected = 0u64;
+    let mut counters = Counters::new(StageId::Unwarp);
     let mut once = OnePerSeq::<RingView>::new();
     loop {
         if !wait(&waitset)? {
@@ -77,15 +77,18 @@ fn run(args: &Args) -> Result<()> {
             let received = monotonic_ns();
             let seq = frame.header.seq;
             if !once.is_new(seq, |out| rings.send(*out))? {
+                counters.now.repeats += 1;
                 continue;
             }
             let (w, h) = (frame.width_px(), frame.height_px());
             let pixels = match frame.image() {
                 Ok(p) => p,
                 Err(e) => {
-                    rejected += 1;
-                    if rejected.is_power_of_two() {
-                        eprintln!("vg-unwarp: frame {seq} rejected ({rejected} so far): {e}");
+                    // A size beyond a frame's storage: only a faulty publisher sends one.
+                    counters.now.rejected += 1;
+                    let n = counters.now.rejected;
+                    if n.is_power_of_two() {
+                        eprintln!("vg-unwarp: frame {seq} rejected ({n} so far): {e}");
                     }
                     continue;
                 }
@@ -107,6 +110,10 @@ fn run(args: &Args) -> Result<()> {
             )?;
             rings.send(msg)?;
             once.done(seq, msg);
+            counters.now.frames += 1;
+            if let Some(d) = counters.due(seq) {
+                diagnostics.send(d)?;
+            }
         }
     }
 }
