@@ -16,9 +16,9 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use crate::messages::{CameraFrame, FrameSlots, SimControlRequest, SimControlResponse};
+use crate::messages::{CameraFrame, FrameSlots, Message, SimControlRequest, SimControlResponse};
 use crate::topics::{self, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, Topic};
-use crate::{Header, MessageError};
+use crate::{HEADER_VERSION, Header, MessageError};
 
 /// The iceoryx2 service flavour every viewgraph process uses.
 pub type Ipc = ipc::Service;
@@ -277,6 +277,7 @@ impl Bus {
             service: full,
             subscriber,
             listener,
+            foreign: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -513,12 +514,19 @@ pub struct Subscriber<T: std::fmt::Debug + ZeroCopySend + 'static> {
     service: String,
     subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
+    /// Samples dropped for another format version.
+    foreign: std::sync::atomic::AtomicU64,
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + 'static> Subscriber<T> {
+impl<T: Message> Subscriber<T> {
     /// The service name.
     pub fn service(&self) -> &str {
         &self.service
+    }
+
+    /// Samples dropped so far because their header has another format version.
+    pub fn foreign(&self) -> u64 {
+        self.foreign.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Takes the next sample, if one is waiting. When none is, pending wake-ups are
@@ -526,10 +534,19 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Subscriber<T> {
     /// queue is looked at once more: a sample sent after that look notifies anew, so none
     /// is missed, and the hot path — a sample waiting — costs no system call.
     pub fn receive(&self) -> Result<Option<Received<T>>, BusError> {
-        let take = || {
-            self.subscriber
+        let take = || -> Result<Option<Received<T>>, BusError> {
+            while let Some(s) = self
+                .subscriber
                 .receive()
-                .map_err(|e| self.receive_err(cause(e)))
+                .map_err(|e| self.receive_err(cause(e)))?
+            {
+                if s.payload().header().version == HEADER_VERSION {
+                    return Ok(Some(s));
+                }
+                self.foreign
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+            Ok(None)
         };
         if let Some(s) = take()? {
             return Ok(Some(s));
@@ -768,6 +785,24 @@ mod tests {
             .expect("receive")
             .expect("a command");
         assert_eq!((got.header.seq, got.left_mps), (4, 0.1));
+    }
+
+    #[test]
+    fn samples_of_another_format_version_are_dropped_and_counted() {
+        let bus = Bus::open(&prefix("version"), "unit").expect("bus");
+        let out = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");
+        let sub = bus.subscriber(&topics::ROBOT_MOTION).expect("subscriber");
+        let mut old = Header::new(1, 0);
+        old.version = HEADER_VERSION + 1;
+        out.send(MotionCommand::new(old, 0.1, 0.1)).expect("send");
+        out.send(MotionCommand::new(Header::new(2, 0), 0.2, 0.2))
+            .expect("send");
+        let got = sub
+            .receive_timeout(Duration::from_secs(5))
+            .expect("receive")
+            .expect("the sample of this version");
+        assert_eq!(got.header.seq, 2);
+        assert_eq!(sub.foreign(), 1);
     }
 
     #[test]

@@ -77,6 +77,10 @@ pub struct Hop {
     pub sent_ns: u64,
 }
 
+/// The version of the message formats: the header, the hop trace and every payload
+/// layout. Raise it with any change to a layout.
+pub const HEADER_VERSION: u32 = 1;
+
 /// The common header: sequence number, capture time and the hop trace.
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
@@ -90,8 +94,11 @@ pub struct Header {
     pub capture_ns: u64,
     /// Hops made so far (may exceed [`MAX_HOPS`]; only the first are stored).
     pub hop_count: u32,
-    /// Explicit padding, always zero.
-    pub reserved: u32,
+    /// The message format's version, [`HEADER_VERSION`] for every sample this build
+    /// writes: subscribers drop (and count) samples of another version, so that a
+    /// process of another release — or a bridge from another host — never has its
+    /// bytes read as ours.
+    pub version: u32,
     /// The first [`MAX_HOPS`] hops.
     pub hops: [Hop; MAX_HOPS],
 }
@@ -102,6 +109,7 @@ impl Header {
         Header {
             seq,
             capture_ns,
+            version: HEADER_VERSION,
             ..Header::default()
         }
     }
@@ -149,6 +157,8 @@ mod tests {
         assert_eq!(offset_of!(Header, seq), 0);
         assert_eq!(offset_of!(Header, capture_ns), 8);
         assert_eq!(offset_of!(Header, hop_count), 16);
+        assert_eq!(offset_of!(Header, version), 20);
+        assert_eq!(Header::new(1, 2).version, HEADER_VERSION);
         assert_eq!(offset_of!(Header, hops), 24);
     }
 

@@ -31,7 +31,7 @@ pub mod process;
 pub mod time;
 pub mod topics;
 
-pub use header::{Header, Hop, MAX_HOPS, StageId};
+pub use header::{HEADER_VERSION, Header, Hop, MAX_HOPS, StageId};
 /// The trait every message type implements (re-exported for generic tools).
 pub use iceoryx2::prelude::ZeroCopySend;
 pub use messages::MessageError;

@@ -827,3 +827,40 @@ mod tests {
         );
     }
 }
+
+/// A message of the bus: every payload starts with the common [`Header`].
+pub trait Message: std::fmt::Debug + ZeroCopySend + 'static {
+    /// The sample's header.
+    fn header(&self) -> &Header;
+}
+
+macro_rules! message {
+    ($($t:ty),* $(,)?) => {
+        $(impl Message for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+        })*
+    };
+}
+
+/// A bare header is a message too (the bus benchmark's ping).
+impl Message for Header {
+    fn header(&self) -> &Header {
+        self
+    }
+}
+
+message!(
+    CameraFrame,
+    RingView,
+    HomingGoal,
+    HomingVector,
+    MotionCommand,
+    SensorReading,
+    SimPose,
+    GraphEvent,
+    GraphCommand,
+    TrialReport,
+    Diagnostics,
+);

@@ -66,9 +66,8 @@ fn no_source_names_a_topic_in_a_string_literal() {
 }
 
 /// A recognisable sample of each payload type, and how to tell it again.
-trait Example: std::fmt::Debug + vg_interfaces::ZeroCopySend + Sized + 'static {
+trait Example: vg_interfaces::messages::Message + Sized {
     fn send_example(out: &Publisher<Self>, seq: u64);
-    fn seq_of(&self) -> u64;
 }
 
 macro_rules! example {
@@ -77,9 +76,6 @@ macro_rules! example {
             fn send_example(out: &Publisher<Self>, seq: u64) {
                 let $h = Header::new(seq, 0);
                 out.send($make).expect("send");
-            }
-            fn seq_of(&self) -> u64 {
-                self.header.seq
             }
         }
     };
@@ -92,9 +88,6 @@ impl Example for CameraFrame {
             Header::new(seq, 0)
         })
         .expect("send");
-    }
-    fn seq_of(&self) -> u64 {
-        self.header.seq
     }
 }
 example!(RingView, |h| RingView::new(h, &[0.25; 72]).expect("ring"));
@@ -192,7 +185,7 @@ fn receive_replayed<T: Example>(topic: &topics::Topic<T>, prefix: &str, file: &P
         {
             let (status, _, err) = replay.wait_output(WAIT);
             assert!(status.success(), "{}: vg replay: {err}", topic.name);
-            return s.seq_of();
+            return vg_interfaces::messages::Message::header(&*s).seq;
         }
         if ended || Instant::now() >= deadline {
             let (status, out, err) = replay.wait_output(WAIT);

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use vg_interfaces::bus::{Bus, wait_timeout};
 use vg_interfaces::messages::{CameraFrame, FrameSlots, MAX_FRAME_PIXELS};
 use vg_interfaces::topics::Topic;
-use vg_interfaces::{Header, StageId, ZeroCopySend, monotonic_ns};
+use vg_interfaces::{Header, StageId, monotonic_ns};
 
 use crate::error::input;
 
@@ -565,7 +565,7 @@ pub struct LoopBench {
 }
 
 /// Measures frames per second on `prefix`'s `topic` for `seconds` (after `warm` frames).
-fn rate_of<T: std::fmt::Debug + ZeroCopySend + 'static>(
+fn rate_of<T: vg_interfaces::messages::Message>(
     prefix: &str,
     topic: &Topic<T>,
     seq_of: impl Fn(&T) -> u64,

@@ -28,11 +28,11 @@ use vg_interfaces::codec::{
     CodecError, FileKind, check_stream_header, decode_record, encode_record, stream_header,
 };
 use vg_interfaces::messages::{
-    CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand,
-    RingView, SensorReading, SimPose, TrialReport,
+    CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, Message,
+    MotionCommand, RingView, SensorReading, SimPose, TrialReport,
 };
 use vg_interfaces::topics::{self, Topic};
-use vg_interfaces::{Header, StageId, ZeroCopySend, monotonic_ns};
+use vg_interfaces::{Header, StageId, monotonic_ns};
 
 use crate::error::input;
 
@@ -113,7 +113,7 @@ impl Payload {
 }
 
 /// A message type that can be recorded.
-pub trait Recordable: std::fmt::Debug + ZeroCopySend + Sized + 'static {
+pub trait Recordable: Message + Sized {
     /// Its recorded form; `None` for a malformed sample (not recorded, counted).
     fn payload(&self) -> Option<Payload>;
     /// Publishes a recorded `payload` of this type with a fresh `header`; `false` when

@@ -7,25 +7,20 @@ use serde::Serialize;
 use vg_interfaces::bus::{Bus, services, wait_timeout};
 use vg_interfaces::messages::{
     CameraFrame, Diagnostics, GraphCommand, GraphEvent, GraphEventKind, HomingGoal, HomingVector,
-    MotionCommand, RingView, SensorReading, SimPose, TrialReport, TrialState,
+    Message, MotionCommand, RingView, SensorReading, SimPose, TrialReport, TrialState,
 };
 use vg_interfaces::topics::{self, Topic};
-use vg_interfaces::{Header, ZeroCopySend, with_topic};
+use vg_interfaces::{ZeroCopySend, with_topic};
 
 use crate::error::input;
 
 /// One readable line of a sample.
-pub trait Describe {
-    /// The sample's header.
-    fn header(&self) -> &Header;
+pub trait Describe: Message {
     /// The payload in a few words.
     fn describe(&self) -> String;
 }
 
 impl Describe for CameraFrame {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         let (w, h) = (self.width_px(), self.height_px());
         match self.image() {
@@ -39,9 +34,6 @@ impl Describe for CameraFrame {
 }
 
 impl Describe for RingView {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         let r = self.samples();
         let (lo, hi) = r
@@ -54,9 +46,6 @@ impl Describe for RingView {
 }
 
 impl Describe for HomingGoal {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         match self.command() {
             Some(vg_interfaces::messages::GoalCommand::Home) => format!(
@@ -71,9 +60,6 @@ impl Describe for HomingGoal {
 }
 
 impl Describe for HomingVector {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         if self.active == 0 {
             return "inactive".to_owned();
@@ -91,9 +77,6 @@ impl Describe for HomingVector {
 }
 
 impl Describe for MotionCommand {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         format!(
             "left {:+.4} m/s right {:+.4} m/s",
@@ -103,9 +86,6 @@ impl Describe for MotionCommand {
 }
 
 impl Describe for SensorReading {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         format!(
             "bumpers {:08b} ir {:?} odometry {:.4} {:.4} m",
@@ -115,9 +95,6 @@ impl Describe for SensorReading {
 }
 
 impl Describe for SimPose {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         format!(
             "x {:.4} m y {:.4} m heading {:+.1}° t {:.2} s{}",
@@ -131,9 +108,6 @@ impl Describe for SimPose {
 }
 
 impl Describe for GraphEvent {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         match GraphEventKind::from_u32(self.kind) {
             Some(GraphEventKind::NodeAdded) => format!("node {} added", self.node_a),
@@ -151,9 +125,6 @@ impl Describe for GraphEvent {
 }
 
 impl Describe for GraphCommand {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         format!(
             "trial {} kind {} from {} to {} at frame {}",
@@ -163,9 +134,6 @@ impl Describe for GraphCommand {
 }
 
 impl Describe for Diagnostics {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         let stage = vg_interfaces::StageId::from_u32(self.stage)
             .map_or_else(|| format!("stage {}", self.stage), |s| s.name().to_owned());
@@ -177,9 +145,6 @@ impl Describe for Diagnostics {
 }
 
 impl Describe for TrialReport {
-    fn header(&self) -> &Header {
-        &self.header
-    }
     fn describe(&self) -> String {
         format!(
             "trial {} {:?} driven {:.3} m, {} replans",
@@ -273,7 +238,7 @@ fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
         }
         while let Some(sample) = sub.receive()? {
             let s: &T = &sample;
-            let h = Describe::header(s);
+            let h = Message::header(s);
             out(format!(
                 "{} seq {} hops {}: {}",
                 topic.name,
@@ -338,7 +303,7 @@ fn hz_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
         }
         while let Some(s) = sub.receive()? {
             let msg: &T = &s;
-            let seq = Describe::header(msg).seq;
+            let seq = Message::header(msg).seq;
             if let Some(l) = last
                 && seq > l + 1
             {
