@@ -2,11 +2,11 @@
 //!
 //! Every message of DESIGN §1 lives in [`messages`] as a `#[repr(C)]`, [`ZeroCopySend`]
 //! type with an explicit type name; every sample starts with the same [`Header`]
-//! (sequence number, capture time, hop trace). [`topics`] names the topics once, with the
-//! quality of service every opener must agree on, and [`bus`] wraps iceoryx2 in typed
-//! ports that pair each topic with an event service, so a process waits on many topics in
-//! one WaitSet without polling. [`codec`] is the one place anything is encoded to or
-//! decoded from a file.
+//! (sequence number, capture time, format version, hop trace). [`topics`] is the topic
+//! table: every topic once, with the quality of service every opener must agree on and
+//! the processes that publish and subscribe it. [`codec`] is the one place anything is
+//! encoded to or decoded from a file. The payload crate has no bus ports and no process
+//! helpers: those are the node API, `vg-node`.
 //!
 //! ```
 //! use vg_interfaces::{Header, StageId, messages::MotionCommand};
@@ -22,12 +22,10 @@
 
 #![warn(missing_docs)]
 
-pub mod bus;
 pub mod camera;
 pub mod codec;
 pub mod header;
 pub mod messages;
-pub mod process;
 pub mod time;
 pub mod topics;
 

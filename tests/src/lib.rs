@@ -269,7 +269,7 @@ impl Drop for Proc {
         }
         // Whatever a killed process left in iceoryx2 is removed by the next node that
         // looks; look now so that nothing outlives the test.
-        if let Ok(bus) = vg_interfaces::bus::Bus::open("vgt-cleanup", "cleanup") {
+        if let Ok(bus) = vg_node::bus::Bus::open("vgt-cleanup", "cleanup") {
             bus.cleanup_dead_nodes();
         }
     }

@@ -7,9 +7,9 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use vg_interfaces::bus::Bus;
 use vg_interfaces::messages::MotionCommand;
 use vg_interfaces::{Header, topics};
+use vg_node::bus::Bus;
 use vg_tests::{Proc, run, unique_prefix};
 
 fn temp(prefix: &str) -> PathBuf {

@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use vg_graph::ViewGraph;
-use vg_interfaces::bus::{Bus, services};
 use vg_interfaces::{monotonic_ns, topics};
+use vg_node::bus::{Bus, services};
 use vg_tests::{Proc, alive, launch, run, unique_prefix, workspace};
 
 fn temp(prefix: &str) -> PathBuf {

@@ -5,9 +5,9 @@ use std::time::{Duration, Instant};
 
 use vg_driver_sim::SimDriver;
 use vg_interfaces::Header;
-use vg_interfaces::bus::Bus;
 use vg_interfaces::messages::{MotionCommand, SimCommand, SimControlRequest};
 use vg_interfaces::topics;
+use vg_node::bus::Bus;
 use vg_sim::{CameraConfig, SimConfig, Simulation, World};
 use vg_tests::{Proc, unique_prefix, world};
 

@@ -7,13 +7,13 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::Signal;
 use vg::record::Recording;
-use vg_interfaces::bus::{Bus, Publisher, Subscriber};
 use vg_interfaces::messages::{
     CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand,
     RingView, SensorReading, SimPose, TrialReport,
 };
 use vg_interfaces::topics::{self, TABLE};
 use vg_interfaces::{Header, with_topic};
+use vg_node::bus::{Bus, Publisher, Subscriber};
 use vg_tests::{Proc, run, unique_prefix, workspace};
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

@@ -4,8 +4,8 @@
 
 use std::time::Duration;
 
-use vg_interfaces::bus::Bus;
 use vg_interfaces::topics;
+use vg_node::bus::Bus;
 use vg_tests::{Proc, run, unique_prefix};
 
 fn fails_with(args: &[&str], says: &str) {

@@ -5,9 +5,9 @@
 use std::time::{Duration, Instant};
 
 use vg_driver_sim::SimDriver;
-use vg_interfaces::bus::Bus;
 use vg_interfaces::messages::{HomingGoal, MotionCommand};
 use vg_interfaces::{Header, StageId, topics};
+use vg_node::bus::Bus;
 use vg_sim::{SimConfig, Simulation, World};
 use vg_tests::{Proc, run, unique_prefix, world};
 use vg_vision::homer::{ArrivalConfig, Homer};

@@ -4,10 +4,10 @@
 
 use std::path::PathBuf;
 
-use vg_interfaces::bus::{Bus, BusError, Publisher};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::messages::{CameraFrame, SensorReading, SimPose};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_node::bus::{Bus, BusError, Publisher};
 use vg_sim::{CameraConfig, SimConfig, Simulation, World};
 
 use crate::SimDriver;

@@ -17,10 +17,10 @@ use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
 use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{SimDriver, WheelTimeline};
-use vg_interfaces::bus::{Bus, ControlServer, Subscriber, stopping, wait_timeout};
 use vg_interfaces::messages::MotionCommand;
-use vg_interfaces::process::{exit_with, input, parse_args};
 use vg_interfaces::{StageId, monotonic_ns, topics};
+use vg_node::bus::{Bus, ControlServer, Subscriber, stopping, wait_timeout};
+use vg_node::process::{exit_with, input, parse_args};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Clock {
@@ -129,8 +129,8 @@ fn run(args: &Args) -> Result<()> {
     let bus = Bus::open(&prefix, "sim").context("joining the bus")?;
     let ports = Ports::open(&bus, args.state.clone())?;
     let waitset = bus.waitset()?;
-    let _motion_guard = vg_interfaces::bus::attach(&waitset, &ports.motion)?;
-    let _control_guard = vg_interfaces::bus::attach(&waitset, &ports.control)?;
+    let _motion_guard = vg_node::bus::attach(&waitset, &ports.motion)?;
+    let _control_guard = vg_node::bus::attach(&waitset, &ports.control)?;
     match args.clock {
         Clock::Lockstep => lockstep(&ports, &waitset, &mut driver, args),
         Clock::Realtime => realtime(&ports, &waitset, &mut driver, args),
@@ -179,7 +179,7 @@ fn realtime(
     args: &Args,
 ) -> Result<()> {
     let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
-    let tick = vg_interfaces::bus::attach_interval(waitset, period)?;
+    let tick = vg_node::bus::attach_interval(waitset, period)?;
     let epoch = Instant::now();
     let secs = |t: Instant| t.duration_since(epoch).as_secs_f64();
     let mut wheels = WheelTimeline::new(0.0);

@@ -10,7 +10,7 @@
 
 use std::process::ExitCode;
 
-use vg_interfaces::process::{exit_with, parse_args};
+use vg_node::process::{exit_with, parse_args};
 
 /// A V4L2 camera on the bus.
 #[derive(Debug, clap::Parser)]
@@ -40,16 +40,15 @@ fn main() -> ExitCode {
 
 /// Width and height from `WxH`, within a frame.
 fn size(text: &str) -> anyhow::Result<(u32, u32)> {
-    let bad = || {
-        vg_interfaces::process::input(format!("--size {text:?}: use WIDTHxHEIGHT, e.g. 640x480"))
-    };
+    let bad =
+        || vg_node::process::input(format!("--size {text:?}: use WIDTHxHEIGHT, e.g. 640x480"));
     let (w, h) = text.split_once(['x', 'X']).ok_or_else(bad)?;
     let (w, h): (u32, u32) = (
         w.trim().parse().map_err(|_| bad())?,
         h.trim().parse().map_err(|_| bad())?,
     );
     if w == 0 || h == 0 || (w as usize) * (h as usize) > vg_interfaces::messages::MAX_FRAME_PIXELS {
-        return Err(vg_interfaces::process::input(format!(
+        return Err(vg_node::process::input(format!(
             "--size {text}: between 1x1 and 640x480 pixels"
         )));
     }
@@ -58,18 +57,16 @@ fn size(text: &str) -> anyhow::Result<(u32, u32)> {
 
 /// Checks the mirror calibration against the image: its panorama must lie inside it.
 fn check_mirror(path: &std::path::Path, w: u32, h: u32) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        vg_interfaces::process::input(format!("{}: cannot read: {e}", path.display()))
-    })?;
-    let m: vg_interfaces::camera::MirrorCalibration = toml::from_str(&text).map_err(|e| {
-        vg_interfaces::process::input(format!("{}: {}", path.display(), e.message()))
-    })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| vg_node::process::input(format!("{}: cannot read: {e}", path.display())))?;
+    let m: vg_interfaces::camera::MirrorCalibration = toml::from_str(&text)
+        .map_err(|e| vg_node::process::input(format!("{}: {}", path.display(), e.message())))?;
     let fits = m.centre_x_px - m.outer_radius_px >= -0.5
         && m.centre_y_px - m.outer_radius_px >= -0.5
         && m.centre_x_px + m.outer_radius_px <= f64::from(w) - 0.5
         && m.centre_y_px + m.outer_radius_px <= f64::from(h) - 0.5;
     if !fits {
-        return Err(vg_interfaces::process::input(format!(
+        return Err(vg_node::process::input(format!(
             "{}: the panorama (centre {:.1}, {:.1}, outer radius {:.1}) does not fit a {w}x{h} image",
             path.display(),
             m.centre_x_px,
@@ -82,7 +79,7 @@ fn check_mirror(path: &std::path::Path, w: u32, h: u32) -> anyhow::Result<()> {
 
 #[cfg(not(target_os = "linux"))]
 fn run(_: &Args) -> anyhow::Result<()> {
-    Err(vg_interfaces::process::input("V4L2 capture is Linux only"))
+    Err(vg_node::process::input("V4L2 capture is Linux only"))
 }
 
 #[cfg(target_os = "linux")]
@@ -92,8 +89,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
     use v4l::io::traits::CaptureStream;
     use v4l::video::Capture;
     use vg_driver_v4l::{PixelFormat, to_grey};
-    use vg_interfaces::process::input;
     use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+    use vg_node::process::input;
 
     let (w, h) = size(&args.size)?;
     if let Some(m) = &args.mirror {
@@ -140,7 +137,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     stream.set_timeout(std::time::Duration::from_millis(500));
 
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
-    let bus = vg_interfaces::bus::Bus::open(&prefix, "camera").context("joining the bus")?;
+    let bus = vg_node::bus::Bus::open(&prefix, "camera").context("joining the bus")?;
     let frames = bus.publisher(&topics::CAMERA_FRAME)?;
     eprintln!(
         "vg-driver-v4l: {dev_name} ({}) {w}x{h} {pixel:?}",

@@ -20,10 +20,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
-use vg_interfaces::bus::{Bus, wait_timeout};
 use vg_interfaces::messages::{CameraFrame, FrameSlots, MAX_FRAME_PIXELS};
 use vg_interfaces::topics::Topic;
 use vg_interfaces::{Header, StageId, monotonic_ns};
+use vg_node::bus::{Bus, wait_timeout};
 
 use crate::error::input;
 

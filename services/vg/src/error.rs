@@ -1,4 +1,4 @@
 //! The one distinction `vg` makes between errors: the user's input, or not. The types
 //! are shared by every viewgraph process.
 
-pub use vg_interfaces::process::{InputError, input};
+pub use vg_node::process::{InputError, input};

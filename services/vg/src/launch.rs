@@ -375,13 +375,13 @@ const GRACE: Duration = Duration::from_secs(5);
 pub struct Supervisor {
     slots: Vec<Slot>,
     log: LogSink,
-    bus: vg_interfaces::bus::Bus,
+    bus: vg_node::bus::Bus,
 }
 
 impl Supervisor {
     /// Starts every process of `commands`, in order, on the deployment `prefix`.
     pub fn start(commands: Vec<ProcessCommand>, prefix: &str, log: LogSink) -> Result<Supervisor> {
-        let bus = vg_interfaces::bus::Bus::open(prefix, "launch").context("joining the bus")?;
+        let bus = vg_node::bus::Bus::open(prefix, "launch").context("joining the bus")?;
         let mut sup = Supervisor {
             slots: Vec::new(),
             log,

@@ -13,7 +13,7 @@ use vg::error::input;
 use vg::eval_homing::{self, HomingEval, Method};
 use vg::views::ViewSource;
 use vg::world_cmd::{self, DEFAULT_WORLD, load_world};
-use vg_interfaces::process::{exit_with, parse_args};
+use vg_node::process::{exit_with, parse_args};
 
 /// viewgraph: learn a view graph of an open environment from a 360° camera, and navigate
 /// on it.

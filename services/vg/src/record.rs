@@ -23,7 +23,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use serde::{Deserialize, Serialize};
-use vg_interfaces::bus::{Bus, Publisher, wait_timeout};
 use vg_interfaces::codec::{
     CodecError, FileKind, check_stream_header, decode_record, encode_record, stream_header,
 };
@@ -33,6 +32,7 @@ use vg_interfaces::messages::{
 };
 use vg_interfaces::topics::{self, Topic};
 use vg_interfaces::{Header, StageId, monotonic_ns};
+use vg_node::bus::{Bus, Publisher, wait_timeout};
 
 use crate::error::input;
 
@@ -359,11 +359,11 @@ trait Tap {
     fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<u64>;
     fn attach<'a>(
         &'a self,
-        ws: &'a vg_interfaces::bus::Waiter,
+        ws: &'a vg_node::bus::Waiter,
     ) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service>>;
 }
 
-impl<T: Recordable> Tap for vg_interfaces::bus::Subscriber<T> {
+impl<T: Recordable> Tap for vg_node::bus::Subscriber<T> {
     fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<u64> {
         let mut rejected = 0;
         while let Some(s) = self.receive()? {
@@ -377,9 +377,9 @@ impl<T: Recordable> Tap for vg_interfaces::bus::Subscriber<T> {
     }
     fn attach<'a>(
         &'a self,
-        ws: &'a vg_interfaces::bus::Waiter,
+        ws: &'a vg_node::bus::Waiter,
     ) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service>> {
-        Ok(vg_interfaces::bus::attach(ws, self)?)
+        Ok(vg_node::bus::attach(ws, self)?)
     }
 }
 

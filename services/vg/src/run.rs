@@ -19,12 +19,12 @@ use serde::Serialize;
 use vg_graph::calibration::Calibration;
 use vg_graph::learner::exploration_frames;
 use vg_graph::{RouteEnd, ViewGraph};
-use vg_interfaces::bus::{Bus, ControlClient, Publisher, Subscriber, Waiter, wait_timeout};
 use vg_interfaces::messages::{
     GraphCommand, GraphEvent, GraphEventKind, MotionCommand, SimCommand, SimControlRequest,
     SimControlResponse, SimPose, TrialKind, TrialReport, TrialState,
 };
 use vg_interfaces::{Header, monotonic_ns, topics};
+use vg_node::bus::{Bus, ControlClient, Publisher, Subscriber, Waiter, wait_timeout};
 use vg_sim::{Pose, World};
 
 use crate::error::input;
@@ -490,10 +490,10 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
     let commands = bus.publisher(&topics::GRAPH_COMMAND)?;
     let control = bus.control_client()?;
     let waitset = bus.waitset()?;
-    let _g1 = vg_interfaces::bus::attach(&waitset, &poses)?;
-    let _g2 = vg_interfaces::bus::attach(&waitset, &events)?;
-    let _g3 = vg_interfaces::bus::attach(&waitset, &reports)?;
-    let _g4 = vg_interfaces::bus::attach(&waitset, &motion)?;
+    let _g1 = vg_node::bus::attach(&waitset, &poses)?;
+    let _g2 = vg_node::bus::attach(&waitset, &events)?;
+    let _g3 = vg_node::bus::attach(&waitset, &reports)?;
+    let _g4 = vg_node::bus::attach(&waitset, &motion)?;
 
     let frames = exploration_frames(d.duration_s, values.rate_hz);
     progress.line(&format!(

@@ -4,13 +4,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use serde::Serialize;
-use vg_interfaces::bus::{Bus, services, wait_timeout};
 use vg_interfaces::messages::{
     CameraFrame, Diagnostics, GraphCommand, GraphEvent, GraphEventKind, HomingGoal, HomingVector,
     Message, MotionCommand, RingView, SensorReading, SimPose, TrialReport, TrialState,
 };
 use vg_interfaces::topics::{self, Topic};
 use vg_interfaces::{ZeroCopySend, with_topic};
+use vg_node::bus::{Bus, services, wait_timeout};
 
 use crate::error::input;
 
@@ -226,7 +226,7 @@ fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<u64> {
     let sub = bus.subscriber(topic)?;
     let waitset = bus.waitset()?;
-    let _g = vg_interfaces::bus::attach(&waitset, &sub)?;
+    let _g = vg_node::bus::attach(&waitset, &sub)?;
     let end = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let mut n = 0;
     loop {
@@ -292,7 +292,7 @@ fn hz_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<Rate> {
     let sub = bus.subscriber(topic)?;
     let waitset = bus.waitset()?;
-    let _g = vg_interfaces::bus::attach(&waitset, &sub)?;
+    let _g = vg_node::bus::attach(&waitset, &sub)?;
     let start = Instant::now();
     let end = start + Duration::from_secs_f64(seconds);
     let (mut n, mut gaps, mut last) = (0u64, 0u64, None::<u64>);
@@ -351,7 +351,7 @@ pub fn trace(prefix: &str, seconds: f64) -> Result<crate::latency::LatencyLog> {
     let bus = Bus::open(prefix, "vg-trace")?;
     let sub = bus.subscriber(&topics::ROBOT_MOTION)?;
     let waitset = bus.waitset()?;
-    let _g = vg_interfaces::bus::attach(&waitset, &sub)?;
+    let _g = vg_node::bus::attach(&waitset, &sub)?;
     let end = Instant::now() + Duration::from_secs_f64(seconds);
     let mut log = crate::latency::LatencyLog::new();
     while Instant::now() < end {

@@ -16,10 +16,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use vg_driver_khepera::{Link, LinkError, Readings, Units, bumpers_from_ir};
-use vg_interfaces::bus::{Bus, Publisher, wait};
 use vg_interfaces::messages::SensorReading;
-use vg_interfaces::process::{OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_node::bus::{Bus, Publisher, wait};
+use vg_node::process::{OnePerSeq, exit_with, input, parse_args};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Model {
@@ -236,10 +236,10 @@ fn run(args: &Args) -> Result<()> {
     let motion = bus.subscriber(&topics::ROBOT_MOTION)?;
     let sensors: Publisher<SensorReading> = bus.publisher(&topics::ROBOT_SENSORS)?;
     let waitset = bus.waitset()?;
-    let _g1 = vg_interfaces::bus::attach(&waitset, &frames)?;
-    let _g2 = vg_interfaces::bus::attach(&waitset, &motion)?;
+    let _g1 = vg_node::bus::attach(&waitset, &frames)?;
+    let _g2 = vg_node::bus::attach(&waitset, &motion)?;
     // Wakes the loop for the deadman when nothing else does.
-    let _tick = vg_interfaces::bus::attach_interval(&waitset, Duration::from_millis(50))?;
+    let _tick = vg_node::bus::attach_interval(&waitset, Duration::from_millis(50))?;
     let mut once = OnePerSeq::<SensorReading>::new();
     let mut pending: BTreeMap<u64, Header> = BTreeMap::new();
     loop {

@@ -31,10 +31,10 @@ use vg_driver_khepera::Units;
 use vg_driver_khepera::protocol::{Command, Line, LineReader, Reply};
 use vg_driver_sim::SimDriver;
 use vg_driver_sim::bus::{SimOptions, SimPorts};
-use vg_interfaces::bus::{Bus, ControlServer};
 use vg_interfaces::messages::{SimCommand, SimControlRequest};
-use vg_interfaces::process::{exit_with, input, parse_args};
 use vg_interfaces::{StageId, monotonic_ns};
+use vg_node::bus::{Bus, ControlServer};
+use vg_node::process::{exit_with, input, parse_args};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Clock {

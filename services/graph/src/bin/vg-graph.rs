@@ -20,10 +20,10 @@ use vg_graph::calibration::Calibration;
 use vg_graph::learner::{Event, GoalOut, LearnerConfig};
 use vg_graph::machine::{CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest};
 use vg_graph::{Strategy, ViewGraph};
-use vg_interfaces::bus::{Bus, Publisher, wait};
 use vg_interfaces::messages::{GraphEvent, GraphEventKind, HomingGoal, MotionCommand, TrialReport};
-use vg_interfaces::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_node::bus::{Bus, Publisher, wait};
+use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 
 /// Graph learning on the bus.
 #[derive(Debug, Parser)]
@@ -184,11 +184,11 @@ fn run(args: &Args) -> Result<()> {
     let diagnostics = bus.publisher(&topics::DIAGNOSTICS)?;
     let mut counters = Counters::new(StageId::Graph);
     let waitset = bus.waitset()?;
-    let _g1 = vg_interfaces::bus::attach(&waitset, &rings)?;
-    let _g2 = vg_interfaces::bus::attach(&waitset, &vectors)?;
-    let _g3 = vg_interfaces::bus::attach(&waitset, &sensors)?;
-    let _g4 = vg_interfaces::bus::attach(&waitset, &poses)?;
-    let _g5 = vg_interfaces::bus::attach(&waitset, &commands)?;
+    let _g1 = vg_node::bus::attach(&waitset, &rings)?;
+    let _g2 = vg_node::bus::attach(&waitset, &vectors)?;
+    let _g3 = vg_node::bus::attach(&waitset, &sensors)?;
+    let _g4 = vg_node::bus::attach(&waitset, &poses)?;
+    let _g5 = vg_node::bus::attach(&waitset, &commands)?;
 
     let mut join = FrameJoin::new(args.record_poses);
     let mut once = OnePerSeq::<Answer>::new();

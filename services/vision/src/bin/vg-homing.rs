@@ -5,10 +5,10 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
-use vg_interfaces::bus::{Bus, Subscriber, wait};
 use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
-use vg_interfaces::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_node::bus::{Bus, Subscriber, wait};
+use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_vision::homer::{ArrivalConfig, Homer};
 use vg_vision::homing::{HomingGrid, WarpModel};
 
@@ -89,8 +89,8 @@ fn run(args: &Args) -> Result<()> {
     let waitset = bus.waitset()?;
     let diagnostics = bus.publisher(&topics::DIAGNOSTICS)?;
     let mut counters = Counters::new(StageId::Homing);
-    let _rings = vg_interfaces::bus::attach(&waitset, &rings)?;
-    let _goals = vg_interfaces::bus::attach(&waitset, &goals)?;
+    let _rings = vg_node::bus::attach(&waitset, &rings)?;
+    let _goals = vg_node::bus::attach(&waitset, &goals)?;
     let mut once = OnePerSeq::<HomingVector>::new();
     loop {
         if !wait(&waitset)? {

@@ -5,11 +5,11 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use vg_interfaces::bus::{Bus, wait};
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::messages::RingView;
-use vg_interfaces::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_node::bus::{Bus, wait};
+use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_vision::unwarp::{UnwarpConfig, Unwarper};
 
 /// Unwarps conical-mirror camera frames into ring views.
@@ -64,7 +64,7 @@ fn run(args: &Args) -> Result<()> {
     let rings = bus.publisher(&topics::VISION_RING)?;
     let waitset = bus.waitset()?;
     let diagnostics = bus.publisher(&topics::DIAGNOSTICS)?;
-    let _guard = vg_interfaces::bus::attach(&waitset, &frames)?;
+    let _guard = vg_node::bus::attach(&waitset, &frames)?;
     let mut unwarper: Option<Unwarper> = None;
     let mut size = (0, 0);
     let mut counters = Counters::new(StageId::Unwarp);

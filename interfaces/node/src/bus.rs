@@ -1,4 +1,4 @@
-//! Typed iceoryx2 ports for the topics of [`crate::topics`].
+//! Typed iceoryx2 ports for the topics of [`vg_interfaces::topics`].
 //!
 //! Each topic is a publish-subscribe service paired with an event service of the same
 //! name: a [`Publisher`] notifies after every send, and a [`Subscriber`] can be attached
@@ -16,9 +16,11 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use crate::messages::{CameraFrame, FrameSlots, Message, SimControlRequest, SimControlResponse};
-use crate::topics::{self, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, Topic};
-use crate::{HEADER_VERSION, Header, MessageError};
+use vg_interfaces::messages::{
+    CameraFrame, FrameSlots, Message, SimControlRequest, SimControlResponse,
+};
+use vg_interfaces::topics::{self, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, Topic};
+use vg_interfaces::{HEADER_VERSION, Header, MessageError};
 
 /// The iceoryx2 service flavour every viewgraph process uses.
 pub type Ipc = ipc::Service;
@@ -731,8 +733,8 @@ impl ControlClient {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::messages::{MotionCommand, SimPose};
     use iceoryx2::waitset::WaitSetRunResult;
+    use vg_interfaces::messages::{MotionCommand, SimPose};
 
     fn prefix(test: &str) -> String {
         format!("vgt-unit-{}-{test}", std::process::id())

@@ -220,12 +220,12 @@ mod tests {
     }
 }
 
-/// A process's [`Diagnostics`](crate::messages::Diagnostics) counters, published at most
+/// A process's [`Diagnostics`](vg_interfaces::messages::Diagnostics) counters, published at most
 /// once a second on the frames it answers.
 #[derive(Debug, Clone)]
 pub struct Counters {
     /// The counters as last updated.
-    pub now: crate::messages::Diagnostics,
+    pub now: vg_interfaces::messages::Diagnostics,
     last_sent_ns: Option<u64>,
 }
 
@@ -235,14 +235,14 @@ const DIAGNOSTICS_PERIOD_NS: u64 = 1_000_000_000;
 impl Counters {
     /// Counters of `stage`, with the restart count the supervisor passes in
     /// `VG_RESTARTS` (0 when started by hand).
-    pub fn new(stage: crate::StageId) -> Counters {
+    pub fn new(stage: vg_interfaces::StageId) -> Counters {
         let restarts = std::env::var("VG_RESTARTS")
             .ok()
             .and_then(|v| v.parse().ok())
             .unwrap_or(0);
         Counters {
-            now: crate::messages::Diagnostics {
-                header: crate::Header::new(0, 0),
+            now: vg_interfaces::messages::Diagnostics {
+                header: vg_interfaces::Header::new(0, 0),
                 stage: stage as u32,
                 restarts,
                 frames: 0,
@@ -256,8 +256,8 @@ impl Counters {
 
     /// The sample to publish after answering frame `seq`, if a second has passed since
     /// the last one (or none was sent yet).
-    pub fn due(&mut self, seq: u64) -> Option<crate::messages::Diagnostics> {
-        let t = crate::monotonic_ns();
+    pub fn due(&mut self, seq: u64) -> Option<vg_interfaces::messages::Diagnostics> {
+        let t = vg_interfaces::monotonic_ns();
         if self
             .last_sent_ns
             .is_some_and(|last| t.saturating_sub(last) < DIAGNOSTICS_PERIOD_NS)
@@ -265,7 +265,7 @@ impl Counters {
             return None;
         }
         self.last_sent_ns = Some(t);
-        self.now.header = crate::Header::new(seq, t);
+        self.now.header = vg_interfaces::Header::new(seq, t);
         Some(self.now)
     }
 }
