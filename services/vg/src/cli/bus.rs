@@ -1,0 +1,254 @@
+//! The bus tools: `vg trace`, `vg record`, `vg replay`, `vg topic`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Subcommand;
+use vg::error::input;
+
+use super::{prefix_or_default, report};
+
+/// The flags of `vg trace`.
+#[derive(Debug, clap::Args)]
+pub struct TraceArgs {
+    /// Seconds to listen.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Service-name prefix of the deployment (default vg-$USER).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Draw a histogram per stage into this PNG.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The flags of `vg record`.
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    /// The recording file (created or replaced).
+    pub file: PathBuf,
+    /// Topics, comma-separated, e.g. camera/frame,vision/ring.
+    #[arg(long)]
+    pub topics: String,
+    /// Service-name prefix of the deployment (default vg-$USER).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The flags of `vg replay`.
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// The recording file.
+    pub file: PathBuf,
+    /// Pace: 1 the recorded timing, 2 twice as fast.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Publish only these recorded topics (comma-separated).
+    #[arg(long)]
+    pub topics: Option<String>,
+    /// Service-name prefix to publish on (default vg-$USER).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Start from this sequence number (earlier samples are skipped).
+    #[arg(long, default_value_t = 0)]
+    pub from_seq: u64,
+    /// Seconds to wait for subscribers before the first sample.
+    #[arg(long, default_value_t = 5.0)]
+    pub wait_s: f64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TopicCommand {
+    /// Our topics on the bus, with their publishers and subscribers.
+    List {
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// One readable line per sample of a topic.
+    Echo {
+        /// The topic, e.g. robot/motion.
+        topic: String,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Stop after this many samples.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// The rate of a topic.
+    Hz {
+        /// The topic, e.g. camera/frame.
+        topic: String,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Seconds to measure.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `vg trace`.
+pub fn trace(a: TraceArgs) -> Result<()> {
+    let TraceArgs {
+        seconds,
+        prefix,
+        png,
+        json,
+    } = a;
+    if let Some(p) = &png {
+        vg::plot::check_png_path(p)?;
+    }
+    let prefix = prefix_or_default(prefix);
+    let motion = vg_interfaces::topics::ROBOT_MOTION.name;
+    eprintln!("vg trace: listening to {prefix}/{motion} for {seconds} s");
+    let log = vg::topic_cmd::trace(&prefix, seconds)?;
+    if log.frames() == 0 {
+        return Err(input(format!(
+            "no frames on {prefix}/{motion} in {seconds} s: is a deployment running (vg launch)?"
+        )));
+    }
+    let r = log.report();
+    if let Some(p) = &png {
+        log.draw_histograms(p, &format!("loop latency, {} frames", r.frames))?;
+    }
+    if json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        print!("{}", vg::topic_cmd::latency_table(&r));
+    }
+    Ok(())
+}
+
+/// `vg record`.
+pub fn record(a: RecordArgs) -> Result<()> {
+    let prefix = prefix_or_default(a.prefix);
+    let (file, topics) = (a.file, a.topics);
+    let r = vg::record::record(&file, &topics, &prefix, a.seconds, &|| {
+        eprintln!(
+            "vg record: recording {topics} of {prefix} into {}",
+            file.display()
+        )
+    })?;
+    report(a.json, &r, |r| {
+        let rejected = if r.rejected > 0 {
+            format!(", {} malformed samples rejected", r.rejected)
+        } else {
+            String::new()
+        };
+        format!(
+            "{} samples ({} dropped{rejected}), {} bytes in {:.1} s",
+            r.samples, r.dropped, r.bytes, r.seconds
+        )
+    })
+}
+
+/// `vg replay`.
+pub fn replay(a: ReplayArgs) -> Result<()> {
+    let prefix = prefix_or_default(a.prefix);
+    let r = vg::record::replay(
+        &a.file,
+        &prefix,
+        a.speed,
+        a.topics.as_deref(),
+        a.from_seq,
+        a.wait_s,
+    )?;
+    report(a.json, &r, |r| {
+        format!(
+            "{} samples in {:.1} s{}",
+            r.samples,
+            r.seconds,
+            if r.complete {
+                ""
+            } else {
+                " (the recording was cut short)"
+            }
+        )
+    })
+}
+
+/// `vg topic`.
+pub fn topic(cmd: TopicCommand) -> Result<()> {
+    match cmd {
+        TopicCommand::List { prefix, json } => {
+            let prefix = prefix_or_default(prefix);
+            let (rows, others) = vg::topic_cmd::list(&prefix)?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"prefix": prefix, "topics": rows, "other_services": others})
+                );
+            } else {
+                println!(
+                    "{:<16} {:>10} {:>11}  service",
+                    "topic", "publishers", "subscribers"
+                );
+                for r in &rows {
+                    println!(
+                        "{:<16} {:>10} {:>11}  {}",
+                        r.topic, r.publishers, r.subscribers, r.service
+                    );
+                }
+                for o in &others {
+                    println!("{:<16} {:>10} {:>11}  {o}", "(other)", "", "");
+                }
+                if rows.is_empty() {
+                    eprintln!("vg topic list: no topics under {prefix}: is a deployment running?");
+                }
+            }
+            Ok(())
+        }
+        TopicCommand::Echo {
+            topic,
+            prefix,
+            count,
+            seconds,
+        } => {
+            if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+                return Err(input("--seconds must be a positive number"));
+            }
+            let prefix = prefix_or_default(prefix);
+            vg::topic_cmd::echo(&prefix, &topic, count, seconds, &mut |l| println!("{l}"))?;
+            Ok(())
+        }
+        TopicCommand::Hz {
+            topic,
+            prefix,
+            seconds,
+            json,
+        } => {
+            let prefix = prefix_or_default(prefix);
+            let r = vg::topic_cmd::hz(&prefix, &topic, seconds)?;
+            report(json, &r, |r| {
+                format!(
+                    "{}: {:.2} Hz ({} samples in {:.1} s, {} sequence gaps)",
+                    r.topic, r.hz, r.samples, r.seconds, r.gaps
+                )
+            })?;
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,236 @@
+//! `vg eval`: the paper's evaluations.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Subcommand;
+use vg::error::input;
+
+use super::report;
+use vg::eval_homing::{self, HomingEval, Method};
+use vg::views::ViewSource;
+use vg::world_cmd::{DEFAULT_WORLD, load_world};
+
+#[derive(Debug, Subcommand)]
+pub enum EvalCommand {
+    /// Plan and drive between random node pairs of a graph learnt by `vg explore`.
+    Navigation {
+        /// A folder `vg explore` wrote (graph.bin, run.json).
+        #[arg(long)]
+        dir: PathBuf,
+        /// Trials.
+        #[arg(long, default_value_t = 50)]
+        trials: usize,
+        /// Seed of the pairs.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Fig. 2: the close/far classifier, threshold and learned, on the paper's protocol.
+    Classifier {
+        /// World file.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Seed of the exploration.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Training pairs.
+        #[arg(long, default_value_t = 5000)]
+        train: usize,
+        /// Test pairs (recorded after the training pairs).
+        #[arg(long, default_value_t = 5000)]
+        test: usize,
+        /// Ring samples of the views (the paper: 32).
+        #[arg(long, default_value_t = 32)]
+        samples: usize,
+        /// Render the camera image and unwarp it, as the robot sees.
+        #[arg(long)]
+        through_camera: bool,
+        /// Draw Fig. 2 into this PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Fig. 4: homeward component per distance, catchment radius, for each method.
+    Homing {
+        /// World file.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Random pairs of free locations.
+        #[arg(long, default_value_t = 10_000)]
+        pairs: usize,
+        /// Methods, comma-separated: warping, warping-approx, alv, did.
+        #[arg(long, default_value = "warping", value_parser = Method::parse_list)]
+        method: std::vec::Vec<Method>,
+        /// Seed of the pairs.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Render the camera image and unwarp it, as the robot sees.
+        #[arg(long)]
+        through_camera: bool,
+        /// Gaussian pixel noise, grey levels (implies --through-camera).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        noise: f64,
+        /// Sensor tilt, degrees (implies --through-camera).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        tilt: f64,
+        /// Draw Fig. 4 into this PNG.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// `vg eval`.
+pub fn eval(cmd: EvalCommand) -> Result<()> {
+    match cmd {
+        EvalCommand::Navigation {
+            dir,
+            trials,
+            seed,
+            json,
+        } => {
+            if trials == 0 {
+                return Err(input("--trials must be at least 1"));
+            }
+            let r = vg::navigation::run(&dir, trials, seed)?;
+            report(json, &r, |r| {
+                format!(
+                    "navigation: {}/{} ({:.1}%), path efficiency {:.2}, {} replans; failed: {} no path, {} lost, {} off target",
+                    r.succeeded,
+                    r.trials,
+                    100.0 * r.success_rate,
+                    r.path_efficiency,
+                    r.replans,
+                    r.failures.no_path,
+                    r.failures.lost,
+                    r.failures.off_target
+                )
+            })?;
+            Ok(())
+        }
+        EvalCommand::Classifier {
+            world,
+            seed,
+            train,
+            test,
+            samples,
+            through_camera,
+            png,
+            json,
+        } => {
+            let w = load_world(&world)?;
+            if let Some(p) = &png {
+                vg::plot::check_png_path(p)?;
+            }
+            let max = vg_interfaces::messages::MAX_RING;
+            if !(4..=max).contains(&samples) {
+                return Err(input(format!("--samples {samples}: use 4…{max}")));
+            }
+            if train < 2 || test < 1 {
+                return Err(input("--train must be at least 2 and --test at least 1"));
+            }
+            eprintln!(
+                "vg eval classifier: {train} training and {test} test pairs in {}",
+                world.display()
+            );
+            let eval = vg::eval_classifier::ClassifierEval {
+                n_train: train,
+                n_test: test,
+                seed,
+                source: ViewSource {
+                    samples,
+                    through_camera,
+                    ..ViewSource::default()
+                },
+                robot_samples: 72,
+            };
+            let (r, test_pairs) = vg::eval_classifier::run(&w, &eval)?;
+            if let Some(p) = &png {
+                vg::eval_classifier::draw(
+                    p,
+                    &test_pairs,
+                    r.threshold,
+                    &format!("view distances in {}", world.display()),
+                )?;
+            }
+            report(json, &r, |r| {
+                format!(
+                    "threshold {:.3}: {:.1}% errors; learned: {:.1}% errors ({} test pairs, {:.0}% close)",
+                    r.threshold,
+                    100.0 * r.threshold_error,
+                    100.0 * r.learned_error,
+                    r.n_test,
+                    100.0 * r.close_fraction
+                )
+            })?;
+            Ok(())
+        }
+        EvalCommand::Homing {
+            world,
+            pairs,
+            method,
+            seed,
+            through_camera,
+            noise,
+            tilt,
+            png,
+            json,
+        } => {
+            let w = load_world(&world)?;
+            if let Some(p) = &png {
+                vg::plot::check_png_path(p)?;
+            }
+            if !(noise.is_finite() && noise >= 0.0) {
+                return Err(input("--noise must be a non-negative number"));
+            }
+            if pairs == 0 {
+                return Err(input("--pairs must be at least 1"));
+            }
+            let eval = HomingEval {
+                pairs,
+                seed,
+                source: ViewSource {
+                    through_camera,
+                    noise,
+                    tilt_deg: tilt,
+                    ..ViewSource::default()
+                },
+            };
+            eprintln!(
+                "vg eval homing: {} pairs in {} with {}",
+                pairs,
+                world.display(),
+                method
+                    .iter()
+                    .map(|m| m.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            let results = eval_homing::run(&w, &eval, &method)?;
+            if let Some(p) = &png {
+                eval_homing::draw(p, &results, &format!("homing in {}", world.display()))?;
+            }
+            if json {
+                // The first method's keys at the top (the contract), all methods after.
+                let mut obj = serde_json::to_value(&results[0])?;
+                obj["methods"] = serde_json::to_value(&results)?;
+                println!("{obj}");
+            } else {
+                for r in &results {
+                    println!(
+                        "{:<15} catchment {:.3}  AAE {:6.1}°  {:8.1} µs/vector",
+                        r.method, r.catchment_radius, r.aae_deg, r.us_per_vector
+                    );
+                }
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,119 @@
+//! `vg explore`: in-process exploration and the link test.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use vg::error::input;
+
+use super::report;
+use vg::world_cmd::{DEFAULT_WORLD, load_world};
+
+/// The flags of `vg explore`.
+#[derive(Debug, clap::Args)]
+pub struct ExploreArgs {
+    /// World file.
+    #[arg(long, default_value = DEFAULT_WORLD)]
+    pub world: PathBuf,
+    /// Simulated seconds of exploration.
+    #[arg(long, default_value_t = 1500.0, allow_hyphen_values = true)]
+    pub duration: f64,
+    /// Exploration rules: brownian, kinesis, fixed:<deg>, open-angle, max-links:<n>,
+    /// nonlinks, joined with +; default is the best combination.
+    #[arg(long, default_value = "default", value_parser = vg_graph::Strategy::parse)]
+    pub strategy: vg_graph::Strategy,
+    /// Seed of the run.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Ideal rings instead of rendering and unwarping the camera image.
+    #[arg(long)]
+    pub ideal_views: bool,
+    /// Control rate, Hz.
+    #[arg(long, default_value_t = 10.0)]
+    pub rate_hz: f64,
+    /// Classifier threshold on the aligned view distance; default: calibrated in
+    /// this world on the paper's protocol.
+    #[arg(long)]
+    pub close: Option<f32>,
+    /// The classifier's spatial scale t_d as a fraction of the arena's diagonal:
+    /// "close" means nearer than this. The default is half the paper's Fig. 2 value
+    /// (0.1), which makes links too long to home along reliably.
+    #[arg(long, default_value_t = vg::harness::LOOP_T_D)]
+    pub t_d: f64,
+    /// Which classifier decides "close": the learned one on the few nodes the
+    /// pruned distance search leaves, or the paper's threshold alone.
+    #[arg(long, value_enum, default_value = "learned")]
+    pub classifier: vg::explore::ClassifierKind,
+    /// Reuse a calibration (a run folder's calibration.json) instead of calibrating.
+    #[arg(long, conflicts_with_all = ["close", "t_d"])]
+    pub calibration: Option<PathBuf>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `vg explore`.
+pub fn explore(a: ExploreArgs) -> Result<()> {
+    let (world, out, json) = (a.world.as_path(), a.out.as_path(), a.json);
+    let calibration = a.calibration.as_deref();
+    let mut config = vg::explore::ExploreConfig {
+        duration_s: a.duration,
+        strategy: a.strategy.clone(),
+        seed: a.seed,
+        ideal_views: a.ideal_views,
+        rate_hz: a.rate_hz,
+        close: a.close,
+        calibration: None,
+        classifier: a.classifier,
+        t_d: a.t_d,
+    };
+    let w = load_world(world)?;
+    if let Some(file) = calibration {
+        config.calibration =
+            Some(vg_graph::calibration::Calibration::load(file).map_err(|e| input(e.to_string()))?);
+    }
+    let (duration, rate_hz, close) = (config.duration_s, config.rate_hz, config.close);
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(input("--duration must be a positive number of seconds"));
+    }
+    if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 1000.0) {
+        return Err(input("--rate-hz must be in (0, 1000]"));
+    }
+    if close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
+        return Err(input("--close must be a positive number"));
+    }
+    std::fs::create_dir_all(out)
+        .map_err(|e| input(format!("{}: cannot create: {e}", out.display())))?;
+    let started = std::time::Instant::now();
+    let mut last = -1i64;
+    let (result, graph) = vg::explore::explore(&w, &config, &mut |f| {
+        let pct = (f * 100.0) as i64;
+        if pct / 10 != last / 10 {
+            last = pct;
+            eprintln!("vg explore: {pct}% of {duration} s explored");
+        }
+    })?;
+    vg::explore::write_outputs(out, world, &w, &config, &graph, &result)?;
+    report(json, &result, |result| {
+        format!(
+            "{} nodes, {} links, {} non-links, {} components; link test {}/{} ({:.1}%; \
+             median link {:.1} cm; baselines: declared at the start {:.1}%, random {:.1}%); \
+             longest stall {:.0} s; in {:.1} s",
+            result.nodes,
+            result.links,
+            result.nonlinks,
+            result.components,
+            result.link_test.succeeded,
+            result.link_test.tried,
+            100.0 * result.link_test.rate,
+            100.0 * result.link_test.median_link_m,
+            100.0 * result.link_test.start_declared_rate,
+            100.0 * result.link_test.random_rate,
+            result.longest_stall_s,
+            started.elapsed().as_secs_f64()
+        )
+    })?;
+    Ok(())
+}

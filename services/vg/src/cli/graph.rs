@@ -1,0 +1,21 @@
+//! `vg graph`: a learnt graph, for other tools.
+
+use std::path::PathBuf;
+
+use clap::Subcommand;
+
+#[derive(Debug, Subcommand)]
+pub enum GraphCommand {
+    /// Nodes, links and non-links of DIR/graph.bin as networkx node-link JSON
+    /// (`networkx.node_link_graph(data, edges="links")`), Graphviz DOT or GraphML.
+    Export {
+        /// A run folder (vg explore, vg run).
+        dir: PathBuf,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "json")]
+        format: vg::graph_cmd::Format,
+        /// Write here instead of stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
