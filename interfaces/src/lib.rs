@@ -1,6 +1,6 @@
 //! The contract between viewgraph's processes and files.
 //!
-//! Every message of DESIGN §1 lives in [`messages`] as a `#[repr(C)]`, [`ZeroCopySend`]
+//! Every message of the loop lives in [`messages`] as a `#[repr(C)]`, [`ZeroCopySend`]
 //! type with an explicit type name; every sample starts with the same [`Header`]
 //! (sequence number, capture time, format version, hop trace). [`topics`] is the topic
 //! table: every topic once, with the quality of service every opener must agree on and

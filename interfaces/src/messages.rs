@@ -1,4 +1,4 @@
-//! Every message of DESIGN §1: `#[repr(C)]`, [`ZeroCopySend`], fixed-size arrays only,
+//! Every message of the loop (docs/architecture.md): `#[repr(C)]`, [`ZeroCopySend`], fixed-size arrays only,
 //! units in the field names. Flags are `u8` (0 or 1) so that the layout is the same in
 //! every process whatever its language.
 
@@ -41,7 +41,7 @@ pub enum MessageError {
     RingTooLong(usize),
 }
 
-/// A grey camera image, u8, row-major, `width_px`×`height_px` (DESIGN: `camera/frame`).
+/// A grey camera image, u8, row-major, `width_px`×`height_px` (topic `camera/frame`).
 ///
 /// Frames are large (the payload is sized for 640×480), so they are written in place in
 /// shared memory, never built on the stack: [`CameraFrame::init_in_place`] for a slot of
@@ -198,7 +198,7 @@ impl fmt::Debug for CameraFrame {
 }
 
 /// A ring view: `len` grey samples counter-clockwise from the robot's heading
-/// (DESIGN: `vision/ring`).
+/// (topic `vision/ring`).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("vg::RingView")]
 #[repr(C)]
@@ -254,7 +254,7 @@ pub enum GoalCommand {
 }
 
 /// A homing target: the snapshot to home to and its goal id, or a cancel
-/// (DESIGN: `homing/goal`).
+/// (topic `homing/goal`).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("vg::HomingGoal")]
 #[repr(C)]
@@ -314,7 +314,7 @@ impl HomingGoal {
     }
 }
 
-/// A home vector (DESIGN: `homing/vector`). `active` is 0 when homing has no goal.
+/// A home vector (topic `homing/vector`). `active` is 0 when homing has no goal.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::HomingVector")]
 #[repr(C)]
@@ -356,7 +356,7 @@ impl HomingVector {
     }
 }
 
-/// A wheel speed command (DESIGN: `robot/motion`).
+/// A wheel speed command (topic `robot/motion`).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::MotionCommand")]
 #[repr(C)]
@@ -380,7 +380,7 @@ impl MotionCommand {
     }
 }
 
-/// Bumpers, IR proximity and odometry (DESIGN: `robot/sensors`).
+/// Bumpers, IR proximity and odometry (topic `robot/sensors`).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::SensorReading")]
 #[repr(C)]
@@ -420,7 +420,7 @@ impl SensorReading {
     }
 }
 
-/// Ground-truth pose (DESIGN: `sim/pose`; for evaluation, never read by the services).
+/// Ground-truth pose (topic `sim/pose`; for evaluation, never read by the services).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::SimPose")]
 #[repr(C)]
@@ -471,7 +471,7 @@ impl GraphEventKind {
     }
 }
 
-/// A change of the view graph (DESIGN: `graph/event`).
+/// A change of the view graph (topic `graph/event`).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("vg::GraphEvent")]
 #[repr(C)]
@@ -512,7 +512,7 @@ impl TrialKind {
     }
 }
 
-/// A trial for the graph process once exploration has ended (DESIGN: `graph/command`):
+/// A trial for the graph process once exploration has ended (topic `graph/command`):
 /// tools → graph. The trial starts with frame `start_seq`; earlier frames are answered
 /// by standing still. A command repeating the trial id under way is ignored.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
@@ -535,7 +535,7 @@ pub struct GraphCommand {
     pub start_seq: u64,
 }
 
-/// How a trial stands (DESIGN: `graph/trial`).
+/// How a trial stands (topic `graph/trial`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
 pub enum TrialState {
@@ -587,7 +587,7 @@ pub struct TrialReport {
     pub driven_m: f64,
 }
 
-/// A process's counters (DESIGN: `diagnostics`), published about once a second: what it
+/// A process's counters (topic `diagnostics`), published about once a second: what it
 /// answered, what it answered again, what it refused, what it gave up on, and how often
 /// the supervisor has restarted it.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
@@ -641,7 +641,7 @@ impl SimCommand {
     }
 }
 
-/// A request to the simulator (DESIGN: `sim/control`, request side).
+/// A request to the simulator (topic `sim/control`, request side).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("vg::SimControlRequest")]
 #[repr(C)]
@@ -682,7 +682,7 @@ impl SimControlRequest {
     }
 }
 
-/// The simulator's answer (DESIGN: `sim/control`, response side).
+/// The simulator's answer (topic `sim/control`, response side).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("vg::SimControlResponse")]
 #[repr(C)]

@@ -1,5 +1,5 @@
 //! Topic names and the quality of service every opener of a topic must agree on, in one
-//! place (DESIGN §1). A deployment's services are named `{prefix}/{topic}`.
+//! place (docs/architecture.md). A deployment's services are named `{prefix}/{topic}`.
 
 use std::marker::PhantomData;
 

@@ -1,6 +1,6 @@
 //! The simulated world of viewgraph: a library, no bus.
 //!
-//! [`World`] reads world files (DESIGN §4); [`Caster`] is the 2.5-D ray caster;
+//! [`World`] reads world files (docs/formats.md); [`Caster`] is the 2.5-D ray caster;
 //! [`Camera`] renders the conical-mirror camera image and [`RingRenderer`] the ideal ring
 //! view; [`Body`] is the Khepera (differential drive, collisions, bumpers, IR,
 //! odometry). [`Simulation`] puts them together with one seeded random stream, so a

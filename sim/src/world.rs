@@ -1,4 +1,4 @@
-//! World files (DESIGN §4): parsing, validation and the resolved [`World`].
+//! World files (docs/formats.md): parsing, validation and the resolved [`World`].
 //!
 //! A world is an arena enclosed by four walls, any number of prism obstacles and an
 //! optional set of random triangles generated from a seed. Every error names the file, the

@@ -4,8 +4,8 @@
 
 use std::time::Duration;
 
-use vg::explore::{ClassifierKind, calibrate};
-use vg::harness::{LOOP_T_D, RING, Robot, step_frame};
+use vg_eval::explore::{ClassifierKind, calibrate};
+use vg_eval::harness::{LOOP_T_D, RING, Robot, step_frame};
 use vg_graph::{LearnerConfig, Machine, MachineConfig, Strategy, ViewGraph};
 use vg_sim::World;
 use vg_tests::{Proc, unique_prefix, world};

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::Signal;
-use vg::record::{Payload, Recording};
 use vg_interfaces::topics::{CAMERA_FRAME, SIM_POSE, VISION_RING};
+use vg_record::{Payload, Recording};
 use vg_tests::{Proc, launch, run, unique_prefix};
 
 fn temp(prefix: &str) -> PathBuf {

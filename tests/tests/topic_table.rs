@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::Signal;
-use vg::record::Recording;
 use vg_interfaces::messages::{
     CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand,
     RingView, SensorReading, SimPose, TrialReport,
@@ -14,6 +13,7 @@ use vg_interfaces::messages::{
 use vg_interfaces::topics::{self, TABLE};
 use vg_interfaces::{Header, with_topic};
 use vg_node::bus::{Bus, Publisher, Subscriber};
+use vg_record::Recording;
 use vg_tests::{Proc, run, unique_prefix, workspace};
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

@@ -22,6 +22,38 @@ pub fn input(message: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(InputError(message.into()))
 }
 
+/// A parameter a library cannot work with: an input error naming the parameter as the
+/// library knows it (a field of its settings, `duration_s`), so that a front end can
+/// name it as its user wrote it (`vg` prints the flag, `--duration`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InvalidParam {
+    /// The parameter, as the library names it.
+    pub param: &'static str,
+    /// What it must be ("be a positive number of seconds").
+    pub must: String,
+}
+
+impl fmt::Display for InvalidParam {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} must {}", self.param, self.must)
+    }
+}
+
+impl std::error::Error for InvalidParam {}
+
+/// Shorthand: parameter `param` must `must`, as an `anyhow::Error`.
+pub fn invalid(param: &'static str, must: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(InvalidParam {
+        param,
+        must: must.into(),
+    })
+}
+
+/// Whether `e` is the user's fault: an [`InputError`] or an [`InvalidParam`].
+pub fn is_input(e: &anyhow::Error) -> bool {
+    e.downcast_ref::<InputError>().is_some() || e.downcast_ref::<InvalidParam>().is_some()
+}
+
 /// Parses the command line; a bad flag prints one line and exits with status 2 (help and
 /// version print as usual).
 pub fn parse_args<T: clap::Parser>(bin: &str) -> T {
@@ -68,7 +100,7 @@ pub fn exit_with(bin: &str, result: anyhow::Result<()>) -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("{bin}: {}", format!("{e:#}").replace('\n', " "));
-            if e.downcast_ref::<InputError>().is_some() {
+            if is_input(&e) {
                 ExitCode::from(2)
             } else {
                 ExitCode::FAILURE
@@ -175,6 +207,17 @@ impl<T> OnePerSeq<T> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn published_rejections_include_samples_of_another_version() {
+        let mut c = Counters::new(vg_interfaces::StageId::Graph);
+        c.now.rejected = 2;
+        c.foreign(3);
+        let d = c.due(7).expect("the first sample is due at once");
+        assert_eq!((d.rejected, d.header.seq), (5, 7));
+        assert_eq!(c.now.rejected, 2);
+        assert!(c.due(8).is_none(), "a second has not passed");
+    }
+
     use super::*;
 
     #[test]
@@ -224,8 +267,10 @@ mod tests {
 /// once a second on the frames it answers.
 #[derive(Debug, Clone)]
 pub struct Counters {
-    /// The counters as last updated.
+    /// The counters as last updated (`rejected`: the samples the process itself
+    /// refused; the published count adds [`Counters::foreign`]'s).
     pub now: vg_interfaces::messages::Diagnostics,
+    foreign: u64,
     last_sent_ns: Option<u64>,
 }
 
@@ -250,8 +295,16 @@ impl Counters {
                 rejected: 0,
                 dropped: 0,
             },
+            foreign: 0,
             last_sent_ns: None,
         }
+    }
+
+    /// The samples of another header version the process's subscribers have dropped so
+    /// far (the sum of their [`Subscriber::foreign`](crate::bus::Subscriber::foreign)):
+    /// counted as rejected in what is published.
+    pub fn foreign(&mut self, dropped: u64) {
+        self.foreign = dropped;
     }
 
     /// The sample to publish after answering frame `seq`, if a second has passed since
@@ -266,6 +319,8 @@ impl Counters {
         }
         self.last_sent_ns = Some(t);
         self.now.header = vg_interfaces::Header::new(seq, t);
-        Some(self.now)
+        let mut d = self.now;
+        d.rejected += self.foreign;
+        Some(d)
     }
 }

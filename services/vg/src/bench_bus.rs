@@ -13,7 +13,7 @@
 
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -58,7 +58,7 @@ impl Transport {
     }
 }
 
-/// `vg bench bus`'s JSON (DESIGN §8).
+/// `vg bench bus`'s JSON (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct BusBench {
     /// Payload bytes (pixels) per frame.
@@ -412,7 +412,7 @@ fn wait_connected(mut connected: impl FnMut() -> Result<bool>) -> Result<()> {
 fn quantile_us(v: &[u64], q: f64) -> f64 {
     let mut s = v.to_vec();
     s.sort_unstable();
-    crate::stats::quantile(&s, q).map_or(0.0, |ns| ns as f64 / 1000.0)
+    vg_eval::stats::quantile(&s, q).map_or(0.0, |ns| ns as f64 / 1000.0)
 }
 
 /// Runs `vg bench bus`: `frames` frames of `bytes` pixels each way, after 20 warm-up
@@ -484,11 +484,6 @@ pub fn bus(bytes: usize, frames: usize, progress: &dyn Fn(&str)) -> Result<BusBe
         p99_us: [p99[0], p99[1], p99[2], p99[3]],
         frames: all[0].len(),
     })
-}
-
-/// Where `vg bench peer` puts its socket by default.
-pub fn default_socket() -> PathBuf {
-    std::env::temp_dir().join("vg-bench.sock")
 }
 
 /// The header-only ring of `bench loop`: process i listens on ring i, sends on i + 1.
@@ -623,20 +618,20 @@ pub fn bench_loop(
         std::process::id()
     );
     let out = std::env::temp_dir().join(&prefix);
-    let opts = crate::run::DeployOptions {
+    let opts = vg_deploy::run::DeployOptions {
         launch: launch.to_owned(),
         world: world.to_owned(),
         seed: 1,
         out: out.clone(),
         prefix: Some(prefix.clone()),
-        clock: Some(crate::launch::Clock::Lockstep),
+        clock: Some(vg_deploy::launch::Clock::Lockstep),
         duration_s: f64::INFINITY,
         calibration: None,
     };
-    let (launch, values, _) = crate::run::prepare(&opts, prefix.clone())?;
+    let (launch, values, _) = vg_deploy::run::prepare(&opts, prefix.clone())?;
     progress(&format!("vg bench loop: the deployment, {seconds} s"));
-    let log: crate::launch::LogSink = std::sync::Arc::new(|l: &str| eprintln!("{l}"));
-    let mut sup = crate::launch::Supervisor::start(launch.commands(&values), &prefix, log)?;
+    let log: vg_deploy::launch::LogSink = std::sync::Arc::new(|l: &str| eprintln!("{l}"));
+    let mut sup = vg_deploy::launch::Supervisor::start(launch.commands(&values), &prefix, log)?;
     let loop_fps = rate_of(
         &prefix,
         &vg_interfaces::topics::SIM_POSE,

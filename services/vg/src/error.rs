@@ -1,4 +1,3 @@
-//! The one distinction `vg` makes between errors: the user's input, or not. The types
-//! are shared by every viewgraph process.
+//! The one distinction `vg` makes between errors: the user's input, or not.
 
-pub use vg_node::process::{InputError, input};
+pub use vg_node::process::input;

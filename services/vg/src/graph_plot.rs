@@ -8,9 +8,9 @@ use plotters::prelude::*;
 use vg_graph::{EdgeKind, ViewGraph};
 use vg_sim::World;
 
-use crate::harness::Growth;
 use crate::plot::{chart, finish, plot_error};
 use crate::world_cmd::{paint_world, to_px, top_view_size};
+use vg_eval::harness::Growth;
 
 /// Fig. 7: the arena, the links (blue), the non-links (red, thin) and the snapshots at
 /// their true positions.

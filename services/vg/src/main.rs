@@ -1,4 +1,4 @@
-//! `vg`: viewgraph's command-line front door (DESIGN §7).
+//! `vg`: viewgraph's command-line front door (the commands: README.md).
 //!
 //! Errors caused by input (files, flags, devices) print one line naming what was wrong
 //! and exit with status 2; anything else exits with status 1. With `--json`, a command
@@ -7,10 +7,18 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use vg::world_cmd;
-use vg_node::process::{exit_with, parse_args};
+use vg_node::process::{InvalidParam, exit_with, input, parse_args};
 
+mod bench_bus;
 mod cli;
+mod error;
+mod eval_plot;
+mod graph_plot;
+mod latency_plot;
+mod plot;
+mod record;
+mod topic_cmd;
+mod world_cmd;
 
 /// viewgraph: learn a view graph of an open environment from a 360° camera, and navigate
 /// on it.
@@ -82,11 +90,49 @@ fn main() -> ExitCode {
         Command::World { command } => world_cmd::run(command),
         Command::Graph {
             command: cli::graph::GraphCommand::Export { dir, format, out },
-        } => vg::graph_cmd::export(&dir, format, out.as_deref()),
+        } => vg_eval::export::export(&dir, format, out.as_deref()),
         Command::Eval { command } => cli::eval::eval(command),
         Command::Explore(a) => cli::explore::explore(a),
         Command::Experiment { command } => cli::experiment::experiment(command),
         Command::Bench { command } => cli::bench::bench(command),
     };
-    exit_with("vg", result)
+    exit_with("vg", result.map_err(as_typed))
+}
+
+/// The flags whose names are not the library's parameter with `-` for `_`.
+const FLAGS: [(&str, &str); 3] = [
+    ("duration_s", "--duration"),
+    ("n_train", "--train"),
+    ("n_test", "--test"),
+];
+
+/// The flag the user typed for a library's parameter `param`.
+fn flag(param: &str) -> String {
+    FLAGS.iter().find(|(p, _)| *p == param).map_or_else(
+        || format!("--{}", param.replace('_', "-")),
+        |(_, f)| (*f).to_owned(),
+    )
+}
+
+/// A library's complaint about a parameter, told with the flag as the user typed it.
+fn as_typed(e: anyhow::Error) -> anyhow::Error {
+    match e.downcast_ref::<InvalidParam>() {
+        Some(p) => input(format!("{} must {}", flag(p.param), p.must)),
+        None => e,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_library_parameter_is_told_as_its_flag() {
+        let e = as_typed(vg_node::process::invalid("duration_s", "be positive"));
+        assert_eq!(e.to_string(), "--duration must be positive");
+        assert!(vg_node::process::is_input(&e));
+        assert_eq!(flag("t_d"), "--t-d");
+        assert_eq!(flag("rate_hz"), "--rate-hz");
+        assert_eq!(flag("n_train"), "--train");
+    }
 }

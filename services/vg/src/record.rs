@@ -1,11 +1,5 @@
-//! `vg record` and `vg replay`.
-//!
-//! A recording is a stream file (through the codec): magic and format version, then
-//! records — a [`Record::Meta`] naming the topics, one [`Record::Sample`] per sample
-//! (its topic, when it arrived, its payload with the header it carried), and on a clean
-//! stop a [`Record::Index`] of every sample's offset. A recording cut short (the
-//! recorder killed) reads up to its last whole sample; a record whose checksum fails is
-//! corruption, and an input error.
+//! `vg record` and `vg replay`: the bus side. The file is [`vg_record`]'s container; a
+//! recording that cannot be read is an input error.
 //!
 //! The recorder's subscriber loop only copies samples into a bounded crossbeam channel;
 //! a writer thread encodes and writes them, so a slow disk never holds a sample in
@@ -16,120 +10,30 @@
 //! `--speed`, each with its recorded sequence number and a fresh header (capture time
 //! now, one `replay` hop), so that downstream stages see a live source.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow};
-use serde::{Deserialize, Serialize};
-use vg_interfaces::codec::{
-    CodecError, FileKind, check_stream_header, decode_record, encode_record, stream_header,
-};
+use anyhow::{Result, anyhow};
+use serde::Serialize;
 use vg_interfaces::messages::{
-    CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, Message,
-    MotionCommand, RingView, SensorReading, SimPose, TrialReport,
+    CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, MotionCommand,
+    RingView, SensorReading, SimPose, TrialReport,
 };
 use vg_interfaces::topics::{self, Topic};
 use vg_interfaces::{Header, StageId, monotonic_ns};
 use vg_node::bus::{Bus, Publisher, wait_timeout};
+use vg_record::{Payload, Recordable, Recording, Writer};
 
 use crate::error::input;
 
-/// The recording file.
-pub const RECORDING: FileKind = FileKind {
-    magic: *b"VGREC\0\0\x01",
-    version: 1,
-    what: "recording",
-};
-
-/// A sample's payload as recorded.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Payload {
-    /// camera/frame: the used pixels only.
-    Frame {
-        /// Its header.
-        header: Header,
-        /// Width, pixels.
-        width: u32,
-        /// Height, pixels.
-        height: u32,
-        /// Row-major grey pixels.
-        pixels: Vec<u8>,
-    },
-    /// vision/ring.
-    Ring {
-        /// Its header.
-        header: Header,
-        /// The samples in use.
-        samples: Vec<f32>,
-    },
-    /// homing/goal.
-    Goal {
-        /// Its header.
-        header: Header,
-        /// The goal id.
-        goal_id: u64,
-        /// The raw command.
-        command: u32,
-        /// The snapshot in use.
-        snapshot: Vec<f32>,
-    },
-    /// homing/vector.
-    Vector(HomingVector),
-    /// robot/motion.
-    Motion(MotionCommand),
-    /// robot/sensors.
-    Sensors(SensorReading),
-    /// sim/pose.
-    Pose(SimPose),
-    /// graph/event.
-    Event(GraphEvent),
-    /// graph/command.
-    Command(GraphCommand),
-    /// graph/trial.
-    Trial(TrialReport),
-    /// diagnostics (last, so that recordings made before it read unchanged).
-    Diagnostics(Diagnostics),
-}
-
-impl Payload {
-    /// The header the sample carried.
-    pub fn header(&self) -> &Header {
-        match self {
-            Payload::Frame { header, .. }
-            | Payload::Ring { header, .. }
-            | Payload::Goal { header, .. } => header,
-            Payload::Vector(m) => &m.header,
-            Payload::Motion(m) => &m.header,
-            Payload::Sensors(m) => &m.header,
-            Payload::Pose(m) => &m.header,
-            Payload::Event(m) => &m.header,
-            Payload::Command(m) => &m.header,
-            Payload::Trial(m) => &m.header,
-            Payload::Diagnostics(m) => &m.header,
-        }
-    }
-}
-
-/// A message type that can be recorded.
-pub trait Recordable: Message + Sized {
-    /// Its recorded form; `None` for a malformed sample (not recorded, counted).
-    fn payload(&self) -> Option<Payload>;
+/// A recordable message type that replay can publish.
+trait Replay: Recordable {
     /// Publishes a recorded `payload` of this type with a fresh `header`; `false` when
     /// the payload is of another type.
     fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool>;
 }
 
-impl Recordable for CameraFrame {
-    fn payload(&self) -> Option<Payload> {
-        Some(Payload::Frame {
-            header: self.header,
-            width: self.width_px(),
-            height: self.height_px(),
-            pixels: self.image().ok()?.to_vec(),
-        })
-    }
+impl Replay for CameraFrame {
     fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
         let Payload::Frame {
             width,
@@ -148,13 +52,7 @@ impl Recordable for CameraFrame {
         Ok(true)
     }
 }
-impl Recordable for RingView {
-    fn payload(&self) -> Option<Payload> {
-        Some(Payload::Ring {
-            header: self.header,
-            samples: self.samples().to_vec(),
-        })
-    }
+impl Replay for RingView {
     fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
         let Payload::Ring { samples, .. } = payload else {
             return Ok(false);
@@ -163,15 +61,7 @@ impl Recordable for RingView {
         Ok(true)
     }
 }
-impl Recordable for HomingGoal {
-    fn payload(&self) -> Option<Payload> {
-        Some(Payload::Goal {
-            header: self.header,
-            goal_id: self.goal_id,
-            command: self.command,
-            snapshot: self.snapshot().to_vec(),
-        })
-    }
+impl Replay for HomingGoal {
     fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
         let Payload::Goal {
             goal_id,
@@ -190,10 +80,7 @@ impl Recordable for HomingGoal {
 }
 macro_rules! plain {
     ($t:ty, $v:ident) => {
-        impl Recordable for $t {
-            fn payload(&self) -> Option<Payload> {
-                Some(Payload::$v(*self))
-            }
+        impl Replay for $t {
             fn replay(payload: &Payload, header: Header, out: &Publisher<Self>) -> Result<bool> {
                 let Payload::$v(m) = payload else {
                     return Ok(false);
@@ -212,126 +99,6 @@ plain!(GraphEvent, Event);
 plain!(Diagnostics, Diagnostics);
 plain!(GraphCommand, Command);
 plain!(TrialReport, Trial);
-
-/// Where a sample is: (byte offset, topic index, t_ns).
-pub type IndexEntry = (u64, u16, u64);
-
-/// One record of a recording.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Record {
-    /// First: what was recorded.
-    Meta {
-        /// The topics, in the order `Sample::topic` indexes.
-        topics: Vec<String>,
-        /// The deployment's prefix.
-        prefix: String,
-    },
-    /// One sample.
-    Sample {
-        /// Index into the meta's topics.
-        topic: u16,
-        /// When it arrived, ns since recording started.
-        t_ns: u64,
-        /// The sample.
-        payload: Box<Payload>,
-    },
-    /// Last, on a clean stop: where each sample is.
-    Index {
-        /// Every sample, in file order.
-        entries: Vec<IndexEntry>,
-        /// Samples the writer could not keep up with.
-        dropped: u64,
-    },
-}
-
-/// A recording read back.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Recording {
-    /// The topics recorded.
-    pub topics: Vec<String>,
-    /// The prefix they were recorded on.
-    pub prefix: String,
-    /// (topic index, t_ns, payload) in order.
-    pub samples: Vec<(u16, u64, Payload)>,
-    /// Each sample's byte offset in the file.
-    pub offsets: Vec<u64>,
-    /// Whether the recording ended cleanly (with its index).
-    pub complete: bool,
-    /// Samples dropped while recording (known only from a complete recording).
-    pub dropped: u64,
-}
-
-impl Recording {
-    /// Reads `path`. A recording cut short reads up to its last whole sample; anything
-    /// else wrong is an input error naming the file and the byte.
-    pub fn read(path: &Path) -> Result<Recording> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| input(format!("{}: cannot read: {e}", path.display())))?;
-        let bad = |what: String| input(format!("{}: {what}", path.display()));
-        let mut at = check_stream_header(&RECORDING, &bytes).map_err(|e| bad(e.to_string()))?;
-        let mut meta = None;
-        let mut samples = Vec::new();
-        let mut offsets = Vec::new();
-        let (mut complete, mut dropped) = (false, 0);
-        while at < bytes.len() {
-            let (record, used) = match decode_record::<Record>(&bytes[at..]) {
-                Ok(r) => r,
-                // Cut short: the writer was killed part way through this record.
-                Err(CodecError::Truncated { .. }) => break,
-                Err(e) => return Err(bad(format!("record at byte {at}: {e}"))),
-            };
-            match record {
-                Record::Meta { topics, prefix } if meta.is_none() => meta = Some((topics, prefix)),
-                Record::Meta { .. } => return Err(bad(format!("second header at byte {at}"))),
-                Record::Sample {
-                    topic,
-                    t_ns,
-                    payload,
-                } => {
-                    let known = meta
-                        .as_ref()
-                        .is_some_and(|(t, _): &(Vec<String>, String)| (topic as usize) < t.len());
-                    if !known {
-                        return Err(bad(format!(
-                            "sample at byte {at} names topic {topic}, which the header does not"
-                        )));
-                    }
-                    samples.push((topic, t_ns, *payload));
-                    offsets.push(at as u64);
-                }
-                Record::Index {
-                    entries,
-                    dropped: d,
-                } => {
-                    if entries.len() != samples.len() {
-                        return Err(bad(format!(
-                            "the index lists {} samples, the file holds {}",
-                            entries.len(),
-                            samples.len()
-                        )));
-                    }
-                    complete = true;
-                    dropped = d;
-                    at += used;
-                    if at != bytes.len() {
-                        return Err(bad(format!("{} bytes after the index", bytes.len() - at)));
-                    }
-                    break;
-                }
-            }
-            at += used;
-        }
-        let (topics, prefix) = meta.ok_or_else(|| bad("no header record".into()))?;
-        Ok(Recording {
-            topics,
-            prefix,
-            samples,
-            offsets,
-            complete,
-            dropped,
-        })
-    }
-}
 
 /// Samples queued between the subscriber loop and the writer.
 const QUEUE: usize = 1024;
@@ -423,8 +190,7 @@ pub fn record(
     if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
         return Err(input("--seconds must be a positive number"));
     }
-    let file =
-        File::create(path).map_err(|e| input(format!("{}: cannot create: {e}", path.display())))?;
+    let mut writer = Writer::create(path, &names, prefix).map_err(|e| input(e.to_string()))?;
     let bus = Bus::open(prefix, "record")?;
     let taps: Vec<Box<dyn Tap>> = names
         .iter()
@@ -434,41 +200,11 @@ pub fn record(
     let _guards: Vec<_> = taps.iter().map(|t| t.attach(&ws)).collect::<Result<_>>()?;
 
     let (tx, rx) = crossbeam::channel::bounded::<(u16, u64, Payload)>(QUEUE);
-    let meta = Record::Meta {
-        topics: names.clone(),
-        prefix: prefix.to_owned(),
-    };
-    let writer = std::thread::spawn(move || -> Result<(u64, Vec<IndexEntry>)> {
-        let mut out = BufWriter::new(file);
-        let head = stream_header(&RECORDING);
-        out.write_all(&head)?;
-        let mut written = head.len() as u64;
-        let put = |out: &mut BufWriter<File>, written: &mut u64, r: &Record| -> Result<u64> {
-            let bytes = encode_record(r)?;
-            out.write_all(&bytes)?;
-            let at = *written;
-            *written += bytes.len() as u64;
-            Ok(at)
-        };
-        put(&mut out, &mut written, &meta)?;
-        // Each sample is flushed as it is written: a recorder killed loses at most the
-        // sample it was writing.
-        out.flush()?;
-        let mut index = Vec::new();
+    let writer = std::thread::spawn(move || -> Result<Writer> {
         for (topic, t_ns, payload) in rx {
-            let at = put(
-                &mut out,
-                &mut written,
-                &Record::Sample {
-                    topic,
-                    t_ns,
-                    payload: Box::new(payload),
-                },
-            )?;
-            out.flush()?;
-            index.push((at, topic, t_ns));
+            writer.sample(topic, t_ns, payload)?;
         }
-        Ok((written, index))
+        Ok(writer)
     });
     ready();
     let start = Instant::now();
@@ -503,20 +239,11 @@ pub fn record(
         }
     }
     drop(tx);
-    let (written, index) = writer
+    let writer = writer
         .join()
         .map_err(|_| anyhow!("the recording writer panicked"))??;
     // The index last: a clean stop.
-    let mut file = std::fs::OpenOptions::new()
-        .append(true)
-        .open(path)
-        .with_context(|| format!("{}: reopening to write the index", path.display()))?;
-    let tail = encode_record(&Record::Index {
-        entries: index,
-        dropped,
-    })?;
-    file.write_all(&tail)?;
-    file.sync_all()?;
+    let bytes = writer.finish(dropped)?;
     if let Some(e) = failed {
         return Err(e);
     }
@@ -524,7 +251,7 @@ pub fn record(
         samples,
         dropped,
         rejected,
-        bytes: written + tail.len() as u64,
+        bytes,
         seconds: start.elapsed().as_secs_f64(),
     })
 }
@@ -536,13 +263,13 @@ trait Outlet {
     fn publish(&self, payload: &Payload, header: Header) -> Result<bool>;
 }
 
-impl<T: Recordable> Outlet for Publisher<T> {
+impl<T: Replay> Outlet for Publisher<T> {
     fn publish(&self, payload: &Payload, header: Header) -> Result<bool> {
         T::replay(payload, header, self)
     }
 }
 
-fn outlet<T: Recordable>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Outlet>> {
+fn outlet<T: Replay>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Outlet>> {
     Ok(Box::new(bus.publisher(topic)?))
 }
 
@@ -622,7 +349,7 @@ pub fn replay(
     if !(speed.is_finite() && speed > 0.0) {
         return Err(input("--speed must be a positive number"));
     }
-    let rec = Recording::read(path)?;
+    let rec = Recording::read(path).map_err(|e| input(e.to_string()))?;
     let wanted: Vec<bool> = match only {
         Some(list) => {
             let names = parse_topics(list)?;

@@ -344,7 +344,7 @@ pub fn hz(prefix: &str, topic: &str, seconds: f64) -> Result<Rate> {
 }
 
 /// `vg trace`: the hop traces of robot/motion (the end of the loop) for `seconds`.
-pub fn trace(prefix: &str, seconds: f64) -> Result<crate::latency::LatencyLog> {
+pub fn trace(prefix: &str, seconds: f64) -> Result<vg_deploy::latency::LatencyLog> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(input("--seconds must be a positive number"));
     }
@@ -353,7 +353,7 @@ pub fn trace(prefix: &str, seconds: f64) -> Result<crate::latency::LatencyLog> {
     let waitset = bus.waitset()?;
     let _g = vg_node::bus::attach(&waitset, &sub)?;
     let end = Instant::now() + Duration::from_secs_f64(seconds);
-    let mut log = crate::latency::LatencyLog::new();
+    let mut log = vg_deploy::latency::LatencyLog::new();
     while Instant::now() < end {
         if !wait_timeout(&waitset, Duration::from_millis(100))? {
             break;
@@ -366,7 +366,7 @@ pub fn trace(prefix: &str, seconds: f64) -> Result<crate::latency::LatencyLog> {
 }
 
 /// The text table of a latency report.
-pub fn latency_table(r: &crate::latency::Latency) -> String {
+pub fn latency_table(r: &vg_deploy::latency::Latency) -> String {
     let mut out = format!(
         "{:<12} {:>9} {:>9} {:>9}   {:>12} {:>12}\n",
         "stage", "p50 µs", "p99 µs", "max µs", "compute p50", "transport p50"

@@ -12,8 +12,7 @@ use vg_sim::{CameraConfig, Pose, RingConfig, SimConfig, Simulation, World};
 use crate::error::input;
 use crate::plot::{check_png_path, plot_error};
 
-/// The default world of every command.
-pub const DEFAULT_WORLD: &str = "worlds/triangles.toml";
+pub use vg_eval::world::{DEFAULT_WORLD, load_world};
 
 /// `vg world …`.
 #[derive(Debug, Subcommand)]
@@ -104,11 +103,6 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             render(&world, at, &png, camera, ring, seed)
         }
     }
-}
-
-/// Loads a world; its errors are input errors naming file, line and key.
-pub fn load_world(path: &Path) -> Result<World> {
-    World::load(path).map_err(|e| input(e.to_string()))
 }
 
 fn grey(g: f64) -> RGBColor {

@@ -263,6 +263,13 @@ fn run(args: &Args) -> Result<()> {
             answered += 1;
             counters.now.frames = answered;
             counters.now.dropped = join.dropped();
+            counters.foreign(
+                rings.foreign()
+                    + vectors.foreign()
+                    + sensors.foreign()
+                    + poses.foreign()
+                    + commands.foreign(),
+            );
             if let Some(d) = counters.due(frame.seq) {
                 diagnostics.send(d)?;
             }

@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::Subcommand;
 
 use super::report;
-use vg::world_cmd::{DEFAULT_WORLD, load_world};
+use crate::world_cmd::{DEFAULT_WORLD, load_world};
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
@@ -27,7 +27,7 @@ pub enum BenchCommand {
     /// five processes passing only a header (the bus-only ceiling), in one run.
     Loop {
         /// Launch file of the deployment.
-        #[arg(long, default_value = vg::run::DEFAULT_LAUNCH)]
+        #[arg(long, default_value = vg_deploy::run::DEFAULT_LAUNCH)]
         launch: PathBuf,
         /// World file.
         #[arg(long, default_value = DEFAULT_WORLD)]
@@ -51,7 +51,7 @@ pub enum BenchCommand {
     #[command(hide = true)]
     Peer {
         #[arg(long, value_enum)]
-        transport: vg::bench_bus::Transport,
+        transport: crate::bench_bus::Transport,
         #[arg(long)]
         prefix: String,
         #[arg(long)]
@@ -84,7 +84,7 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
             frames,
             json,
         } => {
-            let r = vg::bench_bus::bus(bytes, frames, &|l| eprintln!("{l}"))?;
+            let r = crate::bench_bus::bus(bytes, frames, &|l| eprintln!("{l}"))?;
             report(json, &r, |r| {
                 format!(
                     "{} B one way, median of {} frames: our bus {:.1} µs, raw iceoryx2 {:.1} µs, socket {:.1} µs, ours blocking {:.1} µs; socket / ours {:.1}x, ours / raw {:.2}x",
@@ -106,25 +106,25 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
             seconds,
             json,
         } => {
-            let r = vg::bench_bus::bench_loop(&launch, &world, seconds, &|l| eprintln!("{l}"))?;
+            let r = crate::bench_bus::bench_loop(&launch, &world, seconds, &|l| eprintln!("{l}"))?;
             report(json, &r, |r| {
                 format!(
                     "lockstep loop {:.0} frames/s; header ring of {} processes {:.0} frames/s ({:.2} of it)",
                     r.loop_fps,
-                    vg::bench_bus::RING_LEN,
+                    crate::bench_bus::RING_LEN,
                     r.ring_fps,
                     r.ratio
                 )
             })?;
             Ok(())
         }
-        BenchCommand::Ring { index, prefix } => vg::bench_bus::ring_peer(index, &prefix),
+        BenchCommand::Ring { index, prefix } => crate::bench_bus::ring_peer(index, &prefix),
         BenchCommand::Peer {
             transport,
             prefix,
             socket,
             frames,
-        } => vg::bench_bus::peer(transport, &prefix, &socket, frames),
+        } => crate::bench_bus::peer(transport, &prefix, &socket, frames),
         BenchCommand::Homing {
             world,
             inputs,
@@ -132,7 +132,7 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
             json,
         } => {
             let w = load_world(&world)?;
-            let r = vg::bench::homing(&w, inputs, repeats, 1)?;
+            let r = vg_eval::bench::homing(&w, inputs, repeats, 1)?;
             report(json, &r, |r| {
                 format!(
                     "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs, {:.0}x, same result: {}",

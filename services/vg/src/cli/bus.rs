@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
+use crate::error::input;
 use anyhow::Result;
 use clap::Subcommand;
-use vg::error::input;
 
 use super::{prefix_or_default, report};
 
@@ -119,12 +119,12 @@ pub fn trace(a: TraceArgs) -> Result<()> {
         json,
     } = a;
     if let Some(p) = &png {
-        vg::plot::check_png_path(p)?;
+        crate::plot::check_png_path(p)?;
     }
     let prefix = prefix_or_default(prefix);
     let motion = vg_interfaces::topics::ROBOT_MOTION.name;
     eprintln!("vg trace: listening to {prefix}/{motion} for {seconds} s");
-    let log = vg::topic_cmd::trace(&prefix, seconds)?;
+    let log = crate::topic_cmd::trace(&prefix, seconds)?;
     if log.frames() == 0 {
         return Err(input(format!(
             "no frames on {prefix}/{motion} in {seconds} s: is a deployment running (vg launch)?"
@@ -132,12 +132,16 @@ pub fn trace(a: TraceArgs) -> Result<()> {
     }
     let r = log.report();
     if let Some(p) = &png {
-        log.draw_histograms(p, &format!("loop latency, {} frames", r.frames))?;
+        crate::latency_plot::draw_histograms(
+            &log,
+            p,
+            &format!("loop latency, {} frames", r.frames),
+        )?;
     }
     if json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
-        print!("{}", vg::topic_cmd::latency_table(&r));
+        print!("{}", crate::topic_cmd::latency_table(&r));
     }
     Ok(())
 }
@@ -146,7 +150,7 @@ pub fn trace(a: TraceArgs) -> Result<()> {
 pub fn record(a: RecordArgs) -> Result<()> {
     let prefix = prefix_or_default(a.prefix);
     let (file, topics) = (a.file, a.topics);
-    let r = vg::record::record(&file, &topics, &prefix, a.seconds, &|| {
+    let r = crate::record::record(&file, &topics, &prefix, a.seconds, &|| {
         eprintln!(
             "vg record: recording {topics} of {prefix} into {}",
             file.display()
@@ -168,7 +172,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
 /// `vg replay`.
 pub fn replay(a: ReplayArgs) -> Result<()> {
     let prefix = prefix_or_default(a.prefix);
-    let r = vg::record::replay(
+    let r = crate::record::replay(
         &a.file,
         &prefix,
         a.speed,
@@ -195,7 +199,7 @@ pub fn topic(cmd: TopicCommand) -> Result<()> {
     match cmd {
         TopicCommand::List { prefix, json } => {
             let prefix = prefix_or_default(prefix);
-            let (rows, others) = vg::topic_cmd::list(&prefix)?;
+            let (rows, others) = crate::topic_cmd::list(&prefix)?;
             if json {
                 println!(
                     "{}",
@@ -231,7 +235,7 @@ pub fn topic(cmd: TopicCommand) -> Result<()> {
                 return Err(input("--seconds must be a positive number"));
             }
             let prefix = prefix_or_default(prefix);
-            vg::topic_cmd::echo(&prefix, &topic, count, seconds, &mut |l| println!("{l}"))?;
+            crate::topic_cmd::echo(&prefix, &topic, count, seconds, &mut |l| println!("{l}"))?;
             Ok(())
         }
         TopicCommand::Hz {
@@ -241,7 +245,7 @@ pub fn topic(cmd: TopicCommand) -> Result<()> {
             json,
         } => {
             let prefix = prefix_or_default(prefix);
-            let r = vg::topic_cmd::hz(&prefix, &topic, seconds)?;
+            let r = crate::topic_cmd::hz(&prefix, &topic, seconds)?;
             report(json, &r, |r| {
                 format!(
                     "{}: {:.2} Hz ({} samples in {:.1} s, {} sequence gaps)",

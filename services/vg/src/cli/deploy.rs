@@ -2,14 +2,14 @@
 
 use std::path::PathBuf;
 
+use crate::world_cmd::DEFAULT_WORLD;
 use anyhow::Result;
-use vg::world_cmd::DEFAULT_WORLD;
 
 /// The flags of `vg run`.
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
     /// Launch file.
-    #[arg(long, default_value = vg::run::DEFAULT_LAUNCH)]
+    #[arg(long, default_value = vg_deploy::run::DEFAULT_LAUNCH)]
     pub launch: PathBuf,
     /// World file.
     #[arg(long, default_value = DEFAULT_WORLD)]
@@ -46,7 +46,7 @@ pub struct LaunchArgs {
     pub file: PathBuf,
     /// Overrides the launch file's clock.
     #[arg(long, value_enum)]
-    pub clock: Option<vg::launch::Clock>,
+    pub clock: Option<vg_deploy::launch::Clock>,
     /// World file ({world}).
     #[arg(long, default_value = DEFAULT_WORLD)]
     pub world: PathBuf,
@@ -71,7 +71,7 @@ pub struct LaunchArgs {
 /// The progress bar of `vg run`, on stderr.
 struct Bar(indicatif::ProgressBar);
 
-impl vg::run::Progress for Bar {
+impl vg_deploy::run::Progress for Bar {
     fn phase(&self, name: &str, len: u64) {
         self.0.set_length(len);
         self.0.set_position(0);
@@ -92,8 +92,8 @@ impl vg::run::Progress for Bar {
 
 /// `vg run`.
 pub fn run(a: RunArgs) -> Result<()> {
-    let opts = vg::run::RunOptions {
-        deploy: vg::run::DeployOptions {
+    let opts = vg_deploy::run::RunOptions {
+        deploy: vg_deploy::run::DeployOptions {
             launch: a.launch,
             world: a.world,
             seed: a.seed,
@@ -115,13 +115,27 @@ pub fn run(a: RunArgs) -> Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let bar = Bar(bar);
-    let summary = vg::run::run(&opts, &bar);
+    let finished = vg_deploy::run::run(&opts, &bar);
     bar.0.finish_and_clear();
-    let summary = summary?;
+    let finished = finished?;
+    let dir = &opts.deploy.out;
+    crate::graph_plot::draw_graph(&dir.join("graph.png"), &finished.world, &finished.graph)?;
+    crate::graph_plot::draw_growth(&dir.join("growth.png"), &finished.summary.growth)?;
+    let latency = &finished.latency;
+    crate::latency_plot::draw_cdf(
+        latency,
+        &dir.join("latency.png"),
+        &format!(
+            "loop latency, {} frames ({})",
+            latency.frames(),
+            finished.summary.clock.name()
+        ),
+    )?;
+    let summary = finished.summary;
     if json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
-        print!("{}", vg::run::table(&summary));
+        print!("{}", vg_deploy::run::table(&summary));
         println!("report in {}", opts.deploy.out.display());
     }
     Ok(())
@@ -129,7 +143,7 @@ pub fn run(a: RunArgs) -> Result<()> {
 
 /// `vg launch`.
 pub fn launch(a: LaunchArgs) -> Result<()> {
-    vg::run::launch(&vg::run::DeployOptions {
+    vg_deploy::run::launch(&vg_deploy::run::DeployOptions {
         launch: a.file,
         world: a.world,
         seed: a.seed,

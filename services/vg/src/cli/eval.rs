@@ -2,14 +2,14 @@
 
 use std::path::PathBuf;
 
+use crate::error::input;
 use anyhow::Result;
 use clap::Subcommand;
-use vg::error::input;
 
 use super::report;
-use vg::eval_homing::{self, HomingEval, Method};
-use vg::views::ViewSource;
-use vg::world_cmd::{DEFAULT_WORLD, load_world};
+use crate::world_cmd::{DEFAULT_WORLD, load_world};
+use vg_eval::homing::{HomingEval, Method};
+use vg_eval::views::ViewSource;
 
 #[derive(Debug, Subcommand)]
 pub enum EvalCommand {
@@ -96,10 +96,7 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
             seed,
             json,
         } => {
-            if trials == 0 {
-                return Err(input("--trials must be at least 1"));
-            }
-            let r = vg::navigation::run(&dir, trials, seed)?;
+            let r = vg_eval::navigation::run(&dir, trials, seed)?;
             report(json, &r, |r| {
                 format!(
                     "navigation: {}/{} ({:.1}%), path efficiency {:.2}, {} replans; failed: {} no path, {} lost, {} off target",
@@ -127,20 +124,17 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
         } => {
             let w = load_world(&world)?;
             if let Some(p) = &png {
-                vg::plot::check_png_path(p)?;
+                crate::plot::check_png_path(p)?;
             }
             let max = vg_interfaces::messages::MAX_RING;
             if !(4..=max).contains(&samples) {
                 return Err(input(format!("--samples {samples}: use 4…{max}")));
             }
-            if train < 2 || test < 1 {
-                return Err(input("--train must be at least 2 and --test at least 1"));
-            }
             eprintln!(
                 "vg eval classifier: {train} training and {test} test pairs in {}",
                 world.display()
             );
-            let eval = vg::eval_classifier::ClassifierEval {
+            let eval = vg_eval::classifier::ClassifierEval {
                 n_train: train,
                 n_test: test,
                 seed,
@@ -151,9 +145,9 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
                 },
                 robot_samples: 72,
             };
-            let (r, test_pairs) = vg::eval_classifier::run(&w, &eval)?;
+            let (r, test_pairs) = vg_eval::classifier::run(&w, &eval)?;
             if let Some(p) = &png {
-                vg::eval_classifier::draw(
+                crate::eval_plot::draw_classifier(
                     p,
                     &test_pairs,
                     r.threshold,
@@ -185,13 +179,10 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
         } => {
             let w = load_world(&world)?;
             if let Some(p) = &png {
-                vg::plot::check_png_path(p)?;
+                crate::plot::check_png_path(p)?;
             }
             if !(noise.is_finite() && noise >= 0.0) {
                 return Err(input("--noise must be a non-negative number"));
-            }
-            if pairs == 0 {
-                return Err(input("--pairs must be at least 1"));
             }
             let eval = HomingEval {
                 pairs,
@@ -213,9 +204,13 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
                     .collect::<Vec<_>>()
                     .join(", ")
             );
-            let results = eval_homing::run(&w, &eval, &method)?;
+            let results = vg_eval::homing::run(&w, &eval, &method)?;
             if let Some(p) = &png {
-                eval_homing::draw(p, &results, &format!("homing in {}", world.display()))?;
+                crate::eval_plot::draw_homing(
+                    p,
+                    &results,
+                    &format!("homing in {}", world.display()),
+                )?;
             }
             if json {
                 // The first method's keys at the top (the contract), all methods after.

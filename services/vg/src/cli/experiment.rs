@@ -1,10 +1,10 @@
 //! `vg experiment`: experiments across worlds, seeds and settings.
 
+use crate::error::input;
 use anyhow::Result;
 use clap::Subcommand;
-use vg::error::input;
 
-use vg::world_cmd::DEFAULT_WORLD;
+use crate::world_cmd::DEFAULT_WORLD;
 
 #[derive(Debug, Subcommand)]
 pub enum ExperimentCommand {
@@ -47,16 +47,10 @@ pub fn experiment(cmd: ExperimentCommand) -> Result<()> {
         threads,
         json,
     } = cmd;
-    if !(duration.is_finite() && duration > 0.0) {
-        return Err(input("--duration must be a positive number of seconds"));
-    }
-    if seeds == 0 || trials == 0 {
-        return Err(input("--seeds and --trials must be at least 1"));
-    }
-    let worlds = vg::experiment::load_worlds(&worlds)?;
+    let worlds = vg_eval::experiment::load_worlds(&worlds)?;
     let specs: Vec<String> = match strategies {
         Some(list) => list.split(',').map(|s| s.trim().to_owned()).collect(),
-        None => vg::experiment::STRATEGIES
+        None => vg_eval::experiment::STRATEGIES
             .iter()
             .map(|s| (*s).to_owned())
             .collect(),
@@ -78,7 +72,7 @@ pub fn experiment(cmd: ExperimentCommand) -> Result<()> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let e = vg::experiment::run(
+    let e = vg_eval::experiment::run(
         &worlds,
         &strategies,
         seeds,
@@ -94,7 +88,7 @@ pub fn experiment(cmd: ExperimentCommand) -> Result<()> {
     if json {
         println!("{}", serde_json::to_string(&e)?);
     } else {
-        print!("{}", vg::experiment::table(&e));
+        print!("{}", vg_eval::experiment::table(&e));
     }
     Ok(())
 }

@@ -2,11 +2,11 @@
 
 use std::path::PathBuf;
 
+use crate::error::input;
 use anyhow::Result;
-use vg::error::input;
 
 use super::report;
-use vg::world_cmd::{DEFAULT_WORLD, load_world};
+use crate::world_cmd::{DEFAULT_WORLD, load_world};
 
 /// The flags of `vg explore`.
 #[derive(Debug, clap::Args)]
@@ -40,12 +40,12 @@ pub struct ExploreArgs {
     /// The classifier's spatial scale t_d as a fraction of the arena's diagonal:
     /// "close" means nearer than this. The default is half the paper's Fig. 2 value
     /// (0.1), which makes links too long to home along reliably.
-    #[arg(long, default_value_t = vg::harness::LOOP_T_D)]
+    #[arg(long, default_value_t = vg_eval::harness::LOOP_T_D)]
     pub t_d: f64,
     /// Which classifier decides "close": the learned one on the few nodes the
     /// pruned distance search leaves, or the paper's threshold alone.
     #[arg(long, value_enum, default_value = "learned")]
-    pub classifier: vg::explore::ClassifierKind,
+    pub classifier: vg_eval::explore::ClassifierKind,
     /// Reuse a calibration (a run folder's calibration.json) instead of calibrating.
     #[arg(long, conflicts_with_all = ["close", "t_d"])]
     pub calibration: Option<PathBuf>,
@@ -58,7 +58,7 @@ pub struct ExploreArgs {
 pub fn explore(a: ExploreArgs) -> Result<()> {
     let (world, out, json) = (a.world.as_path(), a.out.as_path(), a.json);
     let calibration = a.calibration.as_deref();
-    let mut config = vg::explore::ExploreConfig {
+    let mut config = vg_eval::explore::ExploreConfig {
         duration_s: a.duration,
         strategy: a.strategy.clone(),
         seed: a.seed,
@@ -74,28 +74,21 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
         config.calibration =
             Some(vg_graph::calibration::Calibration::load(file).map_err(|e| input(e.to_string()))?);
     }
-    let (duration, rate_hz, close) = (config.duration_s, config.rate_hz, config.close);
-    if !(duration.is_finite() && duration > 0.0) {
-        return Err(input("--duration must be a positive number of seconds"));
-    }
-    if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 1000.0) {
-        return Err(input("--rate-hz must be in (0, 1000]"));
-    }
-    if close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
-        return Err(input("--close must be a positive number"));
-    }
+    let duration = config.duration_s;
     std::fs::create_dir_all(out)
         .map_err(|e| input(format!("{}: cannot create: {e}", out.display())))?;
     let started = std::time::Instant::now();
     let mut last = -1i64;
-    let (result, graph) = vg::explore::explore(&w, &config, &mut |f| {
+    let (result, graph) = vg_eval::explore::explore(&w, &config, &mut |f| {
         let pct = (f * 100.0) as i64;
         if pct / 10 != last / 10 {
             last = pct;
             eprintln!("vg explore: {pct}% of {duration} s explored");
         }
     })?;
-    vg::explore::write_outputs(out, world, &w, &config, &graph, &result)?;
+    vg_eval::explore::write_outputs(out, world, &config, &graph, &result)?;
+    crate::graph_plot::draw_graph(&out.join("graph.png"), &w, &graph)?;
+    crate::graph_plot::draw_growth(&out.join("growth.png"), &result.growth)?;
     report(json, &result, |result| {
         format!(
             "{} nodes, {} links, {} non-links, {} components; link test {}/{} ({:.1}%; \

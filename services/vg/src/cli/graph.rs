@@ -13,7 +13,7 @@ pub enum GraphCommand {
         dir: PathBuf,
         /// Output format.
         #[arg(long, value_enum, default_value = "json")]
-        format: vg::graph_cmd::Format,
+        format: vg_eval::export::Format,
         /// Write here instead of stdout.
         #[arg(long)]
         out: Option<PathBuf>,

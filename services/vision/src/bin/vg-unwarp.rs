@@ -111,6 +111,7 @@ fn run(args: &Args) -> Result<()> {
             rings.send(msg)?;
             once.done(seq, msg);
             counters.now.frames += 1;
+            counters.foreign(frames.foreign());
             if let Some(d) = counters.due(seq) {
                 diagnostics.send(d)?;
             }

@@ -18,7 +18,7 @@ use vg_vision::homing::{HomingGrid, WarpModel};
 use vg_vision::unwarp::{UnwarpConfig, Unwarper};
 use vg_vision::view::contrast_stretch;
 
-use crate::error::input;
+use vg_node::process::input;
 
 /// Ring samples of the robot's views.
 pub const RING: usize = 72;

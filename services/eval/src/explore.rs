@@ -12,9 +12,9 @@ use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::messages::TrialState;
 use vg_sim::World;
 
-use crate::error::input;
 use crate::harness::{Growth, RING, Robot, off_by, run_trial, step_frame};
 use crate::link_test::{self, LinkTest, LinkTry, TryOutcome};
+use vg_node::process::invalid;
 
 /// The settings of one exploration.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,7 +63,7 @@ pub fn calibrate(
     classifier: ClassifierKind,
     seed: u64,
 ) -> Result<Calibration> {
-    crate::eval_classifier::calibrate(
+    crate::classifier::calibrate(
         world,
         &crate::views::ViewSource {
             samples: RING,
@@ -77,7 +77,7 @@ pub fn calibrate(
     )
 }
 
-/// `vg explore`'s JSON (DESIGN §8).
+/// `vg explore`'s JSON (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ExploreResult {
     /// Nodes.
@@ -118,10 +118,16 @@ pub fn explore(
     progress: &mut dyn FnMut(f64),
 ) -> Result<(ExploreResult, ViewGraph)> {
     if !(config.duration_s.is_finite() && config.duration_s > 0.0) {
-        return Err(input("--duration must be a positive number of seconds"));
+        return Err(invalid("duration_s", "be a positive number of seconds"));
     }
     if !(config.t_d.is_finite() && config.t_d > 0.0 && config.t_d <= 1.0) {
-        return Err(input("--t-d must be a fraction of the diagonal in (0, 1]"));
+        return Err(invalid("t_d", "be a fraction of the diagonal in (0, 1]"));
+    }
+    if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
+        return Err(invalid("rate_hz", "be in (0, 1000]"));
+    }
+    if config.close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
+        return Err(invalid("close", "be a positive number"));
     }
     let calibration = match (&config.calibration, config.close) {
         (Some(c), _) => c.clone(),
@@ -244,12 +250,11 @@ pub fn try_link(
     })
 }
 
-/// Writes graph.bin, graph.png, growth.png and run.json (what later commands need to
-/// know of this run) into `dir`.
+/// Writes graph.bin, calibration.json and run.json (what later commands need to know
+/// of this run) into `dir`; the figures are the caller's.
 pub fn write_outputs(
     dir: &Path,
     world_path: &Path,
-    world: &World,
     config: &ExploreConfig,
     graph: &ViewGraph,
     result: &ExploreResult,
@@ -269,7 +274,5 @@ pub fn write_outputs(
         &dir.join("run.json"),
         serde_json::to_string_pretty(&info)?.as_bytes(),
     )?;
-    crate::graph_plot::draw_graph(&dir.join("graph.png"), world, graph)?;
-    crate::graph_plot::draw_growth(&dir.join("growth.png"), &result.growth)?;
     Ok(())
 }

@@ -8,8 +8,8 @@ use serde::{Deserialize, Serialize};
 use vg_graph::ViewGraph;
 use vg_sim::World;
 
-use crate::error::input;
 use crate::harness::RING;
+use vg_node::process::input;
 
 /// What `vg explore` records next to graph.bin so that later commands use the same world
 /// and settings.
@@ -45,7 +45,7 @@ pub fn load(dir: &Path) -> Result<(RunInfo, World, ViewGraph)> {
     })?;
     let info: RunInfo =
         serde_json::from_str(&text).map_err(|e| input(format!("{}: {e}", info_path.display())))?;
-    let world = crate::world_cmd::load_world(Path::new(&info.world))?;
+    let world = crate::world::load_world(Path::new(&info.world))?;
     let graph = ViewGraph::load(&dir.join("graph.bin"), RING).map_err(|e| input(e.to_string()))?;
     Ok((info, world, graph))
 }

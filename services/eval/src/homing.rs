@@ -5,11 +5,9 @@
 //! below 0.5.
 
 use std::f64::consts::TAU;
-use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Result;
-use plotters::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -17,9 +15,8 @@ use vg_sim::{Pose, World};
 use vg_vision::baselines;
 use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel};
 
-use crate::error::input;
-use crate::plot::{chart, finish, plot_error};
 use crate::views::{ViewMaker, ViewSource};
+use vg_node::process::invalid;
 
 /// Width of a distance bin, as a fraction of the diagonal.
 pub const BIN_WIDTH: f64 = 0.02;
@@ -89,7 +86,7 @@ pub struct Bin {
     pub count: usize,
 }
 
-/// One method's result (DESIGN §8).
+/// One method's result (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MethodResult {
     /// The method.
@@ -162,7 +159,7 @@ fn random_pose(world: &World, rng: &mut ChaCha8Rng) -> Pose {
 /// Runs the protocol for each of `methods` on the same pairs.
 pub fn run(world: &World, eval: &HomingEval, methods: &[Method]) -> Result<Vec<MethodResult>> {
     if eval.pairs == 0 {
-        return Err(input("--pairs must be at least 1"));
+        return Err(invalid("pairs", "be at least 1"));
     }
     let mut maker = ViewMaker::new(world.clone(), &eval.source, eval.seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(eval.seed);
@@ -237,51 +234,6 @@ pub fn run(world: &World, eval: &HomingEval, methods: &[Method]) -> Result<Vec<M
         });
     }
     Ok(results)
-}
-
-/// Fig. 4: homeward component against distance, one curve per method, with the 0.5 line
-/// that defines the catchment radius.
-pub fn draw(png: &Path, results: &[MethodResult], title: &str) -> Result<()> {
-    let root = BitMapBackend::new(png, (900, 560)).into_drawing_area();
-    let max_d = results
-        .iter()
-        .flat_map(|r| {
-            r.bins
-                .iter()
-                .filter(|b| b.count >= MIN_BIN_COUNT)
-                .map(|b| b.distance)
-        })
-        .fold(0.1, f64::max)
-        .min(1.0);
-    let mut chart = chart(
-        &root,
-        png,
-        title,
-        (0.0..max_d, "distance / arena diagonal"),
-        (-0.4..1.0, "homeward component"),
-    )?;
-    chart
-        .draw_series(LineSeries::new([(0.0, 0.5), (max_d, 0.5)], BLACK.mix(0.4)))
-        .map_err(|e| plot_error(png, e))?;
-    let colours = [RED, BLUE, GREEN, MAGENTA];
-    for (r, colour) in results.iter().zip(colours.iter().cycle()) {
-        let pts: Vec<(f64, f64)> = r
-            .bins
-            .iter()
-            .filter(|b| b.count >= MIN_BIN_COUNT)
-            .map(|b| (b.distance, b.homeward))
-            .collect();
-        let c = *colour;
-        chart
-            .draw_series(LineSeries::new(pts, c.stroke_width(2)))
-            .map_err(|e| plot_error(png, e))?
-            .label(format!(
-                "{} (catchment {:.3})",
-                r.method, r.catchment_radius
-            ))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-    }
-    finish(&mut chart, &root, png)
 }
 
 #[cfg(test)]

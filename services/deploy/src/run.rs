@@ -27,14 +27,14 @@ use vg_interfaces::{Header, monotonic_ns, topics};
 use vg_node::bus::{Bus, ControlClient, Publisher, Subscriber, Waiter, wait_timeout};
 use vg_sim::{Pose, World};
 
-use crate::error::input;
-use crate::explore::ClassifierKind;
-use crate::harness::{Growth, LOOP_T_D, RING, off_by};
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
-use crate::link_test::{self, LinkTest, TryOutcome};
-use crate::navigation::{NavigationResult, Outcome, trial_pairs};
-use crate::run_info::RunInfo;
+use vg_eval::explore::ClassifierKind;
+use vg_eval::harness::{Growth, LOOP_T_D, RING, off_by};
+use vg_eval::link_test::{self, LinkTest, TryOutcome};
+use vg_eval::navigation::{NavigationResult, Outcome, trial_pairs};
+use vg_eval::run_info::RunInfo;
+use vg_node::process::{input, invalid};
 
 /// The default deployment.
 pub const DEFAULT_LAUNCH: &str = "launch/sim.toml";
@@ -64,9 +64,9 @@ pub struct DeployOptions {
 /// be wrong with the input is found here, before any process starts.
 pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, Values, World)> {
     let launch = Launch::load(&opts.launch)?;
-    let world = crate::world_cmd::load_world(&opts.world)?;
+    let world = vg_eval::world::load_world(&opts.world)?;
     if opts.duration_s.is_nan() || opts.duration_s <= 0.0 {
-        return Err(input("--duration must be a positive number of seconds"));
+        return Err(invalid("duration_s", "be a positive number of seconds"));
     }
     let prefix = opts.prefix.clone().unwrap_or(default_prefix);
     let valid = !prefix.is_empty()
@@ -89,7 +89,7 @@ pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, 
     // process reads it from the file.
     let calibration = match &opts.calibration {
         Some(file) => Calibration::load(file).map_err(|e| input(e.to_string()))?,
-        None => crate::explore::calibrate(
+        None => vg_eval::explore::calibrate(
             &world,
             LOOP_T_D * world.diagonal_m(),
             false,
@@ -152,7 +152,7 @@ pub struct RunOptions {
     pub trials: usize,
 }
 
-/// `vg run`'s summary.json (DESIGN §8).
+/// `vg run`'s summary.json (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
     /// Nodes of the explored graph.
@@ -463,14 +463,14 @@ fn strategy_of(launch: &Launch) -> String {
 }
 
 /// `vg run`: see the module documentation. Writes everything into `--out`.
-pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
+pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
     let began = Instant::now();
     let d = &opts.deploy;
     if !d.duration_s.is_finite() {
-        return Err(input("--duration must be a finite number of seconds"));
+        return Err(invalid("duration_s", "be a finite number of seconds"));
     }
     if opts.trials == 0 {
-        return Err(input("--trials must be at least 1"));
+        return Err(invalid("trials", "be at least 1"));
     }
     let own = format!("{}-run{}", topics::default_prefix(), std::process::id());
     let (launch, values, world) = prepare(d, own)?;
@@ -616,7 +616,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
             ));
             progress.set(k as u64 + 1);
         }
-        let config = crate::navigation::trial_config(&info, &world, d.seed)?;
+        let config = vg_eval::navigation::trial_config(&info, &world, d.seed)?;
         let random = link_test::random_baseline(
             &world,
             &tries,
@@ -677,20 +677,30 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
     s.flush();
     let summary = result?;
     let graph = ViewGraph::load(&d.out.join("graph.bin"), RING)?;
-    write_outputs(&d.out, &world, &graph, &summary, &info, &s.latency)?;
-    Ok(summary)
+    write_outputs(&d.out, &summary, &info)?;
+    Ok(Finished {
+        summary,
+        graph,
+        world,
+        latency: std::mem::take(&mut s.latency),
+    })
 }
 
-/// Writes graph.png, growth.png, run.json, summary.json and latency.png into `dir`
-/// (graph.bin is the graph process's own).
-fn write_outputs(
-    dir: &Path,
-    world: &World,
-    graph: &ViewGraph,
-    summary: &RunSummary,
-    info: &RunInfo,
-    latency: &LatencyLog,
-) -> Result<()> {
+/// What [`run`] leaves for its caller to report (the figures of the run are the
+/// caller's: this crate draws nothing).
+pub struct Finished {
+    /// The summary, also in `summary.json`.
+    pub summary: RunSummary,
+    /// The learnt graph, as the graph process saved it.
+    pub graph: ViewGraph,
+    /// The world explored.
+    pub world: World,
+    /// Every frame's latency.
+    pub latency: LatencyLog,
+}
+
+/// Writes run.json and summary.json into `dir` (graph.bin is the graph process's own).
+fn write_outputs(dir: &Path, summary: &RunSummary, info: &RunInfo) -> Result<()> {
     vg_interfaces::codec::write_atomic(
         &dir.join("run.json"),
         serde_json::to_string_pretty(info)?.as_bytes(),
@@ -698,16 +708,6 @@ fn write_outputs(
     vg_interfaces::codec::write_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(summary)?.as_bytes(),
-    )?;
-    crate::graph_plot::draw_graph(&dir.join("graph.png"), world, graph)?;
-    crate::graph_plot::draw_growth(&dir.join("growth.png"), &summary.growth)?;
-    latency.draw(
-        &dir.join("latency.png"),
-        &format!(
-            "loop latency, {} frames ({})",
-            latency.frames(),
-            summary.clock.name()
-        ),
     )?;
     Ok(())
 }

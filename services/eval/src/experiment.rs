@@ -158,6 +158,18 @@ pub fn run(
     threads: usize,
     progress: &(dyn Fn(&Run) + Sync),
 ) -> Result<Experiment> {
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        return Err(vg_node::process::invalid(
+            "duration_s",
+            "be a positive number of seconds",
+        ));
+    }
+    if seeds == 0 {
+        return Err(vg_node::process::invalid("seeds", "be at least 1"));
+    }
+    if trials == 0 {
+        return Err(vg_node::process::invalid("trials", "be at least 1"));
+    }
     let mut jobs = Vec::new();
     for (path, world) in worlds {
         for s in strategies {
@@ -250,7 +262,7 @@ pub fn load_worlds(list: &str) -> Result<Vec<(PathBuf, World)>> {
     list.split(',')
         .map(|w| {
             let p = PathBuf::from(w.trim());
-            let world = crate::world_cmd::load_world(Path::new(&p))?;
+            let world = crate::world::load_world(Path::new(&p))?;
             Ok((p, world))
         })
         .collect()

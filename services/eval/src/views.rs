@@ -7,7 +7,7 @@ use vg_sim::{CameraConfig, Pose, RingConfig, SimConfig, Simulation, World};
 use vg_vision::unwarp::{UnwarpConfig, Unwarper};
 use vg_vision::view::contrast_stretch;
 
-use crate::error::input;
+use vg_node::process::input;
 
 /// How views are made.
 #[derive(Debug, Clone, PartialEq)]

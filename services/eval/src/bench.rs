@@ -14,7 +14,7 @@ use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, reference};
 
 use crate::views::{ViewMaker, ViewSource};
 
-/// The result (DESIGN §8).
+/// The result (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct HomingBench {
     /// Ring samples N.

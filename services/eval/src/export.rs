@@ -10,8 +10,8 @@ use anyhow::Result;
 use serde::Serialize;
 use vg_graph::{EdgeKind, ViewGraph};
 
-use crate::error::input;
 use crate::harness::RING;
+use vg_node::process::input;
 
 /// An export format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

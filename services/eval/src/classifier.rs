@@ -5,11 +5,9 @@
 //! first pairs train, the pairs recorded after them test.
 
 use std::f64::consts::TAU;
-use std::path::Path;
 use vg_graph::calibration::Calibration;
 
 use anyhow::Result;
-use plotters::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -18,9 +16,8 @@ use vg_vision::classifier::{FEATURES, Learned, Threshold, features};
 use vg_vision::homing::HomingGrid;
 use vg_vision::view::aligned_distance;
 
-use crate::error::input;
-use crate::plot::{chart, finish, plot_error};
 use crate::views::{ViewMaker, ViewSource};
+use vg_node::process::{input, invalid};
 
 /// Clearance kept from walls and obstacles while exploring, m.
 const CLEARANCE_M: f64 = 0.03;
@@ -40,7 +37,7 @@ pub struct ClassifierEval {
     pub robot_samples: usize,
 }
 
-/// The result (DESIGN §8 keys first).
+/// The result (the keys of docs/json.md first).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ClassifierResult {
     /// Training pairs.
@@ -167,8 +164,11 @@ fn pairs(
 /// 32 samples by default); the learned one sees the robot's own rings of the same
 /// pairs (`robot_samples`, 72 by default), as it will in graph learning.
 pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Vec<(f64, bool)>)> {
-    if eval.n_train < 2 || eval.n_test < 1 {
-        return Err(input("--train must be at least 2 and --test at least 1"));
+    if eval.n_train < 2 {
+        return Err(invalid("n_train", "be at least 2"));
+    }
+    if eval.n_test < 1 {
+        return Err(invalid("n_test", "be at least 1"));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(eval.seed);
     let poses = explore(
@@ -237,51 +237,6 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
         model,
     };
     Ok((result, test_d.into_iter().zip(test.close).collect()))
-}
-
-/// Fig. 2: the distributions of aligned view distance for close and far test pairs,
-/// with the threshold.
-pub fn draw(png: &Path, test: &[(f64, bool)], threshold: f64, title: &str) -> Result<()> {
-    let max = test.iter().map(|t| t.0).fold(0.0, f64::max).max(1e-6);
-    let bins = 40;
-    let w = max / bins as f64;
-    let mut hist = [vec![0usize; bins], vec![0usize; bins]];
-    for &(d, close) in test {
-        let b = ((d / w) as usize).min(bins - 1);
-        hist[usize::from(!close)][b] += 1;
-    }
-    let top = hist.iter().flatten().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
-    let root = BitMapBackend::new(png, (900, 520)).into_drawing_area();
-    let mut chart = chart(
-        &root,
-        png,
-        title,
-        (0.0..max, "view distance after rotation"),
-        (0.0..top, "pairs"),
-    )?;
-    for (k, (name, colour)) in [("close", BLUE), ("far", RED)].into_iter().enumerate() {
-        let pts: Vec<(f64, f64)> = hist[k]
-            .iter()
-            .enumerate()
-            .map(|(i, &c)| ((i as f64 + 0.5) * w, c as f64))
-            .collect();
-        chart
-            .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
-            .map_err(|e| plot_error(png, e))?
-            .label(name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
-    }
-    chart
-        .draw_series(LineSeries::new(
-            [(threshold, 0.0), (threshold, top)],
-            BLACK.stroke_width(1),
-        ))
-        .map_err(|e| plot_error(png, e))?
-        .label(format!("threshold {threshold:.3}"))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-    finish(&mut chart, &root, png)
 }
 
 /// Longest span, in segments, of the calibration's multi-segment pairs.

@@ -1,4 +1,4 @@
-//! Launch files (DESIGN §6) and the supervisor that starts, watches and restarts the
+//! Launch files (docs/launch.md) and the supervisor that starts, watches and restarts the
 //! processes they name.
 //!
 //! Every fault of a launch file — a key it does not know, an exec that cannot be found,
@@ -26,9 +26,9 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde::{Deserialize, Serialize};
 
-use crate::error::input;
+use vg_node::process::input;
 
-/// The clock a deployment runs on (DESIGN §3).
+/// The clock a deployment runs on (docs/launch.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
@@ -669,7 +669,7 @@ mod tests {
             let line = format!("{e:#}");
             assert!(line.contains(says), "{text:?} gave {line:?}");
             assert!(line.starts_with("t.toml"), "{line}");
-            assert!(e.downcast_ref::<crate::error::InputError>().is_some());
+            assert!(e.downcast_ref::<vg_node::process::InputError>().is_some());
         }
     }
 

@@ -19,11 +19,11 @@ use vg_graph::machine::{Machine, MachineConfig, Trial};
 use vg_graph::{RouteEnd, Strategy, ViewGraph};
 use vg_sim::{Pose, World};
 
-use crate::error::input;
 use crate::harness::{PAPER_T_D, Robot, off_by, run_trial};
 use crate::run_info::{RunInfo, load};
+use vg_node::process::{input, invalid};
 
-/// `vg eval navigation`'s JSON (DESIGN §8).
+/// `vg eval navigation`'s JSON (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NavigationResult {
     /// Trials run.
@@ -123,7 +123,7 @@ pub fn free_space_distance(world: &World, a: [f64; 2], b: [f64; 2], radius: f64)
 /// Runs `trials` navigation trials on the graph in `dir`.
 pub fn run(dir: &Path, trials: usize, seed: u64) -> Result<NavigationResult> {
     if trials == 0 {
-        return Err(input("--trials must be at least 1"));
+        return Err(invalid("trials", "be at least 1"));
     }
     let (info, world, graph) = load(dir)?;
     run_on(&info, &world, &graph, trials, seed)
