@@ -160,16 +160,24 @@ fn pairs(
     Ok((out, distances))
 }
 
+impl ClassifierEval {
+    /// Whether the settings can run ([`run`] checks them first too).
+    pub fn check(&self) -> Result<()> {
+        if self.n_train < 2 {
+            return Err(invalid("n_train", "be at least 2"));
+        }
+        if self.n_test < 1 {
+            return Err(invalid("n_test", "be at least 1"));
+        }
+        Ok(())
+    }
+}
+
 /// Runs the protocol. The threshold classifier sees the paper's views (`source`,
 /// 32 samples by default); the learned one sees the robot's own rings of the same
 /// pairs (`robot_samples`, 72 by default), as it will in graph learning.
 pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Vec<(f64, bool)>)> {
-    if eval.n_train < 2 {
-        return Err(invalid("n_train", "be at least 2"));
-    }
-    if eval.n_test < 1 {
-        return Err(invalid("n_test", "be at least 1"));
-    }
+    eval.check()?;
     let mut rng = ChaCha8Rng::seed_from_u64(eval.seed);
     let poses = explore(
         world,

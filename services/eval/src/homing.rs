@@ -156,11 +156,19 @@ fn random_pose(world: &World, rng: &mut ChaCha8Rng) -> Pose {
     }
 }
 
+impl HomingEval {
+    /// Whether the settings can run ([`run`] checks them first too).
+    pub fn check(&self) -> Result<()> {
+        if self.pairs == 0 {
+            return Err(invalid("pairs", "be at least 1"));
+        }
+        Ok(())
+    }
+}
+
 /// Runs the protocol for each of `methods` on the same pairs.
 pub fn run(world: &World, eval: &HomingEval, methods: &[Method]) -> Result<Vec<MethodResult>> {
-    if eval.pairs == 0 {
-        return Err(invalid("pairs", "be at least 1"));
-    }
+    eval.check()?;
     let mut maker = ViewMaker::new(world.clone(), &eval.source, eval.seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(eval.seed);
     let pairs: Vec<Pair> = (0..eval.pairs)

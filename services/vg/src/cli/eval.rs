@@ -130,10 +130,6 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
             if !(4..=max).contains(&samples) {
                 return Err(input(format!("--samples {samples}: use 4…{max}")));
             }
-            eprintln!(
-                "vg eval classifier: {train} training and {test} test pairs in {}",
-                world.display()
-            );
             let eval = vg_eval::classifier::ClassifierEval {
                 n_train: train,
                 n_test: test,
@@ -145,6 +141,11 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
                 },
                 robot_samples: 72,
             };
+            eval.check()?;
+            eprintln!(
+                "vg eval classifier: {train} training and {test} test pairs in {}",
+                world.display()
+            );
             let (r, test_pairs) = vg_eval::classifier::run(&w, &eval)?;
             if let Some(p) = &png {
                 crate::eval_plot::draw_classifier(
@@ -194,6 +195,7 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
                     ..ViewSource::default()
                 },
             };
+            eval.check()?;
             eprintln!(
                 "vg eval homing: {} pairs in {} with {}",
                 pairs,
