@@ -11,19 +11,20 @@
 //!
 //! ```
 //! use vg_interfaces::Header;
-//! use vg_interfaces::messages::SimPose;
+//! use vg_interfaces::messages::MotionCommand;
 //! use vg_record::{Recordable, Recording, Writer};
 //!
 //! let dir = std::env::temp_dir().join(format!("vg-record-doc-{}", std::process::id()));
 //! std::fs::create_dir_all(&dir).unwrap();
 //! let path = dir.join("r.vgrec");
-//! let pose = SimPose { header: Header::default(), x_m: 0.5, y_m: 0.25, heading_rad: 1.0 };
-//! let mut w = Writer::create(&path, &["sim/pose".to_owned()], "doc").unwrap();
-//! w.sample(0, 42, pose.payload().unwrap()).unwrap();
+//! let motion = MotionCommand::new(Header::new(3, 0), 0.05, 0.04);
+//! let mut w = Writer::create(&path, &["robot/motion".to_owned()], "doc").unwrap();
+//! w.sample(0, 42, motion.payload().unwrap()).unwrap();
 //! w.finish(0).unwrap();
 //! let r = Recording::read(&path).unwrap();
 //! assert!(r.complete);
 //! assert_eq!(r.samples.len(), 1);
+//! assert_eq!(r.samples[0].2.header().seq, 3);
 //! std::fs::remove_dir_all(&dir).unwrap();
 //! ```
 
