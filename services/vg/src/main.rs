@@ -4,6 +4,9 @@
 //! and exit with status 2; anything else exits with status 1. With `--json`, a command
 //! prints one JSON object on stdout and nothing else there; progress goes to stderr.
 
+// The flags' doc comments are clap's help text, where `<deg>` is a placeholder, not HTML.
+#![allow(rustdoc::invalid_html_tags)]
+
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
