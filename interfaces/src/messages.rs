@@ -455,6 +455,11 @@ pub enum GraphEventKind {
     NewComponent = 3,
     /// Exploration ended and the graph was saved: `node_a` nodes, `node_b` links.
     Explored = 4,
+    /// The calibration drive ended and its classifiers were saved: `node_a` pairs.
+    Calibrated = 5,
+    /// Exploration starts at this sample's frame (`header.seq`): node times count from
+    /// it.
+    Exploring = 6,
 }
 
 impl GraphEventKind {
@@ -466,6 +471,8 @@ impl GraphEventKind {
             2 => GraphEventKind::NonLink,
             3 => GraphEventKind::NewComponent,
             4 => GraphEventKind::Explored,
+            5 => GraphEventKind::Calibrated,
+            6 => GraphEventKind::Exploring,
             _ => return None,
         })
     }

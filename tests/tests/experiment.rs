@@ -16,6 +16,8 @@ fn every_strategy_world_and_seed_is_run() {
             "worlds/triangles.toml,worlds/open.toml",
             "--seeds",
             "1",
+            "--calibration-segments",
+            "40",
             "--duration",
             "200",
             "--strategies",

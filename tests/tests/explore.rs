@@ -14,6 +14,8 @@ fn explore(seed: &str, dir: &Path) -> Value {
         "vg",
         &[
             "explore",
+            "--calibration-segments",
+            "40",
             "--duration",
             "400",
             "--seed",

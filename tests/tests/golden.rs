@@ -1,4 +1,5 @@
-//! Golden outputs: `vg explore` for {triangles, hall, open} × seeds 1–2 × 600 s, and 30
+//! Golden outputs: `vg explore` for {triangles, hall, open} × seeds 1–2 × 600 s (after a
+//! 100-segment calibration drive), and 30
 //! navigation trials on the first, must write the very graph.bin and print the very
 //! JSON pinned here, byte for byte. A refactor keeps them; a deliberate change of the science regenerates them in its own
 //! commit, saying why:
@@ -17,45 +18,45 @@ use vg_tests::{run, unique_prefix, world};
 
 /// `vg eval navigation --trials 30 --json` on the triangles seed-1 folder: the trials
 /// drive the same machine, so they are pinned too.
-const GOLDEN_NAVIGATION: &str = "3ef6a5ac302bd635c70e91e953b90e0d1001fecb9f759e5656be407e1991cc43";
+const GOLDEN_NAVIGATION: &str = "a1b4f0a8dbf3392d3dce67a1b098cd1c993781728c0719ba6042069b1e19a39b";
 
 /// (world, seed, sha256 of graph.bin, sha256 of the `--json` output).
 const GOLDEN: &[(&str, u64, &str, &str)] = &[
     (
         "triangles",
         1,
-        "79cdab5301f9e8f0ae7578afc863247719694e065a0d23180c19161cca95e365",
-        "77bccb403df4db8d0ab8d7216affac88934ec9c97a1679d878184400ea06e7b1",
+        "2873b75bdab5503b9053d8bef1c1cdbac97ff9f0eb821f7de4768c0c5bdfcb66",
+        "23e1b9ec951bbdb2d4f12946da00ffa2027a6a16e89d13d1a09123decdfd5ae4",
     ),
     (
         "triangles",
         2,
-        "580b87e175738a73ec131857731d28bc2972183575ae9cfb64a56f20f45a3b55",
-        "88f3419bbc6ae5e801e01969d0bd7c3063aa2bdf0050f96c87df0fe51ddfc42c",
+        "640883b85953210cf7613ad14481ed57e620b2bfa3dc99ba7815d17de9e8e5d0",
+        "6be4a26a22d15162056513227d70da2d436cbe0acf7ce4a5abb8a6e1ee902066",
     ),
     (
         "hall",
         1,
-        "ee3c3db37950d44778c5a098dd3574487330ceeec989b08a2948099fcd2e0516",
-        "2e73d123cd7f9aff3214715a5165f318a85625d292413649c3c939ec6fc0b93e",
+        "0a58b079203cfa63d8021ea9a297451930c957a6eebfaec3220fcae012ef8c2c",
+        "911d2a9e99ec9ab023dcf0d11fc5361464c0c371121200b5ec02ccc57ce6ce91",
     ),
     (
         "hall",
         2,
-        "2de3294bb6664e4d203535373c84b161ce0ffaeae71a4fc3c68058bdad21e0ba",
-        "4db575672d385fdc5d9139544842dcf7a9b9ca0e38d68bd0f217aeb386e651cc",
+        "9f4b964b18f573a59174aaea38b18cdfe0c20fd7b8b28b222dc48811b113fef4",
+        "7d03a79d4b0dcfab600d6e02d68d4c9b5d4f8d58859151fc0d8453544ab8b9d0",
     ),
     (
         "open",
         1,
-        "c46dc6af07a538b3fb4de982e40ef10eff502d08b41088dd958b83069af8a483",
-        "c6959e74573fb3a74558efdc3fc9e76d651d403543b58ceb2ae8516e027645f9",
+        "f26aca6aad2b6e4da5f99473565defa3aa4af58c903cf188355751c1213e42b2",
+        "b161b80c48e1c0cbb0f157b882adbec8960aa8579b67a356ffe24f63879bae08",
     ),
     (
         "open",
         2,
-        "61feeca885580fa57b3aa1e1cf9fb95347e5b6e084b126e326b25cf805291213",
-        "75b2124fa6abffc1b15e65936f2eaaabd4d337c20c95f4bd596210424e2a1b64",
+        "36cb872f310ccd06f627c418c1469e56397b2a41e564ec5af9356cb0dd041fc1",
+        "5fe79dc70f4c7c264036e57079f9fa4ad29235462f2d74f90422fe4dca49a1f3",
     ),
 ];
 
@@ -76,6 +77,8 @@ fn explore(name: &str, seed: u64, dir: &Path) -> (String, String) {
             "explore",
             "--world",
             world.to_str().expect("utf-8"),
+            "--calibration-segments",
+            "100",
             "--duration",
             "600",
             "--seed",

@@ -17,6 +17,8 @@ fn an_explored_graph_exports_to_json_dot_and_graphml() {
         "vg",
         &[
             "explore",
+            "--calibration-segments",
+            "40",
             "--duration",
             "300",
             "--seed",

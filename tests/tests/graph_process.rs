@@ -1,16 +1,22 @@
 //! The whole loop as four processes (sim, unwarp, homing, graph) against the same loop
-//! stepped in this process by `vg explore`'s harness: after the same frames, the same
-//! graph, byte for byte.
+//! stepped in this process by `vg explore`'s harness: after the same frames — the
+//! calibration drive, then exploration — the same calibration and the same graph, byte
+//! for byte.
 
 use std::time::Duration;
 
-use vg_eval::explore::{ClassifierKind, calibrate};
 use vg_eval::harness::{LOOP_T_D, RING, Robot, step_frame};
+use vg_graph::calibration::Calibration;
+use vg_graph::machine::Calibrate;
 use vg_graph::{LearnerConfig, Machine, MachineConfig, Strategy, ViewGraph};
 use vg_sim::World;
 use vg_tests::{Proc, unique_prefix, world};
 
-const FRAMES: u64 = 900;
+/// Frames stepped: the calibration drive (about 1150 frames for 20 segments), then
+/// exploration.
+const FRAMES: u64 = 2100;
+/// Segments of the calibration drive.
+const SEGMENTS: usize = 20;
 
 #[test]
 fn four_processes_learn_the_graph_the_harness_learns() {
@@ -18,19 +24,12 @@ fn four_processes_learn_the_graph_the_harness_learns() {
     let out = std::env::temp_dir().join(&prefix);
     let o = out.to_str().expect("utf-8");
     let frames = FRAMES.to_string();
-    // The classifiers the harness calibrates, the learned one included, through a file.
+    let segments = SEGMENTS.to_string();
     std::fs::create_dir_all(&out).expect("out");
     let w = World::load(&world("triangles.toml")).expect("world");
-    let calibration = calibrate(
-        &w,
-        LOOP_T_D * w.diagonal_m(),
-        false,
-        ClassifierKind::Learned,
-        2,
-    )
-    .expect("calibration");
+    let t_d_m = LOOP_T_D * w.diagonal_m();
+    // No calibration file yet: the graph process drives the calibration and writes it.
     let file = out.join("calibration.json");
-    calibration.save(&file).expect("save");
     let _sim = Proc::start(
         "vg-driver-sim",
         &["--prefix", &prefix, "--seed", "2", "--rate-hz", "10"],
@@ -46,6 +45,10 @@ fn four_processes_learn_the_graph_the_harness_learns() {
             o,
             "--calibration",
             file.to_str().expect("utf-8"),
+            "--calibration-segments",
+            &segments,
+            "--t-d-m",
+            &t_d_m.to_string(),
             "--seed",
             "2",
             "--rate-hz",
@@ -60,16 +63,29 @@ fn four_processes_learn_the_graph_the_harness_learns() {
     let from_processes = std::fs::read(out.join("graph.bin")).expect("graph.bin");
 
     let mut robot = Robot::new(w, 2, 10.0, false).expect("robot");
-    let config =
-        LearnerConfig::from_calibration(&calibration, Strategy::parse("default").expect("s"), 2);
-    assert!(config.learned.is_some(), "the learned classifier runs");
-    let mut machine = Machine::new(
-        MachineConfig::new(config, 10.0, f64::INFINITY),
-        ViewGraph::new(RING),
-    );
+    let learner = LearnerConfig::new(0.0, t_d_m, Strategy::parse("default").expect("s"), 2);
+    let config = MachineConfig::new(learner, 10.0, f64::INFINITY).calibrating(Calibrate {
+        segments: SEGMENTS,
+        learned: true,
+    });
+    let mut machine = Machine::new(config, ViewGraph::new(RING));
+    let mut calibration = None;
     for _ in 0..FRAMES {
-        step_frame(&mut robot, &mut machine).expect("frame");
+        if let Some(c) = step_frame(&mut robot, &mut machine)
+            .expect("frame")
+            .calibrated
+        {
+            calibration = Some(*c);
+        }
     }
+    // The same drive, the same classifiers: the learned one included.
+    let here_calibration = calibration.expect("the harness calibrated");
+    assert!(
+        here_calibration.learned.is_some(),
+        "the learned classifier runs"
+    );
+    let there = Calibration::load(&file).expect("the graph process wrote its calibration");
+    assert_eq!(here_calibration, there, "the calibrations differ");
     let here = machine.graph();
     assert!(here.node_count() >= 5, "{} nodes", here.node_count());
     let bytes = here.to_bytes().expect("bytes");

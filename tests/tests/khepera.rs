@@ -221,6 +221,8 @@ fn link_rate(launch: &str, dir: &Path, prefix: &str) -> (f64, f64) {
             "run",
             "--launch",
             launch,
+            "--calibration-segments",
+            "40",
             "--duration",
             "600",
             "--trials",

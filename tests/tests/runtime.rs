@@ -186,6 +186,8 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
         "vg",
         &[
             "run",
+            "--calibration-segments",
+            "40",
             "--duration",
             "150",
             "--seed",
@@ -205,6 +207,8 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
         "vg",
         &[
             "explore",
+            "--calibration-segments",
+            "40",
             "--duration",
             "150",
             "--seed",
@@ -288,10 +292,14 @@ fn survive_kill(exe: &str, name: &str) {
     let prefix = unique_prefix(&format!("kill-{name}"));
     let dir = temp(&prefix);
     let out = dir.join("run");
+    // A given classifier: the kill falls in exploration, not in the calibration drive.
+    let calibration = vg_tests::quick_calibration(&dir);
     let vg = Proc::start(
         "vg",
         &[
             "run",
+            "--calibration",
+            s(&calibration),
             "--duration",
             "300",
             "--trials",

@@ -113,8 +113,8 @@ pub const PLACEHOLDERS: [&str; 10] = [
     "seed",
     "out",
     "prefix",
-    "close",
     "calibration",
+    "calibration_segments",
     "t_d_m",
     "duration",
     "clock",
@@ -284,13 +284,14 @@ pub struct Values {
     pub out: PathBuf,
     /// `{prefix}`.
     pub prefix: String,
-    /// `{close}`: the classifier threshold.
-    pub close: f32,
-    /// `{calibration}`: the calibration file (threshold, pruning radius, learned
-    /// classifier, t_d) `vg run` / `vg launch` wrote for this deployment.
+    /// `{calibration}`: the calibration file (threshold, learned classifier, t_d),
+    /// `{out}/calibration.json`: a given one copied there, or the one the graph process
+    /// drives and writes.
     pub calibration: PathBuf,
-    /// `{t_d_m}`: the classifier's spatial scale t_d, a tenth of the world's
-    /// diagonal × 0.7 (the harness's setting).
+    /// `{calibration_segments}`: segments of the calibration drive.
+    pub calibration_segments: usize,
+    /// `{t_d_m}`: the classifier's spatial scale t_d, m: a given calibration's, else a
+    /// twentieth of the world's diagonal (the harness's setting).
     pub t_d_m: f64,
     /// `{duration}`: seconds of exploration (infinite: until stopped).
     pub duration_s: f64,
@@ -312,7 +313,10 @@ impl Values {
             .replace("{seed}", &self.seed.to_string())
             .replace("{out}", &self.out.display().to_string())
             .replace("{prefix}", &self.prefix)
-            .replace("{close}", &self.close.to_string())
+            .replace(
+                "{calibration_segments}",
+                &self.calibration_segments.to_string(),
+            )
             .replace("{calibration}", &self.calibration.display().to_string())
             .replace("{t_d_m}", &self.t_d_m.to_string())
             .replace("{duration}", &duration)
@@ -679,14 +683,14 @@ mod tests {
             "[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"--w={world}\", \"{seed}{clock}\", \"{duration}\"]\n",
         )
         .expect("valid");
-        assert!(l.uses("world") && !l.uses("close"));
+        assert!(l.uses("world") && !l.uses("calibration"));
         let v = Values {
             world: "w.toml".into(),
             seed: 7,
             out: "o".into(),
             prefix: "p".into(),
-            close: 0.25,
             calibration: PathBuf::from("calibration.json"),
+            calibration_segments: 40,
             t_d_m: 0.1,
             duration_s: f64::INFINITY,
             clock: Clock::Realtime,

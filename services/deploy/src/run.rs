@@ -29,7 +29,6 @@ use vg_sim::{Pose, World};
 
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
-use vg_eval::explore::ClassifierKind;
 use vg_eval::harness::{Growth, LOOP_T_D, RING, off_by};
 use vg_eval::link_test::{self, LinkTest, TryOutcome};
 use vg_eval::navigation::{NavigationResult, Outcome, trial_pairs};
@@ -56,8 +55,11 @@ pub struct DeployOptions {
     pub clock: Option<Clock>,
     /// `{duration}`, simulated seconds of exploration.
     pub duration_s: f64,
-    /// A calibration to reuse; `None`: calibrate in the world first.
+    /// A calibration to reuse; `None`: the robot drives the calibration first (unless
+    /// `{out}` holds one from an earlier `vg launch` of the same deployment).
     pub calibration: Option<PathBuf>,
+    /// `{calibration_segments}`: segments of the calibration drive.
+    pub calibration_segments: usize,
 }
 
 /// A launch file checked and its placeholders' values worked out: everything that can
@@ -85,28 +87,28 @@ pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, 
         Clock::Lockstep => launch.file.lockstep_rate_hz,
         Clock::Realtime => launch.file.rate_hz,
     };
-    // The calibration `vg explore` makes, so that both learn the same graph; the graph
-    // process reads it from the file.
-    let calibration = match &opts.calibration {
-        Some(file) => Calibration::load(file).map_err(|e| input(e.to_string()))?,
-        None => vg_eval::explore::calibrate(
-            &world,
-            LOOP_T_D * world.diagonal_m(),
-            false,
-            ClassifierKind::Learned,
-            opts.seed,
-        )?,
-    };
+    if opts.calibration_segments < 2 {
+        return Err(invalid("calibration_segments", "be at least 2"));
+    }
+    // The graph process reads {out}/calibration.json, or drives the calibration and
+    // writes it there: a given calibration is copied in.
     let calibration_file = opts.out.join("calibration.json");
-    calibration.save(&calibration_file)?;
+    let t_d_m = match &opts.calibration {
+        Some(file) => {
+            let c = Calibration::load(file).map_err(|e| input(e.to_string()))?;
+            c.save(&calibration_file)?;
+            c.t_d_m
+        }
+        None => LOOP_T_D * world.diagonal_m(),
+    };
     let values = Values {
         world: opts.world.clone(),
         seed: opts.seed,
         out: opts.out.clone(),
         prefix,
-        close: calibration.threshold,
         calibration: calibration_file,
-        t_d_m: calibration.t_d_m,
+        calibration_segments: opts.calibration_segments,
+        t_d_m,
         duration_s: opts.duration_s,
         clock,
         rate_hz,
@@ -474,8 +476,13 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
     }
     let own = format!("{}-run{}", topics::default_prefix(), std::process::id());
     let (launch, values, world) = prepare(d, own)?;
-    // A fresh run: no graph, journal or simulator state of an earlier one is resumed.
-    for stale in ["graph.bin", "graph.journal", "sim.state"] {
+    // A fresh run: no graph, journal, calibration or simulator state of an earlier one
+    // is resumed.
+    let mut stale = vec!["graph.bin", "graph.journal", "sim.state", "exploring.json"];
+    if d.calibration.is_none() {
+        stale.push("calibration.json");
+    }
+    for stale in stale {
         let p = d.out.join(stale);
         if p.exists() {
             std::fs::remove_file(&p)
@@ -503,7 +510,12 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         values.prefix,
         d.out.display()
     ));
-    progress.phase("exploring", frames);
+    let calibrating = d.calibration.is_none();
+    if calibrating {
+        progress.phase("calibrating", 1);
+    } else {
+        progress.phase("exploring", frames);
+    }
     let log_lines = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
     let sink = log_lines.clone();
     let log: LogSink = Arc::new(move |line: &str| {
@@ -529,10 +541,11 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         progress,
         log_lines,
     };
-    let info = RunInfo {
+    let mut info = RunInfo {
         world: d.world.display().to_string(),
         seed: d.seed,
-        close_threshold: values.close,
+        // The classifier's, once the graph process has it.
+        close_threshold: f32::NAN,
         rate_hz: values.rate_hz,
         ideal_views: false,
         strategy: strategy_of(&launch),
@@ -547,15 +560,23 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         }];
         let (mut nodes, mut links) = (0usize, 0usize);
         let mut next_growth = 10.0;
+        // The frame exploration starts at (after the calibration drive, if any).
+        let mut origin: Option<u64> = None;
         let explored = loop {
             s.tick(Duration::from_millis(200))?;
             let seq = s.pose.map_or(0, |p| p.header.seq);
-            progress.set(seq.min(frames));
-            let t = seq as f64 / values.rate_hz;
             let mut done = None;
             for e in s.events_seen.drain(..) {
-                let at = e.header.seq as f64 / values.rate_hz;
-                match GraphEventKind::from_u32(e.kind) {
+                let kind = GraphEventKind::from_u32(e.kind);
+                if kind == Some(GraphEventKind::Exploring) {
+                    origin = Some(e.header.seq);
+                    if calibrating {
+                        progress.phase("exploring", frames);
+                    }
+                    continue;
+                }
+                let at = e.header.seq.saturating_sub(origin.unwrap_or(0)) as f64 / values.rate_hz;
+                match kind {
                     Some(GraphEventKind::NodeAdded) => nodes += 1,
                     Some(GraphEventKind::LinkAdded) => links += 1,
                     Some(GraphEventKind::Explored) => {
@@ -570,6 +591,14 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
                     links,
                 });
             }
+            let Some(from) = origin else {
+                if let Some(e) = done {
+                    break e;
+                }
+                continue;
+            };
+            progress.set(seq.saturating_sub(from).min(frames));
+            let t = seq.saturating_sub(from) as f64 / values.rate_hz;
             if t >= next_growth && done.is_none() {
                 growth.push(Growth {
                     t_s: t,
@@ -583,6 +612,9 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
             }
         };
         s.control(SimControlRequest::simple(SimCommand::Pause))?;
+        let calibration = Calibration::load(&values.calibration)
+            .map_err(|e| anyhow!("the graph process's {e}"))?;
+        info.close_threshold = calibration.threshold;
         let graph_file = d.out.join("graph.bin");
         let graph = ViewGraph::load(&graph_file, RING)?;
         growth.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
@@ -666,7 +698,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
             exploration_frames: frames,
             longest_stall_s: link_test::longest_stall_s(&growth, d.duration_s),
             growth,
-            close_threshold: values.close,
+            close_threshold: info.close_threshold,
             t_d_m: values.t_d_m,
             prefix: values.prefix.clone(),
             clock: values.clock,

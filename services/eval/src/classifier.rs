@@ -5,7 +5,6 @@
 //! first pairs train, the pairs recorded after them test.
 
 use std::f64::consts::TAU;
-use vg_graph::calibration::Calibration;
 
 use anyhow::Result;
 use rand::{Rng, SeedableRng};
@@ -245,64 +244,4 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
         model,
     };
     Ok((result, test_d.into_iter().zip(test.close).collect()))
-}
-
-/// Longest span, in segments, of the calibration's multi-segment pairs.
-pub const CALIBRATION_SPAN: usize = 20;
-
-/// Calibrates the classifiers for graph learning in `world`, on views from `source`
-/// (the views the robot will classify), "close" meaning nearer than `t_d` m: the
-/// paper's protocol (`pairs` straight segments of length U[0, 2 t_d], a snapshot after
-/// each) with two pairs per segment — the segment's own two ends, as the paper, and its
-/// start with the snapshot 2…[`CALIBRATION_SPAN`] segments on. The paper's pairs are
-/// never more than 2 t_d apart, but the candidates the classifier judges during
-/// exploration can be anywhere, and views repeat far apart (the paper's Fig. 1); the
-/// longer pairs teach the classifier that. The displacement between two snapshots is
-/// the sum of the segments between them, what odometry gives; the segments' ends are
-/// placed in the simulated world (not yet driven by the robot itself). Both the
-/// threshold and the learned classifier are trained; `learned` false leaves the latter
-/// out.
-pub fn calibrate(
-    world: &World,
-    source: &ViewSource,
-    pairs: usize,
-    t_d: f64,
-    learned: bool,
-    seed: u64,
-) -> Result<Calibration> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_ca11);
-    let poses = explore(world, pairs + CALIBRATION_SPAN + 1, t_d, &mut rng);
-    let mut maker = ViewMaker::new(world.clone(), source, seed)?;
-    let grid = HomingGrid::for_ring(source.samples);
-    let views = poses
-        .iter()
-        .map(|p| maker.view(p))
-        .collect::<Result<Vec<_>>>()?;
-    let (mut d, mut rows, mut close) = (Vec::new(), Vec::new(), Vec::new());
-    for i in 0..pairs {
-        for j in [i + 1, i + rng.random_range(2..=CALIBRATION_SPAN)] {
-            d.push(f64::from(aligned_distance(&views[i], &views[j])?.0));
-            if learned {
-                rows.push(features(&views[i], &views[j], &grid)?);
-            }
-            close.push((poses[j].position() - poses[i].position()).norm() < t_d);
-        }
-    }
-    let protocol = format!(
-        "{pairs} segments U[0, 2 t_d] placed in the world, t_d = {t_d:.4} m; pairs: each \
-         segment's ends and its start with the snapshot 2..{CALIBRATION_SPAN} segments on; \
-         {} views{}",
-        source.samples,
-        if source.through_camera {
-            " through the camera"
-        } else {
-            " (ideal rings)"
-        }
-    );
-    let c = if learned {
-        Calibration::train(&d, &rows, &close, t_d, &protocol)
-    } else {
-        Calibration::from_distances(&d, &close, t_d, &protocol)
-    };
-    c.map_err(|e| input(e.to_string()))
 }

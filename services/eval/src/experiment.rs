@@ -108,7 +108,21 @@ struct Job {
     seed: u64,
 }
 
-fn one(job: &Job, duration_s: f64, trials: usize) -> Result<Run> {
+/// How each run of an experiment goes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Seeds per world and strategy (1…N).
+    pub seeds: u64,
+    /// Simulated seconds of exploration per run.
+    pub duration_s: f64,
+    /// Navigation trials per run.
+    pub trials: usize,
+    /// Segments of each run's calibration drive.
+    pub calibration_segments: usize,
+}
+
+fn one(job: &Job, settings: &Settings) -> Result<Run> {
+    let (duration_s, trials) = (settings.duration_s, settings.trials);
     let config = ExploreConfig {
         duration_s,
         strategy: job.strategy.clone(),
@@ -118,6 +132,7 @@ fn one(job: &Job, duration_s: f64, trials: usize) -> Result<Run> {
         close: None,
         calibration: None,
         classifier: crate::explore::ClassifierKind::Learned,
+        calibration_segments: settings.calibration_segments,
         t_d: crate::harness::LOOP_T_D,
     };
     let (result, graph) = explore(&job.world, &config, &mut |_| {})?;
@@ -152,12 +167,16 @@ fn one(job: &Job, duration_s: f64, trials: usize) -> Result<Run> {
 pub fn run(
     worlds: &[(PathBuf, World)],
     strategies: &[Strategy],
-    seeds: u64,
-    duration_s: f64,
-    trials: usize,
+    settings: &Settings,
     threads: usize,
     progress: &(dyn Fn(&Run) + Sync),
 ) -> Result<Experiment> {
+    let Settings {
+        seeds,
+        duration_s,
+        trials,
+        ..
+    } = *settings;
     if !(duration_s.is_finite() && duration_s > 0.0) {
         return Err(vg_node::process::invalid(
             "duration_s",
@@ -195,7 +214,7 @@ pub fn run(
             let (rx, tx) = (todo_rx.clone(), done_tx.clone());
             scope.spawn(move |_| {
                 while let Ok((i, job)) = rx.recv() {
-                    let r = one(job, duration_s, trials);
+                    let r = one(job, settings);
                     if let Ok(run) = &r {
                         progress(run);
                     }

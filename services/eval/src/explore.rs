@@ -7,7 +7,7 @@ use anyhow::Result;
 use serde::Serialize;
 use vg_graph::calibration::Calibration;
 use vg_graph::learner::{Event, LearnerConfig};
-use vg_graph::machine::{Machine, MachineConfig, Trial};
+use vg_graph::machine::{Calibrate, Machine, MachineConfig, Phase, Trial};
 use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::messages::TrialState;
 use vg_sim::World;
@@ -29,20 +29,19 @@ pub struct ExploreConfig {
     pub ideal_views: bool,
     /// Control rate, Hz (simulated time per frame is its inverse).
     pub rate_hz: f64,
-    /// Classifier threshold (the threshold classifier alone); `None`: calibrate in this
-    /// world first, or take `calibration`.
+    /// Classifier threshold (the threshold classifier alone); `None`: drive the
+    /// calibration first, or take `calibration`.
     pub close: Option<f32>,
     /// A calibration to reuse (`--calibration F`).
     pub calibration: Option<Calibration>,
     /// Which classifier decides "close" when calibrating here.
     pub classifier: ClassifierKind,
+    /// Segments of the calibration drive ([`vg_graph::drive::DEFAULT_SEGMENTS`]).
+    pub calibration_segments: usize,
     /// The classifier's spatial scale t_d as a fraction of the arena's diagonal (the
     /// paper's Fig. 2: 0.1).
     pub t_d: f64,
 }
-
-/// Training pairs of the calibration before exploring.
-pub const CALIBRATION_PAIRS: usize = 1000;
 
 /// Which classifier decides "close" in graph learning.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -52,29 +51,6 @@ pub enum ClassifierKind {
     Learned,
     /// The paper's threshold on the aligned distance alone.
     Threshold,
-}
-
-/// The calibration a run in `world` starts from: [`CALIBRATION_PAIRS`] pairs on the
-/// paper's protocol with "close" nearer than `t_d_m`, on the robot's own views.
-pub fn calibrate(
-    world: &World,
-    t_d_m: f64,
-    ideal_views: bool,
-    classifier: ClassifierKind,
-    seed: u64,
-) -> Result<Calibration> {
-    crate::classifier::calibrate(
-        world,
-        &crate::views::ViewSource {
-            samples: RING,
-            through_camera: !ideal_views,
-            ..crate::views::ViewSource::default()
-        },
-        CALIBRATION_PAIRS,
-        t_d_m,
-        classifier == ClassifierKind::Learned,
-        seed,
-    )
 }
 
 /// `vg explore`'s JSON (docs/json.md).
@@ -100,6 +76,8 @@ pub struct ExploreResult {
     pub close_threshold: f32,
     /// The classifier's spatial scale t_d, m.
     pub t_d_m: f64,
+    /// Simulated seconds the calibration drive took before exploring (0: given).
+    pub calibration_s: f64,
     /// Which classifier decided "close": `learned` or `threshold`.
     pub classifier: String,
     /// The calibration explored with (written to calibration.json).
@@ -107,15 +85,61 @@ pub struct ExploreResult {
     pub calibration: Calibration,
     /// The strategy spec.
     pub strategy: String,
-    /// Frames stepped (exploration and link test).
+    /// Frames stepped (calibration, exploration and link test).
     pub frames: u64,
 }
 
-/// Explores `world` for `config.duration_s` and runs the link test.
+/// The calibration phase alone, in the harness: the robot at `world`'s start drives
+/// `segments` segments with "close" nearer than `t_d_m` and trains on what its camera
+/// saw (as [`explore`] does before exploring, and the graph process in a deployment).
+pub fn drive_calibration(
+    world: &World,
+    t_d_m: f64,
+    segments: usize,
+    classifier: ClassifierKind,
+    seed: u64,
+) -> Result<Calibration> {
+    if segments < 2 {
+        return Err(invalid("calibration_segments", "be at least 2"));
+    }
+    let rate_hz = 10.0;
+    let mut robot = Robot::new(world.clone(), seed, rate_hz, false)?;
+    let learner = LearnerConfig::new(
+        0.0,
+        t_d_m,
+        Strategy::parse("default").map_err(anyhow::Error::msg)?,
+        seed,
+    );
+    let config = MachineConfig::new(learner, rate_hz, f64::INFINITY).calibrating(Calibrate {
+        segments,
+        learned: classifier == ClassifierKind::Learned,
+    });
+    let mut machine = Machine::new(config, ViewGraph::new(RING));
+    loop {
+        if let Some(c) = step_frame(&mut robot, &mut machine)?.calibrated {
+            return Ok(*c);
+        }
+    }
+}
+
+/// Where [`explore`] is, for a progress report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Stage {
+    /// Driving the calibration, this many simulated seconds in.
+    Calibrating {
+        /// Simulated seconds since the start.
+        simulated_s: f64,
+    },
+    /// Exploring: this fraction of the duration done.
+    Exploring(f64),
+}
+
+/// Drives the calibration (unless one is given), explores `world` for
+/// `config.duration_s` and runs the link test.
 pub fn explore(
     world: &World,
     config: &ExploreConfig,
-    progress: &mut dyn FnMut(f64),
+    progress: &mut dyn FnMut(Stage),
 ) -> Result<(ExploreResult, ViewGraph)> {
     if !(config.duration_s.is_finite() && config.duration_s > 0.0) {
         return Err(invalid("duration_s", "be a positive number of seconds"));
@@ -129,47 +153,74 @@ pub fn explore(
     if config.close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
         return Err(invalid("close", "be a positive number"));
     }
-    let calibration = match (&config.calibration, config.close) {
-        (Some(c), _) => c.clone(),
-        (None, Some(close)) => {
-            Calibration::threshold_only(close, config.t_d * world.diagonal_m(), "--close")
-        }
-        (None, None) => calibrate(
-            world,
-            config.t_d * world.diagonal_m(),
-            config.ideal_views,
-            config.classifier,
-            config.seed,
-        )?,
+    if config.calibration.is_none() && config.close.is_none() && config.calibration_segments < 2 {
+        return Err(invalid("calibration_segments", "be at least 2"));
+    }
+    let t_d_m = config.t_d * world.diagonal_m();
+    let given = match (&config.calibration, config.close) {
+        (Some(c), _) => Some(c.clone()),
+        (None, Some(close)) => Some(Calibration::threshold_only(close, t_d_m, "--close")),
+        (None, None) => None,
     };
-    let (close, t_d_m) = (calibration.threshold, calibration.t_d_m);
     let mut robot = Robot::new(
         world.clone(),
         config.seed,
         config.rate_hz,
         config.ideal_views,
     )?;
-    let learner_config =
-        LearnerConfig::from_calibration(&calibration, config.strategy.clone(), config.seed);
-    let machine_config =
-        MachineConfig::new(learner_config.clone(), config.rate_hz, config.duration_s);
-    let explore_frames = machine_config.explore_frames;
+    let strategy = config.strategy.clone();
+    let machine_config = match &given {
+        Some(c) => MachineConfig::new(
+            LearnerConfig::from_calibration(c, strategy, config.seed),
+            config.rate_hz,
+            config.duration_s,
+        ),
+        // The classifier is trained by the drive; until then only t_d and the robot's
+        // settings matter.
+        None => MachineConfig::new(
+            LearnerConfig::new(0.0, t_d_m, strategy, config.seed),
+            config.rate_hz,
+            config.duration_s,
+        )
+        .calibrating(Calibrate {
+            segments: config.calibration_segments,
+            learned: config.classifier == ClassifierKind::Learned,
+        }),
+    };
     let mut machine = Machine::new(machine_config, ViewGraph::new(RING));
+    let mut calibration = given;
     let mut growth = vec![Growth {
         t_s: 0.0,
         nodes: 0,
         links: 0,
     }];
     let mut frames = 0u64;
+    let mut origin = None;
     let mut next_growth = 10.0;
-    for _ in 0..explore_frames {
+    loop {
         let reply = step_frame(&mut robot, &mut machine)?;
+        frames += 1;
+        if let Some(c) = reply.calibrated {
+            calibration = Some(*c);
+        }
+        if let Some(from) = reply.exploring_from {
+            origin = Some(from);
+        }
+        let Some(from) = origin else {
+            if frames.is_multiple_of(1000)
+                && let Phase::Calibrating = machine.phase()
+            {
+                progress(Stage::Calibrating {
+                    simulated_s: robot.t_s(),
+                });
+            }
+            continue;
+        };
         let changed = reply
             .changes
             .iter()
             .any(|c| matches!(c.event, Event::NodeAdded(_) | Event::LinkAdded(..)));
-        frames += 1;
-        let t = robot.t_s();
+        let t = robot.seq().saturating_sub(from) as f64 * (1.0 / config.rate_hz);
         if changed || t >= next_growth {
             let g = machine.graph();
             growth.push(Growth {
@@ -179,10 +230,18 @@ pub fn explore(
             });
             if t >= next_growth {
                 next_growth += 10.0;
-                progress(t / config.duration_s);
+                progress(Stage::Exploring(t / config.duration_s));
             }
         }
+        if reply.explored {
+            break;
+        }
     }
+    let calibration_s = origin.unwrap_or(0) as f64 * (1.0 / config.rate_hz);
+    let calibration =
+        calibration.ok_or_else(|| anyhow::anyhow!("exploration ended without a calibration"))?;
+    let learner_config = machine.config().learner.clone();
+    let (close, t_d_m) = (calibration.threshold, calibration.t_d_m);
     let graph = machine.graph().clone();
     let (link_test, test_frames) = link_test(&mut machine, &mut robot, world)?;
     let result = ExploreResult {
@@ -196,6 +255,7 @@ pub fn explore(
         growth,
         close_threshold: close,
         t_d_m,
+        calibration_s,
         classifier: learner_config.classifier_name().to_owned(),
         calibration,
         strategy: config.strategy.spec.clone(),

@@ -47,6 +47,9 @@ pub enum CalibrationError {
     /// The pairs cannot train a classifier.
     #[error("calibration: {0}")]
     Train(#[from] TrainError),
+    /// The views cannot be compared (rings of different lengths, too few snapshots).
+    #[error("calibration: {0}")]
+    View(String),
     /// The file cannot be read or written.
     #[error("{path}: {source}")]
     Io {

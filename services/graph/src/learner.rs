@@ -99,9 +99,18 @@ impl LearnerConfig {
         strategy: Strategy,
         seed: u64,
     ) -> LearnerConfig {
-        let mut c = LearnerConfig::new(calibration.threshold, calibration.t_d_m, strategy, seed);
-        c.learned = calibration.learned.clone();
-        c
+        LearnerConfig::new(calibration.threshold, calibration.t_d_m, strategy, seed)
+            .calibrated(calibration)
+    }
+
+    /// This configuration with `calibration`'s classifiers and t_d (the arrival
+    /// threshold follows the close threshold as in [`LearnerConfig::new`]).
+    pub fn calibrated(mut self, calibration: &Calibration) -> LearnerConfig {
+        self.close = calibration.threshold;
+        self.arrive = 0.45 * calibration.threshold;
+        self.learned = calibration.learned.clone();
+        self.t_d_m = calibration.t_d_m;
+        self
     }
 
     /// Which classifiers decide "close", in a word (for reports): `threshold`, or
@@ -379,6 +388,11 @@ impl Learner {
         }
     }
 
+    /// The graph, giving the learner up.
+    pub fn into_graph(self) -> ViewGraph {
+        self.graph
+    }
+
     /// The graph as it stands.
     pub fn graph(&self) -> &ViewGraph {
         &self.graph
@@ -512,15 +526,21 @@ impl Learner {
         }
         // The classifier: within the threshold (the pruned search), and, with a learned
         // classifier, confirmed by it.
-        let mut close = Vec::new();
+        let (mut close, mut indistinct) = (Vec::new(), false);
         for m in self.graph.index().within(input.ring, self.config.close)? {
+            indistinct |= m.distance < self.config.arrive;
             if self.confirmed(m.index as u64, input.ring, input.t_s)? {
                 close.push(m);
             }
         }
         // Route learning: a snapshot when the classifier finds every node far; lost (no
-        // last node), it starts a new component.
+        // last node), it starts a new component. Never where a node's view is nearer
+        // than homing's arrival distance, whatever the learned classifier says: homing
+        // could not tell the new node from that one.
         if close.is_empty() {
+            if indistinct {
+                return self.kinesis(change_rate, dt);
+            }
             return self.snapshot(input, out);
         }
         let Some(last) = self.last else {
@@ -750,6 +770,11 @@ impl Learner {
         } else {
             Vec::new()
         };
+        let blocked: Vec<f64> = self
+            .blocked
+            .get(&id)
+            .map(|v| v.iter().map(|d| vg_vision::wrap_pi(d + shift)).collect())
+            .unwrap_or_default();
         // Limited connectivity: a node with enough links, or whose largest open angle
         // is small, is done; move on to the neighbour with the fewest links, never
         // straight back, and explore after two moves.
@@ -769,11 +794,6 @@ impl Learner {
             return Ok(self.start_homing(next, Purpose::Travel, self.prev_t.unwrap_or(0.0), out));
         }
         self.travels_in_row = 0;
-        let blocked: Vec<f64> = self
-            .blocked
-            .get(&id)
-            .map(|v| v.iter().map(|d| vg_vision::wrap_pi(d + shift)).collect())
-            .unwrap_or_default();
         let turn = strategy.next_turn(&link_bearings, &blocked, &mut self.rng);
         self.heading_from_last = vg_vision::wrap_pi(turn - shift);
         Ok(Mode::Turn {
@@ -1032,6 +1052,41 @@ mod tests {
             }
             panic!("still {} after 20 s", self.learner.mode_name());
         }
+    }
+
+    #[test]
+    fn no_snapshot_where_homing_could_not_tell_it_from_a_node_whatever_the_learned_classifier_says()
+    {
+        use vg_vision::classifier::FEATURES;
+        let mut run = Run::new("brownian");
+        // A learned classifier that finds every node far.
+        run.learner.config.learned = Some(Learned {
+            mean: vec![0.0; FEATURES],
+            scale: vec![1.0; FEATURES],
+            weights: std::iter::once(-1e6)
+                .chain(std::iter::repeat_n(
+                    0.0,
+                    FEATURES + FEATURES * (FEATURES + 1) / 2,
+                ))
+                .collect(),
+        });
+        let a = ring(1.0);
+        assert_eq!(
+            run.step(&a).events,
+            vec![Event::NodeAdded(0), Event::NewComponent(0)]
+        );
+        run.settle(&a);
+        // Within homing's arrival distance of node 0 (0.45 × the threshold): no node,
+        // although the learned classifier calls node 0 far.
+        let there = near(&a, 0.3 * f64::from(CLOSE));
+        for _ in 0..50 {
+            assert!(run.step(&there).events.is_empty());
+        }
+        // Beyond it (still within the threshold), the learned classifier decides: far,
+        // so a snapshot.
+        let beyond = near(&a, 0.7 * f64::from(CLOSE));
+        let events = run.step(&beyond).events;
+        assert_eq!(events.first(), Some(&Event::NodeAdded(1)), "{events:?}");
     }
 
     #[test]

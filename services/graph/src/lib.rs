@@ -4,7 +4,8 @@
 //! - [`graph`]: the view graph (nodes with snapshots, links, non-links), saved and
 //!   journaled.
 //! - [`learner`]: the learner's step function; [`route`]: homing along planned links.
-//! - [`machine`]: explore → hold → trial, the one state machine the `vg-graph` process
+//! - [`drive`]: the calibration phase, the classifier's protocol driven by the robot.
+//! - [`machine`]: calibrate → explore → hold → trial, the one state machine the `vg-graph` process
 //!   and the in-process harness both run.
 //!
 //! ```
@@ -22,6 +23,7 @@
 #![warn(missing_docs)]
 
 pub mod calibration;
+pub mod drive;
 pub mod graph;
 
 pub use graph::{EdgeKind, GraphError, Node, ViewGraph};

@@ -1,4 +1,5 @@
-//! The graph's state machine: explore → hold → trial, fed one joined frame at a time,
+//! The graph's state machine: calibrate → explore → hold → trial, fed one joined frame
+//! at a time,
 //! returning what to send. The `vg-graph` process and the in-process harness run this
 //! one machine; the process adds only the bus (joining the topics into frames, sending
 //! the reply), the harness only the lockstep robot.
@@ -35,6 +36,8 @@ use vg_interfaces::messages::{
     GraphCommand, HomingVector, SensorReading, TrialKind, TrialState, WHEEL_BASE_M,
 };
 
+use crate::calibration::{Calibration, CalibrationError};
+use crate::drive::Drive;
 use crate::graph::{GraphError, ViewGraph};
 use crate::learner::{Event, GoalOut, Input, Learner, LearnerConfig, VectorIn, exploration_frames};
 use crate::route::{Route, RouteEnd};
@@ -50,6 +53,29 @@ pub struct MachineConfig {
     pub explore_frames: u64,
     /// The robot's wheel base, m: the odometric heading is (right − left) / base.
     pub wheel_base_m: f64,
+    /// Drive the calibration first ([`crate::drive`]); `None`: the learner's classifier
+    /// is given (a calibration file, or a threshold).
+    pub calibrate: Option<Calibrate>,
+}
+
+/// The calibration phase's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Calibrate {
+    /// Segments to drive ([`crate::drive::DEFAULT_SEGMENTS`] in the loop).
+    pub segments: usize,
+    /// Train the learned classifier beside the threshold.
+    pub learned: bool,
+}
+
+/// Why a frame could not be stepped.
+#[derive(Debug, thiserror::Error)]
+pub enum MachineError {
+    /// The graph could not be changed or journaled.
+    #[error(transparent)]
+    Graph(#[from] GraphError),
+    /// The calibration drive's pairs could not train a classifier.
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
 }
 
 impl MachineConfig {
@@ -61,7 +87,15 @@ impl MachineConfig {
             rate_hz,
             explore_frames: exploration_frames(explore_s, rate_hz),
             wheel_base_m: WHEEL_BASE_M,
+            calibrate: None,
         }
+    }
+
+    /// This configuration, driving the calibration phase first: the learner's
+    /// classifier comes from it (its t_d and speeds from the learner's settings).
+    pub fn calibrating(mut self, calibrate: Calibrate) -> MachineConfig {
+        self.calibrate = Some(calibrate);
+        self
     }
 }
 
@@ -82,12 +116,13 @@ pub struct Frame<'a> {
 }
 
 impl Frame<'_> {
-    /// The learner's input: frame time seq × (1 / rate) — as the simulator counts it,
-    /// to the bit — and the odometry as distance and heading.
-    pub fn input(&self, rate_hz: f64, wheel_base_m: f64) -> Input<'_> {
+    /// The learner's input: the time since frame `origin` (the start of exploration),
+    /// (seq − origin) × (1 / rate) — as the simulator counts it, to the bit — and the
+    /// odometry as distance and heading.
+    pub fn input(&self, origin: u64, rate_hz: f64, wheel_base_m: f64) -> Input<'_> {
         let s = self.sensors;
         Input {
-            t_s: self.seq as f64 * (1.0 / rate_hz),
+            t_s: self.seq.saturating_sub(origin) as f64 * (1.0 / rate_hz),
             ring: self.ring,
             vector: self.vector,
             bumpers: s.bumpers,
@@ -245,6 +280,12 @@ pub struct Reply {
     /// Exploration ended on this frame (or had ended before a restart): save the graph
     /// and announce it.
     pub explored: bool,
+    /// The calibration drive ended on this frame: its classifiers, which the learner
+    /// now runs (save them).
+    pub calibrated: Option<Box<Calibration>>,
+    /// Exploration starts at this frame (said once, on its first frame): node times
+    /// count from it, and it ends `explore_frames` later.
+    pub exploring_from: Option<u64>,
 }
 
 impl Reply {
@@ -256,6 +297,8 @@ impl Reply {
             changes: Vec::new(),
             report: None,
             explored: false,
+            calibrated: None,
+            exploring_from: None,
         }
     }
 }
@@ -263,6 +306,8 @@ impl Reply {
 /// What the machine is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Phase {
+    /// Driving the classifier's protocol before exploring.
+    Calibrating,
     /// Learning the graph.
     Exploring,
     /// Exploration over: holding still between trials.
@@ -272,6 +317,7 @@ pub enum Phase {
 }
 
 enum Mode {
+    Calibrating(Box<Drive>),
     Exploring,
     Holding,
     Trial {
@@ -289,24 +335,48 @@ pub struct Machine {
     /// The last report of the trial that ended last, so that a repeated request is
     /// answered again.
     last_report: Option<Report>,
+    /// The first frame of exploration, once known.
+    explore_from: Option<u64>,
+    /// Whether `explore_from` was said.
+    announced: bool,
 }
 
 impl Machine {
-    /// A machine exploring from `graph` (empty, or resumed after a restart).
+    /// A machine starting on `graph` (empty, or resumed after a restart): with the
+    /// calibration phase first if the configuration asks for it, else exploring from
+    /// its first frame.
     pub fn new(config: MachineConfig, graph: ViewGraph) -> Machine {
         let learner = Learner::new(config.learner.clone(), graph);
+        let mode = match config.calibrate {
+            Some(c) => {
+                Mode::Calibrating(Box::new(Drive::new(&config.learner, c.segments, c.learned)))
+            }
+            None => Mode::Exploring,
+        };
         Machine {
             config,
             learner,
-            mode: Mode::Exploring,
+            mode,
             last_report: None,
+            explore_from: None,
+            announced: false,
         }
+    }
+
+    /// A machine resumed after a restart whose exploration had started at frame
+    /// `explore_from` (the configuration's learner already calibrated).
+    pub fn resume(mut config: MachineConfig, graph: ViewGraph, explore_from: u64) -> Machine {
+        config.calibrate = None;
+        let mut m = Machine::new(config, graph);
+        m.explore_from = Some(explore_from);
+        m.announced = true;
+        m
     }
 
     /// A machine on a learnt graph, holding for trials from the start (the harness's
     /// evaluations of a saved graph).
     pub fn for_trials(config: MachineConfig, graph: ViewGraph) -> Machine {
-        let mut m = Machine::new(config, graph);
+        let mut m = Machine::resume(config, graph, 0);
         m.mode = Mode::Holding;
         m
     }
@@ -324,6 +394,7 @@ impl Machine {
     /// What the machine is doing.
     pub fn phase(&self) -> Phase {
         match &self.mode {
+            Mode::Calibrating(_) => Phase::Calibrating,
             Mode::Exploring => Phase::Exploring,
             Mode::Holding => Phase::Holding,
             Mode::Trial { id, .. } => Phase::Trial(*id),
@@ -331,10 +402,35 @@ impl Machine {
     }
 
     /// Steps one frame.
-    pub fn frame(&mut self, frame: &Frame<'_>) -> Result<Reply, GraphError> {
-        let input = frame.input(self.config.rate_hz, self.config.wheel_base_m);
-        let until = self.config.explore_frames;
+    pub fn frame(&mut self, frame: &Frame<'_>) -> Result<Reply, MachineError> {
+        if let Mode::Calibrating(drive) = &mut self.mode {
+            let input = frame.input(0, self.config.rate_hz, self.config.wheel_base_m);
+            let step = drive.step(&input);
+            let mut reply = Reply::still();
+            reply.left_mps = step.left_mps;
+            reply.right_mps = step.right_mps;
+            if step.done {
+                let calibration = drive.calibration()?;
+                let config = self.config.learner.clone().calibrated(&calibration);
+                let empty = ViewGraph::new(self.learner.graph().ring_len());
+                let graph =
+                    std::mem::replace(&mut self.learner, Learner::new(config.clone(), empty));
+                self.learner = Learner::new(config.clone(), graph.into_graph());
+                self.config.learner = config;
+                self.mode = Mode::Exploring;
+                self.explore_from = Some(frame.seq + 1);
+                reply.calibrated = Some(Box::new(calibration));
+            }
+            return Ok(reply);
+        }
+        let origin = *self.explore_from.get_or_insert(frame.seq);
+        let input = frame.input(origin, self.config.rate_hz, self.config.wheel_base_m);
+        let until = origin.saturating_add(self.config.explore_frames);
         let mut explored = false;
+        let exploring_from = (!self.announced).then(|| {
+            self.announced = true;
+            origin
+        });
         if matches!(self.mode, Mode::Exploring) && frame.seq >= until {
             // A restart after exploration had ended: the graph is as it was saved.
             self.mode = Mode::Holding;
@@ -381,6 +477,8 @@ impl Machine {
                     changes,
                     report: None,
                     explored: false,
+                    calibrated: None,
+                    exploring_from: None,
                 }
             }
             Mode::Trial {
@@ -406,11 +504,14 @@ impl Machine {
                     changes: Vec::new(),
                     report,
                     explored: false,
+                    calibrated: None,
+                    exploring_from: None,
                 }
             }
-            Mode::Holding | Mode::Trial { .. } => Reply::still(),
+            Mode::Holding | Mode::Trial { .. } | Mode::Calibrating(_) => Reply::still(),
         };
         reply.explored = explored;
+        reply.exploring_from = exploring_from;
         Ok(reply)
     }
 
@@ -426,6 +527,7 @@ impl Machine {
             driven_m: route.driven_m(),
         };
         match &self.mode {
+            Mode::Calibrating(_) => return refuse("the calibration has not ended".into()),
             Mode::Exploring => return refuse("exploration has not ended".into()),
             Mode::Trial { id, route, .. } if *id == request.trial => {
                 return CommandReply {
@@ -616,7 +718,10 @@ mod tests {
 
     #[test]
     fn a_restart_after_exploration_announces_it_once_and_holds() {
-        let mut m = machine(1.0);
+        let learner =
+            LearnerConfig::new(0.1, 0.07, Strategy::parse("default").expect("strategy"), 1);
+        // Exploration had started at frame 0 and lasts 10 frames: frame 50 is after it.
+        let mut m = Machine::resume(MachineConfig::new(learner, 10.0, 1.0), ViewGraph::new(8), 0);
         let sensors = SensorReading::at_rest(Header::new(0, 0));
         let ring = [0.5f32; 8];
         let f = |seq| Frame {
@@ -631,6 +736,74 @@ mod tests {
         assert_eq!((first.left_mps, first.right_mps), (0.0, 0.0));
         assert!(!m.frame(&f(51)).expect("step").explored);
         assert_eq!(m.phase(), Phase::Holding);
+    }
+
+    #[test]
+    fn the_calibration_drive_comes_first_and_exploration_counts_from_its_end() {
+        let learner =
+            LearnerConfig::new(0.0, 0.07, Strategy::parse("default").expect("strategy"), 1);
+        let config = MachineConfig::new(learner, 10.0, 2.0).calibrating(Calibrate {
+            segments: 4,
+            learned: false,
+        });
+        let mut m = Machine::new(config, ViewGraph::new(8));
+        assert_eq!(m.phase(), Phase::Calibrating);
+        let refused = m.command(&TrialRequest {
+            trial: 1,
+            start_seq: 0,
+            trial_kind: Trial::Home { target: 0 },
+        });
+        assert_eq!(
+            refused.refused.as_deref(),
+            Some("the calibration has not ended")
+        );
+        // An ideal body under the wheels, a ring that changes with the distance driven.
+        let mut sensors = SensorReading::at_rest(Header::new(0, 0));
+        let (mut calibrated_at, mut from, mut explored_at) = (None, None, None);
+        for seq in 0..5000u64 {
+            sensors.header.seq = seq;
+            let d = 0.5 * (sensors.left_odometry_m + sensors.right_odometry_m);
+            let ring: Vec<f32> = (0..8).map(|i| (i as f64 + 30.0 * d).sin() as f32).collect();
+            let reply = m
+                .frame(&Frame {
+                    seq,
+                    ring: &ring,
+                    vector: None,
+                    sensors: &sensors,
+                    pose: None,
+                })
+                .expect("step");
+            if let Some(c) = &reply.calibrated {
+                assert!(calibrated_at.is_none(), "calibrated once");
+                assert_eq!(c.pairs, 8, "two pairs per segment");
+                assert!(c.threshold > 0.0);
+                calibrated_at = Some(seq);
+            }
+            if let Some(f) = reply.exploring_from {
+                assert!(from.is_none(), "said once");
+                from = Some(f);
+                assert_eq!(m.phase(), Phase::Exploring);
+            }
+            if reply.explored {
+                explored_at = Some(seq);
+                break;
+            }
+            sensors.left_odometry_m += 0.1 * reply.left_mps;
+            sensors.right_odometry_m += 0.1 * reply.right_mps;
+        }
+        let c = calibrated_at.expect("the drive ended");
+        assert_eq!(from, Some(c + 1), "exploration starts on the next frame");
+        // Two simulated seconds of exploration from there: frames c+1 … c+20.
+        assert_eq!(explored_at, Some(c + 20));
+        assert_eq!(m.phase(), Phase::Holding);
+        // The learner runs the drive's threshold.
+        assert!(m.config().learner.close > 0.0);
+        for n in m.graph().nodes() {
+            assert!(
+                n.t_s < 2.0,
+                "node times count from the start of exploration"
+            );
+        }
     }
 
     #[test]

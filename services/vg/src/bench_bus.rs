@@ -618,6 +618,19 @@ pub fn bench_loop(
         std::process::id()
     );
     let out = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&out)?;
+    // A short calibration drive first, so that the deployment explores from its first
+    // frame (the loop measured is exploration's).
+    let w = vg_eval::world::load_world(world)?;
+    let calibration = vg_eval::explore::drive_calibration(
+        &w,
+        vg_eval::harness::LOOP_T_D * w.diagonal_m(),
+        50,
+        vg_eval::explore::ClassifierKind::Learned,
+        1,
+    )?;
+    let calibration_file = out.join("given-calibration.json");
+    calibration.save(&calibration_file)?;
     let opts = vg_deploy::run::DeployOptions {
         launch: launch.to_owned(),
         world: world.to_owned(),
@@ -626,7 +639,8 @@ pub fn bench_loop(
         prefix: Some(prefix.clone()),
         clock: Some(vg_deploy::launch::Clock::Lockstep),
         duration_s: f64::INFINITY,
-        calibration: None,
+        calibration: Some(calibration_file),
+        calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
     };
     let (launch, values, _) = vg_deploy::run::prepare(&opts, prefix.clone())?;
     progress(&format!("vg bench loop: the deployment, {seconds} s"));

@@ -119,6 +119,12 @@ impl Describe for GraphEvent {
             Some(GraphEventKind::Explored) => {
                 format!("explored: {} nodes, {} links", self.node_a, self.node_b)
             }
+            Some(GraphEventKind::Calibrated) => {
+                format!("calibrated on {} pairs", self.node_a)
+            }
+            Some(GraphEventKind::Exploring) => {
+                format!("exploring from frame {}", self.header.seq)
+            }
             None => format!("unknown event {}", self.kind),
         }
     }

@@ -3,7 +3,13 @@
 //! motion command per frame. With `--record-poses` (simulation only), sim/pose is
 //! recorded in new nodes for evaluation and read for nothing else.
 //!
-//! Exploration runs for `--explore-s` (frames 0…N−1, as `vg explore` counts them); then
+//! With `--calibration FILE` and no such file, the robot first drives the classifier's
+//! protocol (`vg_graph::drive`), trains the classifier on what it saw, writes FILE and
+//! says `Calibrated` on `graph/event`; a FILE that exists is the classifier to run.
+//!
+//! Exploration runs for `--explore-s` from its first frame (said as `Exploring` on
+//! `graph/event` and kept in `exploring.json` in `--out`, so that a restarted process
+//! ends it on time), counted as `vg explore` counts them; then
 //! the graph is saved, `graph/event` says `Explored`, and the process holds the robot
 //! still and takes trials from `graph/command` — a homing run to a node (the link test)
 //! or a planned route (navigation) — reporting on `graph/trial`.
@@ -18,7 +24,9 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use vg_graph::calibration::Calibration;
 use vg_graph::learner::{Event, GoalOut, LearnerConfig};
-use vg_graph::machine::{CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest};
+use vg_graph::machine::{
+    Calibrate, CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest,
+};
 use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::messages::{GraphEvent, GraphEventKind, HomingGoal, MotionCommand, TrialReport};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
@@ -36,9 +44,13 @@ struct Args {
     #[arg(long)]
     out: PathBuf,
     /// The calibration file (`calibration.json`, as `vg run` and `vg explore` write it):
-    /// the classifier that decides "close" and t_d.
+    /// the classifier that decides "close" and t_d. If it does not exist, the robot
+    /// drives the calibration first (t_d from --t-d-m) and writes it.
     #[arg(long, conflicts_with = "close")]
     calibration: Option<PathBuf>,
+    /// Segments of the calibration drive (two training pairs each).
+    #[arg(long, default_value_t = vg_graph::drive::DEFAULT_SEGMENTS)]
+    calibration_segments: usize,
     /// Instead of a calibration: the threshold classifier alone, on the aligned view
     /// distance (with --t-d-m).
     #[arg(long, required_unless_present = "calibration")]
@@ -52,9 +64,10 @@ struct Args {
     /// Control rate, Hz: frame k happens at k / rate seconds.
     #[arg(long, default_value_t = 10.0)]
     rate_hz: f64,
-    /// With --close: the classifier's spatial scale t_d as a distance, m (it sets the
-    /// homing time budget: 3 t_d / cruise speed + 10 s); the default is the loop's,
-    /// a twentieth of the default arena's diagonal.
+    /// With --close, or when calibrating: the classifier's spatial scale t_d as a
+    /// distance, m ("close" means nearer; it sets the homing time budget, 3 t_d /
+    /// cruise speed + 10 s); the default is the loop's, a twentieth of the default
+    /// arena's diagonal.
     #[arg(long, default_value_t = 0.0707)]
     t_d_m: f64,
     /// Ring samples.
@@ -131,7 +144,14 @@ impl Ports {
     }
 }
 
-fn config(args: &Args) -> Result<MachineConfig> {
+/// Where exploration started, kept across restarts.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct Exploring {
+    from_seq: u64,
+}
+
+/// The machine's settings, and the frame exploration started at if it had (a restart).
+fn config(args: &Args) -> Result<(MachineConfig, Option<u64>)> {
     if args.close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
         return Err(input("--close must be a positive number"));
     }
@@ -144,29 +164,61 @@ fn config(args: &Args) -> Result<MachineConfig> {
     if !(args.t_d_m.is_finite() && args.t_d_m > 0.0) {
         return Err(input("--t-d-m must be a positive distance"));
     }
+    if args.calibration_segments < 2 {
+        return Err(input("--calibration-segments must be at least 2"));
+    }
+    let (strategy, seed) = (args.strategy.clone(), args.seed);
+    let phase = args.out.join(EXPLORING);
     let learner = match (&args.calibration, args.close) {
+        (Some(file), _) if !file.exists() => {
+            // A calibration to drive: exploration has not started.
+            if phase.exists() {
+                std::fs::remove_file(&phase)
+                    .map_err(|e| input(format!("{}: cannot remove: {e}", phase.display())))?;
+            }
+            let learner = LearnerConfig::new(0.0, args.t_d_m, strategy, seed);
+            let calibrate = Calibrate {
+                segments: args.calibration_segments,
+                learned: true,
+            };
+            let config = MachineConfig::new(learner, args.rate_hz, args.explore_s);
+            return Ok((config.calibrating(calibrate), None));
+        }
         (Some(file), _) => {
             let c = Calibration::load(file).map_err(|e| input(e.to_string()))?;
-            LearnerConfig::from_calibration(&c, args.strategy.clone(), args.seed)
+            LearnerConfig::from_calibration(&c, strategy, seed)
         }
-        (None, close) => LearnerConfig::new(
-            close.unwrap_or_default(),
-            args.t_d_m,
-            args.strategy.clone(),
-            args.seed,
-        ),
+        (None, close) => LearnerConfig::new(close.unwrap_or_default(), args.t_d_m, strategy, seed),
     };
-    Ok(MachineConfig::new(learner, args.rate_hz, args.explore_s))
+    let from = if phase.exists() {
+        let text = std::fs::read_to_string(&phase)
+            .map_err(|e| input(format!("{}: cannot read: {e}", phase.display())))?;
+        let e: Exploring =
+            serde_json::from_str(&text).map_err(|e| input(format!("{}: {e}", phase.display())))?;
+        Some(e.from_seq)
+    } else {
+        None
+    };
+    Ok((
+        MachineConfig::new(learner, args.rate_hz, args.explore_s),
+        from,
+    ))
 }
 
+/// The file in `--out` that keeps where exploration started.
+const EXPLORING: &str = "exploring.json";
+
 fn run(args: &Args) -> Result<()> {
-    let config = config(args)?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| input(format!("{}: cannot create: {e}", args.out.display())))?;
+    let (config, explore_from) = config(args)?;
     let (file, journal) = (args.out.join("graph.bin"), args.out.join("graph.journal"));
     let graph =
         ViewGraph::resume(&file, &journal, args.samples).map_err(|e| input(e.to_string()))?;
-    let mut machine = Machine::new(config, graph);
+    let mut machine = match explore_from {
+        Some(from) => Machine::resume(config, graph, from),
+        None => Machine::new(config, graph),
+    };
 
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
     let bus = Bus::open(&prefix, "graph").context("joining the bus")?;
@@ -250,6 +302,23 @@ fn run(args: &Args) -> Result<()> {
                     Event::NewComponent(n) => (GraphEventKind::NewComponent, (n, 0)),
                 };
                 ports.event(header, kind, ab, c.component)?;
+            }
+            if let Some(c) = &reply.calibrated
+                && let Some(path) = &args.calibration
+            {
+                c.save(path)?;
+                eprintln!(
+                    "vg-graph: calibrated on {} pairs (threshold {:.4}): {}",
+                    c.pairs,
+                    c.threshold,
+                    path.display()
+                );
+                ports.event(header, GraphEventKind::Calibrated, (c.pairs as u64, 0), 0)?;
+            }
+            if let Some(from) = reply.exploring_from {
+                let text = serde_json::to_string(&Exploring { from_seq: from })?;
+                vg_interfaces::codec::write_atomic(&args.out.join(EXPLORING), text.as_bytes())?;
+                ports.event(header, GraphEventKind::Exploring, (from, 0), 0)?;
             }
             if reply.explored {
                 end_exploration(machine.graph(), &file, &ports, header)?;

@@ -27,10 +27,13 @@ pub struct RunArgs {
     /// Navigation trials.
     #[arg(long, default_value_t = 50)]
     pub trials: usize,
-    /// Reuse a calibration (a run folder's calibration.json, {calibration}) instead of
-    /// calibrating the classifier before starting.
+    /// Reuse a calibration (a run folder's calibration.json, copied to
+    /// {calibration}) instead of the robot driving the calibration before exploring.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
+    /// Segments of the calibration drive (two training pairs each; {calibration_segments}).
+    #[arg(long, default_value_t = vg_graph::drive::DEFAULT_SEGMENTS)]
+    pub calibration_segments: usize,
     /// Service-name prefix (default: one of this run's own).
     #[arg(long)]
     pub prefix: Option<String>,
@@ -62,10 +65,13 @@ pub struct LaunchArgs {
     /// Simulated seconds of exploration ({duration}); default: until stopped.
     #[arg(long, default_value_t = f64::INFINITY, allow_hyphen_values = true)]
     pub duration: f64,
-    /// Reuse a calibration (a run folder's calibration.json, {calibration}) instead of
-    /// calibrating the classifier before starting.
+    /// Reuse a calibration (a run folder's calibration.json, copied to
+    /// {calibration}) instead of the robot driving the calibration before exploring.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
+    /// Segments of the calibration drive (two training pairs each; {calibration_segments}).
+    #[arg(long, default_value_t = vg_graph::drive::DEFAULT_SEGMENTS)]
+    pub calibration_segments: usize,
 }
 
 /// The progress bar of `vg run`, on stderr.
@@ -102,6 +108,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             clock: None,
             duration_s: a.duration,
             calibration: a.calibration,
+            calibration_segments: a.calibration_segments,
         },
         trials: a.trials,
     };
@@ -152,5 +159,6 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
         clock: a.clock,
         duration_s: a.duration,
         calibration: a.calibration,
+        calibration_segments: a.calibration_segments,
     })
 }

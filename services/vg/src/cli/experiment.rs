@@ -27,6 +27,9 @@ pub enum ExperimentCommand {
         /// Navigation trials per run.
         #[arg(long, default_value_t = 20)]
         trials: usize,
+        /// Segments of each run's calibration drive (two training pairs each).
+        #[arg(long, default_value_t = vg_graph::drive::DEFAULT_SEGMENTS)]
+        calibration_segments: usize,
         /// Worker threads (default: the cores of this machine).
         #[arg(long)]
         threads: Option<usize>,
@@ -44,6 +47,7 @@ pub fn experiment(cmd: ExperimentCommand) -> Result<()> {
         duration,
         strategies,
         trials,
+        calibration_segments,
         threads,
         json,
     } = cmd;
@@ -75,9 +79,12 @@ pub fn experiment(cmd: ExperimentCommand) -> Result<()> {
     let e = vg_eval::experiment::run(
         &worlds,
         &strategies,
-        seeds,
-        duration,
-        trials,
+        &vg_eval::experiment::Settings {
+            seeds,
+            duration_s: duration,
+            trials,
+            calibration_segments,
+        },
         threads,
         &|r| {
             bar.inc(1);

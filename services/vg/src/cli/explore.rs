@@ -33,8 +33,9 @@ pub struct ExploreArgs {
     /// Control rate, Hz.
     #[arg(long, default_value_t = 10.0)]
     pub rate_hz: f64,
-    /// Classifier threshold on the aligned view distance; default: calibrated in
-    /// this world on the paper's protocol.
+    /// Classifier threshold on the aligned view distance (the threshold classifier
+    /// alone, no calibration drive); default: the robot drives the paper's protocol
+    /// first and learns it.
     #[arg(long)]
     pub close: Option<f32>,
     /// The classifier's spatial scale t_d as a fraction of the arena's diagonal:
@@ -46,9 +47,12 @@ pub struct ExploreArgs {
     /// pruned distance search leaves, or the paper's threshold alone.
     #[arg(long, value_enum, default_value = "learned")]
     pub classifier: vg_eval::explore::ClassifierKind,
-    /// Reuse a calibration (a run folder's calibration.json) instead of calibrating.
+    /// Reuse a calibration (a run folder's calibration.json) instead of driving one.
     #[arg(long, conflicts_with_all = ["close", "t_d"])]
     pub calibration: Option<PathBuf>,
+    /// Segments of the calibration drive (two training pairs each).
+    #[arg(long, default_value_t = vg_graph::drive::DEFAULT_SEGMENTS)]
+    pub calibration_segments: usize,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -67,6 +71,7 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
         close: a.close,
         calibration: None,
         classifier: a.classifier,
+        calibration_segments: a.calibration_segments,
         t_d: a.t_d,
     };
     let w = load_world(world)?;
@@ -79,11 +84,18 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
         .map_err(|e| input(format!("{}: cannot create: {e}", out.display())))?;
     let started = std::time::Instant::now();
     let mut last = -1i64;
-    let (result, graph) = vg_eval::explore::explore(&w, &config, &mut |f| {
-        let pct = (f * 100.0) as i64;
-        if pct / 10 != last / 10 {
-            last = pct;
-            eprintln!("vg explore: {pct}% of {duration} s explored");
+    let (result, graph) = vg_eval::explore::explore(&w, &config, &mut |stage| match stage {
+        vg_eval::explore::Stage::Calibrating { simulated_s } => {
+            if simulated_s as i64 % 500 < 100 {
+                eprintln!("vg explore: calibrating, {simulated_s:.0} simulated s");
+            }
+        }
+        vg_eval::explore::Stage::Exploring(f) => {
+            let pct = (f * 100.0) as i64;
+            if pct / 10 != last / 10 {
+                last = pct;
+                eprintln!("vg explore: {pct}% of {duration} s explored");
+            }
         }
     })?;
     vg_eval::explore::write_outputs(out, world, &config, &graph, &result)?;
