@@ -29,6 +29,11 @@ struct Rig {
 }
 
 fn rig(name: &str, faults: &[&str], clock: &str) -> Rig {
+    rig_of("k1", name, faults, clock)
+}
+
+/// The emulator and the driver, both told the Khepera is `model`.
+fn rig_of(model: &str, name: &str, faults: &[&str], clock: &str) -> Rig {
     let prefix = unique_prefix(name);
     let dir = temp(&prefix);
     let link = dir.join("khepera.tty");
@@ -41,6 +46,8 @@ fn rig(name: &str, faults: &[&str], clock: &str) -> Rig {
         clock,
         "--rate-hz",
         "10",
+        "--model",
+        model,
     ];
     args.extend_from_slice(faults);
     let emu = Proc::start("vg-khepera-emu", &args);
@@ -55,6 +62,8 @@ fn rig(name: &str, faults: &[&str], clock: &str) -> Rig {
             "20",
             "--timeout-ms",
             "40",
+            "--model",
+            model,
         ],
     );
     Rig {
@@ -109,14 +118,40 @@ fn drive(prefix: &str, speed: f32, frames: u64, timeout: Duration) -> (u64, f64,
 
 #[test]
 fn the_loop_runs_over_the_serial_line_and_odometry_follows_the_wheels() {
-    let r = rig("khepera-clean", &[], "lockstep");
-    // Turn-free driving from the start pose into open floor at 16 mm/s.
-    let (frames, odometry, moved) = drive(&r.prefix, 0.016, 60, Duration::from_secs(60));
-    assert_eq!(frames, 60, "driver stderr: {}", r.driver.stderr_so_far());
-    assert!(moved > 0.05, "moved {moved} m");
+    for model in ["k1", "k2"] {
+        the_robot_drives_as_commanded(model);
+    }
+}
+
+/// Each model at the speed commanded: the emulator states the robot's physics on its
+/// own (pulse size, speeds in pulses per 10 ms), so a driver that converts speeds wrongly
+/// drives it too fast or too slow.
+fn the_robot_drives_as_commanded(model: &str) {
+    let r = rig_of(model, &format!("khepera-clean-{model}"), &[], "lockstep");
+    // Turn-free driving from the start pose into open floor at 16 mm/s for 60 frames of
+    // 0.1 s: 96 mm. Speed commands are whole units (8 mm/s on the Khepera I, 8.3 mm/s
+    // on the II: 4 % off at most) and the first and last frames count half (2 %).
+    let (speed, frames_asked) = (0.016, 60);
+    let (frames, odometry, moved) = drive(
+        &r.prefix,
+        speed as f32,
+        frames_asked,
+        Duration::from_secs(60),
+    );
+    assert_eq!(
+        frames,
+        60,
+        "{model}: driver stderr: {}",
+        r.driver.stderr_so_far()
+    );
+    let commanded = speed * frames_asked as f64 / 10.0;
+    assert!(
+        (moved - commanded).abs() < 0.1 * commanded,
+        "{model}: moved {moved} m, commanded {commanded} m"
+    );
     assert!(
         (odometry - moved).abs() < 0.1 * moved + 0.002,
-        "odometry {odometry} m against {moved} m driven"
+        "{model}: odometry {odometry} m against {moved} m driven"
     );
     assert!(
         r.driver.stderr_so_far().is_empty(),

@@ -36,19 +36,24 @@ pub struct Units {
     pub max_speed_units: i32,
 }
 
+/// The period a speed command counts pulses in: both models take speeds in pulses per
+/// 10 ms.
+pub const SPEED_PERIOD_S: f64 = 0.010;
+
 impl Units {
-    /// The Khepera I: 0.08 mm per pulse, speeds in pulses per 10 ms (8 mm/s).
-    pub const KHEPERA_I: Units = Units {
-        mm_per_pulse: 0.08,
-        speed_unit_mps: 0.008,
-        max_speed_units: 127,
-    };
-    /// The Khepera II: 1/12 mm per pulse, speeds in pulses per 10 ms.
-    pub const KHEPERA_II: Units = Units {
-        mm_per_pulse: 1.0 / 12.0,
-        speed_unit_mps: 1.0 / 1200.0,
-        max_speed_units: 127,
-    };
+    /// A robot of `mm_per_pulse`, its speed unit one pulse per [`SPEED_PERIOD_S`].
+    pub const fn of_pulse(mm_per_pulse: f64) -> Units {
+        Units {
+            mm_per_pulse,
+            speed_unit_mps: mm_per_pulse / 1000.0 / SPEED_PERIOD_S,
+            max_speed_units: 127,
+        }
+    }
+
+    /// The Khepera I: 0.08 mm per pulse, so a speed unit is 8 mm/s.
+    pub const KHEPERA_I: Units = Units::of_pulse(0.08);
+    /// The Khepera II: 1/12 mm per pulse, so a speed unit is 1/120 m/s (8.3 mm/s).
+    pub const KHEPERA_II: Units = Units::of_pulse(1.0 / 12.0);
 
     /// The speed command for `mps`, rounded and clamped.
     pub fn speed_units(&self, mps: f64) -> i32 {
@@ -266,6 +271,10 @@ mod tests {
         assert_eq!(u.speed_units(f64::NAN), 0);
         assert_eq!(u.pulses(0.1), 1250);
         assert!((u.metres(1250) - 0.1).abs() < 1e-12);
+        // A speed unit is one pulse per 10 ms: 8 mm/s and 1/120 m/s.
+        assert!((Units::KHEPERA_I.speed_unit_mps - 0.008).abs() < 1e-15);
+        assert!((Units::KHEPERA_II.speed_unit_mps - 1.0 / 120.0).abs() < 1e-15);
+        assert_eq!(Units::KHEPERA_II.speed_units(0.05), 6);
     }
 
     #[test]

@@ -27,7 +27,6 @@ use nix::pty::{OpenptyResult, openpty};
 use nix::sys::termios;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vg_driver_khepera::Units;
 use vg_driver_khepera::protocol::{Command, Line, LineReader, Reply};
 use vg_driver_sim::SimDriver;
 use vg_driver_sim::bus::{SimOptions, SimPorts};
@@ -57,6 +56,9 @@ struct Args {
     /// Clock: lockstep (frame k+1 after the motion for frame k) or realtime.
     #[arg(long, value_enum, default_value = "lockstep")]
     clock: Clock,
+    /// Which Khepera to emulate (its encoder and speed units; the driver's --model).
+    #[arg(long, value_enum, default_value = "k1")]
+    model: Model,
     /// Lockstep: re-send the current frame after this long without a D command.
     #[arg(long, default_value_t = 250)]
     resend_ms: u64,
@@ -109,9 +111,53 @@ impl Pty {
     }
 }
 
+/// Which Khepera to emulate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Model {
+    /// The Khepera I.
+    K1,
+    /// The Khepera II.
+    K2,
+}
+
+/// The emulated robot's physics as the Khepera manuals state them: wheel travel per
+/// encoder pulse, speeds in pulses per 10 ms, at most 127. Written here on its own, not
+/// taken from the driver's `Units`, so that a driver converting wrongly drives the
+/// emulated robot at the wrong speed (and a test sees it).
+#[derive(Debug, Clone, Copy)]
+struct Physics {
+    mm_per_pulse: f64,
+    max_speed: i32,
+}
+
+impl Physics {
+    fn of(model: Model) -> Physics {
+        let mm_per_pulse = match model {
+            // Khepera I: 0.08 mm per pulse.
+            Model::K1 => 0.08,
+            // Khepera II: 12 pulses per mm.
+            Model::K2 => 1.0 / 12.0,
+        };
+        Physics {
+            mm_per_pulse,
+            max_speed: 127,
+        }
+    }
+
+    /// Wheel speed of a speed command of `pulses_per_10_ms`, m/s.
+    fn mps(&self, pulses_per_10_ms: i32) -> f64 {
+        f64::from(pulses_per_10_ms) * self.mm_per_pulse * 100.0 / 1000.0
+    }
+
+    /// Encoder pulses of `metres` of wheel travel.
+    fn pulses(&self, metres: f64) -> i64 {
+        (metres * 1000.0 / self.mm_per_pulse).round() as i64
+    }
+}
+
 /// The emulated robot's serial side.
 struct Robot {
-    units: Units,
+    physics: Physics,
     /// Wheel speeds set, units.
     speed: (i32, i32),
     /// Counter readings at zero odometry (G moves them).
@@ -125,20 +171,20 @@ impl Robot {
     fn answer(&mut self, command: Command, driver: &SimDriver) -> (Reply, bool) {
         let s = driver.sensors();
         let counters = (
-            self.offset.0 + self.units.pulses(s.left_odometry_m),
-            self.offset.1 + self.units.pulses(s.right_odometry_m),
+            self.offset.0 + self.physics.pulses(s.left_odometry_m),
+            self.offset.1 + self.physics.pulses(s.right_odometry_m),
         );
         match command {
             Command::SetSpeed(l, r) => {
-                let m = self.units.max_speed_units;
+                let m = self.physics.max_speed;
                 self.speed = (l.clamp(-m, m), r.clamp(-m, m));
                 (Reply::Ack, true)
             }
             Command::ReadSpeed => (Reply::Speeds(self.speed.0, self.speed.1), false),
             Command::SetPosition(l, r) => {
                 self.offset = (
-                    l - self.units.pulses(s.left_odometry_m),
-                    r - self.units.pulses(s.right_odometry_m),
+                    l - self.physics.pulses(s.left_odometry_m),
+                    r - self.physics.pulses(s.right_odometry_m),
                 );
                 (Reply::Ack, false)
             }
@@ -148,7 +194,10 @@ impl Robot {
     }
 
     fn mps(&self) -> (f64, f64) {
-        (self.units.mps(self.speed.0), self.units.mps(self.speed.1))
+        (
+            self.physics.mps(self.speed.0),
+            self.physics.mps(self.speed.1),
+        )
     }
 }
 
@@ -168,7 +217,7 @@ fn run(args: &Args) -> Result<()> {
     let ports = SimPorts::open(&bus, false, StageId::Emulator)?;
     let control: ControlServer = bus.control_server()?;
     let mut robot = Robot {
-        units: Units::KHEPERA_I,
+        physics: Physics::of(args.model),
         speed: (0, 0),
         offset: (0, 0),
         faults: ChaCha8Rng::seed_from_u64(args.fault_seed),
