@@ -285,32 +285,39 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
     assert!(services(&prefix).expect("list").is_empty());
 }
 
-/// Runs `vg run`, kills `exe` with SIGKILL once the loop is at frame `at`, and checks that
-/// the run completes, counts the restart, and keeps every node and link committed
-/// before the kill.
-fn survive_kill(exe: &str, name: &str) {
+/// When a kill falls.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// Frame 1000 of 3000 of exploration (a classifier given).
+    Exploring,
+    /// Frame 800 of the calibration drive (about 2300 frames for 60 segments).
+    Calibrating,
+    /// Frame 3300, 300 frames into the link test (a classifier given).
+    LinkTest,
+}
+
+/// Runs `vg run`, kills `exe` with SIGKILL in `phase`, and checks that the run
+/// completes, counts the restart, and keeps every node and link committed before the
+/// kill.
+fn survive_kill(exe: &str, name: &str, phase: Phase) {
     let prefix = unique_prefix(&format!("kill-{name}"));
     let dir = temp(&prefix);
     let out = dir.join("run");
-    // A given classifier: the kill falls in exploration, not in the calibration drive.
     let calibration = vg_tests::quick_calibration(&dir);
-    let vg = Proc::start(
-        "vg",
-        &[
-            "run",
-            "--calibration",
-            s(&calibration),
-            "--duration",
-            "300",
-            "--trials",
-            "3",
-            "--prefix",
-            &prefix,
-            "--out",
-            s(&out),
-        ],
-    );
-    wait_for_frame(&prefix, 1000, Duration::from_secs(120));
+    let mut args = vec!["run", "--duration", "300", "--trials", "3"];
+    if phase == Phase::Calibrating {
+        args.extend(["--calibration-segments", "60"]);
+    } else {
+        args.extend(["--calibration", s(&calibration)]);
+    }
+    args.extend(["--prefix", &prefix, "--out", s(&out)]);
+    let vg = Proc::start("vg", &args);
+    let at = match phase {
+        Phase::Exploring => 1000,
+        Phase::Calibrating => 800,
+        Phase::LinkTest => 3300,
+    };
+    wait_for_frame(&prefix, at, Duration::from_secs(120));
     let pid = vg
         .children()
         .into_iter()
@@ -341,7 +348,11 @@ fn survive_kill(exe: &str, name: &str) {
     let before = ViewGraph::resume(&snap.join("graph.bin"), &snap.join("graph.journal"), 72)
         .expect("the snapshot reads");
     let after = ViewGraph::load(&out.join("graph.bin"), 72).expect("the final graph");
-    assert!(before.node_count() > 0, "the kill came before any node");
+    if phase == Phase::Calibrating {
+        assert_eq!(before.node_count(), 0, "the kill came after the calibration");
+    } else {
+        assert!(before.node_count() > 0, "the kill came before any node");
+    }
     for n in before.nodes() {
         let m = after
             .node(n.id)
@@ -357,22 +368,32 @@ fn survive_kill(exe: &str, name: &str) {
 
 #[test]
 fn vg_run_survives_kill_9_of_the_simulator() {
-    survive_kill("vg-driver-sim", "sim");
+    survive_kill("vg-driver-sim", "sim", Phase::Exploring);
 }
 
 #[test]
 fn vg_run_survives_kill_9_of_unwarping() {
-    survive_kill("vg-unwarp", "unwarp");
+    survive_kill("vg-unwarp", "unwarp", Phase::Exploring);
 }
 
 #[test]
 fn vg_run_survives_kill_9_of_homing() {
-    survive_kill("vg-homing", "homing");
+    survive_kill("vg-homing", "homing", Phase::Exploring);
 }
 
 #[test]
 fn vg_run_survives_kill_9_of_the_graph_process() {
-    survive_kill("vg-graph", "graph");
+    survive_kill("vg-graph", "graph", Phase::Exploring);
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_the_graph_process_in_the_calibration_drive() {
+    survive_kill("vg-graph", "graph", Phase::Calibrating);
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_the_graph_process_in_the_link_test() {
+    survive_kill("vg-graph", "graph", Phase::LinkTest);
 }
 
 #[test]

@@ -328,10 +328,16 @@ impl Session<'_> {
         resend: bool,
         want: impl Fn(TrialState) -> bool,
         timeout: Duration,
+        restarts: u32,
     ) -> Result<Option<TrialReport>> {
         let deadline = Instant::now() + timeout;
         let mut sent = Instant::now();
         while Instant::now() < deadline {
+            // A process restarted: the trial it was part of will never report (a
+            // restarted graph process holds, its trial gone); give up on it now.
+            if self.restarts() != restarts {
+                return Ok(None);
+            }
             let found = self
                 .pending_reports
                 .iter()
@@ -403,7 +409,14 @@ impl Session<'_> {
                 start_seq,
             };
             self.commands.send(command)?;
-            let started = self.report(trial, &command, true, |_| true, Duration::from_secs(30))?;
+            let started = self.report(
+                trial,
+                &command,
+                true,
+                |_| true,
+                Duration::from_secs(30),
+                restarts,
+            )?;
             self.control(SimControlRequest::simple(SimCommand::Resume))?;
             match started.and_then(|r| TrialState::from_u32(r.state)) {
                 Some(TrialState::Refused) => {
@@ -430,6 +443,7 @@ impl Session<'_> {
                 false,
                 |s| s != TrialState::Started,
                 Duration::from_secs(600),
+                restarts,
             )?;
             if self.restarts() != restarts {
                 self.progress.line(&format!(

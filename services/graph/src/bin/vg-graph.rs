@@ -144,14 +144,16 @@ impl Ports {
     }
 }
 
-/// Where exploration started, kept across restarts.
-#[derive(Debug, serde::Serialize, serde::Deserialize)]
+/// Where exploration started, and whether it has ended, kept across restarts.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Exploring {
     from_seq: u64,
+    #[serde(default)]
+    explored: bool,
 }
 
 /// The machine's settings, and the frame exploration started at if it had (a restart).
-fn config(args: &Args) -> Result<(MachineConfig, Option<u64>)> {
+fn config(args: &Args) -> Result<(MachineConfig, Option<Exploring>)> {
     if args.close.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
         return Err(input("--close must be a positive number"));
     }
@@ -195,7 +197,7 @@ fn config(args: &Args) -> Result<(MachineConfig, Option<u64>)> {
             .map_err(|e| input(format!("{}: cannot read: {e}", phase.display())))?;
         let e: Exploring =
             serde_json::from_str(&text).map_err(|e| input(format!("{}: {e}", phase.display())))?;
-        Some(e.from_seq)
+        Some(e)
     } else {
         None
     };
@@ -215,10 +217,14 @@ fn run(args: &Args) -> Result<()> {
     let (file, journal) = (args.out.join("graph.bin"), args.out.join("graph.journal"));
     let graph =
         ViewGraph::resume(&file, &journal, args.samples).map_err(|e| input(e.to_string()))?;
+    // A restart after exploration holds for trials at once (a trial request may come
+    // before any frame); one during exploration goes on from where it started.
     let mut machine = match explore_from {
-        Some(from) => Machine::resume(config, graph, from),
+        Some(e) if e.explored => Machine::for_trials(config, graph),
+        Some(e) => Machine::resume(config, graph, e.from_seq),
         None => Machine::new(config, graph),
     };
+    let mut exploring = explore_from;
 
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
     let bus = Bus::open(&prefix, "graph").context("joining the bus")?;
@@ -316,12 +322,20 @@ fn run(args: &Args) -> Result<()> {
                 ports.event(header, GraphEventKind::Calibrated, (c.pairs as u64, 0), 0)?;
             }
             if let Some(from) = reply.exploring_from {
-                let text = serde_json::to_string(&Exploring { from_seq: from })?;
-                vg_interfaces::codec::write_atomic(&args.out.join(EXPLORING), text.as_bytes())?;
+                let e = Exploring {
+                    from_seq: from,
+                    explored: false,
+                };
+                save_exploring(&args.out, e)?;
+                exploring = Some(e);
                 ports.event(header, GraphEventKind::Exploring, (from, 0), 0)?;
             }
             if reply.explored {
                 end_exploration(machine.graph(), &file, &ports, header)?;
+                if let Some(e) = &mut exploring {
+                    e.explored = true;
+                    save_exploring(&args.out, *e)?;
+                }
             }
             if let Some(r) = &reply.report {
                 ports.report(header, r)?;
@@ -351,6 +365,13 @@ fn run(args: &Args) -> Result<()> {
         }
     }
     machine.graph().checkpoint(&file)?;
+    Ok(())
+}
+
+/// Keeps where exploration stands in `--out`.
+fn save_exploring(out: &Path, e: Exploring) -> Result<()> {
+    let text = serde_json::to_string(&e)?;
+    vg_interfaces::codec::write_atomic(&out.join(EXPLORING), text.as_bytes())?;
     Ok(())
 }
 
