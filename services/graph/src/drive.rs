@@ -61,9 +61,10 @@ use crate::learner::{Input, LearnerConfig, blocked_ahead};
 /// Longest span, in segments, of the multi-segment pairs.
 pub const SPAN: usize = 20;
 
-/// Segments the loop drives by default: two pairs each, 1000 pairs (about 1500
-/// simulated seconds in the default arena).
-pub const DEFAULT_SEGMENTS: usize = 500;
+/// Segments the loop drives by default: two pairs each, 2000 pairs (about 3000
+/// simulated seconds in the default arena). With 500 the learned classifier (190
+/// weights) saw too few pairs, and graphs in the hall split into components.
+pub const DEFAULT_SEGMENTS: usize = 1000;
 
 /// One frame's wheels.
 #[derive(Debug, Clone, Copy, PartialEq)]
