@@ -349,7 +349,11 @@ fn survive_kill(exe: &str, name: &str, phase: Phase) {
         .expect("the snapshot reads");
     let after = ViewGraph::load(&out.join("graph.bin"), 72).expect("the final graph");
     if phase == Phase::Calibrating {
-        assert_eq!(before.node_count(), 0, "the kill came after the calibration");
+        assert_eq!(
+            before.node_count(),
+            0,
+            "the kill came after the calibration"
+        );
     } else {
         assert!(before.node_count() > 0, "the kill came before any node");
     }
