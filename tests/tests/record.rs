@@ -251,4 +251,48 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
     );
     assert_eq!(status.code(), Some(2), "{err}");
     assert!(err.contains("cam/era"), "{err}");
+    // Nothing to replay from that frame on: said, and not a success.
+    let (status, _, err) = run(
+        "vg",
+        &[
+            "replay",
+            s(&file),
+            "--prefix",
+            &prefix,
+            "--from-seq",
+            "999999999",
+            "--wait-s",
+            "0",
+        ],
+        t,
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(err.contains("no sample to replay"), "{err}");
+}
+
+#[test]
+fn recording_with_nothing_published_fails_and_says_so() {
+    let prefix = unique_prefix("rec-none");
+    let dir = temp(&prefix);
+    let file = dir.join("none.rec");
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "record",
+            s(&file),
+            "--topics",
+            CAMERA_FRAME.name,
+            "--prefix",
+            &prefix,
+            "--seconds",
+            "0.5",
+        ],
+        Duration::from_secs(30),
+    );
+    assert_eq!(status.code(), Some(1), "{out} {err}");
+    assert!(err.contains("recorded no samples"), "{err}");
+    // The file is still a valid, complete recording of nothing.
+    let rec = Recording::read(&file).expect("reads");
+    assert!(rec.complete && rec.samples.is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
 }

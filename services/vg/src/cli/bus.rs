@@ -166,7 +166,16 @@ pub fn record(a: RecordArgs) -> Result<()> {
             "{} samples ({} dropped{rejected}), {} bytes in {:.1} s",
             r.samples, r.dropped, r.bytes, r.seconds
         )
-    })
+    })?;
+    // Nothing recorded is a failure, not a result (the file is still a valid recording).
+    if r.samples == 0 {
+        return Err(anyhow::anyhow!(
+            "recorded no samples: nothing was published on {topics} of {prefix} in {:.1} s \
+             (is a deployment running on that prefix?)",
+            r.seconds
+        ));
+    }
+    Ok(())
 }
 
 /// `vg replay`.
@@ -191,7 +200,15 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
                 " (the recording was cut short)"
             }
         )
-    })
+    })?;
+    if r.samples == 0 {
+        return Err(input(format!(
+            "{}: no sample to replay (of the topics chosen, from frame {} on)",
+            a.file.display(),
+            a.from_seq
+        )));
+    }
+    Ok(())
 }
 
 /// `vg topic`.
