@@ -63,7 +63,7 @@ fn four_processes_learn_the_graph_the_harness_learns() {
     let from_processes = std::fs::read(out.join("graph.bin")).expect("graph.bin");
 
     let mut robot = Robot::new(w, 2, 10.0, false).expect("robot");
-    let learner = LearnerConfig::new(0.0, t_d_m, Strategy::parse("default").expect("s"), 2);
+    let learner = LearnerConfig::uncalibrated(t_d_m, Strategy::parse("default").expect("s"), 2);
     let config = MachineConfig::new(learner, 10.0, f64::INFINITY).calibrating(Calibrate {
         segments: SEGMENTS,
         learned: true,

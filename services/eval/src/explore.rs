@@ -7,7 +7,7 @@ use anyhow::Result;
 use serde::Serialize;
 use vg_graph::calibration::Calibration;
 use vg_graph::learner::{Event, LearnerConfig};
-use vg_graph::machine::{Calibrate, Machine, MachineConfig, Phase, Trial};
+use vg_graph::machine::{Calibrate, Machine, MachineConfig, Trial};
 use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::messages::TrialState;
 use vg_sim::World;
@@ -104,12 +104,8 @@ pub fn drive_calibration(
     }
     let rate_hz = 10.0;
     let mut robot = Robot::new(world.clone(), seed, rate_hz, false)?;
-    let learner = LearnerConfig::new(
-        0.0,
-        t_d_m,
-        Strategy::parse("default").map_err(anyhow::Error::msg)?,
-        seed,
-    );
+    let strategy = Strategy::parse("default").map_err(anyhow::Error::msg)?;
+    let learner = LearnerConfig::uncalibrated(t_d_m, strategy, seed);
     let config = MachineConfig::new(learner, rate_hz, f64::INFINITY).calibrating(Calibrate {
         segments,
         learned: classifier == ClassifierKind::Learned,
@@ -175,10 +171,8 @@ pub fn explore(
             config.rate_hz,
             config.duration_s,
         ),
-        // The classifier is trained by the drive; until then only t_d and the robot's
-        // settings matter.
         None => MachineConfig::new(
-            LearnerConfig::new(0.0, t_d_m, strategy, config.seed),
+            LearnerConfig::uncalibrated(t_d_m, strategy, config.seed),
             config.rate_hz,
             config.duration_s,
         )
@@ -207,9 +201,8 @@ pub fn explore(
             origin = Some(from);
         }
         let Some(from) = origin else {
-            if frames.is_multiple_of(1000)
-                && let Phase::Calibrating = machine.phase()
-            {
+            // Not exploring yet: calibrating.
+            if frames.is_multiple_of(1000) {
                 progress(Stage::Calibrating {
                     simulated_s: robot.t_s(),
                 });

@@ -91,6 +91,13 @@ impl LearnerConfig {
         }
     }
 
+    /// A configuration whose classifier the calibration drive will train
+    /// ([`LearnerConfig::calibrated`] once it has): t_d and the robot's settings, no
+    /// threshold yet.
+    pub fn uncalibrated(t_d_m: f64, strategy: Strategy, seed: u64) -> LearnerConfig {
+        LearnerConfig::new(0.0, t_d_m, strategy, seed)
+    }
+
     /// A configuration running `calibration`'s classifiers (the learned one confirming
     /// what the threshold finds close, where it has one), the rest as
     /// [`LearnerConfig::new`].

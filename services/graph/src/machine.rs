@@ -741,7 +741,7 @@ mod tests {
     #[test]
     fn the_calibration_drive_comes_first_and_exploration_counts_from_its_end() {
         let learner =
-            LearnerConfig::new(0.0, 0.07, Strategy::parse("default").expect("strategy"), 1);
+            LearnerConfig::uncalibrated(0.07, Strategy::parse("default").expect("strategy"), 1);
         let config = MachineConfig::new(learner, 10.0, 2.0).calibrating(Calibrate {
             segments: 4,
             learned: false,

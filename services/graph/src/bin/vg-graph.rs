@@ -178,7 +178,7 @@ fn config(args: &Args) -> Result<(MachineConfig, Option<Exploring>)> {
                 std::fs::remove_file(&phase)
                     .map_err(|e| input(format!("{}: cannot remove: {e}", phase.display())))?;
             }
-            let learner = LearnerConfig::new(0.0, args.t_d_m, strategy, seed);
+            let learner = LearnerConfig::uncalibrated(args.t_d_m, strategy, seed);
             let calibrate = Calibrate {
                 segments: args.calibration_segments,
                 learned: true,
