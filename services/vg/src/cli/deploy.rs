@@ -14,8 +14,8 @@ pub struct RunArgs {
     /// World file.
     #[arg(long, default_value = DEFAULT_WORLD)]
     pub world: PathBuf,
-    /// Simulated seconds of exploration (3000 s: the whole run takes well under a
-    /// minute here in a release build).
+    /// Simulated seconds of exploration, after the calibration drive (3000 s: the whole
+    /// run takes about two minutes here in a release build).
     #[arg(long, default_value_t = 3000.0, allow_hyphen_values = true)]
     pub duration: f64,
     /// Seed of the run.
