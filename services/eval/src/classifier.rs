@@ -168,6 +168,10 @@ impl ClassifierEval {
         if self.n_test < 1 {
             return Err(invalid("n_test", "be at least 1"));
         }
+        let max = vg_interfaces::messages::MAX_RING;
+        if !(4..=max).contains(&self.source.samples) {
+            return Err(invalid("samples", format!("be in 4…{max}")));
+        }
         Ok(())
     }
 }

@@ -162,6 +162,9 @@ impl HomingEval {
         if self.pairs == 0 {
             return Err(invalid("pairs", "be at least 1"));
         }
+        if !(self.source.noise.is_finite() && self.source.noise >= 0.0) {
+            return Err(invalid("noise", "be a non-negative number"));
+        }
         Ok(())
     }
 }

@@ -2,7 +2,6 @@
 
 use std::path::PathBuf;
 
-use crate::error::input;
 use anyhow::Result;
 use clap::Subcommand;
 
@@ -126,10 +125,6 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
             if let Some(p) = &png {
                 crate::plot::check_png_path(p)?;
             }
-            let max = vg_interfaces::messages::MAX_RING;
-            if !(4..=max).contains(&samples) {
-                return Err(input(format!("--samples {samples}: use 4…{max}")));
-            }
             let eval = vg_eval::classifier::ClassifierEval {
                 n_train: train,
                 n_test: test,
@@ -181,9 +176,6 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
             let w = load_world(&world)?;
             if let Some(p) = &png {
                 crate::plot::check_png_path(p)?;
-            }
-            if !(noise.is_finite() && noise >= 0.0) {
-                return Err(input("--noise must be a non-negative number"));
             }
             let eval = HomingEval {
                 pairs,
