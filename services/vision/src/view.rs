@@ -65,30 +65,46 @@ fn sq_distance_at(a: &[f32], b: &[f32], shift: usize) -> f32 {
     a.iter().zip(rotated).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
-/// Squared distance of `a` to `b` rotated by each shift, from a doubled copy of `b` so
-/// that every shift is a contiguous, vectorisable slice.
+/// Squared distance of `a` to `b` rotated by each shift, and the best shift.
 fn best_shift(a: &[f32], b: &[f32]) -> (f32, usize) {
+    best_shift_below(a, b, f32::INFINITY).unwrap_or((f32::INFINITY, 0))
+}
+
+/// As [`best_shift`], but gives up (None) as soon as no shift can come under `limit`
+/// (a squared distance): sums of squares only grow, so once every shift's partial sum
+/// exceeds it, so will its whole sum. Every sum runs over `j` in order, so each equals
+/// the plain sequential sum bit for bit; the work runs over all shifts at once, from a
+/// doubled copy of `b` in which shift `s` of sample `j` is `twice[j + s]` — contiguous
+/// across shifts, so the inner loop vectorises.
+fn best_shift_below(a: &[f32], b: &[f32], limit: f32) -> Option<(f32, usize)> {
+    const MAX: usize = vg_interfaces::messages::MAX_RING;
     let n = a.len();
-    let mut doubled = [0.0f32; 2 * vg_interfaces::messages::MAX_RING];
-    let twice: &mut [f32] = if n <= vg_interfaces::messages::MAX_RING {
-        &mut doubled[..2 * n]
-    } else {
-        return slow_best_shift(a, b);
-    };
+    if n > MAX {
+        let best = slow_best_shift(a, b);
+        return (best.0 <= limit).then_some(best);
+    }
+    let mut doubled = [0.0f32; 2 * MAX];
+    let twice = &mut doubled[..2 * n];
     twice[..n].copy_from_slice(b);
     twice[n..].copy_from_slice(b);
+    let mut sums = [0.0f32; MAX];
+    let sums = &mut sums[..n];
+    for (j, &x) in a.iter().enumerate() {
+        for (d, y) in sums.iter_mut().zip(&twice[j..j + n]) {
+            let e = x - y;
+            *d += e * e;
+        }
+        if limit.is_finite() && j % 8 == 7 && sums.iter().all(|&d| d > limit) {
+            return None;
+        }
+    }
     let mut best = (f32::INFINITY, 0);
-    for s in 0..n {
-        let d: f32 = a
-            .iter()
-            .zip(&twice[s..s + n])
-            .map(|(x, y)| (x - y) * (x - y))
-            .sum();
+    for (s, &d) in sums.iter().enumerate() {
         if d < best.0 {
             best = (d, s);
         }
     }
-    best
+    (best.0 <= limit || !limit.is_finite()).then_some(best)
 }
 
 fn slow_best_shift(a: &[f32], b: &[f32]) -> (f32, usize) {
@@ -195,6 +211,211 @@ pub fn lower_bound(spec_a: &[f32], spec_b: &[f32]) -> f32 {
         .sqrt()
 }
 
+/// Harmonics of the cheaper bound that orders the views (a view that passes it gets
+/// the full band's bound, shift by shift).
+const KEY_BAND: usize = 2;
+
+/// Views of [`ViewIndex::nearest_k`]'s order sorted before the search starts.
+const FRONT: usize = 64;
+
+/// Harmonics of the band-limited bound of [`ViewIndex::nearest_k`].
+const BAND: usize = 8;
+
+/// The low harmonics of views of one size: what the band-limited bound needs of a view.
+#[derive(Debug, Clone, Default)]
+struct Band {
+    n: usize,
+    /// Harmonics 1…K kept (K ≤ BAND, < N/2).
+    k: usize,
+    /// `cos[h][s]`, `sin[h][s]` of 2π(h+1)s/N.
+    cos: Vec<f32>,
+    sin: Vec<f32>,
+}
+
+/// One view's share of the bound: its energy ‖v‖², its DC sum and harmonics 1…K
+/// (re, im); its spectrum's magnitudes give the harmonics above K.
+#[derive(Debug, Clone, Copy, Default)]
+struct BandView {
+    energy: f32,
+    dc: f32,
+    re: [f32; BAND],
+    im: [f32; BAND],
+}
+
+impl Band {
+    fn new(n: usize) -> Band {
+        let k = BAND.min(n.saturating_sub(1) / 2);
+        let (mut cos, mut sin) = (Vec::with_capacity(k * n), Vec::with_capacity(k * n));
+        for h in 1..=k {
+            for s in 0..n {
+                let a = TAU * ((h * s) % n) as f64 / n as f64;
+                cos.push(a.cos() as f32);
+                sin.push(a.sin() as f32);
+            }
+        }
+        Band { n, k, cos, sin }
+    }
+
+    /// A view's harmonics, `A_h = Σ_j v_j e^{−2πi hj/N}`, and its energy.
+    fn view(&self, v: &[f32]) -> BandView {
+        let n = self.n;
+        let mut out = BandView {
+            energy: v.iter().map(|x| x * x).sum(),
+            dc: v.iter().sum(),
+            ..BandView::default()
+        };
+        for h in 0..self.k {
+            // cos/sin of 2π(h+1)j/N, the same table indexed by j.
+            let c = &self.cos[h * n..(h + 1) * n];
+            let s = &self.sin[h * n..(h + 1) * n];
+            out.re[h] = v.iter().zip(c).map(|(x, c)| x * c).sum();
+            out.im[h] = -v.iter().zip(s).map(|(x, s)| x * s).sum::<f32>();
+        }
+        out
+    }
+
+    /// Lower bounds of the squared distance of `a` to `b` rotated by each shift, into
+    /// `bounds`. With `c(s) = Σ_j a_j b_{j+s} = (1/N) Σ_h conj(A_h) B_h e^{2πi hs/N}`,
+    /// `d²(s) = ‖a‖² + ‖b‖² − 2c(s)`; harmonic h above K adds at most `(w_h/N)|A_h||B_h|`
+    /// to `c(s)` whatever the shift — the product of the two spectra's weighted
+    /// magnitudes — so harmonics 0…K and those products bound `d²(s)` from below.
+    fn bounds(
+        &self,
+        a: &BandView,
+        b: &BandView,
+        spec_a: &[f32],
+        spec_b: &[f32],
+        harmonics: usize,
+        bounds: &mut [f32],
+    ) {
+        let n = self.n as f32;
+        let k = harmonics.min(self.k);
+        bounds.fill(0.0);
+        for h in 0..k {
+            // conj(A_h) B_h
+            let x = a.re[h] * b.re[h] + a.im[h] * b.im[h];
+            let y = a.re[h] * b.im[h] - a.im[h] * b.re[h];
+            let c = &self.cos[h * self.n..(h + 1) * self.n];
+            let s = &self.sin[h * self.n..(h + 1) * self.n];
+            for ((d, c), s) in bounds.iter_mut().zip(c).zip(s) {
+                *d += x * c - y * s;
+            }
+        }
+        // Harmonic h above K adds at most (w_h/N)|A_h||B_h| = spec_a[h]·spec_b[h].
+        let high = dot(&spec_a[k + 1..], &spec_b[k + 1..]);
+        let base = a.energy + b.energy - 2.0 * (a.dc * b.dc / n) - 2.0 * high;
+        for d in bounds.iter_mut() {
+            *d = base - 4.0 * *d / n;
+        }
+    }
+}
+
+impl Band {
+    /// The lowest over all shifts of the bound from harmonics 0…2 alone (those above
+    /// added as magnitude products): the cheap key views are ordered and passed over by.
+    /// `row` (N long) is scratch space.
+    fn key(
+        &self,
+        a: &BandView,
+        b: &BandView,
+        spec_a: &[f32],
+        spec_b: &[f32],
+        row: &mut [f32],
+    ) -> f32 {
+        let n = self.n;
+        if self.k < KEY_BAND {
+            self.bounds(a, b, spec_a, spec_b, KEY_BAND, row);
+            return lowest(row);
+        }
+        let p = |h: usize| {
+            (
+                a.re[h] * b.re[h] + a.im[h] * b.im[h],
+                a.re[h] * b.im[h] - a.im[h] * b.re[h],
+            )
+        };
+        let ((x1, y1), (x2, y2)) = (p(0), p(1));
+        let high = dot(&spec_a[KEY_BAND + 1..], &spec_b[KEY_BAND + 1..]);
+        let nf = n as f32;
+        let base = a.energy + b.energy - 2.0 * (a.dc * b.dc / nf) - 2.0 * high;
+        let scale = 4.0 / nf;
+        let (c1, s1) = (&self.cos[..n], &self.sin[..n]);
+        let (c2, s2) = (&self.cos[n..2 * n], &self.sin[n..2 * n]);
+        for ((((d, c1), s1), c2), s2) in row.iter_mut().zip(c1).zip(s1).zip(c2).zip(s2) {
+            *d = base - scale * (x1 * c1 - y1 * s1 + x2 * c2 - y2 * s2);
+        }
+        lowest(row)
+    }
+}
+
+/// Σ x·y in eight lanes (a bound's sum: its rounding is allowed for where it is used).
+fn dot(x: &[f32], y: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let tail: f32 = xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in xc.zip(yc) {
+        for l in 0..8 {
+            lanes[l] += a[l] * b[l];
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
+/// The smallest of `v`, in eight lanes.
+fn lowest(v: &[f32]) -> f32 {
+    let mut lanes = [f32::INFINITY; 8];
+    let chunks = v.chunks_exact(8);
+    let tail = chunks
+        .remainder()
+        .iter()
+        .fold(f32::INFINITY, |m, &d| m.min(d));
+    for c in chunks {
+        for l in 0..8 {
+            lanes[l] = if c[l] < lanes[l] { c[l] } else { lanes[l] };
+        }
+    }
+    lanes.iter().fold(tail, |m, &d| m.min(d))
+}
+
+/// [`best_shift_below`] pruned by the band-limited bound: only shifts whose bound is
+/// under `limit` and under the best exact distance found so far are summed exactly, in
+/// the same order as everywhere, so the result is [`best_shift_below`]'s bit for bit.
+/// The bound is rounded in f32 from sums of the size of ‖a‖² + ‖b‖² (`energy`): a
+/// shift is skipped only when it clears the limit by more than that rounding.
+fn best_shift_banded(
+    a: &[f32],
+    b: &[f32],
+    bounds: &[f32],
+    energy: f32,
+    limit: f32,
+) -> Option<(f32, usize)> {
+    let slack = 1e-4 * (energy + 1.0);
+    let clears = |bound: f32, limit: f32| bound - slack > limit;
+    let (first, lowest) =
+        bounds.iter().enumerate().fold(
+            (0, f32::INFINITY),
+            |acc, (s, &d)| if d < acc.1 { (s, d) } else { acc },
+        );
+    if clears(lowest, limit) {
+        return None;
+    }
+    let mut best = (sq_distance_at(a, b, first), first);
+    for (s, &bound) in bounds.iter().enumerate() {
+        if s == first || clears(bound, best.0.min(limit)) {
+            continue;
+        }
+        let d = sq_distance_at(a, b, s);
+        if d < best.0 || (d == best.0 && s < best.1) {
+            best = (d, s);
+        }
+    }
+    (best.0 <= limit || !limit.is_finite()).then_some(best)
+}
+
 /// A set of views (the graph's snapshots) to test one view against at frame rate.
 ///
 /// Each stored view keeps its spectrum; a query computes the aligned distance only for
@@ -206,6 +427,8 @@ pub struct ViewIndex {
     spectra: Vec<f32>,
     bins: usize,
     plan: SpectrumPlan,
+    band: Band,
+    banded: Vec<BandView>,
 }
 
 /// A view found close to a query.
@@ -249,9 +472,11 @@ impl ViewIndex {
             self.n = v.len();
             self.plan = SpectrumPlan::new(v.len());
             self.bins = self.plan.bins();
+            self.band = Band::new(v.len());
         }
         self.spectra.extend(self.plan.magnitudes(v));
         self.views.push(v.to_vec());
+        self.banded.push(self.band.view(v));
         Ok(self.views.len() - 1)
     }
 
@@ -270,34 +495,99 @@ impl ViewIndex {
     /// The nearest stored view, if any. Views are tried in order of their lower bound,
     /// and the search stops once the bound exceeds the best distance found.
     pub fn nearest(&self, query: &[f32]) -> Result<Option<Match>, ViewError> {
+        Ok(self.nearest_k(query, 1)?.into_iter().next())
+    }
+
+    /// The `k` nearest stored views, nearest first (ties by index). Views are tried in
+    /// order of their lower bound, and the search stops once the bound exceeds the
+    /// `k`-th best distance found: place recognition over a whole graph.
+    pub fn nearest_k(&self, query: &[f32], k: usize) -> Result<Vec<Match>, ViewError> {
         check(query)?;
-        if self.views.is_empty() {
-            return Ok(None);
+        if self.views.is_empty() || k == 0 {
+            return Ok(Vec::new());
         }
         if query.len() != self.n {
             return Err(ViewError::SizeMismatch(query.len(), self.n));
         }
         let q = self.plan.magnitudes(query);
+        let q_band = self.band.view(query);
+        // Each view's bound of the squared distance at every shift (band-limited), and
+        // its key: the lowest of them, or the rotation-invariant bound if higher.
+        let n = self.n;
+        let banded = self.band.k > 0;
+        let mut row = vec![0.0f32; n];
         let mut order: Vec<(f32, usize)> = self
             .spectra
             .chunks_exact(self.bins)
-            .map(|s| lower_bound(&q, s))
             .enumerate()
-            .map(|(i, lb)| (lb, i))
+            .map(|(i, spec)| {
+                if !banded {
+                    let lb = lower_bound(&q, spec);
+                    return (lb * lb, i);
+                }
+                (
+                    self.band.key(&q_band, &self.banded[i], &q, spec, &mut row),
+                    i,
+                )
+            })
             .collect();
-        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let mut best: Option<Match> = None;
-        for (lb, i) in order {
-            if best.is_some_and(|b| lb > b.distance * (1.0 + 1e-4) + 1e-4) {
-                break;
+        // Usually a few dozen views are tried: sort only the front, the rest if needed.
+        let by_key = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let front = FRONT.min(order.len());
+        if front < order.len() {
+            order.select_nth_unstable_by(front, by_key);
+        }
+        order[..front].sort_unstable_by(by_key);
+        let mut rest_sorted = front == order.len();
+        let ranks = |a: &Match, b: &Match| {
+            a.distance
+                .total_cmp(&b.distance)
+                .then(a.index.cmp(&b.index))
+        };
+        let mut best: Vec<Match> = Vec::with_capacity(k + 1);
+        // The bounds are rounded in f32: a view is passed over only when its bound clears
+        // the k-th distance by more than that.
+        let energy = |i: usize| self.banded.get(i).map_or(0.0, |b| b.energy) + q_band.energy;
+        for at in 0..order.len() {
+            if at == front && !rest_sorted {
+                order[front..].sort_unstable_by(by_key);
+                rest_sorted = true;
             }
-            let (d, shift) = aligned_unchecked(query, &self.views[i]);
-            if best.is_none_or(|b| d < b.distance || (d == b.distance && i < b.index)) {
-                best = Some(Match {
-                    index: i,
-                    distance: d,
-                    shift,
-                });
+            let (key, i) = order[at];
+            if best.len() == k {
+                let worst = best[k - 1].distance;
+                if key - 1e-4 * (energy(i) + 1.0) > worst * worst * (1.0 + 1e-4) + 1e-4 {
+                    break;
+                }
+            }
+            // Only a view that could rank among the k best is summed to the end.
+            let limit = match best.get(k - 1) {
+                Some(worst) if best.len() == k => {
+                    worst.distance * worst.distance * (1.0 + 1e-5) + 1e-12
+                }
+                _ => f32::INFINITY,
+            };
+            let found = if banded {
+                let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
+                self.band
+                    .bounds(&q_band, &self.banded[i], &q, spec, BAND, &mut row);
+                best_shift_banded(query, &self.views[i], &row, energy(i), limit)
+            } else {
+                best_shift_below(query, &self.views[i], limit)
+            };
+            let Some((d2, shift)) = found else {
+                continue;
+            };
+            let distance = d2.max(0.0).sqrt();
+            let m = Match {
+                index: i,
+                distance,
+                shift,
+            };
+            if best.len() < k || ranks(&m, &best[k - 1]).is_lt() {
+                let at = best.partition_point(|b| ranks(b, &m).is_lt());
+                best.insert(at, m);
+                best.truncate(k);
             }
         }
         Ok(best)
@@ -473,6 +763,23 @@ mod tests {
             nearest.distance < 1e-5,
             "a rotated copy of ring 3 is stored"
         );
+        let mut all: Vec<(f32, usize)> = views
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (aligned_distance(&q, v).expect("pair").0, i))
+            .collect();
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for k in [1, 5, 30, 500] {
+            let got: Vec<usize> = idx
+                .nearest_k(&q, k)
+                .expect("query")
+                .iter()
+                .map(|m| m.index)
+                .collect();
+            let want: Vec<usize> = all.iter().take(k).map(|w| w.1).collect();
+            assert_eq!(got, want, "k = {k}");
+        }
+        assert!(idx.nearest_k(&q, 0).expect("query").is_empty());
     }
 
     #[test]
@@ -529,6 +836,51 @@ mod tests {
             let lb = lower_bound(&spectrum(&a), &spectrum(&b));
             let (d, _) = aligned_distance(&a, &b).expect("pair");
             prop_assert!(lb <= d * (1.0 + 1e-4) + 1e-4, "lb {} > d {}", lb, d);
+        }
+
+        #[test]
+        fn the_shift_search_is_the_plain_sum_bit_for_bit(a in prop::collection::vec(-1.0f32..1.0, 1..80), seed in 0u32..1000) {
+            let b: Vec<f32> = a.iter().enumerate().map(|(j, x)| (x * 3.0 + ((j as u32 * 5 + seed) % 11) as f32).sin()).collect();
+            let fast = best_shift(&a, &b);
+            let slow = slow_best_shift(&a, &b);
+            prop_assert_eq!(fast.0.to_bits(), slow.0.to_bits());
+            prop_assert_eq!(fast.1, slow.1);
+        }
+
+        #[test]
+        fn the_k_nearest_are_brute_force_s_bit_for_bit(
+            n in prop::sample::select(vec![3usize, 5, 8, 12, 36, 72, 90]),
+            count in 1usize..60,
+            k in 1usize..8,
+            seed in 0u64..1000,
+        ) {
+            // Views near one another and far, some rotated copies: ties and near-ties.
+            let view = |i: u64| -> Vec<f32> {
+                (0..n).map(|j| ((j as f32) * 0.4 + (i % 7) as f32 + ((i * 31 + seed) % 5) as f32 * 0.03 * j as f32).sin()).collect()
+            };
+            let mut idx = ViewIndex::new();
+            let views: Vec<Vec<f32>> = (0..count as u64).map(|i| rotate(&view(i), (i * 13 % n as u64) as isize)).collect();
+            for v in &views {
+                idx.push(v).expect("push");
+            }
+            let q = view(seed % 11);
+            let mut all: Vec<(f32, usize, usize)> = views
+                .iter()
+                .enumerate()
+                .map(|(i, v)| {
+                    let (d, s) = aligned_distance(&q, v).expect("pair");
+                    (d, i, s)
+                })
+                .collect();
+            all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let got: Vec<(u32, usize, usize)> = idx
+                .nearest_k(&q, k)
+                .expect("query")
+                .iter()
+                .map(|m| (m.distance.to_bits(), m.index, m.shift))
+                .collect();
+            let want: Vec<(u32, usize, usize)> = all.iter().take(k).map(|w| (w.0.to_bits(), w.1, w.2)).collect();
+            prop_assert_eq!(got, want);
         }
     }
 }
