@@ -57,10 +57,7 @@ fn size(text: &str) -> anyhow::Result<(u32, u32)> {
 
 /// Checks the mirror calibration against the image: its panorama must lie inside it.
 fn check_mirror(path: &std::path::Path, w: u32, h: u32) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| vg_node::process::input(format!("{}: cannot read: {e}", path.display())))?;
-    let m: vg_interfaces::camera::MirrorCalibration = toml::from_str(&text)
-        .map_err(|e| vg_node::process::input(format!("{}: {}", path.display(), e.message())))?;
+    let m = vg_vision::unwarp::load_mirror(path).map_err(vg_node::process::input)?;
     let fits = m.centre_x_px - m.outer_radius_px >= -0.5
         && m.centre_y_px - m.outer_radius_px >= -0.5
         && m.centre_x_px + m.outer_radius_px <= f64::from(w) - 0.5

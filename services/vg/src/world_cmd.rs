@@ -37,9 +37,13 @@ pub enum WorldCommand {
         /// The pose: x,y in metres and heading in degrees, e.g. `0.3,0.4,90`.
         #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
         at: Pose,
-        /// Where to write the PNG.
+        /// Where to write the composite picture: the camera image beside the ring.
+        #[arg(long, required_unless_present = "camera_png")]
+        png: Option<PathBuf>,
+        /// Where to write the bare camera frame, an 8-bit grey PNG exactly as the camera
+        /// topic carries it (a goal for `vg navigate --to-image`).
         #[arg(long)]
-        png: PathBuf,
+        camera_png: Option<PathBuf>,
         /// Camera image size (square), pixels.
         #[arg(long, default_value_t = 256)]
         image_size: u32,
@@ -80,6 +84,7 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
             world,
             at,
             png,
+            camera_png,
             image_size,
             ring,
             noise,
@@ -100,7 +105,15 @@ pub fn run(cmd: WorldCommand) -> Result<()> {
                 samples: ring,
                 ..RingConfig::default()
             };
-            render(&world, at, &png, camera, ring, seed)
+            render(
+                &world,
+                at,
+                png.as_deref(),
+                camera_png.as_deref(),
+                camera,
+                ring,
+                seed,
+            )
         }
     }
 }
@@ -252,13 +265,16 @@ fn perimeter_point(world: &World, s: f64) -> (f64, f64) {
 fn render(
     path: &Path,
     at: Pose,
-    png: &Path,
+    png: Option<&Path>,
+    camera_png: Option<&Path>,
     camera: CameraConfig,
     ring: RingConfig,
     seed: u64,
 ) -> Result<()> {
     let world = load_world(path)?;
-    check_png_path(png)?;
+    for p in png.iter().chain(camera_png.iter()) {
+        check_png_path(p)?;
+    }
     let config = SimConfig {
         camera,
         ring,
@@ -271,7 +287,17 @@ fn render(
         .map_err(|e| input(e.to_string()))?;
     let samples = sim.ideal_ring();
     let cam = sim.camera().config();
-    draw_view(png, &image, cam.width_px, cam.height_px, &samples)?;
+    let written: Vec<String> = png
+        .iter()
+        .chain(camera_png.iter())
+        .map(|p| p.display().to_string())
+        .collect();
+    if let Some(png) = png {
+        draw_view(png, &image, cam.width_px, cam.height_px, &samples)?;
+    }
+    if let Some(camera_png) = camera_png {
+        vg_vision::camera_png::write(camera_png, cam.width_px, cam.height_px, &image)?;
+    }
     eprintln!(
         "{} at ({:.3}, {:.3}, {:.1}°): {}x{} camera image and {}-sample ring -> {}",
         path.display(),
@@ -281,7 +307,7 @@ fn render(
         cam.width_px,
         cam.height_px,
         samples.len(),
-        png.display()
+        written.join(", ")
     );
     Ok(())
 }

@@ -5,6 +5,7 @@
 //! - [`unwarp`]: the conical-mirror image to a ring view, as the paper's robot did it.
 //! - [`homing`]: warping homing, a plain reference and the fast exhaustive search;
 //!   [`homer`] wraps it in a step function with a goal and arrival detection.
+//! - [`camera_png`]: a bare camera frame to and from a PNG file.
 //! - [`baselines`]: the average landmark vector and matched-filter image-distance descent.
 
 //!
@@ -20,6 +21,7 @@
 #![warn(missing_docs)]
 
 pub mod baselines;
+pub mod camera_png;
 pub mod classifier;
 pub mod homer;
 pub mod homing;

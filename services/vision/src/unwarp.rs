@@ -14,6 +14,15 @@ use vg_interfaces::messages::MAX_RING;
 
 use crate::view::contrast_stretch;
 
+/// Reads a mirror calibration file (TOML with `centre_x_px`, `centre_y_px`,
+/// `inner_radius_px`, `outer_radius_px`, `inner_elevation_deg`, `outer_elevation_deg`;
+/// `launch/mirror-640x480.toml` is one). The error is one line naming the file.
+pub fn load_mirror(path: &std::path::Path) -> Result<MirrorCalibration, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))
+}
+
 /// How to unwarp.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UnwarpConfig {

@@ -10,7 +10,7 @@ use vg_interfaces::messages::RingView;
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_node::bus::{Bus, wait};
 use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
-use vg_vision::unwarp::{UnwarpConfig, Unwarper};
+use vg_vision::unwarp::{UnwarpConfig, Unwarper, load_mirror};
 
 /// Unwarps conical-mirror camera frames into ring views.
 #[derive(Debug, Parser)]
@@ -37,14 +37,13 @@ fn main() -> ExitCode {
     exit_with("vg-unwarp", run(&args))
 }
 
-fn load_mirror(path: &PathBuf) -> Result<MirrorCalibration> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| input(format!("{}: cannot read: {e}", path.display())))?;
-    toml::from_str(&text).map_err(|e| input(format!("{}: {}", path.display(), e.message())))
-}
-
 fn run(args: &Args) -> Result<()> {
-    let mirror = args.mirror.as_ref().map(load_mirror).transpose()?;
+    let mirror = args
+        .mirror
+        .as_deref()
+        .map(load_mirror)
+        .transpose()
+        .map_err(input)?;
     let config = UnwarpConfig {
         samples: args.samples,
         temporal_weight: args.temporal_weight,
