@@ -59,6 +59,12 @@ pub struct ClassifierResult {
     pub close_fraction: f64,
     /// Training error of the threshold classifier.
     pub threshold_train_error: f64,
+    /// An experiment on why the threshold errs: its test error when each pair's view
+    /// distance is first divided by the scene's mean inverse depth at the pair's two
+    /// poses (ground truth, which no robot has). Views change with displacement ÷
+    /// depth, so where this is far below `threshold_error`, the plain threshold's error
+    /// comes from how much the depth of the scene varies over the arena.
+    pub depth_normalised_error: f64,
     /// Training error of the learned classifier.
     pub learned_train_error: f64,
     /// Ring samples of the views the threshold classifier sees.
@@ -138,12 +144,13 @@ fn pairs(
     range: std::ops::Range<usize>,
     t_d: f64,
     grid: &HomingGrid,
-) -> Result<(Pairs, Vec<f64>)> {
+) -> Result<(Pairs, Vec<f64>, Vec<f64>)> {
     let mut out = Pairs {
         rows: Vec::new(),
         close: Vec::new(),
     };
     let mut distances = Vec::new();
+    let mut scales = Vec::new();
     let (mut prev_paper, mut prev_robot) = (
         paper.view(&poses[range.start])?,
         robot.view(&poses[range.start])?,
@@ -151,12 +158,22 @@ fn pairs(
     for i in range {
         let (next_paper, next_robot) = (paper.view(&poses[i + 1])?, robot.view(&poses[i + 1])?);
         distances.push(f64::from(aligned_distance(&prev_paper, &next_paper)?.0));
+        scales.push(0.5 * (inverse_depth(paper, &poses[i]) + inverse_depth(paper, &poses[i + 1])));
         out.rows.push(features(&prev_robot, &next_robot, grid)?);
         out.close
             .push((poses[i + 1].position() - poses[i].position()).norm() < t_d);
         (prev_paper, prev_robot) = (next_paper, next_robot);
     }
-    Ok((out, distances))
+    Ok((out, distances, scales))
+}
+
+/// Mean inverse depth of the scene around `pose` over 64 azimuths, 1/m (ground truth).
+fn inverse_depth(views: &ViewMaker, pose: &Pose) -> f64 {
+    let n = 64;
+    (0..n)
+        .map(|k| 1.0 / views.range_m(pose, TAU * k as f64 / n as f64).max(1e-3))
+        .sum::<f64>()
+        / n as f64
 }
 
 impl ClassifierEval {
@@ -198,9 +215,12 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
     let grid = HomingGrid::for_ring(eval.robot_samples);
     let train_range = 0..eval.n_train;
     let test_range = eval.n_train..eval.n_train + eval.n_test;
-    let (train, train_d) = pairs(&mut paper, &mut robot, &poses, train_range, t_d, &grid)?;
-    let (test, test_d) = pairs(&mut paper, &mut robot, &poses, test_range, t_d, &grid)?;
+    let (train, train_d, train_g) = pairs(&mut paper, &mut robot, &poses, train_range, t_d, &grid)?;
+    let (test, test_d, test_g) = pairs(&mut paper, &mut robot, &poses, test_range, t_d, &grid)?;
     let threshold = Threshold::train(&train_d, &train.close).map_err(|e| input(e.to_string()))?;
+    let per_depth = |d: &[f64], g: &[f64]| d.iter().zip(g).map(|(d, g)| d / g).collect::<Vec<_>>();
+    let (train_n, test_n) = (per_depth(&train_d, &train_g), per_depth(&test_d, &test_g));
+    let normalised = Threshold::train(&train_n, &train.close).map_err(|e| input(e.to_string()))?;
     let model = Learned::train(&train.rows, &train.close).map_err(|e| input(e.to_string()))?;
     let rate = |wrong: usize, n: usize| wrong as f64 / n as f64;
     let th_err = |d: &[f64], c: &[bool]| {
@@ -242,6 +262,14 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
         t_d_m: t_d,
         close_fraction: test.close.iter().filter(|c| **c).count() as f64 / test.close.len() as f64,
         threshold_train_error: th_err(&train_d, &train.close),
+        depth_normalised_error: rate(
+            test_n
+                .iter()
+                .zip(&test.close)
+                .filter(|(d, c)| normalised.close(**d) != **c)
+                .count(),
+            test.close.len(),
+        ),
         learned_train_error: lr_err(&train),
         samples: eval.source.samples,
         robot_samples: eval.robot_samples,

@@ -80,6 +80,12 @@ impl ViewMaker {
         self.sim.world()
     }
 
+    /// Distance from `pose` to the first wall or obstacle at world azimuth `azimuth_rad`,
+    /// m (ground truth, for evaluation).
+    pub fn range_m(&self, pose: &Pose, azimuth_rad: f64) -> f64 {
+        self.sim.caster().range_m(pose.position(), azimuth_rad)
+    }
+
     /// Whether views go through the camera.
     pub fn through_camera(&self) -> bool {
         self.unwarp.is_some()
