@@ -506,6 +506,9 @@ pub enum TrialKind {
     /// Plan a path from node `from` to node `target` and drive it node to node,
     /// replanning round links that fail.
     Navigate = 1,
+    /// Find the node the robot is at from its view (place recognition; `from` is
+    /// ignored), then navigate from there to node `target`.
+    Goto = 2,
 }
 
 impl TrialKind {
@@ -514,6 +517,7 @@ impl TrialKind {
         match raw {
             0 => Some(TrialKind::Home),
             1 => Some(TrialKind::Navigate),
+            2 => Some(TrialKind::Goto),
             _ => None,
         }
     }
@@ -559,6 +563,8 @@ pub enum TrialState {
     /// The command named a node the graph does not have, or came before exploration
     /// ended.
     Refused = 5,
+    /// The view matched no node of the graph: the route could not start or go on.
+    NotRecognised = 6,
 }
 
 impl TrialState {
@@ -571,6 +577,7 @@ impl TrialState {
             3 => TrialState::NoPath,
             4 => TrialState::Lost,
             5 => TrialState::Refused,
+            6 => TrialState::NotRecognised,
             _ => return None,
         })
     }
@@ -592,7 +599,20 @@ pub struct TrialReport {
     pub replans: u32,
     /// Distance driven, m (the recorded ground truth where there is one, else odometry).
     pub driven_m: f64,
+    /// The node the trial started from — given, or recognised from the view
+    /// ([`NO_NODE`]: not yet, or none).
+    pub start_node: u64,
+    /// Times the route found its views no longer fitted and re-localised.
+    pub relocalised: u32,
+    /// Frames the last localisation took.
+    pub localize_frames: u32,
+    /// The node the robot is homing to now ([`NO_NODE`]: none; while the trial is
+    /// under way, a report goes out each time this changes).
+    pub toward_node: u64,
 }
+
+/// "No node" in [`TrialReport::start_node`].
+pub const NO_NODE: u64 = u64::MAX;
 
 /// A process's counters (topic `diagnostics`), published about once a second: what it
 /// answered, what it answered again, what it refused, what it gave up on, and how often
@@ -766,7 +786,10 @@ mod tests {
         assert_eq!(offset_of!(GraphCommand, start_seq), H + 32);
         assert_eq!(size_of::<GraphCommand>(), H + 40);
         assert_eq!(offset_of!(TrialReport, driven_m), H + 16);
-        assert_eq!(size_of::<TrialReport>(), H + 24);
+        assert_eq!(offset_of!(TrialReport, start_node), H + 24);
+        assert_eq!(offset_of!(TrialReport, localize_frames), H + 36);
+        assert_eq!(offset_of!(TrialReport, toward_node), H + 40);
+        assert_eq!(size_of::<TrialReport>(), H + 48);
         assert_eq!(offset_of!(Diagnostics, frames), H + 8);
         assert_eq!(size_of::<Diagnostics>(), H + 40);
         assert_eq!(size_of::<SimControlRequest>(), 32);

@@ -137,6 +137,10 @@ example!(TrialReport, |h| TrialReport {
     state: 0,
     replans: 0,
     driven_m: 0.0,
+    start_node: 3,
+    relocalised: 0,
+    localize_frames: 1,
+    toward_node: 4,
 });
 
 const SEQ: u64 = 4242;

@@ -190,6 +190,28 @@ impl ViewGraph {
         v
     }
 
+    /// Links from node `from` to every node, in id order, by breadth-first search
+    /// (`usize::MAX`: another component, or no such node).
+    pub fn hops_from(&self, from: u64) -> Vec<usize> {
+        let n = self.graph.node_count();
+        let mut d = vec![usize::MAX; n];
+        let Some(s) = usize::try_from(from).ok().filter(|&s| s < n) else {
+            return d;
+        };
+        d[s] = 0;
+        let mut queue = std::collections::VecDeque::from([s]);
+        while let Some(i) = queue.pop_front() {
+            for j in self.linked(i as u64) {
+                let j = j as usize;
+                if d[j] == usize::MAX {
+                    d[j] = d[i] + 1;
+                    queue.push_back(j);
+                }
+            }
+        }
+        d
+    }
+
     /// Component of each node (the smallest node id linked to it through links), in id
     /// order.
     pub fn components(&self) -> Vec<u64> {

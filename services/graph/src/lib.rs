@@ -4,6 +4,8 @@
 //! - [`graph`]: the view graph (nodes with snapshots, links, non-links), saved and
 //!   journaled.
 //! - [`learner`]: the learner's step function; [`route`]: homing along planned links.
+//! - [`place`]: place recognition from the view alone, and the Bayes filter that
+//!   settles an ambiguous view.
 //! - [`drive`]: the calibration phase, the classifier's protocol driven by the robot.
 //! - [`machine`]: calibrate → explore → hold → trial, the one state machine the `vg-graph` process
 //!   and the in-process harness both run.
@@ -29,6 +31,7 @@ pub mod graph;
 pub use graph::{EdgeKind, GraphError, Node, ViewGraph};
 pub mod learner;
 pub mod machine;
+pub mod place;
 pub mod route;
 pub mod strategy;
 

@@ -159,6 +159,11 @@ pub enum Trial {
         /// Target node.
         target: u64,
     },
+    /// Find the start node from the view (place recognition), then navigate to `target`.
+    Goto {
+        /// Target node.
+        target: u64,
+    },
 }
 
 /// A trial request (`graph/command`).
@@ -181,6 +186,7 @@ impl TrialRequest {
                 from: c.from,
                 target: c.target,
             },
+            Some(TrialKind::Goto) => Trial::Goto { target: c.target },
             None => return Err(format!("unknown trial kind {}", c.kind)),
         };
         Ok(TrialRequest {
@@ -202,6 +208,30 @@ pub struct Report {
     pub replans: u32,
     /// Distance driven so far by odometry, m.
     pub driven_m: f64,
+    /// The node the trial started from, given or recognised.
+    pub start: Option<u64>,
+    /// Times the route re-localised.
+    pub relocalised: u32,
+    /// Frames the last localisation took.
+    pub localize_frames: u32,
+    /// The node homed to now.
+    pub toward: Option<u64>,
+}
+
+impl Report {
+    /// How `route` stands in trial `trial`.
+    pub fn of(trial: u64, state: TrialState, route: &Route) -> Report {
+        Report {
+            trial,
+            state,
+            replans: route.replans(),
+            driven_m: route.driven_m(),
+            start: route.start(),
+            relocalised: route.relocalised(),
+            localize_frames: route.localize_frames(),
+            toward: route.toward(),
+        }
+    }
 }
 
 impl From<RouteEnd> for TrialState {
@@ -211,6 +241,7 @@ impl From<RouteEnd> for TrialState {
             RouteEnd::TimedOut => TrialState::TimedOut,
             RouteEnd::NoPath => TrialState::NoPath,
             RouteEnd::Lost => TrialState::Lost,
+            RouteEnd::NotRecognised => TrialState::NotRecognised,
         }
     }
 }
@@ -223,6 +254,7 @@ impl RouteEnd {
             TrialState::TimedOut => Some(RouteEnd::TimedOut),
             TrialState::NoPath => Some(RouteEnd::NoPath),
             TrialState::Lost => Some(RouteEnd::Lost),
+            TrialState::NotRecognised => Some(RouteEnd::NotRecognised),
             TrialState::Started | TrialState::Refused => None,
         }
     }
@@ -249,6 +281,10 @@ impl CommandReply {
                 state: TrialState::Refused,
                 replans: 0,
                 driven_m: 0.0,
+                start: None,
+                relocalised: 0,
+                localize_frames: 0,
+                toward: None,
             },
             refused: Some(why),
         }
@@ -386,6 +422,22 @@ impl Machine {
         self.learner.graph()
     }
 
+    /// How the trial under way stands (`Started`), for progress reports.
+    pub fn trial_progress(&self) -> Option<Report> {
+        match &self.mode {
+            Mode::Trial { id, route, .. } => Some(Report::of(*id, TrialState::Started, route)),
+            _ => None,
+        }
+    }
+
+    /// The route of the trial under way (evaluation watches it).
+    pub fn trial_route(&self) -> Option<&Route> {
+        match &self.mode {
+            Mode::Trial { route, .. } => Some(route),
+            _ => None,
+        }
+    }
+
     /// The settings.
     pub fn config(&self) -> &MachineConfig {
         &self.config
@@ -487,12 +539,7 @@ impl Machine {
                 start_seq,
             } if frame.seq >= *start_seq => {
                 let step = route.step(self.learner.graph(), &input)?;
-                let report = step.end.map(|end| Report {
-                    trial: *id,
-                    state: end.into(),
-                    replans: route.replans(),
-                    driven_m: route.driven_m(),
-                });
+                let report = step.end.map(|end| Report::of(*id, end.into(), route));
                 if report.is_some() {
                     self.last_report = report;
                     self.mode = Mode::Holding;
@@ -520,12 +567,7 @@ impl Machine {
     /// report again.
     pub fn command(&mut self, request: &TrialRequest) -> CommandReply {
         let refuse = |why: String| CommandReply::refusal(request.trial, why);
-        let started = |route: &Route| Report {
-            trial: request.trial,
-            state: TrialState::Started,
-            replans: route.replans(),
-            driven_m: route.driven_m(),
-        };
+        let started = |route: &Route| Report::of(request.trial, TrialState::Started, route);
         match &self.mode {
             Mode::Calibrating(_) => return refuse("the calibration has not ended".into()),
             Mode::Exploring => return refuse("exploration has not ended".into()),
@@ -553,6 +595,7 @@ impl Machine {
                 return refuse(format!("the graph has no node {from}"));
             }
             Trial::Navigate { from, target } => Route::navigate(graph, from, target, config),
+            Trial::Goto { target } => Route::goto(graph, target, config),
         };
         let route = match route {
             Ok(r) => r,

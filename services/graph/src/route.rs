@@ -6,11 +6,20 @@
 //! retry; then its link is given up, the robot finds the node whose snapshot is nearest
 //! its view (place recognition), homes to it and plans again from there, six plans at
 //! most.
+//!
+//! A route can also start from wherever the robot stands ([`Route::goto`]): the
+//! [`crate::place::Localizer`] finds the start node from the view (homing to it first
+//! when the view is only near it), then the route plans. While a hop is under way, a
+//! view that fits neither end of the hop's link — at once after a jump of the view from
+//! one frame to the next, or for [`MISFIT_FRAMES`] frames in a row — means the robot is
+//! no longer where the route thinks (it was carried off, or slid): the route
+//! re-localises and plans again from the place it finds.
 
 use std::collections::BTreeSet;
 
 use crate::graph::{GraphError, ViewGraph};
 use crate::learner::{GoalOut, HomeRun, HomeState, Input, LearnerConfig};
+use crate::place::{LocalizeStep, Localizer, Place};
 
 /// How a route ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,6 +32,8 @@ pub enum RouteEnd {
     NoPath,
     /// A hop and the way back to a known node both failed.
     Lost,
+    /// The view matched no node: the route could not start (or go on).
+    NotRecognised,
 }
 
 /// One frame's output of a [`Route`].
@@ -44,6 +55,20 @@ const MAX_PLANS: u32 = 6;
 const HOP_TRIES: u32 = 2;
 /// Nearest snapshots tried when lost.
 const RECOVERY_CANDIDATES: usize = 3;
+/// Frames in a row whose view fits neither end of the hop's link before the route
+/// re-localises (a third of a second at 30 Hz: a hop's views stay close to one end or
+/// the other, so only a robot carried off sees that many).
+pub const MISFIT_FRAMES: u32 = 10;
+/// A view fits a node when its aligned distance is below this many times the close
+/// threshold: along a link, the view is never much further from both ends than one
+/// classifier step.
+const FIT_RATIO: f32 = 1.5;
+/// A view that differs from the last frame's by more than the close threshold has
+/// jumped: a frame's motion changes the view by a small fraction of what t_d does, so
+/// only a robot carried off (or a camera knocked) sees that.
+const JUMP_RATIO: f32 = 1.0;
+/// Re-localisations a route makes at most.
+const MAX_RELOCALISATIONS: u32 = 3;
 
 #[derive(Debug, Clone)]
 struct Leg {
@@ -72,6 +97,12 @@ enum State {
     Single {
         leg: Leg,
     },
+    /// Finding the node the robot is at from its views.
+    Localize {
+        filter: Box<Localizer>,
+        started_s: f64,
+        frames: u32,
+    },
     Done(RouteEnd),
 }
 
@@ -88,6 +119,12 @@ pub struct Route {
     last_odometry: Option<f64>,
     state: State,
     cancelled: bool,
+    start: Option<u64>,
+    located: Option<u64>,
+    misfits: u32,
+    last_ring: Option<Vec<f32>>,
+    relocalised: u32,
+    localize_frames: u32,
 }
 
 impl Route {
@@ -120,6 +157,26 @@ impl Route {
         Ok(Route::new(target, target, config, State::Single { leg }))
     }
 
+    /// Navigation to node `target` of `graph` from wherever the robot stands: the start
+    /// node is found from the view first (place recognition), then the route plans.
+    pub fn goto(
+        graph: &ViewGraph,
+        target: u64,
+        config: LearnerConfig,
+    ) -> Result<Route, GraphError> {
+        graph.node(target).ok_or(GraphError::NoNode(target))?;
+        let filter = Box::new(Localizer::new(graph, config.clone()));
+        let mut route = Route::new(target, target, config, State::Plan);
+        route.state = State::Localize {
+            filter,
+            started_s: f64::NAN,
+            frames: 0,
+        };
+        route.start = None;
+        route.located = None;
+        Ok(route)
+    }
+
     fn new(at: u64, target: u64, config: LearnerConfig, state: State) -> Route {
         Route {
             config,
@@ -132,7 +189,51 @@ impl Route {
             last_odometry: None,
             state,
             cancelled: false,
+            start: Some(at),
+            located: Some(at),
+            misfits: 0,
+            last_ring: None,
+            relocalised: 0,
+            localize_frames: 0,
         }
+    }
+
+    /// The node the route started from: given, or recognised (`None` while localising,
+    /// or when the view matched none).
+    pub fn start(&self) -> Option<u64> {
+        self.start
+    }
+
+    /// The node the route last found itself at (given or recognised); `None` while
+    /// localising.
+    pub fn located(&self) -> Option<u64> {
+        match self.state {
+            State::Localize { .. } => None,
+            _ => self.located,
+        }
+    }
+
+    /// The node the route is homing to now, if any.
+    pub fn toward(&self) -> Option<u64> {
+        match &self.state {
+            State::Hop { path, index, .. } => path.get(*index).copied(),
+            State::Recover {
+                candidates, index, ..
+            } => candidates.get(*index).copied(),
+            State::Single { leg } => Some(leg.run.target()),
+            State::Plan | State::Localize { .. } | State::Done(_) => None,
+        }
+    }
+
+    /// Times the route found its views no longer fitted and re-localised.
+    pub fn relocalised(&self) -> u32 {
+        self.relocalised
+    }
+
+    /// Frames the last localisation took, from the first frame of misfit (or of the
+    /// route) to the decision.
+    pub fn localize_frames(&self) -> u32 {
+        self.localize_frames
     }
 
     /// The target node.
@@ -217,6 +318,65 @@ impl Route {
                 None => self.finish(RouteEnd::TimedOut),
             },
             State::Hop {
+                ref path, index, ..
+            } if self.misfit(graph, path, index, input)? => {
+                if self.relocalised >= MAX_RELOCALISATIONS {
+                    self.finish(RouteEnd::Lost)
+                } else {
+                    self.relocalised += 1;
+                    let filter = Box::new(Localizer::new(graph, self.config.clone()));
+                    // The frames of misfit so far count towards the localisation's.
+                    let next = State::Localize {
+                        filter,
+                        started_s: f64::NAN,
+                        frames: self.misfits,
+                    };
+                    (next, still(Some(GoalOut::Cancel), None))
+                }
+            }
+            State::Localize {
+                mut filter,
+                started_s,
+                frames,
+            } => {
+                let started_s = if started_s.is_nan() {
+                    input.t_s
+                } else {
+                    started_s
+                };
+                let frames = frames + 1;
+                match filter.step(graph, input)? {
+                    LocalizeStep::Drive(l, r) => (
+                        State::Localize {
+                            filter,
+                            started_s,
+                            frames,
+                        },
+                        drive(l, r),
+                    ),
+                    LocalizeStep::Decided(place) => {
+                        self.localize_frames = frames;
+                        self.misfits = 0;
+                        match place {
+                            Place::At(k) => {
+                                self.at = k;
+                                self.located = Some(k);
+                                self.start.get_or_insert(k);
+                                self.plan(graph)?
+                            }
+                            Place::Near(k) => {
+                                self.located = Some(k);
+                                self.start.get_or_insert(k);
+                                self.try_candidate(graph, vec![k], 0)?
+                            }
+                            Place::Ambiguous | Place::NotRecognised => {
+                                self.finish(RouteEnd::NotRecognised)
+                            }
+                        }
+                    }
+                }
+            }
+            State::Hop {
                 path,
                 index,
                 tries,
@@ -283,6 +443,37 @@ impl Route {
         };
         self.state = next;
         Ok(out)
+    }
+
+    /// Whether this frame's view fits neither end of the hop from `path[index − 1]` to
+    /// `path[index]`: right after a jump of the view, or for the [`MISFIT_FRAMES`]-th
+    /// frame in a row.
+    fn misfit(
+        &mut self,
+        graph: &ViewGraph,
+        path: &[u64],
+        index: usize,
+        input: &Input<'_>,
+    ) -> Result<bool, GraphError> {
+        let distance = |a: &[f32], b: &[f32]| {
+            vg_vision::view::aligned_distance(a, b)
+                .map(|d| d.0)
+                .map_err(|e| GraphError::Inconsistent(e.to_string()))
+        };
+        let jumped = match self.last_ring.replace(input.ring.to_vec()) {
+            Some(last) => distance(&last, input.ring)? > JUMP_RATIO * self.config.close,
+            None => false,
+        };
+        // After a jump the view must fit an end as the classifier judges it; drifting
+        // off, it has a margin and some frames.
+        let limit = if jumped { 1.0 } else { FIT_RATIO } * self.config.close;
+        let mut fits = false;
+        for id in [path[index.saturating_sub(1)], path[index]] {
+            let node = graph.node(id).ok_or(GraphError::NoNode(id))?;
+            fits |= distance(&node.ring, input.ring)? < limit;
+        }
+        self.misfits = if fits { 0 } else { self.misfits + 1 };
+        Ok(self.misfits >= MISFIT_FRAMES || (jumped && !fits))
     }
 
     /// Steps the leg's homing run; `None` once its time (the configuration's homing
@@ -404,5 +595,180 @@ fn drive(left_mps: f64, right_mps: f64) -> RouteStep {
         right_mps,
         goal: None,
         end: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{EdgeKind, Strategy};
+
+    fn ring(k: usize) -> Vec<f32> {
+        (0..16)
+            .map(|i| {
+                let a = std::f32::consts::TAU * i as f32 / 16.0;
+                ((1 + k % 3) as f32 * a + k as f32).sin() * 0.8 + 0.2 * (k as f32 * a).cos()
+            })
+            .collect()
+    }
+
+    /// A chain 0 – 1 – … – 5 of distinct snapshots, and a configuration whose close
+    /// threshold is half the smallest distance between two of them.
+    fn chain() -> (ViewGraph, LearnerConfig) {
+        let mut g = ViewGraph::new(16);
+        let snaps: Vec<Vec<f32>> = (0..6).map(ring).collect();
+        for (k, s) in snaps.iter().enumerate() {
+            g.add_node(s, k as f64, None).expect("node");
+        }
+        for k in 1..6u64 {
+            g.add_edge(k - 1, k, EdgeKind::Link).expect("link");
+        }
+        let mut min = f32::INFINITY;
+        for a in 0..6 {
+            for b in a + 1..6 {
+                let d = vg_vision::view::aligned_distance(&snaps[a], &snaps[b]).expect("pair");
+                min = min.min(d.0);
+            }
+        }
+        let config = LearnerConfig::new(0.5 * min, 0.1, Strategy::parse("default").expect("s"), 2);
+        (g, config)
+    }
+
+    fn input<'a>(k: usize, ring: &'a [f32]) -> Input<'a> {
+        Input {
+            t_s: k as f64 / 30.0,
+            ring,
+            vector: None,
+            bumpers: 0,
+            ir: [0; 8],
+            odometry_m: 0.0,
+            odometry_heading_rad: 0.0,
+        }
+    }
+
+    fn home_goal(step: &RouteStep) -> Option<u64> {
+        match step.goal {
+            Some(GoalOut::Home { id, .. }) => Some(id),
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn a_jump_of_the_view_mid_hop_relocalises_and_plans_from_the_place_found() {
+        let (g, config) = chain();
+        let mut route = Route::navigate(&g, 0, 5, config).expect("route");
+        assert_eq!(
+            route.first_goal(&g).and_then(|g| match g {
+                GoalOut::Home { id, .. } => Some(id),
+                GoalOut::Cancel => None,
+            }),
+            Some(1)
+        );
+        let start = ring(0);
+        for k in 0..5 {
+            let step = route.step(&g, &input(k, &start)).expect("step");
+            assert_eq!(step.end, None);
+        }
+        assert_eq!(route.relocalised(), 0);
+        // Carried off to node 3: the view jumps, and fits neither end of hop 0 → 1.
+        let carried = vg_vision::view::rotate(&ring(3), 4);
+        let step = route.step(&g, &input(5, &carried)).expect("step");
+        assert_eq!(step.goal, Some(GoalOut::Cancel), "homing stops at once");
+        assert_eq!((route.relocalised(), route.located()), (1, None));
+        // The first look recognises node 3; the route plans 3 → 4 → 5.
+        let step = route.step(&g, &input(6, &carried)).expect("step");
+        assert_eq!(route.located(), Some(3));
+        assert_eq!(
+            route.localize_frames(),
+            2,
+            "the jump's frame and the look's"
+        );
+        assert_eq!(home_goal(&step), Some(4));
+        assert_eq!(route.start(), Some(0), "the start stays the start");
+    }
+
+    #[test]
+    fn views_along_the_hop_never_relocalise_and_drifting_off_does_after_some_frames() {
+        let (g, config) = chain();
+        let (a, b) = (ring(0), ring(1));
+        // A link joins views the classifier calls close: here the threshold is the
+        // distance of the two snapshots of link 0 – 1.
+        let norm = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).powi(2))
+            .sum::<f32>()
+            .sqrt();
+        let linked = LearnerConfig {
+            close: norm,
+            ..config.clone()
+        };
+        let mut route = Route::navigate(&g, 0, 5, linked).expect("route");
+        // Forty frames sliding from snapshot 0 to snapshot 1.
+        for k in 0..40 {
+            let f = k as f32 / 39.0;
+            let v: Vec<f32> = a.iter().zip(&b).map(|(x, y)| x + f * (y - x)).collect();
+            route.step(&g, &input(k, &v)).expect("step");
+        }
+        assert_eq!(route.relocalised(), 0);
+        // Drifting off (no jump: each frame changes the view by a twentieth of the way)
+        // to a view far from both ends: the route re-localises on the MISFIT_FRAMES-th
+        // frame in a row that fits neither end by the margin, not before.
+        let mut route = Route::navigate(&g, 0, 5, config.clone()).expect("route");
+        let far = vec![0.0f32; 16];
+        let limit = 1.5 * config.close;
+        let fits = |v: &[f32]| {
+            [&a, &b]
+                .iter()
+                .any(|s| vg_vision::view::aligned_distance(s, v).expect("pair").0 < limit)
+        };
+        let mut misfits = 0;
+        for k in 0..60 {
+            let f = (k as f32 / 20.0).min(1.0);
+            let v: Vec<f32> = a.iter().zip(&far).map(|(x, y)| x + f * (y - x)).collect();
+            misfits = if fits(&v) { 0 } else { misfits + 1 };
+            route.step(&g, &input(k, &v)).expect("step");
+            assert_eq!(
+                route.relocalised(),
+                u32::from(misfits >= MISFIT_FRAMES),
+                "frame {k}, {misfits} misfits"
+            );
+            if route.relocalised() == 1 {
+                return;
+            }
+        }
+        panic!("never re-localised");
+    }
+
+    #[test]
+    fn goto_recognises_the_start_from_the_view_and_plans_from_there() {
+        let (g, config) = chain();
+        let mut route = Route::goto(&g, 5, config.clone()).expect("route");
+        assert_eq!((route.start(), route.first_goal(&g)), (None, None));
+        let here = vg_vision::view::rotate(&ring(2), 7);
+        let step = route.step(&g, &input(0, &here)).expect("step");
+        assert_eq!(route.start(), Some(2));
+        assert_eq!(home_goal(&step), Some(3));
+        // A view like no snapshot: not recognised, after the filter's moves.
+        let mut route = Route::goto(&g, 5, config).expect("route");
+        let far = vec![0.0f32; 16];
+        let mut end = None;
+        for k in 0..20_000 {
+            let step = route.step(&g, &input(k, &far)).expect("step");
+            if let Some(e) = step.end {
+                end = Some(e);
+                break;
+            }
+        }
+        assert_eq!(end, Some(RouteEnd::NotRecognised));
+        assert_eq!(route.start(), None);
+        assert!(
+            Route::goto(
+                &g,
+                99,
+                LearnerConfig::uncalibrated(0.1, Strategy::parse("default").expect("s"), 1)
+            )
+            .is_err()
+        );
     }
 }

@@ -153,11 +153,17 @@ impl Describe for Diagnostics {
 impl Describe for TrialReport {
     fn describe(&self) -> String {
         format!(
-            "trial {} {:?} driven {:.3} m, {} replans",
+            "trial {} {:?} from {} driven {:.3} m, {} replans, {} re-localisations",
             self.trial,
             TrialState::from_u32(self.state),
+            if self.start_node == vg_interfaces::messages::NO_NODE {
+                "?".to_string()
+            } else {
+                format!("node {}", self.start_node)
+            },
             self.driven_m,
-            self.replans
+            self.replans,
+            self.relocalised
         )
     }
 }

@@ -28,7 +28,9 @@ use vg_graph::machine::{
     Calibrate, CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest,
 };
 use vg_graph::{Strategy, ViewGraph};
-use vg_interfaces::messages::{GraphEvent, GraphEventKind, HomingGoal, MotionCommand, TrialReport};
+use vg_interfaces::messages::{
+    GraphEvent, GraphEventKind, HomingGoal, MotionCommand, NO_NODE, TrialReport,
+};
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_node::bus::{Bus, Publisher, wait};
 use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
@@ -121,6 +123,10 @@ impl Ports {
             state: r.state as u32,
             replans: r.replans,
             driven_m: r.driven_m,
+            start_node: r.start.unwrap_or(NO_NODE),
+            relocalised: r.relocalised,
+            localize_frames: r.localize_frames,
+            toward_node: r.toward.unwrap_or(NO_NODE),
         })?;
         Ok(())
     }
@@ -251,6 +257,7 @@ fn run(args: &Args) -> Result<()> {
     let mut join = FrameJoin::new(args.record_poses);
     let mut once = OnePerSeq::<Answer>::new();
     let mut answered = 0u64;
+    let mut progress: Option<(u64, Option<u64>, Option<u64>)> = None;
     while wait(&waitset)? {
         while let Some(c) = commands.receive()? {
             let header = Header::new(c.start_seq, monotonic_ns());
@@ -339,6 +346,14 @@ fn run(args: &Args) -> Result<()> {
             }
             if let Some(r) = &reply.report {
                 ports.report(header, r)?;
+            } else if let Some(r) = machine.trial_progress() {
+                // Under way: a report each time the route heads for another node, or
+                // knows its start, so that a tool can follow it hop by hop.
+                let now = (r.trial, r.toward, r.start);
+                if progress != Some(now) {
+                    progress = Some(now);
+                    ports.report(header, &r)?;
+                }
             }
             let m = MotionCommand::new(header, reply.left_mps as f32, reply.right_mps as f32);
             ports.motion.send(m)?;

@@ -1,0 +1,614 @@
+//! Place recognition: which node the robot is at, from its view alone — no pose, no
+//! odometry across places.
+//!
+//! [`recognise`] ranks the graph's snapshots by the rotation-aligned distance to the
+//! current view (the pruned search of [`vg_vision::view::ViewIndex::nearest_k`]) and
+//! decides: *at* node k (the view is within the homer's arrival distance of k's
+//! snapshot), *near* node k (the classifier calls k close: home to it first), or *not
+//! recognised* (no snapshot is close). Where close snapshots nearly as near as the
+//! nearest (within [`RIVAL_RATIO`] of its distance) belong to places far apart on the
+//! graph (more than [`NEIGHBOURHOOD_HOPS`] links), one view cannot tell which: the
+//! answer is *ambiguous*.
+//!
+//! [`Localizer`] settles an ambiguous start the standard way of topological
+//! localisation: a discrete Bayes filter over the nodes. Each view weighs every node by
+//! how well its snapshot matches; between views the robot makes a straight move of
+//! t_d / 2, straight ahead unless something is in the way (turning on the spot tells
+//! nothing: the distances are rotation-aligned), and
+//! the belief spreads along the graph's links, as a move of that length can carry the
+//! robot to a neighbouring node. It decides once one node holds
+//! [`DECIDE_BELIEF`] of the belief, or after [`MAX_MOVES`] moves.
+//!
+//! ```
+//! use vg_graph::place::{Place, recognise};
+//! use vg_graph::{EdgeKind, LearnerConfig, Strategy, ViewGraph};
+//!
+//! let mut g = ViewGraph::new(4);
+//! let a = g.add_node(&[1.0, -1.0, 0.5, -0.5], 0.0, None)?;
+//! let b = g.add_node(&[-1.0, 1.0, 1.0, -1.0], 1.0, None)?;
+//! g.add_edge(a, b, EdgeKind::Link)?;
+//! let config = LearnerConfig::new(0.5, 0.1, Strategy::parse("default").expect("strategy"), 1);
+//! // Node b's snapshot, turned by one sample: the robot is at b, facing elsewhere.
+//! let view = [-1.0, -1.0, 1.0, 1.0];
+//! assert_eq!(recognise(&g, &view, &config)?.place, Place::At(b));
+//! assert_eq!(recognise(&g, &[0.0, 0.0, 0.0, 0.9], &config)?.place, Place::NotRecognised);
+//! # Ok::<(), vg_graph::GraphError>(())
+//! ```
+
+use std::f64::consts::PI;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel};
+
+use crate::graph::{GraphError, ViewGraph};
+use crate::learner::{Input, LearnerConfig, blocked_ahead, learned_close};
+
+/// Snapshots ranked for each view.
+pub const CANDIDATES: usize = 5;
+/// Close snapshots further apart than this many links make a view ambiguous.
+pub const NEIGHBOURHOOD_HOPS: usize = 2;
+/// Close snapshots whose distance is within this factor of the nearest one's are its
+/// rivals: only rivals far apart on the graph make a view ambiguous.
+pub const RIVAL_RATIO: f32 = 1.25;
+/// Belief one node must hold for the filter to decide.
+pub const DECIDE_BELIEF: f64 = 0.9;
+/// The ρ grid of [`nearest_by_warping`]: steps from 0 to the largest ρ.
+const RHO_STEPS: usize = 41;
+const RHO_MAX: f64 = 0.4;
+/// Straight moves the filter makes at most before it decides.
+pub const MAX_MOVES: u32 = 3;
+
+/// Where the robot is, as far as its view says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Place {
+    /// At node k: within the homer's arrival distance of its snapshot.
+    At(u64),
+    /// Near node k: the classifier calls it close; home to it first.
+    Near(u64),
+    /// Close snapshots of places far apart on the graph: more views are needed.
+    Ambiguous,
+    /// No snapshot is close.
+    NotRecognised,
+}
+
+/// A ranked snapshot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    /// Node id.
+    pub node: u64,
+    /// Aligned view distance to the node's snapshot.
+    pub distance: f32,
+    /// The classifier calls it close.
+    pub close: bool,
+}
+
+/// What one view says.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recognition {
+    /// The decision.
+    pub place: Place,
+    /// The nearest snapshots, nearest first ([`CANDIDATES`] at most).
+    pub candidates: Vec<Candidate>,
+}
+
+/// The nearest snapshots to `ring`, each judged by the configuration's classifier (the
+/// threshold, confirmed by the learned one where there is one).
+pub fn candidates(
+    graph: &ViewGraph,
+    ring: &[f32],
+    config: &LearnerConfig,
+    k: usize,
+) -> Result<Vec<Candidate>, GraphError> {
+    let grid = HomingGrid::for_ring(graph.ring_len());
+    let found = graph
+        .index()
+        .nearest_k(ring, k)
+        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+    found
+        .into_iter()
+        .map(|m| {
+            let node = m.index as u64;
+            let mut close = m.distance < config.close;
+            if close && let (Some(model), Some(n)) = (&config.learned, graph.node(node)) {
+                close = learned_close(model, &n.ring, ring, &grid)?;
+            }
+            Ok(Candidate {
+                node,
+                distance: m.distance,
+                close,
+            })
+        })
+        .collect()
+}
+
+/// Recognises the place of `ring` on `graph`: see the module documentation.
+pub fn recognise(
+    graph: &ViewGraph,
+    ring: &[f32],
+    config: &LearnerConfig,
+) -> Result<Recognition, GraphError> {
+    let candidates = candidates(graph, ring, config, CANDIDATES)?;
+    let close: Vec<u64> = candidates
+        .iter()
+        .filter(|c| c.close)
+        .map(|c| c.node)
+        .collect();
+    let place = match nearest_by_warping(graph, ring, &close)? {
+        None => Place::NotRecognised,
+        Some(best) => {
+            let hops = graph.hops_from(best);
+            let nearest = candidates.first().map_or(0.0, |c| c.distance);
+            let together = candidates
+                .iter()
+                .filter(|c| c.close && c.distance <= RIVAL_RATIO * nearest)
+                .all(|c| {
+                    hops.get(c.node as usize)
+                        .is_some_and(|&h| h <= NEIGHBOURHOOD_HOPS)
+                });
+            if !together {
+                Place::Ambiguous
+            } else if candidates
+                .iter()
+                .any(|c| c.node == best && c.distance < config.arrive)
+            {
+                Place::At(best)
+            } else {
+                Place::Near(best)
+            }
+        }
+    };
+    Ok(Recognition { place, candidates })
+}
+
+/// Of the snapshots `close`, the one the warping search puts nearest: the smallest
+/// estimated ρ = d / R (ties: the order given, nearest view first). The image distance
+/// ranks snapshots by how much the view changed, which near an obstacle grows faster
+/// than elsewhere; ρ is the displacement itself, in units of the distance to the
+/// landmarks — and for candidates seen from the one place, those are the same.
+pub fn nearest_by_warping(
+    graph: &ViewGraph,
+    ring: &[f32],
+    close: &[u64],
+) -> Result<Option<u64>, GraphError> {
+    if close.len() < 2 {
+        return Ok(close.first().copied());
+    }
+    // Finer in ρ than homing's grid (0.05): neighbouring candidates differ by less.
+    let grid = HomingGrid::with_rho(graph.ring_len(), RHO_STEPS, RHO_MAX);
+    let mut best: Option<(f64, u64)> = None;
+    for &id in close {
+        let node = graph.node(id).ok_or(GraphError::NoNode(id))?;
+        let rho = PreparedSnapshot::new(&node.ring, &grid, WarpModel::Exact)
+            .and_then(|p| p.search(ring))
+            .map_err(|e| GraphError::Inconsistent(e.to_string()))?
+            .rho;
+        if best.is_none_or(|(r, _)| rho < r) {
+            best = Some((rho, id));
+        }
+    }
+    Ok(best.map(|b| b.1))
+}
+
+/// One frame's output of a [`Localizer`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LocalizeStep {
+    /// Drive these wheels (m/s): a move between views.
+    Drive(f64, f64),
+    /// Decided: at, near or not recognised (never ambiguous).
+    Decided(Place),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Leg {
+    /// Weigh this frame's view.
+    Look,
+    /// Turning on the spot to an odometric heading, then a straight move.
+    Turn { heading_rad: f64 },
+    /// A straight move from odometry `from_m`, given up at `until_s`.
+    Straight { from_m: f64, until_s: f64 },
+    /// Backing off an obstacle until `until_s`, then a turn away from it.
+    Backup { until_s: f64 },
+}
+
+/// The discrete Bayes filter over the graph's nodes, as a step function that also drives
+/// the moves between its views: see the module documentation.
+#[derive(Debug, Clone)]
+pub struct Localizer {
+    config: LearnerConfig,
+    belief: Vec<f64>,
+    moves: u32,
+    leg: Leg,
+    rng: ChaCha8Rng,
+    prev_t: Option<f64>,
+    looked: bool,
+}
+
+impl Localizer {
+    /// A filter over `graph`'s nodes with no belief yet; `config` gives the classifier,
+    /// t_d, speeds and the seed of the move directions.
+    pub fn new(graph: &ViewGraph, config: LearnerConfig) -> Localizer {
+        let n = graph.node_count().max(1);
+        Localizer {
+            rng: ChaCha8Rng::seed_from_u64(config.seed ^ 0x10ca_112e_0000_0001),
+            config,
+            belief: vec![1.0 / n as f64; n],
+            moves: 0,
+            leg: Leg::Look,
+            prev_t: None,
+            looked: false,
+        }
+    }
+
+    /// Straight moves made so far.
+    pub fn moves(&self) -> u32 {
+        self.moves
+    }
+
+    /// The belief over the nodes (sums to 1).
+    pub fn belief(&self) -> &[f64] {
+        &self.belief
+    }
+
+    /// One frame: weighs the view when the robot stands after a move, decides or drives.
+    pub fn step(
+        &mut self,
+        graph: &ViewGraph,
+        input: &Input<'_>,
+    ) -> Result<LocalizeStep, GraphError> {
+        let dt = self.prev_t.map_or(0.0, |p| (input.t_s - p).max(0.0));
+        self.prev_t = Some(input.t_s);
+        let cruise = self.config.cruise_mps;
+        let (step, leg) = match self.leg {
+            Leg::Look => {
+                let recognition = recognise(graph, input.ring, &self.config)?;
+                if !self.looked {
+                    self.looked = true;
+                    if matches!(recognition.place, Place::At(_) | Place::Near(_)) {
+                        // One view settles it.
+                        return Ok(LocalizeStep::Decided(recognition.place));
+                    }
+                } else {
+                    self.spread(graph);
+                }
+                self.weigh(graph, input.ring)?;
+                if let Some(place) = self.decision(graph, input.ring, &recognition)? {
+                    return Ok(LocalizeStep::Decided(place));
+                }
+                self.moves += 1;
+                // Straight ahead (the heading is as good as any, and turning costs
+                // time), unless something is in the way: then a turn away first.
+                if blocked_ahead(input, self.config.ir_escape) {
+                    let by = self.rng.random_range(0.5 * PI..1.5 * PI);
+                    let leg = Leg::Turn {
+                        heading_rad: vg_vision::wrap_pi(input.odometry_heading_rad + by),
+                    };
+                    (LocalizeStep::Drive(0.0, 0.0), leg)
+                } else {
+                    (LocalizeStep::Drive(cruise, cruise), self.straight(input))
+                }
+            }
+            Leg::Turn { heading_rad } => {
+                let remaining = vg_vision::wrap_pi(heading_rad - input.odometry_heading_rad);
+                let turn = self.config.turn_rad_s;
+                if remaining.abs() <= 0.5 * turn * dt.max(1e-3) {
+                    (LocalizeStep::Drive(cruise, cruise), self.straight(input))
+                } else {
+                    let half = 0.5 * self.config.wheel_base_m * turn * remaining.signum();
+                    (LocalizeStep::Drive(-half, half), self.leg)
+                }
+            }
+            Leg::Straight { from_m, until_s } => {
+                let blocked = blocked_ahead(input, self.config.ir_escape);
+                if blocked {
+                    let leg = Leg::Backup {
+                        until_s: input.t_s + self.config.backup_s,
+                    };
+                    (LocalizeStep::Drive(-cruise, -cruise), leg)
+                } else if input.odometry_m - from_m >= 0.5 * self.config.t_d_m
+                    || input.t_s >= until_s
+                {
+                    (LocalizeStep::Drive(0.0, 0.0), Leg::Look)
+                } else {
+                    (LocalizeStep::Drive(cruise, cruise), self.leg)
+                }
+            }
+            Leg::Backup { until_s } => {
+                if input.t_s >= until_s {
+                    // Stopped short by an obstacle: look here, having moved less.
+                    (LocalizeStep::Drive(0.0, 0.0), Leg::Look)
+                } else {
+                    (LocalizeStep::Drive(-cruise, -cruise), self.leg)
+                }
+            }
+        };
+        self.leg = leg;
+        Ok(step)
+    }
+
+    /// A straight move of t_d / 2 starting on this frame.
+    fn straight(&self, input: &Input<'_>) -> Leg {
+        let length = 0.5 * self.config.t_d_m;
+        Leg::Straight {
+            from_m: input.odometry_m,
+            until_s: input.t_s + 3.0 * length / self.config.cruise_mps + 5.0,
+        }
+    }
+
+    /// The motion update: a move of t_d / 2 keeps the robot at its node or carries it
+    /// to a linked one (half the belief stays, half spreads evenly over the links), and
+    /// a little spreads everywhere, for places the graph has not linked.
+    fn spread(&mut self, graph: &ViewGraph) {
+        let n = self.belief.len();
+        let mut next = vec![0.0; n];
+        for (i, &b) in self.belief.iter().enumerate() {
+            let linked = graph.linked(i as u64);
+            if linked.is_empty() {
+                next[i] += b;
+                continue;
+            }
+            next[i] += 0.5 * b;
+            let share = 0.5 * b / linked.len() as f64;
+            for j in linked {
+                if let Some(x) = next.get_mut(j as usize) {
+                    *x += share;
+                }
+            }
+        }
+        let floor = 0.01 / n as f64;
+        next.iter_mut().for_each(|x| *x = 0.99 * *x + floor);
+        self.belief = next;
+    }
+
+    /// The measurement update: node k weighs exp(−½ (d_k / σ)²) with σ = close / 2, d_k
+    /// the aligned distance of its snapshot; nodes beyond the ranked few weigh as the
+    /// last of them (an upper bound).
+    fn weigh(&mut self, graph: &ViewGraph, ring: &[f32]) -> Result<(), GraphError> {
+        let ranked = candidates(graph, ring, &self.config, 4 * CANDIDATES)?;
+        let sigma = 0.5 * f64::from(self.config.close).max(1e-6);
+        let weight = |d: f32| (-0.5 * (f64::from(d) / sigma).powi(2)).exp();
+        let floor = ranked.last().map_or(1.0, |c| weight(c.distance));
+        let mut w = vec![floor; self.belief.len()];
+        for c in &ranked {
+            if let Some(x) = w.get_mut(c.node as usize) {
+                // A snapshot the learned classifier rejects is weighed as the floor.
+                *x = if c.close || c.distance >= self.config.close {
+                    weight(c.distance)
+                } else {
+                    floor
+                };
+            }
+        }
+        let total: f64 = self.belief.iter().zip(&w).map(|(b, w)| b * w).sum();
+        if total > 0.0 && total.is_finite() {
+            self.belief
+                .iter_mut()
+                .zip(&w)
+                .for_each(|(b, w)| *b = *b * w / total);
+        }
+        Ok(())
+    }
+
+    /// The decision after a look, once one node holds [`DECIDE_BELIEF`] of the belief
+    /// (or the moves are used up): the filter has found the region; of this view's
+    /// close snapshots within [`NEIGHBOURHOOD_HOPS`] links of the believed node, the
+    /// one the warping search puts nearest is the place. None close there: look again
+    /// after another move, or, with the moves used up, not recognised.
+    fn decision(
+        &self,
+        graph: &ViewGraph,
+        ring: &[f32],
+        recognition: &Recognition,
+    ) -> Result<Option<Place>, GraphError> {
+        let Some((best, &b)) = self
+            .belief
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
+        else {
+            return Ok(Some(Place::NotRecognised));
+        };
+        let last = self.moves >= MAX_MOVES;
+        if b < DECIDE_BELIEF && !last {
+            return Ok(None);
+        }
+        let hops = graph.hops_from(best as u64);
+        let region: Vec<u64> = recognition
+            .candidates
+            .iter()
+            .filter(|c| {
+                c.close
+                    && hops
+                        .get(c.node as usize)
+                        .is_some_and(|&h| h <= NEIGHBOURHOOD_HOPS)
+            })
+            .map(|c| c.node)
+            .collect();
+        Ok(match nearest_by_warping(graph, ring, &region)? {
+            Some(k) => {
+                let at = recognition
+                    .candidates
+                    .iter()
+                    .any(|c| c.node == k && c.distance < self.config.arrive);
+                Some(if at { Place::At(k) } else { Place::Near(k) })
+            }
+            None if last => Some(Place::NotRecognised),
+            None => None,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{EdgeKind, Strategy};
+
+    /// A smooth ring of 16 samples, distinct for each `k`.
+    fn ring(k: usize) -> Vec<f32> {
+        (0..16)
+            .map(|i| {
+                let a = std::f32::consts::TAU * i as f32 / 16.0;
+                ((1 + k % 3) as f32 * a + k as f32).sin() * 0.8 + 0.2 * (k as f32 * a).cos()
+            })
+            .collect()
+    }
+
+    fn config(close: f32) -> LearnerConfig {
+        LearnerConfig::new(close, 0.1, Strategy::parse("default").expect("strategy"), 5)
+    }
+
+    /// A chain 0 – 1 – … – (n−1) of nodes with the given snapshots.
+    fn chain(snapshots: &[Vec<f32>]) -> ViewGraph {
+        let mut g = ViewGraph::new(16);
+        for (k, s) in snapshots.iter().enumerate() {
+            g.add_node(s, k as f64, None).expect("node");
+        }
+        for k in 1..snapshots.len() as u64 {
+            g.add_edge(k - 1, k, EdgeKind::Link).expect("link");
+        }
+        g
+    }
+
+    fn distance(a: &[f32], b: &[f32]) -> f32 {
+        vg_vision::view::aligned_distance(a, b).expect("pair").0
+    }
+
+    #[test]
+    fn at_near_and_not_recognised_follow_the_arrival_and_close_distances() {
+        let snaps: Vec<Vec<f32>> = (0..6).map(ring).collect();
+        let g = chain(&snaps);
+        // Close is half the smallest distance between two snapshots: a view can be close
+        // to one snapshot at most.
+        let min = (0..6)
+            .flat_map(|a| ((a + 1)..6).map(move |b| (a, b)))
+            .map(|(a, b)| distance(&snaps[a], &snaps[b]))
+            .fold(f32::INFINITY, f32::min);
+        let c = config(0.5 * min);
+        let turned = vg_vision::view::rotate(&snaps[3], 5);
+        assert_eq!(
+            recognise(&g, &turned, &c).expect("view").place,
+            Place::At(3)
+        );
+        // Moved part of the way from snapshot 3 towards 4: beyond arrival, still close.
+        let step: Vec<f32> = snaps[3].iter().zip(&snaps[4]).map(|(a, b)| b - a).collect();
+        let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
+        let between: Vec<f32> = snaps[3]
+            .iter()
+            .zip(&step)
+            .map(|(a, e)| a + 0.7 * c.close * e / norm)
+            .collect();
+        let d = distance(&between, &snaps[3]);
+        assert!(
+            d > c.arrive && d < c.close,
+            "{d} against {} / {}",
+            c.arrive,
+            c.close
+        );
+        assert_eq!(
+            recognise(&g, &between, &c).expect("view").place,
+            Place::Near(3)
+        );
+        let far = vec![0.0f32; 16];
+        assert!(snaps.iter().all(|s| distance(&far, s) >= c.close));
+        assert_eq!(
+            recognise(&g, &far, &c).expect("view").place,
+            Place::NotRecognised
+        );
+    }
+
+    #[test]
+    fn the_same_view_at_both_ends_of_a_chain_is_ambiguous() {
+        let mut snaps: Vec<Vec<f32>> = (0..8).map(ring).collect();
+        snaps[7] = snaps[0].clone();
+        let g = chain(&snaps);
+        let c = config(0.3);
+        let r = recognise(&g, &snaps[0], &c).expect("view");
+        assert_eq!(r.place, Place::Ambiguous, "{:?}", r.candidates);
+        // Next to each other on the graph, two close snapshots are one place.
+        let mut snaps2 = snaps.clone();
+        snaps2[7] = ring(7);
+        snaps2[1] = snaps2[0].clone();
+        let g2 = chain(&snaps2);
+        assert!(matches!(
+            recognise(&g2, &snaps2[0], &c).expect("view").place,
+            Place::At(0 | 1)
+        ));
+    }
+
+    /// Steps `filter` on an ideal body: the view is `view(odometry)` (the distance
+    /// driven straight so far); returns the decision and the straight moves made.
+    fn localise(g: &ViewGraph, c: &LearnerConfig, view: impl Fn(f64) -> Vec<f32>) -> (Place, u32) {
+        let mut filter = Localizer::new(g, c.clone());
+        let (mut odometry, mut heading, mut ahead) = (0.0f64, 0.0f64, 0.0f64);
+        for k in 0..100_000 {
+            let ring = view(ahead);
+            let input = Input {
+                t_s: k as f64 * 0.1,
+                ring: &ring,
+                vector: None,
+                bumpers: 0,
+                ir: [0; 8],
+                odometry_m: odometry,
+                odometry_heading_rad: heading,
+            };
+            match filter.step(g, &input).expect("step") {
+                LocalizeStep::Decided(p) => return (p, filter.moves()),
+                LocalizeStep::Drive(l, r) => {
+                    odometry += 0.05 * (l + r);
+                    ahead += 0.05 * (l + r).max(0.0);
+                    heading += 0.1 * (r - l) / c.wheel_base_m;
+                }
+            }
+        }
+        panic!("the filter never decided");
+    }
+
+    #[test]
+    fn the_filter_settles_an_ambiguous_start_with_the_views_after_a_move() {
+        // Nodes 0 and 7 look alike; 1 and 6 do not. The robot stands at 0: after one
+        // move of t_d / 2 it sees node 1's snapshot, which only a start at 0 explains.
+        let mut snaps: Vec<Vec<f32>> = (0..8).map(ring).collect();
+        snaps[7] = snaps[0].clone();
+        let g = chain(&snaps);
+        let c = config(0.3);
+        let half = 0.5 * c.t_d_m;
+        let (place, moves) = localise(&g, &c, |ahead| {
+            if ahead >= half - 1e-9 {
+                snaps[1].clone()
+            } else {
+                snaps[0].clone()
+            }
+        });
+        assert_eq!(place, Place::At(1));
+        assert_eq!(moves, 1);
+        // Seeing node 6's snapshot instead, the start was node 7.
+        let (place, _) = localise(&g, &c, |ahead| {
+            if ahead >= half - 1e-9 {
+                snaps[6].clone()
+            } else {
+                snaps[0].clone()
+            }
+        });
+        assert_eq!(place, Place::At(6));
+    }
+
+    #[test]
+    fn views_that_never_settle_end_as_not_recognised_after_three_moves() {
+        let mut snaps: Vec<Vec<f32>> = (0..8).map(ring).collect();
+        snaps[7] = snaps[0].clone();
+        let g = chain(&snaps);
+        let c = config(0.3);
+        // The view never changes: the belief stays split between both ends.
+        let (place, moves) = localise(&g, &c, |_| snaps[0].clone());
+        assert_eq!(moves, MAX_MOVES);
+        assert!(
+            matches!(place, Place::At(0 | 7) | Place::NotRecognised),
+            "{place:?}"
+        );
+        // A view like no snapshot: nothing to settle on.
+        let far = vec![0.0f32; 16];
+        assert!(snaps.iter().all(|s| distance(&far, s) >= c.close));
+        let (place, moves) = localise(&g, &c, |_| far.clone());
+        assert_eq!((place, moves), (Place::NotRecognised, MAX_MOVES));
+    }
+}
