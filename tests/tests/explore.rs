@@ -145,11 +145,17 @@ fn three_sigma_below(target: f64, n: f64) -> f64 {
 /// less connected) and the stall target (≤ 10 % of the exploration). Both are printed.
 /// Navigation is checked against its do-nothing baseline only: a robot that stays put
 /// never ends within half a link of a goal three or more links away, so it scores 0;
-/// most trials must succeed.
+/// most trials must succeed. The same for navigation from random poses (the start
+/// recognised from the view, against a random guess of it) and for kidnapping (noticed,
+/// against a route that never re-localises); their targets (recognition ≥ 95 %,
+/// navigation ≥ 85 %, re-localised within 30 frames in ≥ 90 %) are not met (the README
+/// says by how much) and are printed.
 #[test]
 fn the_link_test_and_navigation_reach_their_targets_with_the_camera() {
     let (mut tried, mut succeeded) = (0.0, 0.0);
     let (mut trials, mut arrived) = (0.0, 0.0);
+    let (mut anywhere, mut anywhere_arrived, mut recognised) = (0.0, 0.0, 0.0);
+    let (mut teleports, mut noticed) = (0.0, 0.0);
     for world in ["worlds/triangles.toml", "worlds/hall.toml"] {
         for seed in ["1", "2"] {
             let dir = std::env::temp_dir().join(unique_prefix("targets"));
@@ -203,6 +209,47 @@ fn the_link_test_and_navigation_reach_their_targets_with_the_camera() {
             );
             trials += n["trials"].as_f64().expect("trials");
             arrived += n["succeeded"].as_f64().expect("succeeded");
+            // From random poses of the explored area, told only the goal.
+            let (status, out, err) = run(
+                "vg",
+                &[
+                    "eval",
+                    "navigation",
+                    "--dir",
+                    d,
+                    "--trials",
+                    "40",
+                    "--from",
+                    "random",
+                    "--json",
+                ],
+                T,
+            );
+            assert!(status.success(), "{err}");
+            let r: Value = serde_json::from_str(out.trim()).expect("JSON");
+            let g = |k: &str| r[k].as_f64().expect(k);
+            eprintln!(
+                "{world} seed {seed}: from random {}, recognised {}, a random node {}, failures {}",
+                r["success_rate"],
+                r["recognition_rate"],
+                r["random_recognition_rate"],
+                r["failures"]
+            );
+            assert!(g("random_recognition_rate") <= 0.1, "{world} {seed}: {r}");
+            anywhere += g("trials");
+            anywhere_arrived += g("succeeded");
+            recognised += g("recognition_rate") * g("trials");
+            let (status, out, err) = run(
+                "vg",
+                &["eval", "kidnap", "--dir", d, "--trials", "20", "--json"],
+                T,
+            );
+            assert!(status.success(), "{err}");
+            let k: Value = serde_json::from_str(out.trim()).expect("JSON");
+            eprintln!("{world} seed {seed}: kidnapping {k}");
+            assert!(k["unmoved_rate"].as_f64().expect("unmoved") <= 0.1, "{k}");
+            teleports += k["trials"].as_f64().expect("trials");
+            noticed += k["noticed_rate"].as_f64().expect("noticed") * 20.0;
             let _ = std::fs::remove_dir_all(&dir);
         }
     }
@@ -218,6 +265,20 @@ fn the_link_test_and_navigation_reach_their_targets_with_the_camera() {
         success > 0.5,
         "navigation {success:.3} over {trials} trials"
     );
+    // Started anywhere, the robot must recognise where it is before it can plan: a
+    // random guess of the start scores near zero (asserted per run above), and so does
+    // a robot that stays put; most starts must be recognised and most trials succeed.
+    let (success, recognition) = (anywhere_arrived / anywhere, recognised / anywhere);
+    eprintln!("from random: navigation {success:.3}, recognition {recognition:.3} over {anywhere}");
+    assert!(
+        success > 0.5 && recognition > 0.5,
+        "{success:.3}, {recognition:.3}"
+    );
+    // Carried off mid-route, a route that never looks again notices nothing (0): most
+    // kidnappings must be noticed.
+    let noticed = noticed / teleports;
+    eprintln!("kidnapping noticed {noticed:.3} of {teleports}");
+    assert!(noticed > 0.5, "noticed {noticed:.3} of {teleports}");
 }
 
 #[test]

@@ -18,7 +18,7 @@ use vg_tests::{run, unique_prefix, world};
 
 /// `vg eval navigation --trials 30 --json` on the triangles seed-1 folder: the trials
 /// drive the same machine, so they are pinned too.
-const GOLDEN_NAVIGATION: &str = "a1b4f0a8dbf3392d3dce67a1b098cd1c993781728c0719ba6042069b1e19a39b";
+const GOLDEN_NAVIGATION: &str = "a3e2d6a8f90a4427ada3594c52a4cb2dbb4cfacd6e6836b1dbe13525d3a5c956";
 
 /// (world, seed, sha256 of graph.bin, sha256 of the `--json` output).
 const GOLDEN: &[(&str, u64, &str, &str)] = &[

@@ -23,4 +23,5 @@
 
 pub mod latency;
 pub mod launch;
+pub mod navigate;
 pub mod run;

@@ -1,5 +1,6 @@
 //! `vg bench homing`: the fast exhaustive homing search against the plain reference, on
-//! the same inputs, in one run.
+//! the same inputs, in one run; `vg bench place`: place recognition's pruned search
+//! against computing every distance.
 
 use crate::stats::median;
 use std::f64::consts::TAU;
@@ -11,6 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vg_sim::{Pose, World};
 use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, reference};
+use vg_vision::view::{ViewIndex, aligned_distance};
 
 use crate::views::{ViewMaker, ViewSource};
 
@@ -81,5 +83,87 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         same_result: same,
         inputs: inputs.max(1),
         prepare_us: median(&prep),
+    })
+}
+
+/// `vg bench place`: place recognition's search — the `k` nearest of `nodes` stored
+/// views by the rotation-aligned distance — pruned by the spectral lower bound
+/// ([`ViewIndex::nearest_k`]) against computing every distance, same queries, one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlaceBench {
+    /// Ring samples N.
+    pub ring: usize,
+    /// Stored views (nodes).
+    pub nodes: usize,
+    /// Neighbours asked for.
+    pub k: usize,
+    /// Queries timed.
+    pub queries: usize,
+    /// Median time of one pruned search, µs.
+    pub pruned_us: f64,
+    /// Median time of one search computing every aligned distance, µs.
+    pub brute_us: f64,
+    /// brute_us / pruned_us.
+    pub speedup: f64,
+    /// Whether both found the same `k` views, in the same order, on every query.
+    pub same_result: bool,
+}
+
+/// Stores the views at `nodes` random free poses of `world` and times the `k` nearest
+/// of each of `queries` views at other random poses, both ways.
+pub fn place(
+    world: &World,
+    nodes: usize,
+    queries: usize,
+    k: usize,
+    seed: u64,
+) -> Result<PlaceBench> {
+    let source = ViewSource::default();
+    let mut maker = ViewMaker::new(world.clone(), &source, seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut free = || loop {
+        let p = Pose::new(
+            rng.random_range(0.0..world.width_m),
+            rng.random_range(0.0..world.depth_m),
+            rng.random_range(0.0..TAU),
+        );
+        if world.is_free(p.position(), 0.03) {
+            return p;
+        }
+    };
+    let (nodes, queries, k) = (nodes.max(1), queries.max(1), k.max(1));
+    let mut index = ViewIndex::new();
+    for _ in 0..nodes {
+        index.push(&maker.view(&free())?)?;
+    }
+    let (mut pruned, mut brute) = (Vec::new(), Vec::new());
+    let mut same = true;
+    for _ in 0..queries {
+        let q = maker.view(&free())?;
+        let t = Instant::now();
+        let got = index.nearest_k(&q, k)?;
+        pruned.push(t.elapsed().as_secs_f64() * 1e6);
+        let t = Instant::now();
+        let mut all = Vec::with_capacity(nodes);
+        for i in 0..index.len() {
+            let v = index.view(i).unwrap_or_default();
+            let (d, _) = aligned_distance(&q, v)?;
+            all.push((d, i));
+        }
+        all.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.truncate(k);
+        brute.push(t.elapsed().as_secs_f64() * 1e6);
+        same &= got.iter().map(|m| m.index).eq(all.iter().map(|a| a.1));
+    }
+    let (pruned_us, brute_us) = (median(&pruned), median(&brute));
+    Ok(PlaceBench {
+        ring: source.samples,
+        nodes,
+        k,
+        queries,
+        pruned_us,
+        brute_us,
+        speedup: brute_us / pruned_us,
+        same_result: same,
     })
 }

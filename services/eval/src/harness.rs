@@ -153,6 +153,15 @@ impl Robot {
             .advance(f64::from(left as f32), f64::from(right as f32));
     }
 
+    /// Carries the robot off to `pose`, as a hand would (`sim/control`'s teleport): the
+    /// pipeline is not told, so homing keeps its goal and unwarping its filter.
+    pub fn carry(&mut self, pose: Pose) -> Result<()> {
+        self.driver
+            .sim_mut()
+            .teleport(pose)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
     /// Teleports the robot (and forgets the unwarping filter's past).
     pub fn teleport(&mut self, pose: Pose) -> Result<()> {
         self.driver
@@ -200,6 +209,18 @@ pub fn run_trial(
     id: u64,
     trial: Trial,
 ) -> Result<(Report, u64)> {
+    run_trial_with(robot, machine, id, trial, |_, _, _| Ok(()))
+}
+
+/// [`run_trial`], calling `after(robot, machine, frame)` after each frame but the last:
+/// evaluation code that watches the trial or acts on the world (a kidnapping).
+pub fn run_trial_with(
+    robot: &mut Robot,
+    machine: &mut Machine,
+    id: u64,
+    trial: Trial,
+    mut after: impl FnMut(&mut Robot, &Machine, u64) -> Result<()>,
+) -> Result<(Report, u64)> {
     let reply = machine.command(&TrialRequest {
         trial: id,
         start_seq: robot.seq(),
@@ -218,6 +239,7 @@ pub fn run_trial(
         if let Some(report) = reply.report {
             return Ok((report, frames));
         }
+        after(robot, machine, frames)?;
     }
 }
 

@@ -1,7 +1,8 @@
 //! viewgraph's in-process harness and the paper's evaluations, as a library: the
 //! lockstep robot and the graph's state machine stepped frame by frame (the same
 //! `vg_graph::machine` the `vg-graph` process runs), exploration, the link test,
-//! navigation trials, the Fig. 2 and Fig. 4 protocols, the strategy experiments and the
+//! navigation trials (from a node, or from anywhere by place recognition), the
+//! kidnapping test, the Fig. 2 and Fig. 4 protocols, the strategy experiments and the
 //! graph's export formats. No bus and no plotting: the `vg` command draws the figures,
 //! `vg-deploy` drives the same trials through the processes.
 //!
@@ -24,6 +25,8 @@ pub mod explore;
 pub mod export;
 pub mod harness;
 pub mod homing;
+pub mod kidnap;
+pub mod labels;
 pub mod link_test;
 pub mod navigation;
 pub mod run_info;

@@ -6,6 +6,15 @@
 //! recognition), homes to it and replans. Success is the link test's rule: the robot
 //! declares arrival at the goal node and ends within min(0.5 × the last planned link's
 //! length, 0.05 × diagonal) of its recorded position.
+//!
+//! With [`StartFrom::Explored`] (`--from random`) a trial starts anywhere instead: a pose
+//! drawn uniformly over the free space within t_d of some node's recorded position (the
+//! explored area; [`StartFrom::Anywhere`]: all free space), a random heading, and a goal
+//! node at least [`MIN_TRIAL_HOPS`] links from the node nearest the start. The robot is
+//! told nothing but the goal: it recognises its start from the view
+//! ([`vg_graph::place`]), then plans and drives. Recognition is correct when the node
+//! it settles on is the true nearest node, or one recorded within 0.5 × t_d of where
+//! the robot stood when it decided (ground truth, here only).
 
 use std::collections::BinaryHeap;
 use std::path::Path;
@@ -19,13 +28,47 @@ use vg_graph::machine::{Machine, MachineConfig, Trial};
 use vg_graph::{RouteEnd, Strategy, ViewGraph};
 use vg_sim::{Pose, World};
 
-use crate::harness::{PAPER_T_D, Robot, off_by, run_trial};
+use crate::harness::{PAPER_T_D, Robot, off_by, run_trial, run_trial_with};
 use crate::run_info::{RunInfo, load};
 use vg_node::process::{input, invalid};
+
+/// Where trials start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartFrom {
+    /// On a node's recorded pose, told the node (the default).
+    Node,
+    /// Anywhere within t_d of a node, told nothing (`random`).
+    Explored,
+    /// Anywhere in the free space, told nothing (`anywhere`).
+    Anywhere,
+}
+
+impl StartFrom {
+    /// Parses `node`, `random` or `anywhere`.
+    pub fn parse(s: &str) -> std::result::Result<StartFrom, String> {
+        match s {
+            "node" => Ok(StartFrom::Node),
+            "random" => Ok(StartFrom::Explored),
+            "anywhere" => Ok(StartFrom::Anywhere),
+            _ => Err(format!("unknown start {s:?}: use node, random or anywhere")),
+        }
+    }
+
+    /// The name `parse` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            StartFrom::Node => "node",
+            StartFrom::Explored => "random",
+            StartFrom::Anywhere => "anywhere",
+        }
+    }
+}
 
 /// `vg eval navigation`'s JSON (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NavigationResult {
+    /// Where trials started: `node`, `random` or `anywhere`.
+    pub from: &'static str,
     /// Trials run.
     pub trials: usize,
     /// Trials that reached the goal.
@@ -36,6 +79,16 @@ pub struct NavigationResult {
     pub path_efficiency: f64,
     /// Links marked as failed and replanned around.
     pub replans: usize,
+    /// Times a route found its views no longer fitted its hop and re-localised.
+    pub relocalised: usize,
+    /// Share of trials whose start the robot recognised correctly (trials from random
+    /// poses only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recognition_rate: Option<f64>,
+    /// The baseline: the share of those trials a node drawn at random would have counted
+    /// as recognised correctly (near zero).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub random_recognition_rate: Option<f64>,
     /// Failed trials by cause.
     pub failures: Failures,
 }
@@ -43,6 +96,8 @@ pub struct NavigationResult {
 /// Why trials failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct Failures {
+    /// The robot could not tell from its views which node it was at.
+    pub not_recognised: usize,
     /// No path of links was left.
     pub no_path: usize,
     /// A hop and the way back to a known node both failed.
@@ -120,13 +175,156 @@ pub fn free_space_distance(world: &World, a: [f64; 2], b: [f64; 2], radius: f64)
     None
 }
 
-/// Runs `trials` navigation trials on the graph in `dir`.
-pub fn run(dir: &Path, trials: usize, seed: u64) -> Result<NavigationResult> {
+/// Runs `trials` navigation trials on the graph in `dir`, starting `from`.
+pub fn run(dir: &Path, trials: usize, seed: u64, from: StartFrom) -> Result<NavigationResult> {
     if trials == 0 {
         return Err(invalid("trials", "be at least 1"));
     }
     let (info, world, graph) = load(dir)?;
-    run_on(&info, &world, &graph, trials, seed)
+    match from {
+        StartFrom::Node => run_on(&info, &world, &graph, trials, seed),
+        _ => run_from_random(&info, &world, &graph, trials, seed, from),
+    }
+}
+
+/// The robot's radius for start poses, with a margin, m.
+const START_CLEARANCE_M: f64 = 0.035;
+
+/// A random start pose for `from` (explored area or all free space) and the node
+/// nearest it by recorded position; `None` after many draws found none.
+pub fn random_start(
+    world: &World,
+    graph: &ViewGraph,
+    t_d_m: f64,
+    from: StartFrom,
+    rng: &mut ChaCha8Rng,
+) -> Option<(Pose, u64)> {
+    let recorded: Vec<(u64, [f64; 3])> = graph
+        .nodes()
+        .filter_map(|n| Some((n.id, n.pose?)))
+        .collect();
+    for _ in 0..100_000 {
+        let (x, y) = (
+            rng.random_range(0.0..world.width_m),
+            rng.random_range(0.0..world.depth_m),
+        );
+        let heading = rng.random_range(0.0..std::f64::consts::TAU);
+        let pose = Pose::new(x, y, heading);
+        if !world.is_free(pose.position(), START_CLEARANCE_M) {
+            continue;
+        }
+        let (id, d) = nearest_recorded(&recorded, [x, y])?;
+        if from == StartFrom::Anywhere || d <= t_d_m {
+            return Some((pose, id));
+        }
+    }
+    None
+}
+
+fn nearest_recorded(recorded: &[(u64, [f64; 3])], xy: [f64; 2]) -> Option<(u64, f64)> {
+    recorded
+        .iter()
+        .map(|(id, p)| (*id, (p[0] - xy[0]).hypot(p[1] - xy[1])))
+        .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
+}
+
+/// Whether recognising node `named` at position `xy` is correct: it is the node
+/// recorded nearest `xy`, or one recorded within 0.5 × t_d of it.
+pub fn recognised_correctly(graph: &ViewGraph, named: u64, xy: [f64; 2], t_d_m: f64) -> bool {
+    let recorded: Vec<(u64, [f64; 3])> = graph
+        .nodes()
+        .filter_map(|n| Some((n.id, n.pose?)))
+        .collect();
+    let nearest = nearest_recorded(&recorded, xy).map(|n| n.0);
+    let near = graph
+        .node(named)
+        .and_then(|n| n.pose)
+        .is_some_and(|p| (p[0] - xy[0]).hypot(p[1] - xy[1]) <= 0.5 * t_d_m);
+    nearest == Some(named) || near
+}
+
+/// Trials from random poses, the robot told only the goal: see the module
+/// documentation.
+pub fn run_from_random(
+    info: &RunInfo,
+    world: &World,
+    graph: &ViewGraph,
+    trials: usize,
+    seed: u64,
+    from: StartFrom,
+) -> Result<NavigationResult> {
+    let config = trial_config(info, world, seed)?;
+    let t_d_m = config.t_d_m;
+    let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
+    let mut machine =
+        Machine::for_trials(MachineConfig::new(config, info.rate_hz, 0.0), graph.clone());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f5a_2700);
+    let mut outcomes = Vec::new();
+    let (mut correct, mut guessed) = (0, 0);
+    let mut guesses = ChaCha8Rng::seed_from_u64(seed ^ 0x9e55_0000_0000_0001);
+    while outcomes.len() < trials {
+        let Some((start, nearest)) = random_start(world, graph, t_d_m, from, &mut rng) else {
+            return Err(input(
+                "no free pose near the graph's recorded nodes to start from",
+            ));
+        };
+        let hops = graph.hops_from(nearest);
+        let goals: Vec<u64> = graph
+            .nodes()
+            .filter(|n| n.pose.is_some() && hops[n.id as usize] >= MIN_TRIAL_HOPS)
+            .map(|n| n.id)
+            .collect();
+        if goals.is_empty() {
+            continue;
+        }
+        let goal = goals[rng.random_range(0..goals.len())];
+        let Some((mut outcome, _)) = Outcome::undriven(graph, nearest, goal, world.diagonal_m())
+        else {
+            continue;
+        };
+        outcome.start = [start.x_m, start.y_m];
+        robot.teleport(start)?;
+        let mut decided_at: Option<[f64; 2]> = None;
+        let id = outcomes.len() as u64;
+        let (report, _) = run_trial_with(
+            &mut robot,
+            &mut machine,
+            id,
+            Trial::Goto { target: goal },
+            |robot, machine, _| {
+                if decided_at.is_none() && machine.trial_route().and_then(|r| r.start()).is_some() {
+                    let p = robot.sim().pose();
+                    decided_at = Some([p.x_m, p.y_m]);
+                }
+                Ok(())
+            },
+        )?;
+        let at = decided_at.unwrap_or_else(|| {
+            let p = robot.sim().pose();
+            [p.x_m, p.y_m]
+        });
+        if report
+            .start
+            .is_some_and(|k| recognised_correctly(graph, k, at, t_d_m))
+        {
+            correct += 1;
+        }
+        let guess = guesses.random_range(0..graph.node_count() as u64);
+        if recognised_correctly(graph, guess, at, t_d_m) {
+            guessed += 1;
+        }
+        outcome.end = RouteEnd::from_state(report.state).unwrap_or(RouteEnd::Lost);
+        outcome.off_m = off_by(robot.sim().pose(), outcome.goal);
+        outcome.driven_m = report.driven_m;
+        outcome.replans = report.replans;
+        outcome.relocalised = report.relocalised;
+        outcomes.push(outcome);
+    }
+    let mut result = NavigationResult::from_outcomes(world, &outcomes);
+    result.from = from.name();
+    result.recognition_rate = Some(correct as f64 / trials as f64);
+    result.random_recognition_rate = Some(guessed as f64 / trials as f64);
+    Ok(result)
 }
 
 /// Runs `trials` navigation trials on `graph`, learnt in `world` with `info`'s settings.
@@ -155,6 +353,7 @@ pub fn run_on(
             outcome.off_m = off_by(robot.sim().pose(), outcome.goal);
             outcome.driven_m = report.driven_m;
             outcome.replans = report.replans;
+            outcome.relocalised = report.relocalised;
         }
         outcomes.push(outcome);
     }
@@ -177,36 +376,14 @@ pub fn trial_config(info: &RunInfo, world: &World, seed: u64) -> Result<LearnerC
 /// Fewest links between a trial's start and goal nodes.
 pub const MIN_TRIAL_HOPS: usize = 3;
 
-/// Hops between every pair of nodes (`usize::MAX`: different components), by
-/// breadth-first search over the links.
-fn hops(graph: &ViewGraph) -> Vec<Vec<usize>> {
-    let n = graph.node_count();
-    let adjacent: Vec<Vec<u64>> = (0..n as u64).map(|i| graph.linked(i)).collect();
-    (0..n)
-        .map(|s| {
-            let mut d = vec![usize::MAX; n];
-            d[s] = 0;
-            let mut queue = std::collections::VecDeque::from([s]);
-            while let Some(i) = queue.pop_front() {
-                for &j in &adjacent[i] {
-                    let j = j as usize;
-                    if d[j] == usize::MAX {
-                        d[j] = d[i] + 1;
-                        queue.push_back(j);
-                    }
-                }
-            }
-            d
-        })
-        .collect()
-}
-
 /// `trials` random pairs of nodes with recorded poses, drawn uniformly from `seed` among
 /// all pairs at least [`MIN_TRIAL_HOPS`] links apart; a pair in different components is
 /// drawn too (and counts as a failure, `no_path`).
 pub fn trial_pairs(graph: &ViewGraph, trials: usize, seed: u64) -> Result<Vec<(u64, u64)>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let hops = hops(graph);
+    let hops: Vec<Vec<usize>> = (0..graph.node_count() as u64)
+        .map(|i| graph.hops_from(i))
+        .collect();
     let nodes: Vec<u64> = graph
         .nodes()
         .filter(|n| n.pose.is_some())
@@ -255,6 +432,8 @@ pub struct Outcome {
     pub driven_m: f64,
     /// Links given up on the way.
     pub replans: u32,
+    /// Re-localisations on the way.
+    pub relocalised: u32,
     /// The start node's true position.
     pub start: [f64; 2],
     /// The goal node's true position.
@@ -275,6 +454,7 @@ impl Outcome {
             off_m: f64::INFINITY,
             driven_m: 0.0,
             replans: 0,
+            relocalised: 0,
             start: [pa[0], pa[1]],
             goal: [pb[0], pb[1]],
             tolerance_m: goal_tolerance_m(graph, a, b, diagonal_m),
@@ -287,11 +467,12 @@ impl NavigationResult {
     /// The result of these trials in `world`. Success: the route judged itself arrived
     /// within the trial's tolerance of the goal node's true position.
     pub fn from_outcomes(world: &World, outcomes: &[Outcome]) -> NavigationResult {
-        let (mut succeeded, mut replans) = (0, 0);
+        let (mut succeeded, mut replans, mut relocalised) = (0, 0, 0);
         let mut failures = Failures::default();
         let mut efficiency = Vec::new();
         for o in outcomes {
             replans += o.replans as usize;
+            relocalised += o.relocalised as usize;
             match o.end {
                 RouteEnd::Arrived if o.off_m <= o.tolerance_m => {
                     succeeded += 1;
@@ -303,11 +484,13 @@ impl NavigationResult {
                 }
                 RouteEnd::Arrived => failures.off_target += 1,
                 RouteEnd::NoPath => failures.no_path += 1,
+                RouteEnd::NotRecognised => failures.not_recognised += 1,
                 RouteEnd::Lost | RouteEnd::TimedOut => failures.lost += 1,
             }
         }
         let trials = outcomes.len();
         NavigationResult {
+            from: StartFrom::Node.name(),
             trials,
             succeeded,
             success_rate: if trials == 0 {
@@ -321,6 +504,9 @@ impl NavigationResult {
                 efficiency.iter().sum::<f64>() / efficiency.len() as f64
             },
             replans,
+            relocalised,
+            recognition_rate: None,
+            random_recognition_rate: None,
             failures,
         }
     }

@@ -39,6 +39,9 @@ enum Command {
     Run(cli::deploy::RunArgs),
     /// Starts and supervises the processes a launch file names, until Ctrl-C.
     Launch(cli::deploy::LaunchArgs),
+    /// Go to a node, a named place or a view, from wherever the robot of a running
+    /// deployment stands: it recognises its start, plans and drives.
+    Navigate(cli::deploy::NavigateArgs),
     /// Per-stage and end-to-end latency of the running loop, from the hop trace of
     /// robot/motion.
     Trace(cli::bus::TraceArgs),
@@ -86,6 +89,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(a) => cli::deploy::run(a),
         Command::Launch(a) => cli::deploy::launch(a),
+        Command::Navigate(a) => cli::deploy::navigate(a),
         Command::Trace(a) => cli::bus::trace(a),
         Command::Record(a) => cli::bus::record(a),
         Command::Replay(a) => cli::bus::replay(a),
@@ -94,6 +98,15 @@ fn main() -> ExitCode {
         Command::Graph {
             command: cli::graph::GraphCommand::Export { dir, format, out },
         } => vg_eval::export::export(&dir, format, out.as_deref()),
+        Command::Graph {
+            command: cli::graph::GraphCommand::Label { dir, node, name },
+        } => vg_eval::labels::label(&dir, node, &name).map(|l| {
+            println!(
+                "{name} is node {node} ({} names in {})",
+                l.labels.len(),
+                dir.join(vg_eval::labels::FILE).display()
+            );
+        }),
         Command::Eval { command } => cli::eval::eval(command),
         Command::Explore(a) => cli::explore::explore(a),
         Command::Experiment { command } => cli::experiment::experiment(command),
@@ -103,7 +116,8 @@ fn main() -> ExitCode {
 }
 
 /// The flags whose names are not the library's parameter with `-` for `_`.
-const FLAGS: [(&str, &str); 3] = [
+const FLAGS: [(&str, &str); 4] = [
+    ("timeout_s", "--timeout"),
     ("duration_s", "--duration"),
     ("n_train", "--train"),
     ("n_test", "--test"),

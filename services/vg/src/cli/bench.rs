@@ -74,6 +74,25 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Place recognition's search: the 5 nearest of 1000 stored views by the aligned
+    /// distance, pruned by the spectral bound, against computing every distance.
+    Place {
+        /// World file the views come from.
+        #[arg(long, default_value = DEFAULT_WORLD)]
+        world: PathBuf,
+        /// Stored views (nodes), at random free poses.
+        #[arg(long, default_value_t = 1000)]
+        nodes: usize,
+        /// Queries timed, at other random poses.
+        #[arg(long, default_value_t = 200)]
+        queries: usize,
+        /// Neighbours asked for.
+        #[arg(long, default_value_t = 5)]
+        k: usize,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// `vg bench`.
@@ -137,6 +156,30 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
                 format!(
                     "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs, {:.0}x, same result: {}",
                     r.grid, r.ring, r.naive_us, r.fast_us, r.speedup, r.same_result
+                )
+            })?;
+            Ok(())
+        }
+        BenchCommand::Place {
+            world,
+            nodes,
+            queries,
+            k,
+            json,
+        } => {
+            let w = load_world(&world)?;
+            let r = vg_eval::bench::place(&w, nodes, queries, k, 1)?;
+            report(json, &r, |r| {
+                format!(
+                    "the {} nearest of {} views at N = {}, median of {} queries: pruned {:.1} µs, every distance {:.0} µs, {:.1}x, same result: {}",
+                    r.k,
+                    r.nodes,
+                    r.ring,
+                    r.queries,
+                    r.pruned_us,
+                    r.brute_us,
+                    r.speedup,
+                    r.same_result
                 )
             })?;
             Ok(())

@@ -162,3 +162,90 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
         calibration_segments: a.calibration_segments,
     })
 }
+
+/// The flags of `vg navigate`.
+#[derive(Debug, clap::Args)]
+#[command(group(clap::ArgGroup::new("goal").required(true).args(["to", "to_ring", "to_image"])))]
+pub struct NavigateArgs {
+    /// The goal: a node id, or a place name given with `vg graph label` (needs --dir).
+    #[arg(long)]
+    pub to: Option<String>,
+    /// The goal as a ring view: a JSON file holding an array of the graph's ring length
+    /// of numbers (needs --dir); it must match a node.
+    #[arg(long)]
+    pub to_ring: Option<PathBuf>,
+    /// The goal as a raw camera image (PNG) of the place: a photo from the robot's
+    /// camera, or `vg world render --camera-png` (needs --dir); it must match a node.
+    #[arg(long)]
+    pub to_image: Option<PathBuf>,
+    /// The deployment's launch file, whose vg-unwarp settings (--mirror, --samples)
+    /// --to-image unwarps the picture with.
+    #[arg(long, default_value = "launch/sim.toml")]
+    pub launch: PathBuf,
+    /// The deployment's --out folder (its graph, calibration and place names), to check
+    /// the goal before anything moves.
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// Service-name prefix of the deployment (default vg-$USER).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Give up after this many seconds.
+    #[arg(long, default_value_t = 600.0, allow_hyphen_values = true)]
+    pub timeout: f64,
+}
+
+/// `vg navigate`: exit 0 on arrival, 1 when the robot gave up (with why), 2 on bad input.
+pub fn navigate(a: NavigateArgs) -> Result<()> {
+    use vg_deploy::navigate::{Goal, Request, navigate};
+    use vg_interfaces::messages::TrialState;
+    let goal = match (a.to, a.to_ring, a.to_image) {
+        (Some(to), None, None) => Goal::Node(to),
+        (None, Some(ring), None) => Goal::Ring(ring),
+        (None, None, Some(path)) => Goal::Image {
+            path,
+            launch: a.launch,
+        },
+        _ => {
+            return Err(vg_node::process::input(
+                "give one of --to, --to-ring and --to-image",
+            ));
+        }
+    };
+    let request = Request {
+        prefix: super::prefix_or_default(a.prefix),
+        dir: a.dir,
+        goal,
+        timeout_s: a.timeout,
+    };
+    let spinner = indicatif::ProgressBar::new_spinner();
+    spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+    spinner.set_message(format!("navigating on {}", request.prefix));
+    let outcome = navigate(&request, |l| {
+        if spinner.is_hidden() {
+            println!("{l}");
+        } else {
+            spinner.println(l);
+        }
+    });
+    spinner.finish_and_clear();
+    let o = outcome?;
+    let summary = format!(
+        "node {}: {:.1} m driven in {:.1} s, {} replans, {} re-localisations",
+        o.target, o.driven_m, o.elapsed_s, o.replans, o.relocalised
+    );
+    match o.state {
+        TrialState::Arrived => {
+            println!("arrived at {summary}");
+            Ok(())
+        }
+        state => {
+            let why = match state {
+                TrialState::NotRecognised => "the view matched no node of the graph",
+                TrialState::NoPath => "no path of links leads there",
+                TrialState::TimedOut => "a homing run ran out of time",
+                _ => "a hop and the way back to a known node both failed",
+            };
+            Err(anyhow::anyhow!("gave up on {summary}: {why}"))
+        }
+    }
+}

@@ -8,6 +8,7 @@ use clap::Subcommand;
 use super::report;
 use crate::world_cmd::{DEFAULT_WORLD, load_world};
 use vg_eval::homing::{HomingEval, Method};
+use vg_eval::navigation::StartFrom;
 use vg_eval::views::ViewSource;
 
 #[derive(Debug, Subcommand)]
@@ -21,6 +22,26 @@ pub enum EvalCommand {
         #[arg(long, default_value_t = 50)]
         trials: usize,
         /// Seed of the pairs.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Where trials start: `node` (on a node's recorded pose, told which), `random`
+        /// (anywhere within t_d of a node, told nothing: the robot recognises its start
+        /// from the view) or `anywhere` (all free space, told nothing).
+        #[arg(long, default_value = "node", value_parser = StartFrom::parse)]
+        from: StartFrom,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Kidnapping: carry the robot off mid-route and count how fast it re-localises.
+    Kidnap {
+        /// A folder `vg explore` or `vg run` wrote (graph.bin, run.json).
+        #[arg(long)]
+        dir: PathBuf,
+        /// Teleports (one per route).
+        #[arg(long, default_value_t = 50)]
+        trials: usize,
+        /// Seed of the routes and teleports.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Print one JSON object on stdout.
@@ -93,20 +114,49 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
             dir,
             trials,
             seed,
+            from,
             json,
         } => {
-            let r = vg_eval::navigation::run(&dir, trials, seed)?;
+            let r = vg_eval::navigation::run(&dir, trials, seed, from)?;
             report(json, &r, |r| {
+                let recognised = r
+                    .recognition_rate
+                    .map(|x| format!(", start recognised {:.1}%", 100.0 * x))
+                    .unwrap_or_default();
                 format!(
-                    "navigation: {}/{} ({:.1}%), path efficiency {:.2}, {} replans; failed: {} no path, {} lost, {} off target",
+                    "navigation from {}: {}/{} ({:.1}%), path efficiency {:.2}, {} replans{recognised}; failed: {} not recognised, {} no path, {} lost, {} off target",
+                    r.from,
                     r.succeeded,
                     r.trials,
                     100.0 * r.success_rate,
                     r.path_efficiency,
                     r.replans,
+                    r.failures.not_recognised,
                     r.failures.no_path,
                     r.failures.lost,
                     r.failures.off_target
+                )
+            })?;
+            Ok(())
+        }
+        EvalCommand::Kidnap {
+            dir,
+            trials,
+            seed,
+            json,
+        } => {
+            let r = vg_eval::kidnap::run(&dir, trials, seed)?;
+            report(json, &r, |r| {
+                format!(
+                    "kidnapping: re-localised within {} frames {:.1}% of {} teleports (median {} frames), noticed {:.1}%, goal still reached {:.1}%; a route that never re-localises: {:.1}%",
+                    vg_eval::kidnap::RELOCALISE_WITHIN_FRAMES,
+                    100.0 * r.relocalised_rate,
+                    r.trials,
+                    r.median_frames
+                        .map_or("–".to_string(), |m| format!("{m:.0}")),
+                    100.0 * r.noticed_rate,
+                    100.0 * r.arrived_rate,
+                    100.0 * r.unmoved_rate
                 )
             })?;
             Ok(())

@@ -18,4 +18,13 @@ pub enum GraphCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Names a node (DIR/labels.json), so that `vg navigate --to NAME` goes there.
+    Label {
+        /// A run folder (vg explore, vg run, vg launch).
+        dir: PathBuf,
+        /// The node.
+        node: u64,
+        /// Its name (not all digits).
+        name: String,
+    },
 }

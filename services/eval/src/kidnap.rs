@@ -1,0 +1,180 @@
+//! `vg eval kidnap`: the robot is carried off in the middle of a route, and must notice.
+//!
+//! Each trial navigates between two random nodes at least
+//! [`crate::navigation::MIN_TRIAL_HOPS`] links apart, starting on the first one's
+//! recorded pose. [`KIDNAP_AFTER_FRAMES`] frames into the route the simulator teleports
+//! the robot (as `sim/control` does) to a random free pose of the explored area (within
+//! t_d of a node) at least [`MIN_CARRY_T_D`] × t_d from where it stood, with a random
+//! heading. The route is told nothing. A trial counts as *re-localised* when the route
+//! noticed the misfit, localised again and settled on a correct node (the nearest
+//! recorded one, or one within 0.5 × t_d — the rule of `--from random`), and `frames`
+//! is the number of frames from the teleport to that decision.
+
+use std::path::Path;
+
+use anyhow::Result;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use vg_graph::machine::{Machine, MachineConfig, Trial};
+use vg_graph::{RouteEnd, ViewGraph};
+use vg_sim::{Pose, World};
+
+use crate::harness::{Robot, off_by, run_trial_with};
+use crate::navigation::{
+    Outcome, StartFrom, random_start, recognised_correctly, trial_config, trial_pairs,
+};
+use crate::run_info::{RunInfo, load};
+use vg_node::process::invalid;
+
+/// Frames of the route before the robot is carried off.
+pub const KIDNAP_AFTER_FRAMES: u64 = 30;
+/// The robot is carried at least this many t_d.
+pub const MIN_CARRY_T_D: f64 = 3.0;
+/// Frames after the teleport within which a re-localisation counts (the bound).
+pub const RELOCALISE_WITHIN_FRAMES: u64 = 30;
+
+/// `vg eval kidnap`'s JSON (docs/json.md).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct KidnapResult {
+    /// Teleports made.
+    pub trials: usize,
+    /// Share of teleports after which the route re-localised on a correct node within
+    /// [`RELOCALISE_WITHIN_FRAMES`] frames.
+    pub relocalised_rate: f64,
+    /// Median frames from the teleport to the re-localisation, over the trials that
+    /// re-localised at all (`null`: none did).
+    pub median_frames: Option<f64>,
+    /// Share of teleports the route noticed at all (re-localised, right or wrong, at
+    /// any time).
+    pub noticed_rate: f64,
+    /// Share of trials that still reached their goal by the navigation rule.
+    pub arrived_rate: f64,
+    /// The baseline: the share of teleports after which the node the route believed it
+    /// was at before the teleport would have counted as a correct re-localisation
+    /// (a route that never re-localises scores this).
+    pub unmoved_rate: f64,
+}
+
+/// Runs `trials` kidnappings on the graph in `dir`.
+pub fn run(dir: &Path, trials: usize, seed: u64) -> Result<KidnapResult> {
+    if trials == 0 {
+        return Err(invalid("trials", "be at least 1"));
+    }
+    let (info, world, graph) = load(dir)?;
+    run_on(&info, &world, &graph, trials, seed)
+}
+
+/// Runs `trials` kidnappings on `graph`, learnt in `world` with `info`'s settings.
+pub fn run_on(
+    info: &RunInfo,
+    world: &World,
+    graph: &ViewGraph,
+    trials: usize,
+    seed: u64,
+) -> Result<KidnapResult> {
+    let config = trial_config(info, world, seed)?;
+    let t_d_m = config.t_d_m;
+    let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
+    let mut machine =
+        Machine::for_trials(MachineConfig::new(config, info.rate_hz, 0.0), graph.clone());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6b1d_0a90);
+    let (mut relocalised, mut noticed, mut arrived, mut unmoved) = (0, 0, 0, 0);
+    let mut frames_taken = Vec::new();
+    let pairs = trial_pairs(graph, trials, seed)?;
+    for (id, (a, b)) in pairs.into_iter().enumerate() {
+        let Some((outcome, start)) = Outcome::undriven(graph, a, b, world.diagonal_m()) else {
+            continue;
+        };
+        robot.teleport(start)?;
+        let mut teleported_at: Option<u64> = None;
+        let mut decided: Option<(u64, u64, [f64; 2])> = None;
+        let mut believed_before: Option<u64> = None;
+        let mut carried_to: Option<[f64; 2]> = None;
+        let (report, _) = run_trial_with(
+            &mut robot,
+            &mut machine,
+            id as u64,
+            Trial::Navigate { from: a, target: b },
+            |robot, machine, frame| {
+                let route = machine.trial_route();
+                if teleported_at.is_none() && frame == KIDNAP_AFTER_FRAMES {
+                    let here = robot.sim().pose();
+                    believed_before = route.and_then(|r| r.located());
+                    let to = carry(world, graph, t_d_m, here, &mut rng)?;
+                    robot.carry(to)?;
+                    teleported_at = Some(frame);
+                    carried_to = Some([to.x_m, to.y_m]);
+                } else if let (Some(t0), None, Some(route)) = (teleported_at, decided, route)
+                    && route.relocalised() > 0
+                    && let Some(k) = route.located()
+                {
+                    let p = robot.sim().pose();
+                    decided = Some((k, frame - t0, [p.x_m, p.y_m]));
+                }
+                Ok(())
+            },
+        )?;
+        if let (Some(before), Some(to)) = (believed_before, carried_to)
+            && recognised_correctly(graph, before, to, t_d_m)
+        {
+            unmoved += 1;
+        }
+        if report.relocalised > 0 {
+            noticed += 1;
+        }
+        if let Some((k, frames, at)) = decided
+            && recognised_correctly(graph, k, at, t_d_m)
+        {
+            frames_taken.push(frames as f64);
+            if frames <= RELOCALISE_WITHIN_FRAMES {
+                relocalised += 1;
+            }
+        }
+        let end = RouteEnd::from_state(report.state);
+        if end == Some(RouteEnd::Arrived)
+            && off_by(robot.sim().pose(), outcome.goal) <= outcome.tolerance_m
+        {
+            arrived += 1;
+        }
+    }
+    frames_taken.sort_by(f64::total_cmp);
+    let median = (!frames_taken.is_empty()).then(|| {
+        let n = frames_taken.len();
+        if n % 2 == 1 {
+            frames_taken[n / 2]
+        } else {
+            0.5 * (frames_taken[n / 2 - 1] + frames_taken[n / 2])
+        }
+    });
+    let share = |k: usize| k as f64 / trials as f64;
+    Ok(KidnapResult {
+        trials,
+        relocalised_rate: share(relocalised),
+        median_frames: median,
+        noticed_rate: share(noticed),
+        arrived_rate: share(arrived),
+        unmoved_rate: share(unmoved),
+    })
+}
+
+/// A pose of the explored area at least [`MIN_CARRY_T_D`] × t_d from `here`.
+fn carry(
+    world: &World,
+    graph: &ViewGraph,
+    t_d_m: f64,
+    here: Pose,
+    rng: &mut ChaCha8Rng,
+) -> Result<Pose> {
+    for _ in 0..1000 {
+        let Some((p, _)) = random_start(world, graph, t_d_m, StartFrom::Explored, rng) else {
+            break;
+        };
+        if (p.x_m - here.x_m).hypot(p.y_m - here.y_m) >= MIN_CARRY_T_D * t_d_m {
+            return Ok(p);
+        }
+    }
+    Err(vg_node::process::input(format!(
+        "no pose of the explored area lies {MIN_CARRY_T_D} t_d from the robot to carry it to"
+    )))
+}
