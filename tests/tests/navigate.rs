@@ -193,5 +193,7 @@ fn navigate_goes_to_nodes_names_and_views_and_refuses_bad_goals() {
     let (status, _, stderr) = launch.wait_output(Duration::from_secs(30));
     assert!(status.success(), "{stderr}");
     assert!(services(&prefix).expect("list").is_empty());
+    // vg launch leaves a run.json beside its graph, as vg run does.
+    assert!(out.join("run.json").exists(), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }

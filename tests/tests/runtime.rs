@@ -681,3 +681,54 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
         eprintln!("iox2 is not installed: `cargo install iceoryx2-cli` to check it too");
     }
 }
+
+/// Ctrl-C or SIGTERM to `vg run` after exploration (in the link test): a clean shutdown,
+/// the exit status a shell gives a process the signal ended (130, 143), and a run.json
+/// beside the graph so that `vg eval navigation --dir` takes the graph learnt so far.
+#[test]
+fn an_interrupted_run_exits_130_or_143_and_keeps_an_evaluable_graph() {
+    for (signal, code) in [(Signal::SIGINT, 130), (Signal::SIGTERM, 143)] {
+        let prefix = unique_prefix(&format!("interrupt-{}", code));
+        let dir = temp(&prefix);
+        let out = dir.join("run");
+        let calibration = vg_tests::quick_calibration(&dir);
+        let vg = Proc::start(
+            "vg",
+            &[
+                "run",
+                "--duration",
+                "300",
+                "--trials",
+                "3",
+                "--calibration",
+                s(&calibration),
+                "--prefix",
+                &prefix,
+                "--out",
+                s(&out),
+            ],
+        );
+        wait_for_frame(&prefix, 3300, Duration::from_secs(120));
+        vg.signal(signal);
+        let (status, _, stderr) = vg.wait_output(Duration::from_secs(60));
+        assert_eq!(status.code(), Some(code), "{signal:?}: {stderr}");
+        assert!(out.join("run.json").exists(), "{signal:?}: {stderr}");
+        assert!(services(&prefix).expect("list").is_empty());
+        let (status, nav, stderr) = run(
+            "vg",
+            &[
+                "eval",
+                "navigation",
+                "--dir",
+                s(&out),
+                "--trials",
+                "3",
+                "--json",
+            ],
+            Duration::from_secs(120),
+        );
+        assert!(status.success(), "{stderr}");
+        assert!(nav.contains("success_rate"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

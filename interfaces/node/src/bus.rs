@@ -424,6 +424,41 @@ pub fn wait_timeout(waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool, B
     Ok(!stopping(result))
 }
 
+/// As [`wait_timeout`], saying which request to stop ended the wait: `Ok(None)` when
+/// samples may be ready or the time is up. The WaitSet reports a signal that cut its
+/// wait short as an interrupt whichever it was; iceoryx2's signal handler, which caught
+/// it, says which.
+pub fn wait_timeout_or_stop(
+    waitset: &WaitSet<Ipc>,
+    timeout: Duration,
+) -> Result<Option<crate::process::Interrupted>, BusError> {
+    use crate::process::Interrupted;
+    use iceoryx2::waitset::WaitSetRunResult;
+    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
+    let caught = || match SignalHandler::last_signal() {
+        Some(NonFatalFetchableSignal::Terminate) => Some(Interrupted::Sigterm),
+        Some(NonFatalFetchableSignal::Interrupt) => Some(Interrupted::Sigint),
+        _ => None,
+    };
+    // A signal that came while the process was not waiting.
+    if let Some(signal) = caught() {
+        return Ok(Some(signal));
+    }
+    let result = waitset
+        .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+        .map_err(|e| BusError::Receive {
+            service: "waitset".into(),
+            source: cause(e),
+        })?;
+    Ok(match result {
+        // The WaitSet consumed the signal's record: it came between the check above
+        // and the wait, and which one it was is lost; Ctrl-C is the likelier.
+        WaitSetRunResult::TerminationRequest => Some(Interrupted::Sigint),
+        WaitSetRunResult::Interrupt => Some(caught().unwrap_or(Interrupted::Sigint)),
+        _ => None,
+    })
+}
+
 /// The WaitSet type of every process's event loop.
 pub type Waiter = WaitSet<Ipc>;
 

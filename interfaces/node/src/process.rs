@@ -93,14 +93,39 @@ pub fn parse_args<T: clap::Parser>(bin: &str) -> T {
     })
 }
 
+/// The process was asked to stop, by Ctrl-C (SIGINT) or SIGTERM, before its work was
+/// done. [`exit_with`] exits with 128 + the signal's number, as a shell reports a
+/// process the signal ended (130, 143), so scripts can tell it from a failure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Interrupted {
+    /// Ctrl-C.
+    #[error("interrupted (SIGINT)")]
+    Sigint,
+    /// SIGTERM.
+    #[error("terminated (SIGTERM)")]
+    Sigterm,
+}
+
+impl Interrupted {
+    /// The exit status: 130 for SIGINT, 143 for SIGTERM.
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Interrupted::Sigint => 130,
+            Interrupted::Sigterm => 143,
+        }
+    }
+}
+
 /// Runs `main` and turns its error into one line on stderr and the exit status: 2 for
-/// input errors, 1 for anything else.
+/// input errors, 130/143 when interrupted ([`Interrupted`]), 1 for anything else.
 pub fn exit_with(bin: &str, result: anyhow::Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("{bin}: {}", format!("{e:#}").replace('\n', " "));
-            if is_input(&e) {
+            if let Some(i) = e.downcast_ref::<Interrupted>() {
+                ExitCode::from(i.exit_code())
+            } else if is_input(&e) {
                 ExitCode::from(2)
             } else {
                 ExitCode::FAILURE

@@ -24,7 +24,7 @@ use vg_interfaces::messages::{
     SimControlResponse, SimPose, TrialKind, TrialReport, TrialState,
 };
 use vg_interfaces::{Header, monotonic_ns, topics};
-use vg_node::bus::{Bus, ControlClient, Publisher, Subscriber, Waiter, wait_timeout};
+use vg_node::bus::{Bus, ControlClient, Publisher, Subscriber, Waiter, wait_timeout_or_stop};
 use vg_sim::{Pose, World};
 
 use crate::latency::{Latency, LatencyLog};
@@ -130,16 +130,28 @@ pub fn launch(opts: &DeployOptions) -> Result<()> {
         values.clock.name()
     );
     let node = Bus::open(&values.prefix, "launch-wait").context("joining the bus")?;
+    // Its folder gets a run.json as vg run's has, so its graph can be evaluated.
+    let keep = || {
+        if let Some(said) = keep_run_info(
+            &values.out,
+            &mut run_info(&launch, &values),
+            &values.calibration,
+        ) {
+            eprintln!("{}", said.replacen("[run]", "[launch]", 1));
+        }
+    };
     loop {
         if node.node().wait(Duration::from_millis(100)).is_err() {
             eprintln!("[launch] stopping");
             sup.shutdown();
+            keep();
             return Ok(());
         }
         sup.poll()?;
         if sup.all_done() {
             eprintln!("[launch] every process has ended");
             sup.shutdown();
+            keep();
             return Ok(());
         }
     }
@@ -231,8 +243,8 @@ impl Session<'_> {
     /// Waits up to `timeout` for samples, takes them in, and lets the supervisor reap
     /// and restart. Fails on Ctrl-C / SIGTERM and on a fatal process error.
     fn tick(&mut self, timeout: Duration) -> Result<()> {
-        if !wait_timeout(self.waitset, timeout)? {
-            return Err(anyhow!("interrupted"));
+        if let Some(signal) = wait_timeout_or_stop(self.waitset, timeout)? {
+            return Err(signal.into());
         }
         self.flush();
         while let Some(p) = self.poses.receive()? {
@@ -555,16 +567,8 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         progress,
         log_lines,
     };
-    let mut info = RunInfo {
-        world: d.world.display().to_string(),
-        seed: d.seed,
-        // The classifier's, once the graph process has it.
-        close_threshold: f32::NAN,
-        rate_hz: values.rate_hz,
-        ideal_views: false,
-        strategy: strategy_of(&launch),
-        t_d_m: Some(values.t_d_m),
-    };
+    // The classifier's threshold comes once the graph process has it.
+    let mut info = run_info(&launch, &values);
     let result = (|| -> Result<RunSummary> {
         // Exploration: until the graph process says it has saved the explored graph.
         let mut growth = vec![Growth {
@@ -721,7 +725,17 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
     })();
     s.sup.shutdown();
     s.flush();
-    let summary = result?;
+    let summary = match result {
+        Ok(summary) => summary,
+        Err(e) => {
+            // An interrupted or failed run keeps its work: the graph the graph process
+            // committed can be evaluated (vg eval navigation --dir) with this run.json.
+            if let Some(said) = keep_run_info(&d.out, &mut info, &values.calibration) {
+                progress.line(&said);
+            }
+            return Err(e);
+        }
+    };
     let graph = ViewGraph::load(&d.out.join("graph.bin"), RING)?;
     write_outputs(&d.out, &summary, &info)?;
     Ok(Finished {
@@ -743,6 +757,44 @@ pub struct Finished {
     pub world: World,
     /// Every frame's latency.
     pub latency: LatencyLog,
+}
+
+/// Writes `dir/run.json` for a run that did not finish (or a `vg launch`), once there
+/// is a graph to evaluate and a calibration to read its classifier from; returns what it
+/// did, to be said.
+fn keep_run_info(dir: &Path, info: &mut RunInfo, calibration: &Path) -> Option<String> {
+    if !dir.join("graph.bin").exists() {
+        return None;
+    }
+    let c = Calibration::load(calibration).ok()?;
+    info.close_threshold = c.threshold;
+    let written = serde_json::to_string_pretty(info)
+        .map_err(anyhow::Error::from)
+        .and_then(|text| {
+            vg_interfaces::codec::write_atomic(&dir.join("run.json"), text.as_bytes())
+                .map_err(anyhow::Error::from)
+        });
+    Some(match written {
+        Ok(()) => format!(
+            "[run] {}/run.json written: the graph so far can be evaluated",
+            dir.display()
+        ),
+        Err(e) => format!("[run] {}/run.json not written: {e}", dir.display()),
+    })
+}
+
+/// The run.json of a deployment: the classifier's threshold is filled in from its
+/// calibration when there is one.
+fn run_info(launch: &Launch, values: &Values) -> RunInfo {
+    RunInfo {
+        world: values.world.display().to_string(),
+        seed: values.seed,
+        close_threshold: f32::NAN,
+        rate_hz: values.rate_hz,
+        ideal_views: false,
+        strategy: strategy_of(launch),
+        t_d_m: Some(values.t_d_m),
+    }
 }
 
 /// Writes run.json and summary.json into `dir` (graph.bin is the graph process's own).
