@@ -96,8 +96,14 @@ fn collect(
 impl Proc {
     /// Starts binary `name` with `args` in the workspace folder.
     pub fn start(name: &str, args: &[&str]) -> Proc {
+        Proc::start_env(name, args, &[])
+    }
+
+    /// As [`Proc::start`], with environment variables `env` set.
+    pub fn start_env(name: &str, args: &[&str], env: &[(&str, &str)]) -> Proc {
         let mut child = Command::new(bin(name))
             .args(args)
+            .envs(env.iter().copied())
             .current_dir(workspace())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())

@@ -136,6 +136,26 @@ fn launch_stops_everything_on_ctrl_c_and_leaves_nothing_behind() {
         assert!(names.contains(&exe), "{exe} among {names:?}");
     }
     assert!(!services(&prefix).expect("list").is_empty());
+    // A second deployment asking for the prefix this one holds is refused before it
+    // starts anything: one line naming the prefix, exit 2.
+    let (status, _, stderr) = run(
+        "vg",
+        &[
+            "launch",
+            "launch/sim.toml",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out.join("second")),
+        ],
+        Duration::from_secs(30),
+    );
+    assert_eq!(status.code(), Some(2), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains(&prefix) && stderr.contains("running deployment"),
+        "{stderr}"
+    );
     launch.signal(Signal::SIGINT);
     let (status, _, stderr) = launch.wait_output(Duration::from_secs(20));
     assert!(status.success(), "{status:?}: {stderr}");
@@ -146,6 +166,43 @@ fn launch_stops_everything_on_ctrl_c_and_leaves_nothing_behind() {
     assert!(left.is_empty(), "services left behind: {left:?}");
     // The graph process saved what it had learnt on the way out.
     assert!(out.join("graph.bin").exists());
+}
+
+/// Without --prefix, a second `vg launch` finds the default prefix taken and takes the
+/// next free one, saying which; the two deployments never share a topic. (The default
+/// is `vg-$USER`: the test gives each launch a `USER` of its own.)
+#[test]
+fn a_second_launch_without_a_prefix_takes_a_fresh_one() {
+    let user = unique_prefix("user");
+    let out = temp(&user);
+    let start = |name: &str| {
+        Proc::start_env(
+            "vg",
+            &["launch", "launch/sim.toml", "--out", s(&out.join(name))],
+            &[("USER", user.as_str())],
+        )
+    };
+    let (first, second) = (format!("vg-{user}"), format!("vg-{user}-2"));
+    let a = start("a");
+    wait_for_frame(&first, 20, Duration::from_secs(60));
+    let b = start("b");
+    wait_for_frame(&second, 20, Duration::from_secs(60));
+    for p in [&a, &b] {
+        p.signal(Signal::SIGINT);
+    }
+    let (status, _, stderr_b) = b.wait_output(Duration::from_secs(30));
+    assert!(status.success(), "{stderr_b}");
+    assert!(
+        stderr_b.contains(&format!("this one is {second}")),
+        "{stderr_b}"
+    );
+    let (status, _, stderr_a) = a.wait_output(Duration::from_secs(30));
+    assert!(status.success(), "{stderr_a}");
+    assert!(!stderr_a.contains("in use"), "{stderr_a}");
+    for p in [&first, &second] {
+        assert!(services(p).expect("list").is_empty(), "{p} left services");
+    }
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// The `stage` names of a latency report's `stages`, in order.

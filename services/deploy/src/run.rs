@@ -63,8 +63,12 @@ pub struct DeployOptions {
 }
 
 /// A launch file checked and its placeholders' values worked out: everything that can
-/// be wrong with the input is found here, before any process starts.
-pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, Values, World)> {
+/// be wrong with the input is found here, before any process starts. The prefix is
+/// held (the lock) until the caller drops it.
+pub fn prepare(
+    opts: &DeployOptions,
+    default_prefix: String,
+) -> Result<(Launch, Values, World, PrefixLock)> {
     let launch = Launch::load(&opts.launch)?;
     let world = vg_eval::world::load_world(&opts.world)?;
     if opts.duration_s.is_nan() || opts.duration_s <= 0.0 {
@@ -80,6 +84,7 @@ pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, 
             "--prefix {prefix:?}: use letters, digits and - _ / ."
         )));
     }
+    let (prefix, lock) = free_prefix(prefix, opts.prefix.is_some())?;
     std::fs::create_dir_all(&opts.out)
         .map_err(|e| input(format!("{}: cannot create: {e}", opts.out.display())))?;
     let clock = opts.clock.unwrap_or(launch.file.clock);
@@ -113,13 +118,78 @@ pub fn prepare(opts: &DeployOptions, default_prefix: String) -> Result<(Launch, 
         clock,
         rate_hz,
     };
-    Ok((launch, values, world))
+    Ok((launch, values, world, lock))
+}
+
+/// A deployment's hold on its prefix: an exclusive `flock` on a file named after it in
+/// the temporary folder, held for the deployment's life (the kernel lets go when the
+/// process dies, however it dies). The file holds the holder's pid, for the message.
+#[derive(Debug)]
+pub struct PrefixLock {
+    _lock: nix::fcntl::Flock<std::fs::File>,
+}
+
+impl PrefixLock {
+    /// Takes the lock on `prefix`, or says who holds it (`Ok(Err(pid))`).
+    fn take(prefix: &str) -> Result<std::result::Result<PrefixLock, String>> {
+        use std::io::{Read, Seek, Write};
+        let dir = std::env::temp_dir().join("viewgraph-prefixes");
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let path = dir.join(format!("{}.lock", prefix.replace('/', "%")));
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        match nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock) {
+            Ok(mut lock) => {
+                lock.set_len(0)?;
+                lock.rewind()?;
+                write!(lock, "{}", std::process::id())?;
+                Ok(Ok(PrefixLock { _lock: lock }))
+            }
+            Err((mut file, _)) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                Ok(Err(holder.trim().to_owned()))
+            }
+        }
+    }
+}
+
+/// Two deployments on one prefix would see each other's samples: a prefix asked for
+/// that a running deployment holds is refused (one line, exit 2); the default prefix,
+/// when taken, gives way to the first free `{prefix}-2`, `-3`, … (said on stderr).
+fn free_prefix(prefix: String, asked: bool) -> Result<(String, PrefixLock)> {
+    let holder = match PrefixLock::take(&prefix)? {
+        Ok(lock) => return Ok((prefix, lock)),
+        Err(holder) => holder,
+    };
+    if asked {
+        return Err(input(format!(
+            "--prefix {prefix}: a running deployment holds it (pid {holder}); stop it or give another prefix"
+        )));
+    }
+    for k in 2..100 {
+        let candidate = format!("{prefix}-{k}");
+        if let Ok(lock) = PrefixLock::take(&candidate)? {
+            eprintln!(
+                "[launch] prefix {prefix} is held by a running deployment (pid {holder}): this one is {candidate} (give --prefix {candidate} to vg topic, trace, navigate)"
+            );
+            return Ok((candidate, lock));
+        }
+    }
+    Err(input(format!(
+        "prefixes {prefix} to {prefix}-99 are all held by running deployments: give --prefix"
+    )))
 }
 
 /// `vg launch`: starts the deployment and supervises it until Ctrl-C or SIGTERM (or
 /// until every process has ended for good).
 pub fn launch(opts: &DeployOptions) -> Result<()> {
-    let (launch, values, _) = prepare(opts, topics::default_prefix())?;
+    let (launch, values, _, _lock) = prepare(opts, topics::default_prefix())?;
     let log: LogSink = Arc::new(|line: &str| eprintln!("{line}"));
     let mut sup = Supervisor::start(launch.commands(&values), &values.prefix, log)?;
     eprintln!(
@@ -501,7 +571,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         return Err(invalid("trials", "be at least 1"));
     }
     let own = format!("{}-run{}", topics::default_prefix(), std::process::id());
-    let (launch, values, world) = prepare(d, own)?;
+    let (launch, values, world, _lock) = prepare(d, own)?;
     // A fresh run: no graph, journal, calibration or simulator state of an earlier one
     // is resumed.
     let mut stale = vec!["graph.bin", "graph.journal", "sim.state", "exploring.json"];

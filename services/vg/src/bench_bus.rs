@@ -642,7 +642,7 @@ pub fn bench_loop(
         calibration: Some(calibration_file),
         calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
     };
-    let (launch, values, _) = vg_deploy::run::prepare(&opts, prefix.clone())?;
+    let (launch, values, _, _lock) = vg_deploy::run::prepare(&opts, prefix.clone())?;
     progress(&format!("vg bench loop: the deployment, {seconds} s"));
     let log: vg_deploy::launch::LogSink = std::sync::Arc::new(|l: &str| eprintln!("{l}"));
     let mut sup = vg_deploy::launch::Supervisor::start(launch.commands(&values), &prefix, log)?;
