@@ -324,13 +324,19 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
         [("sim", 0), ("unwarp", 0), ("homing", 0), ("graph", 0)].map(|(n, r)| (n.to_owned(), r))
     );
     // The report of vg run is a vg explore folder too.
+    assert_evaluable(&run_dir);
+    assert!(services(&prefix).expect("list").is_empty());
+}
+
+/// `vg eval navigation --dir` takes the folder's graph (3 trials).
+fn assert_evaluable(dir: &Path) {
     let (status, nav, stderr) = run(
         "vg",
         &[
             "eval",
             "navigation",
             "--dir",
-            s(&run_dir),
+            s(dir),
             "--trials",
             "3",
             "--json",
@@ -339,7 +345,6 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
     );
     assert!(status.success(), "{stderr}");
     assert!(nav.contains("success_rate"));
-    assert!(services(&prefix).expect("list").is_empty());
 }
 
 /// When a kill falls.
@@ -771,21 +776,7 @@ fn an_interrupted_run_exits_130_or_143_and_keeps_an_evaluable_graph() {
         assert_eq!(status.code(), Some(code), "{signal:?}: {stderr}");
         assert!(out.join("run.json").exists(), "{signal:?}: {stderr}");
         assert!(services(&prefix).expect("list").is_empty());
-        let (status, nav, stderr) = run(
-            "vg",
-            &[
-                "eval",
-                "navigation",
-                "--dir",
-                s(&out),
-                "--trials",
-                "3",
-                "--json",
-            ],
-            Duration::from_secs(120),
-        );
-        assert!(status.success(), "{stderr}");
-        assert!(nav.contains("success_rate"));
+        assert_evaluable(&out);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -413,15 +413,22 @@ pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
     Ok(names.into_iter().collect())
 }
 
-/// As [`wait`], for at most `timeout`.
-pub fn wait_timeout(waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool, BusError> {
-    let result = waitset
+/// One wait of `waitset`, for at most `timeout`.
+fn wait_once(
+    waitset: &WaitSet<Ipc>,
+    timeout: Duration,
+) -> Result<iceoryx2::waitset::WaitSetRunResult, BusError> {
+    waitset
         .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
         .map_err(|e| BusError::Receive {
             service: "waitset".into(),
             source: cause(e),
-        })?;
-    Ok(!stopping(result))
+        })
+}
+
+/// As [`wait`], for at most `timeout`.
+pub fn wait_timeout(waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool, BusError> {
+    Ok(!stopping(wait_once(waitset, timeout)?))
 }
 
 /// As [`wait_timeout`], saying which request to stop ended the wait: `Ok(None)` when
@@ -444,13 +451,7 @@ pub fn wait_timeout_or_stop(
     if let Some(signal) = caught() {
         return Ok(Some(signal));
     }
-    let result = waitset
-        .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
-        .map_err(|e| BusError::Receive {
-            service: "waitset".into(),
-            source: cause(e),
-        })?;
-    Ok(match result {
+    Ok(match wait_once(waitset, timeout)? {
         // The WaitSet consumed the signal's record: it came between the check above
         // and the wait, and which one it was is lost; Ctrl-C is the likelier.
         WaitSetRunResult::TerminationRequest => Some(Interrupted::Sigint),

@@ -37,12 +37,10 @@ pub struct HomingBench {
     pub prepare_us: f64,
 }
 
-/// Times both searches on `inputs` random pairs of views of `world`.
-pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> Result<HomingBench> {
-    let source = ViewSource::default();
-    let mut maker = ViewMaker::new(world.clone(), &source, seed)?;
+/// Random free poses of `world` (3 cm from walls and obstacles), any heading.
+fn free_poses(world: &World, seed: u64) -> impl FnMut() -> Pose + '_ {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut free = || loop {
+    move || loop {
         let p = Pose::new(
             rng.random_range(0.0..world.width_m),
             rng.random_range(0.0..world.depth_m),
@@ -51,7 +49,14 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         if world.is_free(p.position(), 0.03) {
             return p;
         }
-    };
+    }
+}
+
+/// Times both searches on `inputs` random pairs of views of `world`.
+pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> Result<HomingBench> {
+    let source = ViewSource::default();
+    let mut maker = ViewMaker::new(world.clone(), &source, seed)?;
+    let mut free = free_poses(world, seed);
     let grid = HomingGrid::for_ring(source.samples);
     let (mut naive, mut fast, mut prep) = (Vec::new(), Vec::new(), Vec::new());
     let mut same = true;
@@ -120,17 +125,7 @@ pub fn place(
 ) -> Result<PlaceBench> {
     let source = ViewSource::default();
     let mut maker = ViewMaker::new(world.clone(), &source, seed)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut free = || loop {
-        let p = Pose::new(
-            rng.random_range(0.0..world.width_m),
-            rng.random_range(0.0..world.depth_m),
-            rng.random_range(0.0..TAU),
-        );
-        if world.is_free(p.position(), 0.03) {
-            return p;
-        }
-    };
+    let mut free = free_poses(world, seed);
     let (nodes, queries, k) = (nodes.max(1), queries.max(1), k.max(1));
     let mut index = ViewIndex::new();
     for _ in 0..nodes {

@@ -16,13 +16,13 @@ use anyhow::Result;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use vg_graph::machine::{Machine, MachineConfig, Trial};
+use vg_graph::machine::Trial;
 use vg_graph::{RouteEnd, ViewGraph};
 use vg_sim::{Pose, World};
 
-use crate::harness::{Robot, off_by, run_trial_with};
+use crate::harness::{off_by, run_trial_with};
 use crate::navigation::{
-    Outcome, StartFrom, random_start, recognised_correctly, trial_config, trial_pairs,
+    Outcome, StartFrom, random_start, recognised_correctly, trial_pairs, trial_rig,
 };
 use crate::run_info::{RunInfo, load};
 use vg_node::process::invalid;
@@ -73,11 +73,7 @@ pub fn run_on(
     trials: usize,
     seed: u64,
 ) -> Result<KidnapResult> {
-    let config = trial_config(info, world, seed)?;
-    let t_d_m = config.t_d_m;
-    let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
-    let mut machine =
-        Machine::for_trials(MachineConfig::new(config, info.rate_hz, 0.0), graph.clone());
+    let (t_d_m, mut robot, mut machine) = trial_rig(info, world, graph, seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6b1d_0a90);
     let (mut relocalised, mut noticed, mut arrived, mut unmoved) = (0, 0, 0, 0);
     let mut frames_taken = Vec::new();

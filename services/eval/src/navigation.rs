@@ -243,6 +243,21 @@ pub fn recognised_correctly(graph: &ViewGraph, named: u64, xy: [f64; 2], t_d_m: 
     nearest == Some(named) || near
 }
 
+/// What trials on `graph` run on: the classifier's t_d (m), the simulated robot, and
+/// the graph's state machine taking trials.
+pub fn trial_rig(
+    info: &RunInfo,
+    world: &World,
+    graph: &ViewGraph,
+    seed: u64,
+) -> Result<(f64, Robot, Machine)> {
+    let config = trial_config(info, world, seed)?;
+    let t_d_m = config.t_d_m;
+    let robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
+    let machine = Machine::for_trials(MachineConfig::new(config, info.rate_hz, 0.0), graph.clone());
+    Ok((t_d_m, robot, machine))
+}
+
 /// Trials from random poses, the robot told only the goal: see the module
 /// documentation.
 pub fn run_from_random(
@@ -253,11 +268,7 @@ pub fn run_from_random(
     seed: u64,
     from: StartFrom,
 ) -> Result<NavigationResult> {
-    let config = trial_config(info, world, seed)?;
-    let t_d_m = config.t_d_m;
-    let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
-    let mut machine =
-        Machine::for_trials(MachineConfig::new(config, info.rate_hz, 0.0), graph.clone());
+    let (t_d_m, mut robot, mut machine) = trial_rig(info, world, graph, seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f5a_2700);
     let mut outcomes = Vec::new();
     let (mut correct, mut guessed) = (0, 0);

@@ -46,3 +46,14 @@ pub use strategy::Strategy;
 pub fn angle_between(a: f64, b: f64) -> f64 {
     vg_vision::wrap_pi(a - b).abs()
 }
+
+/// A smooth ring of 16 samples, distinct for each `k`: the views of the unit tests.
+#[cfg(test)]
+pub(crate) fn test_ring(k: usize) -> Vec<f32> {
+    (0..16)
+        .map(|i| {
+            let a = std::f32::consts::TAU * i as f32 / 16.0;
+            ((1 + k % 3) as f32 * a + k as f32).sin() * 0.8 + 0.2 * (k as f32 * a).cos()
+        })
+        .collect()
+}

@@ -443,15 +443,7 @@ mod tests {
     use super::*;
     use crate::{EdgeKind, Strategy};
 
-    /// A smooth ring of 16 samples, distinct for each `k`.
-    fn ring(k: usize) -> Vec<f32> {
-        (0..16)
-            .map(|i| {
-                let a = std::f32::consts::TAU * i as f32 / 16.0;
-                ((1 + k % 3) as f32 * a + k as f32).sin() * 0.8 + 0.2 * (k as f32 * a).cos()
-            })
-            .collect()
-    }
+    use crate::test_ring as ring;
 
     fn config(close: f32) -> LearnerConfig {
         LearnerConfig::new(close, 0.1, Strategy::parse("default").expect("strategy"), 5)

@@ -603,14 +603,7 @@ mod tests {
     use super::*;
     use crate::{EdgeKind, Strategy};
 
-    fn ring(k: usize) -> Vec<f32> {
-        (0..16)
-            .map(|i| {
-                let a = std::f32::consts::TAU * i as f32 / 16.0;
-                ((1 + k % 3) as f32 * a + k as f32).sin() * 0.8 + 0.2 * (k as f32 * a).cos()
-            })
-            .collect()
-    }
+    use crate::test_ring as ring;
 
     /// A chain 0 – 1 – … – 5 of distinct snapshots, and a configuration whose close
     /// threshold is half the smallest distance between two of them.
