@@ -189,6 +189,16 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
     }
     recorder.signal(Signal::SIGKILL);
     let _ = recorder.wait_output(Duration::from_secs(10));
+    // Camera frames replayed beside the live simulator would mix two cameras: refused,
+    // one line, exit 2.
+    let (status, _, err) = run(
+        "vg",
+        &["replay", s(&file), "--prefix", &prefix, "--wait-s", "0"],
+        Duration::from_secs(60),
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("live camera"), "{err}");
     drop(launch);
     let rec = Recording::read(&file).expect("a cut recording reads");
     assert!(!rec.complete);

@@ -169,7 +169,8 @@ fn launch_stops_everything_on_ctrl_c_and_leaves_nothing_behind() {
 }
 
 /// Without --prefix, a second `vg launch` finds the default prefix taken and takes the
-/// next free one, saying which; the two deployments never share a topic. (The default
+/// next free one, saying which; the two deployments never share a topic, and `vg ps`
+/// lists both. (The default
 /// is `vg-$USER`: the test gives each launch a `USER` of its own.)
 #[test]
 fn a_second_launch_without_a_prefix_takes_a_fresh_one() {
@@ -187,6 +188,26 @@ fn a_second_launch_without_a_prefix_takes_a_fresh_one() {
     wait_for_frame(&first, 20, Duration::from_secs(60));
     let b = start("b");
     wait_for_frame(&second, 20, Duration::from_secs(60));
+    // vg ps lists both, each with its holder's pid and the processes it started.
+    let (status, stdout, stderr) = run("vg", &["ps", "--json"], Duration::from_secs(30));
+    assert!(status.success(), "{stderr}");
+    let listed: serde_json::Value = serde_json::from_str(&stdout).expect("vg ps --json");
+    for (prefix, holder) in [(&first, &a), (&second, &b)] {
+        let d = listed
+            .as_array()
+            .and_then(|l| l.iter().find(|d| d["prefix"] == prefix.as_str()))
+            .unwrap_or_else(|| panic!("{prefix} not in {stdout}"));
+        assert_eq!(d["pid"], holder.pid(), "{stdout}");
+        let names: Vec<&str> = d["processes"]
+            .as_array()
+            .expect("processes")
+            .iter()
+            .filter_map(|m| m["name"].as_str())
+            .collect();
+        for exe in ["vg-driver-sim", "vg-unwarp", "vg-homing", "vg-graph"] {
+            assert!(names.contains(&exe), "{exe} not among {names:?}");
+        }
+    }
     for p in [&a, &b] {
         p.signal(Signal::SIGINT);
     }

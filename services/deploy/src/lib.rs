@@ -24,4 +24,5 @@
 pub mod latency;
 pub mod launch;
 pub mod navigate;
+pub mod prefix;
 pub mod run;

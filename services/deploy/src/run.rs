@@ -29,6 +29,7 @@ use vg_sim::{Pose, World};
 
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
+use crate::prefix::PrefixLock;
 use vg_eval::harness::{Growth, LOOP_T_D, RING, off_by};
 use vg_eval::link_test::{self, LinkTest, TryOutcome};
 use vg_eval::navigation::{NavigationResult, Outcome, trial_pairs};
@@ -119,44 +120,6 @@ pub fn prepare(
         rate_hz,
     };
     Ok((launch, values, world, lock))
-}
-
-/// A deployment's hold on its prefix: an exclusive `flock` on a file named after it in
-/// the temporary folder, held for the deployment's life (the kernel lets go when the
-/// process dies, however it dies). The file holds the holder's pid, for the message.
-#[derive(Debug)]
-pub struct PrefixLock {
-    _lock: nix::fcntl::Flock<std::fs::File>,
-}
-
-impl PrefixLock {
-    /// Takes the lock on `prefix`, or says who holds it (`Ok(Err(pid))`).
-    fn take(prefix: &str) -> Result<std::result::Result<PrefixLock, String>> {
-        use std::io::{Read, Seek, Write};
-        let dir = std::env::temp_dir().join("viewgraph-prefixes");
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join(format!("{}.lock", prefix.replace('/', "%")));
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        match nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock) {
-            Ok(mut lock) => {
-                lock.set_len(0)?;
-                lock.rewind()?;
-                write!(lock, "{}", std::process::id())?;
-                Ok(Ok(PrefixLock { _lock: lock }))
-            }
-            Err((mut file, _)) => {
-                let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
-                Ok(Err(holder.trim().to_owned()))
-            }
-        }
-    }
 }
 
 /// Two deployments on one prefix would see each other's samples: a prefix asked for

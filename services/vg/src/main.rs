@@ -39,6 +39,13 @@ enum Command {
     Run(cli::deploy::RunArgs),
     /// Starts and supervises the processes a launch file names, until Ctrl-C.
     Launch(cli::deploy::LaunchArgs),
+    /// The deployments running on this machine: prefix, the holder's pid, uptime, the
+    /// processes it started.
+    Ps {
+        /// Print one JSON array on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Go to a node, a named place or a view, from wherever the robot of a running
     /// deployment stands: it recognises its start, plans and drives.
     Navigate(cli::deploy::NavigateArgs),
@@ -89,6 +96,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(a) => cli::deploy::run(a),
         Command::Launch(a) => cli::deploy::launch(a),
+        Command::Ps { json } => cli::deploy::ps(json),
         Command::Navigate(a) => cli::deploy::navigate(a),
         Command::Trace(a) => cli::bus::trace(a),
         Command::Record(a) => cli::bus::record(a),

@@ -345,6 +345,7 @@ pub fn replay(
     only: Option<&str>,
     from_seq: u64,
     wait_s: f64,
+    force: bool,
 ) -> Result<ReplaySummary> {
     if !(speed.is_finite() && speed > 0.0) {
         return Err(input("--speed must be a positive number"));
@@ -367,6 +368,24 @@ pub fn replay(
         None => vec![true; rec.topics.len()],
     };
     let bus = Bus::open(prefix, "replay")?;
+    // Replay takes the camera's place: beside a live camera the stages would see two
+    // cameras' frames interleaved.
+    let camera = topics::CAMERA_FRAME.name;
+    let replays_camera = rec
+        .topics
+        .iter()
+        .zip(&wanted)
+        .any(|(t, w)| *w && t == camera);
+    if replays_camera
+        && !force
+        && let Some((publishers, _)) = bus.topic_ports(&topics::CAMERA_FRAME)?
+        && publishers > 0
+    {
+        return Err(input(format!(
+            "{prefix}: a live camera already publishes {camera} ({publishers} publisher{}); stop it, replay other --topics, or give --force",
+            if publishers == 1 { "" } else { "s" }
+        )));
+    }
     let mut outlets = Outlets::new(&rec.topics);
     // Open the publishers first and give subscribers a moment to connect, so that the
     // first samples are not sent to nobody.

@@ -64,6 +64,10 @@ pub struct ReplayArgs {
     /// Seconds to wait for subscribers before the first sample.
     #[arg(long, default_value_t = 5.0)]
     pub wait_s: f64,
+    /// Replay camera frames even where a live camera (a simulator or driver) already
+    /// publishes them: the subscribers then see both.
+    #[arg(long)]
+    pub force: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -188,6 +192,7 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
         a.topics.as_deref(),
         a.from_seq,
         a.wait_s,
+        a.force,
     )?;
     report(a.json, &r, |r| {
         format!(

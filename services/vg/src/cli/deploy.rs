@@ -249,3 +249,30 @@ pub fn navigate(a: NavigateArgs) -> Result<()> {
         }
     }
 }
+
+/// `vg ps`: one line per live deployment, or a JSON array.
+pub fn ps(json: bool) -> Result<()> {
+    let list = vg_deploy::prefix::deployments()?;
+    if json {
+        println!("{}", serde_json::to_string(&list)?);
+        return Ok(());
+    }
+    if list.is_empty() {
+        println!("no deployment is running");
+    }
+    for d in &list {
+        let procs: Vec<String> = d
+            .processes
+            .iter()
+            .map(|m| format!("{} ({})", m.name, m.pid))
+            .collect();
+        println!(
+            "{}  pid {}  up {:.0} s  {}",
+            d.prefix,
+            d.pid,
+            d.uptime_s,
+            procs.join(", ")
+        );
+    }
+    Ok(())
+}
