@@ -32,7 +32,9 @@ use vg_node::process::input;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
-    /// Frame k+1 only after the motion command for frame k: deterministic.
+    /// Frame k+1 only after the motion command for frame k: exploration is
+    /// deterministic (one graph.bin per seed); trials `vg run` starts over the bus are
+    /// not repeatable to the frame.
     Lockstep,
     /// The camera at its rate against the wall clock.
     Realtime,
