@@ -511,8 +511,9 @@ impl ViewIndex {
         }
         let q = self.plan.magnitudes(query);
         let q_band = self.band.view(query);
-        // Each view's bound of the squared distance at every shift (band-limited), and
-        // its key: the lowest of them, or the rotation-invariant bound if higher.
+        // Each view's key: a lower bound of its squared distance over all shifts — the
+        // band-limited bound of harmonics 0–2 (or, for rings too short to have them, the
+        // rotation-invariant spectral bound).
         let n = self.n;
         let banded = self.band.k > 0;
         let mut row = vec![0.0f32; n];
