@@ -24,7 +24,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vg_graph::learner::LearnerConfig;
-use vg_graph::machine::{Machine, MachineConfig, Trial};
+use vg_graph::machine::{Machine, MachineConfig, Report, Trial};
 use vg_graph::{RouteEnd, Strategy, ViewGraph};
 use vg_sim::{Pose, World};
 
@@ -324,11 +324,7 @@ pub fn run_from_random(
         if recognised_correctly(graph, guess, at, t_d_m) {
             guessed += 1;
         }
-        outcome.end = RouteEnd::from_state(report.state).unwrap_or(RouteEnd::Lost);
-        outcome.off_m = off_by(robot.sim().pose(), outcome.goal);
-        outcome.driven_m = report.driven_m;
-        outcome.replans = report.replans;
-        outcome.relocalised = report.relocalised;
+        outcome.ended(&report, robot.sim().pose());
         outcomes.push(outcome);
     }
     let mut result = NavigationResult::from_outcomes(world, &outcomes);
@@ -346,10 +342,7 @@ pub fn run_on(
     trials: usize,
     seed: u64,
 ) -> Result<NavigationResult> {
-    let config = trial_config(info, world, seed)?;
-    let mut robot = Robot::new(world.clone(), seed, info.rate_hz, info.ideal_views)?;
-    let mut machine =
-        Machine::for_trials(MachineConfig::new(config, info.rate_hz, 0.0), graph.clone());
+    let (_, mut robot, mut machine) = trial_rig(info, world, graph, seed)?;
     let mut outcomes = Vec::new();
     for (id, (a, b)) in trial_pairs(graph, trials, seed)?.into_iter().enumerate() {
         let Some((mut outcome, start)) = Outcome::undriven(graph, a, b, world.diagonal_m()) else {
@@ -360,11 +353,7 @@ pub fn run_on(
             robot.teleport(start)?;
             let trial = Trial::Navigate { from: a, target: b };
             let (report, _) = run_trial(&mut robot, &mut machine, id as u64, trial)?;
-            outcome.end = RouteEnd::from_state(report.state).unwrap_or(RouteEnd::Lost);
-            outcome.off_m = off_by(robot.sim().pose(), outcome.goal);
-            outcome.driven_m = report.driven_m;
-            outcome.replans = report.replans;
-            outcome.relocalised = report.relocalised;
+            outcome.ended(&report, robot.sim().pose());
         }
         outcomes.push(outcome);
     }
@@ -454,6 +443,15 @@ pub struct Outcome {
 }
 
 impl Outcome {
+    /// Takes in how the driven trial ended: its report, and the pose it left the robot in.
+    pub fn ended(&mut self, report: &Report, at: Pose) {
+        self.end = RouteEnd::from_state(report.state).unwrap_or(RouteEnd::Lost);
+        self.off_m = off_by(at, self.goal);
+        self.driven_m = report.driven_m;
+        self.replans = report.replans;
+        self.relocalised = report.relocalised;
+    }
+
     /// A trial from node `a` to node `b` before it is driven (`NoPath`, infinitely far
     /// off), and the start pose: `a`'s recorded one. `None` when either node has no
     /// recorded pose.
