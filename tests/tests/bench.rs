@@ -1,4 +1,4 @@
-//! The transport benchmarks run as a user runs them, and say what they measured. Their
+//! The benchmarks run as a user runs them, and say what they measured. Their
 //! figures are not judged here (these machines are shared and noisy): the README quotes
 //! release-build medians measured with the same commands.
 
@@ -57,4 +57,30 @@ fn bench_loop_measures_the_deployment_and_the_header_ring() {
     );
     assert!(lp > 10.0 && ring > 10.0, "{out}");
     assert!((r["ratio"].as_f64().expect("ratio") - lp / ring).abs() < 1e-9);
+}
+
+#[test]
+fn bench_place_finds_what_computing_every_distance_finds() {
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "bench",
+            "place",
+            "--nodes",
+            "300",
+            "--queries",
+            "20",
+            "--json",
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(status.success(), "{err}");
+    let r: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+    assert_eq!(r["nodes"], 300);
+    assert_eq!(r["k"], 5);
+    // The pruned search is exact: the same five views, in the same order, every time.
+    assert_eq!(r["same_result"], true, "{out}");
+    for key in ["pruned_us", "brute_us", "speedup"] {
+        assert!(r[key].as_f64().expect(key) > 0.0, "{key}: {out}");
+    }
 }
