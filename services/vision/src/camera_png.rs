@@ -156,4 +156,35 @@ mod tests {
         ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
+    proptest::proptest! {
+        /// A damaged picture (bytes flipped, cut short) reads or is refused — never a
+        /// panic, never an allocation beyond a camera frame's.
+        #[test]
+        fn a_damaged_png_reads_or_is_refused(
+            flips in proptest::collection::vec((0usize..4000, 0u8..=255), 0..8),
+            cut in 0usize..4000,
+            width in 1u32..64,
+            height in 1u32..64,
+        ) {
+            let dir = std::env::temp_dir().join(format!("vg-png-fuzz-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let path = dir.join(format!("{width}x{height}-{cut}.png"));
+            let pixels: Vec<u8> = (0..width * height).map(|i| (i * 31 % 251) as u8).collect();
+            write(&path, width, height, &pixels).unwrap();
+            let mut bytes = std::fs::read(&path).unwrap();
+            let len = bytes.len().max(1);
+            for (at, x) in &flips {
+                if let Some(b) = bytes.get_mut(*at % len) {
+                    *b ^= x;
+                }
+            }
+            bytes.truncate(cut.max(1).min(bytes.len()));
+            std::fs::write(&path, &bytes).unwrap();
+            if let Ok(image) = read(&path) {
+                proptest::prop_assert_eq!(image.pixels.len(), (image.width * image.height) as usize);
+                proptest::prop_assert!(image.pixels.len() <= MAX_FRAME_PIXELS);
+            }
+            let _ = std::fs::remove_file(&path);
+        }
+    }
 }
