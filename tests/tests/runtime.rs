@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use vg_graph::ViewGraph;
+use vg_interfaces::messages::TrialKind;
 use vg_interfaces::{monotonic_ns, topics};
 use vg_node::bus::{Bus, services};
 use vg_tests::{Proc, alive, launch, run, unique_prefix, workspace};
@@ -377,17 +378,52 @@ enum Phase {
     Calibrating,
     /// Frame 3300, 300 frames into the link test (a classifier given).
     LinkTest,
+    /// As the first navigation trial is handed to the graph process.
+    Navigation,
+}
+
+/// Waits until a `graph/command` of `kind` goes out on `prefix`.
+fn wait_for_command(prefix: &str, kind: TrialKind, timeout: Duration) {
+    let bus = Bus::open(prefix, "test-commands").expect("bus");
+    let commands = bus
+        .subscriber(&topics::GRAPH_COMMAND)
+        .expect("the command subscriber");
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Some(c) = commands
+            .receive_timeout(Duration::from_millis(100))
+            .expect("receive")
+            && c.kind == kind as u32
+        {
+            return;
+        }
+    }
+    panic!("no {kind:?} command on {prefix} within {timeout:?}");
 }
 
 /// Runs `vg run`, kills `exe` with SIGKILL in `phase`, and checks that the run
 /// completes, counts the restart, and keeps every node and link committed before the
 /// kill.
 fn survive_kill(exe: &str, name: &str, phase: Phase) {
+    survive_kill_in("launch/sim.toml", exe, name, phase);
+}
+
+/// [`survive_kill`] with the processes of `launch_file`.
+fn survive_kill_in(launch_file: &str, exe: &str, name: &str, phase: Phase) {
     let prefix = unique_prefix(&format!("kill-{name}"));
     let dir = temp(&prefix);
     let out = dir.join("run");
     let calibration = vg_tests::quick_calibration(&dir);
-    let mut args = vec!["run", "--duration", "300", "--trials", "3"];
+    let launch_path = workspace().join(launch_file);
+    let mut args = vec![
+        "run",
+        "--launch",
+        s(&launch_path),
+        "--duration",
+        "300",
+        "--trials",
+        "3",
+    ];
     if phase == Phase::Calibrating {
         args.extend(["--calibration-segments", "60"]);
     } else {
@@ -395,16 +431,20 @@ fn survive_kill(exe: &str, name: &str, phase: Phase) {
     }
     args.extend(["--prefix", &prefix, "--out", s(&out)]);
     let vg = Proc::start("vg", &args);
-    let at = match phase {
-        Phase::Exploring => 1000,
-        Phase::Calibrating => 800,
-        Phase::LinkTest => 3300,
+    match phase {
+        Phase::Exploring => wait_for_frame(&prefix, 1000, Duration::from_secs(120)),
+        Phase::Calibrating => wait_for_frame(&prefix, 800, Duration::from_secs(120)),
+        Phase::LinkTest => wait_for_frame(&prefix, 3300, Duration::from_secs(120)),
+        Phase::Navigation => {
+            wait_for_command(&prefix, TrialKind::Navigate, Duration::from_secs(300));
+            0
+        }
     };
-    wait_for_frame(&prefix, at, Duration::from_secs(120));
     let pid = vg
         .children()
         .into_iter()
-        .find(|c| c.1 == exe)
+        // The kernel keeps the first 15 bytes of a command's name.
+        .find(|c| exe.starts_with(&c.1) && c.1.len() >= exe.len().min(15))
         .unwrap_or_else(|| panic!("{exe} is not a child of vg run"))
         .0;
     // What was committed before the kill: graph.bin and the journal as they are now.
@@ -423,6 +463,13 @@ fn survive_kill(exe: &str, name: &str, phase: Phase) {
         stderr.contains(&format!("[launch] {name} (pid {pid}) killed by SIGKILL")),
         "{stderr}"
     );
+    // The robot's drivers keep a state file: a restarted one goes on where it was.
+    if ["vg-driver-sim", "vg-khepera-emu"].contains(&exe) {
+        assert!(
+            stderr.contains(&format!("{exe}: restarted: going on from frame")),
+            "{stderr}"
+        );
+    }
     let sum = summary(&out);
     for (n, r) in restarts(&sum) {
         let expected = u64::from(n == name);
@@ -450,6 +497,13 @@ fn survive_kill(exe: &str, name: &str, phase: Phase) {
         assert!(after.has(a, b, kind), "{kind:?} {a}–{b} lost");
     }
     assert!(after.node_count() >= before.node_count());
+    // A kill among the trials voids the trial it fell in, which is run again.
+    if matches!(phase, Phase::LinkTest | Phase::Navigation) {
+        let retried = sum["trials_retried"].as_u64().expect("trials_retried");
+        assert!(retried >= 1, "no trial was run again: {stderr}");
+        assert!(stderr.contains("running it again"), "{stderr}");
+    }
+    assert_eq!(sum["trials_abandoned"], 0, "{stderr}");
     assert!(services(&prefix).expect("list").is_empty());
 }
 
@@ -481,6 +535,38 @@ fn vg_run_survives_kill_9_of_the_graph_process_in_the_calibration_drive() {
 #[test]
 fn vg_run_survives_kill_9_of_the_graph_process_in_the_link_test() {
     survive_kill("vg-graph", "graph", Phase::LinkTest);
+}
+
+/// The emulator keeps its robot in a state file: restarted, it goes on from the frame
+/// it was killed at, not from the start pose.
+#[test]
+fn vg_run_survives_kill_9_of_the_khepera_emulator() {
+    survive_kill_in(
+        "launch/khepera-emu.toml",
+        "vg-khepera-emu",
+        "khepera-emu",
+        Phase::Exploring,
+    );
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_the_serial_driver_in_the_link_test() {
+    survive_kill_in(
+        "launch/khepera-emu.toml",
+        "vg-driver-khepera",
+        "khepera",
+        Phase::LinkTest,
+    );
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_homing_in_the_link_test() {
+    survive_kill("vg-homing", "homing", Phase::LinkTest);
+}
+
+#[test]
+fn vg_run_survives_kill_9_of_the_simulator_in_navigation() {
+    survive_kill("vg-driver-sim", "sim", Phase::Navigation);
 }
 
 #[test]
@@ -555,21 +641,18 @@ fn realtime_wheels_stop_within_250_ms_of_the_graph_dying() {
     drop(launch);
 }
 
-/// CPU seconds process `pid` has used (user + system), from /proc.
+/// CPU seconds process `pid` has used, summed over its threads, from the scheduler's
+/// nanosecond count (`/proc/PID/task/TID/schedstat`), not the 10 ms ticks of `stat`.
 fn cpu_s(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let fields: Vec<&str> = stat
-        .rsplit(')')
-        .next()
-        .unwrap_or("")
-        .split_whitespace()
-        .collect();
-    // utime and stime are fields 14 and 15 of stat; 12 and 13 after the command name.
-    let ticks: f64 = [11, 12]
-        .iter()
-        .filter_map(|&i| fields.get(i).and_then(|f| f.parse::<f64>().ok()))
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return 0.0;
+    };
+    let ns: u64 = tasks
+        .filter_map(|t| t.ok())
+        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next().and_then(|f| f.parse::<u64>().ok()))
         .sum();
-    ticks / 100.0
+    ns as f64 * 1e-9
 }
 
 #[test]
@@ -588,8 +671,11 @@ fn realtime_processes_wait_instead_of_polling() {
             .map(|(p, b)| (p.1.clone(), (cpu_s(p.0) - b) / 3.0))
             .collect()
     };
-    // At 30 frames a second each stage works well under a millisecond per frame and
-    // sleeps in its WaitSet the rest of the time.
+    // At 30 frames a second each stage works well under a millisecond per frame (the
+    // simulator, the heaviest, ≈ 0.3 ms: 1 % of a core) and sleeps in its WaitSet the
+    // rest of the time. A loaded machine may make that work 2–3 × slower (caches,
+    // frequency): 25 % leaves a margin of 8 × beyond that, and still fails a process
+    // that polls (100 %).
     for (name, share) in usage(&pids) {
         assert!(
             share < 0.25,
@@ -597,7 +683,9 @@ fn realtime_processes_wait_instead_of_polling() {
             100.0 * share
         );
     }
-    // Paused, nothing arrives: every process must be asleep.
+    // Paused, nothing arrives: every process must be asleep. 3 % of 3 s is 90 ms of
+    // CPU: the diagnostics, a supervisor's 100 ms wait and the lockstep resend cost a
+    // few ms; a polling loop costs all of it.
     let bus = Bus::open(&prefix, "test-idle").expect("bus");
     let control = bus.control_client().expect("the control client");
     let paused = control

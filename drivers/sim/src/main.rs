@@ -57,10 +57,7 @@ fn main() -> ExitCode {
 
 fn build_driver(args: &Args) -> Result<SimDriver> {
     let mut driver = args.sim.driver().map_err(input)?;
-    let restarted = std::env::var("VG_RESTARTS")
-        .ok()
-        .and_then(|v| v.parse::<u64>().ok())
-        .is_some_and(|n| n > 0);
+    let restarted = vg_node::process::restarts() > 0;
     if let Some(path) = &args.state
         && restarted
         && path.exists()

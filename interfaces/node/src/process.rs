@@ -288,6 +288,16 @@ mod tests {
     }
 }
 
+/// How often the supervisor has restarted this process: `VG_RESTARTS` in its
+/// environment (0 when started by hand). A process with a state file goes on from it
+/// only when this is at least 1, so a fresh start never resumes a stale state.
+pub fn restarts() -> u32 {
+    std::env::var("VG_RESTARTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
 /// A process's [`Diagnostics`](vg_interfaces::messages::Diagnostics) counters, published at most
 /// once a second on the frames it answers.
 #[derive(Debug, Clone)]
@@ -306,10 +316,7 @@ impl Counters {
     /// Counters of `stage`, with the restart count the supervisor passes in
     /// `VG_RESTARTS` (0 when started by hand).
     pub fn new(stage: vg_interfaces::StageId) -> Counters {
-        let restarts = std::env::var("VG_RESTARTS")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(0);
+        let restarts = restarts();
         Counters {
             now: vg_interfaces::messages::Diagnostics {
                 header: vg_interfaces::Header::new(0, 0),

@@ -236,6 +236,12 @@ pub struct RunSummary {
     pub clock: Clock,
     /// Wall-clock seconds of the whole run.
     pub wall_s: f64,
+    /// Trial attempts run again: a process restarted during one, or a report it waited
+    /// for did not come in time.
+    pub trials_retried: u64,
+    /// Trials none of whose attempts got through (each said on stderr with what was
+    /// waited for); they count as failures.
+    pub trials_abandoned: u64,
 }
 
 /// Progress reports of a run, for the bar.
@@ -268,6 +274,10 @@ struct Session<'a> {
     pending_reports: Vec<TrialReport>,
     events_seen: Vec<GraphEvent>,
     progress: &'a dyn Progress,
+    /// Trial attempts run again.
+    retried: u64,
+    /// Trials given up after every attempt.
+    abandoned: u64,
     /// The processes' output lines, queued by the supervisor's reader threads.
     log_lines: Arc<std::sync::Mutex<Vec<String>>>,
 }
@@ -416,7 +426,9 @@ impl Session<'_> {
 
     /// One trial through the processes: pause, teleport to `start`, command, resume,
     /// wait for the end. Returns the final report, the true pose and the trial's first
-    /// frame, or `None` if no attempt got through.
+    /// frame, or `None` if no attempt got through. An attempt that a restart voided or
+    /// whose report did not come in time is run again (counted); a trial given up says
+    /// what it waited for.
     fn trial(
         &mut self,
         id: u64,
@@ -425,87 +437,128 @@ impl Session<'_> {
         target: u64,
         start: Pose,
     ) -> Result<Option<(TrialReport, SimPose, u64)>> {
+        let mut why = String::new();
         for attempt in 0..ATTEMPTS {
-            let trial = id * ATTEMPTS + attempt;
-            let restarts = self.restarts();
-            self.control(SimControlRequest::simple(SimCommand::Pause))?;
-            let placed = self.control(SimControlRequest::teleport(
-                start.x_m,
-                start.y_m,
-                start.heading_rad,
-            ))?;
-            if placed.ok == 0 {
-                self.progress.line(&format!(
-                    "[run] trial {id}: the simulator refused the start pose ({:.3}, {:.3})",
-                    start.x_m, start.y_m
-                ));
-                self.control(SimControlRequest::simple(SimCommand::Resume))?;
-                return Ok(None);
+            if attempt > 0 {
+                self.retried += 1;
+                self.progress
+                    .line(&format!("[run] trial {id}: {why}; running it again"));
             }
-            // Frame next_seq went out before the teleport; the next one shows the start.
-            let start_seq = placed.next_seq + 1;
-            let command = GraphCommand {
-                header: Header::new(start_seq, monotonic_ns()),
-                trial,
-                kind: kind as u32,
-                reserved: 0,
-                from,
-                target,
-                start_seq,
-            };
-            self.commands.send(command)?;
-            let started = self.report(
-                trial,
-                &command,
-                true,
-                |_| true,
-                Duration::from_secs(30),
-                restarts,
-            )?;
-            self.control(SimControlRequest::simple(SimCommand::Resume))?;
-            match started.and_then(|r| TrialState::from_u32(r.state)) {
-                Some(TrialState::Refused) => {
-                    self.progress
-                        .line(&format!("[run] trial {id}: refused by the graph process"));
+            match self.attempt(id * ATTEMPTS + attempt, kind, from, target, start)? {
+                Attempt::Done(done) => return Ok(Some(*done)),
+                Attempt::Refused(reason) => {
+                    self.progress.line(&format!("[run] trial {id}: {reason}"));
                     return Ok(None);
                 }
-                Some(TrialState::Started) => {}
-                Some(_) => {
-                    // Ended before we saw it start: take that end only if nothing restarted.
-                    if self.restarts() == restarts
-                        && let Some(r) = started
-                        && let Some(p) = self.pose_from(r.header.seq)?
-                    {
-                        return Ok(Some((r, p, start_seq)));
-                    }
-                    continue;
-                }
-                None => continue,
+                Attempt::Void(reason) => why = reason,
             }
-            let end = self.report(
-                trial,
-                &command,
-                false,
-                |s| s != TrialState::Started,
-                Duration::from_secs(600),
-                restarts,
-            )?;
-            if self.restarts() != restarts {
-                self.progress.line(&format!(
-                    "[run] trial {id}: a process restarted during it; running it again"
-                ));
-                continue;
-            }
-            let Some(end) = end else {
-                continue;
-            };
-            let Some(pose) = self.pose_from(end.header.seq)? else {
-                continue;
-            };
-            return Ok(Some((end, pose, start_seq)));
         }
+        self.abandoned += 1;
+        self.progress.line(&format!(
+            "[run] trial {id}: given up after {ATTEMPTS} attempts (the last: {why})"
+        ));
         Ok(None)
     }
+
+    /// One attempt of a trial, numbered `trial` on the bus.
+    fn attempt(
+        &mut self,
+        trial: u64,
+        kind: TrialKind,
+        from: u64,
+        target: u64,
+        start: Pose,
+    ) -> Result<Attempt> {
+        const START_WAIT: Duration = Duration::from_secs(30);
+        const END_WAIT: Duration = Duration::from_secs(600);
+        let restarted = |s: &Self, restarts: u32| s.restarts() != restarts;
+        let restarts = self.restarts();
+        self.control(SimControlRequest::simple(SimCommand::Pause))?;
+        let placed = self.control(SimControlRequest::teleport(
+            start.x_m,
+            start.y_m,
+            start.heading_rad,
+        ))?;
+        if placed.ok == 0 {
+            self.control(SimControlRequest::simple(SimCommand::Resume))?;
+            return Ok(Attempt::Refused(format!(
+                "the simulator refused the start pose ({:.3}, {:.3})",
+                start.x_m, start.y_m
+            )));
+        }
+        // Frame next_seq went out before the teleport; the next one shows the start.
+        let start_seq = placed.next_seq + 1;
+        let command = GraphCommand {
+            header: Header::new(start_seq, monotonic_ns()),
+            trial,
+            kind: kind as u32,
+            reserved: 0,
+            from,
+            target,
+            start_seq,
+        };
+        self.commands.send(command)?;
+        let started = self.report(trial, &command, true, |_| true, START_WAIT, restarts)?;
+        self.control(SimControlRequest::simple(SimCommand::Resume))?;
+        if restarted(self, restarts) {
+            return Ok(Attempt::Void(
+                "a process restarted while it started".to_owned(),
+            ));
+        }
+        let Some(started) = started else {
+            return Ok(Attempt::Void(format!(
+                "the graph process did not take it up within {} s",
+                START_WAIT.as_secs()
+            )));
+        };
+        let end = match TrialState::from_u32(started.state) {
+            Some(TrialState::Refused) => {
+                return Ok(Attempt::Refused("refused by the graph process".to_owned()));
+            }
+            Some(TrialState::Started) => {
+                let end = self.report(
+                    trial,
+                    &command,
+                    false,
+                    |s| s != TrialState::Started,
+                    END_WAIT,
+                    restarts,
+                )?;
+                if restarted(self, restarts) {
+                    return Ok(Attempt::Void("a process restarted during it".to_owned()));
+                }
+                let Some(end) = end else {
+                    return Ok(Attempt::Void(format!(
+                        "the graph process reported no end within {} s",
+                        END_WAIT.as_secs()
+                    )));
+                };
+                end
+            }
+            // Ended before we saw it start.
+            _ => started,
+        };
+        let Some(pose) = self.pose_from(end.header.seq)? else {
+            return Ok(Attempt::Void(format!(
+                "the simulator published no pose of frame {} or later within 10 s",
+                end.header.seq
+            )));
+        };
+        if restarted(self, restarts) {
+            return Ok(Attempt::Void("a process restarted as it ended".to_owned()));
+        }
+        Ok(Attempt::Done(Box::new((end, pose, start_seq))))
+    }
+}
+
+/// How one attempt of a trial went.
+enum Attempt {
+    /// Through: the final report, the true pose, the first frame.
+    Done(Box<(TrialReport, SimPose, u64)>),
+    /// Not to be tried again (the start pose or the trial was refused), and why.
+    Refused(String),
+    /// Voided, to be tried again, and why.
+    Void(String),
 }
 
 /// The strategy the launch file gives the graph process (`--strategy`), for run.json.
@@ -537,7 +590,13 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
     let (launch, values, world, _lock) = prepare(d, own)?;
     // A fresh run: no graph, journal, calibration or simulator state of an earlier one
     // is resumed.
-    let mut stale = vec!["graph.bin", "graph.journal", "sim.state", "exploring.json"];
+    let mut stale = vec![
+        "graph.bin",
+        "graph.journal",
+        "sim.state",
+        "khepera-emu.state",
+        "exploring.json",
+    ];
     if d.calibration.is_none() {
         stale.push("calibration.json");
     }
@@ -598,6 +657,8 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         pending_reports: Vec::new(),
         events_seen: Vec::new(),
         progress,
+        retried: 0,
+        abandoned: 0,
         log_lines,
     };
     // The classifier's threshold comes once the graph process has it.
@@ -754,6 +815,8 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
             prefix: values.prefix.clone(),
             clock: values.clock,
             wall_s: began.elapsed().as_secs_f64(),
+            trials_retried: s.retried,
+            trials_abandoned: s.abandoned,
         })
     })();
     s.sup.shutdown();
@@ -884,6 +947,15 @@ pub fn table(s: &RunSummary) -> String {
         row(
             &format!("process {}", p.name),
             format!("pid {}, {} restarts", p.pid, p.restarts),
+        );
+    }
+    if s.trials_retried > 0 || s.trials_abandoned > 0 {
+        row(
+            "trials",
+            format!(
+                "{} attempts run again, {} given up",
+                s.trials_retried, s.trials_abandoned
+            ),
         );
     }
     row("wall time", format!("{:.1} s", s.wall_s));

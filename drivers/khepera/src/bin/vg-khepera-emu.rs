@@ -13,6 +13,11 @@
 //! `--drop P` leaves a command unanswered, `--latency-ms N` delays every reply,
 //! `--disconnect-every N` hangs up the line after every N commands and offers a new one
 //! a second later (as a cable pulled and plugged back).
+//!
+//! `--state FILE` keeps the emulated robot in a file, written before every frame and
+//! after every control request: restarted by the supervisor, the emulator goes on from
+//! it (same pose, frame, random stream, wheel speeds and encoder counters), as the
+//! simulator driver does.
 
 use std::io::{Read, Write};
 use std::os::fd::AsFd;
@@ -28,8 +33,9 @@ use nix::sys::termios;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vg_driver_khepera::protocol::{Command, Line, LineReader, Reply};
-use vg_driver_sim::SimDriver;
 use vg_driver_sim::bus::{SimOptions, SimPorts};
+use vg_driver_sim::{DriverState, SimDriver};
+use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
 use vg_interfaces::messages::{SimCommand, SimControlRequest};
 use vg_interfaces::{StageId, monotonic_ns};
 use vg_node::bus::{Bus, ControlServer};
@@ -77,6 +83,25 @@ struct Args {
     /// Seed of the injected faults.
     #[arg(long, default_value_t = 1)]
     fault_seed: u64,
+    /// Keep the emulated robot's state in this file; a restarted emulator
+    /// (`VG_RESTARTS` ≥ 1) goes on from it.
+    #[arg(long)]
+    state: Option<PathBuf>,
+}
+
+/// The emulator's state file.
+const STATE_FILE: FileKind = FileKind {
+    magic: *b"VGKHEMU\0",
+    version: 1,
+    what: "Khepera emulator state",
+};
+
+/// What [`STATE_FILE`] holds: the simulated world and the robot's serial side.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+struct EmuState {
+    driver: DriverState,
+    speed: (i32, i32),
+    offset: (i64, i64),
 }
 
 fn main() -> ExitCode {
@@ -193,6 +218,20 @@ impl Robot {
         }
     }
 
+    /// Writes the state file, if there is one.
+    fn save(&self, driver: &SimDriver, path: Option<&Path>) -> Result<()> {
+        if let Some(path) = path {
+            let state = EmuState {
+                driver: driver.state(),
+                speed: self.speed,
+                offset: self.offset,
+            };
+            write_file_quick(&STATE_FILE, path, &state)
+                .with_context(|| format!("saving the state to {}", path.display()))?;
+        }
+        Ok(())
+    }
+
     fn mps(&self) -> (f64, f64) {
         (
             self.physics.mps(self.speed.0),
@@ -208,6 +247,31 @@ fn run(args: &Args) -> Result<()> {
         }
     }
     let mut driver = args.sim.driver().map_err(input)?;
+    let mut robot = Robot {
+        physics: Physics::of(args.model),
+        speed: (0, 0),
+        offset: (0, 0),
+        faults: ChaCha8Rng::seed_from_u64(args.fault_seed),
+        commands: 0,
+    };
+    let state = args.state.as_deref();
+    if let Some(path) = state
+        && vg_node::process::restarts() > 0
+        && path.exists()
+    {
+        let saved: EmuState =
+            read_file(&STATE_FILE, path).map_err(|e| input(format!("{}: {e}", path.display())))?;
+        driver
+            .restore(&saved.driver)
+            .map_err(|e| input(format!("{}: {e}", path.display())))?;
+        robot.speed = saved.speed;
+        robot.offset = saved.offset;
+        eprintln!(
+            "vg-khepera-emu: restarted: going on from frame {} ({})",
+            saved.driver.seq,
+            path.display()
+        );
+    }
     let mut line = Some(Pty::open(&args.link)?);
     let prefix = args
         .prefix
@@ -216,17 +280,11 @@ fn run(args: &Args) -> Result<()> {
     let bus = Bus::open(&prefix, "khepera-emu").context("joining the bus")?;
     let ports = SimPorts::open(&bus, false, StageId::Emulator)?;
     let control: ControlServer = bus.control_server()?;
-    let mut robot = Robot {
-        physics: Physics::of(args.model),
-        speed: (0, 0),
-        offset: (0, 0),
-        faults: ChaCha8Rng::seed_from_u64(args.fault_seed),
-        commands: 0,
-    };
     let mut reader = LineReader::new();
     let resend = Duration::from_millis(args.resend_ms.max(1));
     let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
     let mut last_tick = Instant::now();
+    robot.save(&driver, state)?;
     ports.publish(&mut driver, monotonic_ns())?;
     let mut published = Instant::now();
     let mut moved = false;
@@ -237,12 +295,15 @@ fn run(args: &Args) -> Result<()> {
             return Ok(());
         }
         // Control requests (teleport stops the wheels, as the sim's does).
-        control.serve(|req: &SimControlRequest| {
+        let served = control.serve(|req: &SimControlRequest| {
             if SimCommand::from_u32(req.command) == Some(SimCommand::Teleport) {
                 robot.speed = (0, 0);
             }
             driver.control(req)
         })?;
+        if served > 0 {
+            robot.save(&driver, state)?;
+        }
         if let Some(t) = hung_up_until {
             if Instant::now() < t {
                 std::thread::sleep(Duration::from_millis(20));
@@ -290,6 +351,9 @@ fn run(args: &Args) -> Result<()> {
                 };
                 robot.commands += 1;
                 let (reply, motion) = robot.answer(command, &driver);
+                if matches!(command, Command::SetPosition(..)) {
+                    robot.save(&driver, state)?;
+                }
                 if robot.faults.random::<f64>() >= args.drop {
                     let mut bytes = reply.encode(&command);
                     if robot.faults.random::<f64>() < args.garble {
@@ -323,6 +387,7 @@ fn run(args: &Args) -> Result<()> {
                     moved = false;
                     let (l, r) = robot.mps();
                     driver.advance(l, r);
+                    robot.save(&driver, state)?;
                     ports.publish(&mut driver, monotonic_ns())?;
                     published = Instant::now();
                 } else if published.elapsed() >= resend {
@@ -336,6 +401,7 @@ fn run(args: &Args) -> Result<()> {
                     last_tick = Instant::now();
                     let (l, r) = robot.mps();
                     driver.advance_by(l, r, dt);
+                    robot.save(&driver, state)?;
                     ports.publish(&mut driver, monotonic_ns())?;
                 }
             }
