@@ -77,6 +77,32 @@ fn config() -> impl bincode::config::Config {
     bincode::config::standard()
 }
 
+/// Decodes from `bytes` with a limit on what the decoder may claim. bincode claims each
+/// primitive's size in memory as it reads it (8 bytes for a u64, however short its
+/// varint) and, before reading a string or byte vector, the length its prefix announces
+/// — which it then allocates. A valid payload claims at most 8 × its length plus its
+/// strings' bytes; the limit is 16 × the next power of 4 at or above `bytes.len()` (at
+/// least 4 KiB), so a length field that lies can make the decoder allocate at most 64 ×
+/// the bytes actually there, never what the field says.
+fn decode_bounded<T: DeserializeOwned>(
+    bytes: &[u8],
+) -> Result<(T, usize), bincode::error::DecodeError> {
+    use bincode::serde::decode_from_slice as d;
+    let c = bincode::config::standard();
+    match bytes.len() {
+        n if n <= 1 << 12 => d(bytes, c.with_limit::<{ 1 << 16 }>()),
+        n if n <= 1 << 14 => d(bytes, c.with_limit::<{ 1 << 18 }>()),
+        n if n <= 1 << 16 => d(bytes, c.with_limit::<{ 1 << 20 }>()),
+        n if n <= 1 << 18 => d(bytes, c.with_limit::<{ 1 << 22 }>()),
+        n if n <= 1 << 20 => d(bytes, c.with_limit::<{ 1 << 24 }>()),
+        n if n <= 1 << 22 => d(bytes, c.with_limit::<{ 1 << 26 }>()),
+        n if n <= 1 << 24 => d(bytes, c.with_limit::<{ 1 << 28 }>()),
+        n if n <= 1 << 26 => d(bytes, c.with_limit::<{ 1 << 30 }>()),
+        n if n <= 1 << 28 => d(bytes, c.with_limit::<{ 1 << 32 }>()),
+        _ => d(bytes, c.with_limit::<{ usize::MAX }>()),
+    }
+}
+
 /// Bytes before the first record of a stream file.
 pub const STREAM_HEADER_LEN: usize = 8 + 4;
 
@@ -118,8 +144,12 @@ pub fn encode_value<T: Serialize>(value: &T) -> Result<Vec<u8>, CodecError> {
 
 /// Decodes a value encoded by [`encode_value`]; trailing bytes are an error.
 pub fn decode_value<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
-    let (v, used) = bincode::serde::decode_from_slice(bytes, config())
-        .map_err(|e| CodecError::Decode(e.to_string()))?;
+    let (v, used) = decode_bounded(bytes).map_err(|e| match e {
+        bincode::error::DecodeError::LimitExceeded => {
+            CodecError::Decode("a length announces more than the data holds".to_owned())
+        }
+        e => CodecError::Decode(e.to_string()),
+    })?;
     if used != bytes.len() {
         return Err(CodecError::Decode(format!(
             "{} trailing bytes after the payload",
@@ -213,8 +243,11 @@ pub fn write_file_quick<T: Serialize>(
 ) -> Result<(), CodecError> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
-    std::fs::write(&tmp, encode_file(kind, value)?)?;
-    std::fs::rename(&tmp, path)?;
+    let bytes = encode_file(kind, value)?;
+    if let Err(e) = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path)) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e.into());
+    }
     Ok(())
 }
 
@@ -232,12 +265,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
         name.to_string_lossy(),
         std::process::id()
     ));
-    {
-        let mut f = File::create(&tmp)?;
+    let written = File::create(&tmp).and_then(|mut f| {
         f.write_all(bytes)?;
         f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    });
+    if let Err(e) = written {
+        // A full disk or a vanished folder: the old file stays, and no half of the new.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
     }
-    std::fs::rename(&tmp, path)?;
     File::open(dir)?.sync_all()?;
     Ok(())
 }
@@ -311,6 +348,27 @@ mod tests {
         assert_eq!(&bytes[..8], b"VGTEST\0\x01");
         let back: Thing = decode_file(&KIND, &bytes).expect("decode");
         assert_eq!(back, thing());
+    }
+
+    /// A length field that lies (a string of 2^62 bytes in 9 bytes of input) is refused
+    /// before anything of that size is allocated (the allocation would abort).
+    #[test]
+    fn a_lying_length_allocates_nothing_of_its_size() {
+        let mut bytes = vec![253u8];
+        bytes.extend_from_slice(&(1u64 << 62).to_le_bytes());
+        let e = decode_value::<String>(&bytes).expect_err("refused");
+        assert!(e.to_string().contains("more than the data holds"), "{e}");
+        assert!(decode_value::<Vec<u8>>(&bytes).is_err());
+        // What is there is still read, near the buckets' edges, for the type that
+        // claims most per byte (a u64 of one varint byte claims 8) and for strings.
+        for n in [10usize, 4090, 5000, 16_380, 70_000, 300_000] {
+            let s = "x".repeat(n);
+            let back: String = decode_value(&encode_value(&s).expect("encode")).expect("decode");
+            assert_eq!(back.len(), n);
+            let v = vec![0u64; n];
+            let back: Vec<u64> = decode_value(&encode_value(&v).expect("encode")).expect("decode");
+            assert_eq!(back.len(), n);
+        }
     }
 
     #[test]

@@ -650,7 +650,11 @@ fn cpu_s(pid: u32) -> f64 {
     let ns: u64 = tasks
         .filter_map(|t| t.ok())
         .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
-        .filter_map(|s| s.split_whitespace().next().and_then(|f| f.parse::<u64>().ok()))
+        .filter_map(|s| {
+            s.split_whitespace()
+                .next()
+                .and_then(|f| f.parse::<u64>().ok())
+        })
         .sum();
     ns as f64 * 1e-9
 }

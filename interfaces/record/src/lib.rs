@@ -256,11 +256,17 @@ impl Recording {
             what: "cannot read",
             source: e,
         })?;
+        Recording::from_bytes(&bytes, path)
+    }
+
+    /// Decodes a recording's bytes (read from `path`, named in errors), as
+    /// [`Recording::read`] does.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recording, RecordingError> {
         let bad = |what: String| RecordingError::Malformed {
             path: path.to_path_buf(),
             what,
         };
-        let mut at = check_stream_header(&RECORDING, &bytes).map_err(|e| bad(e.to_string()))?;
+        let mut at = check_stream_header(&RECORDING, bytes).map_err(|e| bad(e.to_string()))?;
         let mut meta = None;
         let mut samples = Vec::new();
         let mut offsets = Vec::new();

@@ -93,6 +93,60 @@ pub struct LaunchFile {
     pub process: Vec<ProcessSpec>,
 }
 
+impl LaunchFile {
+    /// Parses and checks launch-file `text` (named `path` in messages): the processes,
+    /// their names, rates and placeholders; not yet whether their binaries exist.
+    pub fn parse(text: &str, path: &Path) -> Result<LaunchFile> {
+        let file: LaunchFile = toml::from_str(text).map_err(|e| {
+            input(format!(
+                "{}: {}",
+                path.display(),
+                e.to_string().trim().replace('\n', " ")
+            ))
+        })?;
+        let bad = |what: String| input(format!("{}: {what}", path.display()));
+        if file.process.is_empty() {
+            return Err(bad("no [[process]] to start".into()));
+        }
+        for (key, v) in [
+            ("rate_hz", file.rate_hz),
+            ("lockstep_rate_hz", file.lockstep_rate_hz),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
+                return Err(bad(format!("{key} = {v}: must be in (0, 10000]")));
+            }
+        }
+        let mut names = BTreeSet::new();
+        for p in &file.process {
+            let valid = !p.name.is_empty()
+                && p.name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            if !valid {
+                return Err(bad(format!(
+                    "process name {:?}: use letters, digits, - and _",
+                    p.name
+                )));
+            }
+            if !names.insert(p.name.as_str()) {
+                return Err(bad(format!("two processes are named {:?}", p.name)));
+            }
+            for a in &p.args {
+                for name in placeholders(a).map_err(|e| bad(format!("process {}: {e}", p.name)))? {
+                    if !PLACEHOLDERS.contains(&name) {
+                        return Err(bad(format!(
+                            "process {}: unknown placeholder {{{name}}} (known: {})",
+                            p.name,
+                            PLACEHOLDERS.map(|n| format!("{{{n}}}")).join(" ")
+                        )));
+                    }
+                }
+            }
+        }
+        Ok(file)
+    }
+}
+
 /// One `[[process]]` of a launch file.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -142,54 +196,12 @@ impl Launch {
         Launch::parse(&text, path)
     }
 
-    /// Checks launch-file `text` (named `path` in messages).
+    /// Checks launch-file `text` (named `path` in messages) and finds its binaries.
     pub fn parse(text: &str, path: &Path) -> Result<Launch> {
-        let file: LaunchFile = toml::from_str(text).map_err(|e| {
-            input(format!(
-                "{}: {}",
-                path.display(),
-                e.to_string().trim().replace('\n', " ")
-            ))
-        })?;
+        let file = LaunchFile::parse(text, path)?;
         let bad = |what: String| input(format!("{}: {what}", path.display()));
-        if file.process.is_empty() {
-            return Err(bad("no [[process]] to start".into()));
-        }
-        for (key, v) in [
-            ("rate_hz", file.rate_hz),
-            ("lockstep_rate_hz", file.lockstep_rate_hz),
-        ] {
-            if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
-                return Err(bad(format!("{key} = {v}: must be in (0, 10000]")));
-            }
-        }
-        let mut names = BTreeSet::new();
         let mut execs = Vec::new();
         for p in &file.process {
-            let valid = !p.name.is_empty()
-                && p.name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-            if !valid {
-                return Err(bad(format!(
-                    "process name {:?}: use letters, digits, - and _",
-                    p.name
-                )));
-            }
-            if !names.insert(p.name.as_str()) {
-                return Err(bad(format!("two processes are named {:?}", p.name)));
-            }
-            for a in &p.args {
-                for name in placeholders(a).map_err(|e| bad(format!("process {}: {e}", p.name)))? {
-                    if !PLACEHOLDERS.contains(&name) {
-                        return Err(bad(format!(
-                            "process {}: unknown placeholder {{{name}}} (known: {})",
-                            p.name,
-                            PLACEHOLDERS.map(|n| format!("{{{n}}}")).join(" ")
-                        )));
-                    }
-                }
-            }
             execs.push(find_exec(&p.exec).ok_or_else(|| {
                 bad(format!(
                     "process {}: exec {:?} not found next to vg or on PATH",

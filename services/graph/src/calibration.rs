@@ -133,7 +133,12 @@ impl Calibration {
             path: path.to_path_buf(),
             source,
         })?;
-        let c: Calibration = serde_json::from_str(&text).map_err(|e| CalibrationError::Format {
+        Calibration::parse(&text, path)
+    }
+
+    /// Parses a calibration's JSON (read from `path`, named in errors) and checks it.
+    pub fn parse(text: &str, path: &Path) -> Result<Calibration, CalibrationError> {
+        let c: Calibration = serde_json::from_str(text).map_err(|e| CalibrationError::Format {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;

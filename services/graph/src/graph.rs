@@ -402,8 +402,18 @@ impl ViewGraph {
 
     /// Loads `path`, checking that its rings have `ring_len` samples.
     pub fn load(path: &Path, ring_len: usize) -> Result<ViewGraph, GraphError> {
+        let bytes = std::fs::read(path).map_err(|e| GraphError::File {
+            path: path.to_path_buf(),
+            source: e.into(),
+        })?;
+        ViewGraph::from_bytes(&bytes, path, ring_len)
+    }
+
+    /// Decodes the bytes of a `graph.bin` (read from `path`, named in errors), checking
+    /// that its rings have `ring_len` samples and its edges join nodes it holds.
+    pub fn from_bytes(bytes: &[u8], path: &Path, ring_len: usize) -> Result<ViewGraph, GraphError> {
         let file: GraphFile =
-            codec::read_file(&GRAPH_FILE, path).map_err(|e| GraphError::File {
+            codec::decode_file(&GRAPH_FILE, bytes).map_err(|e| GraphError::File {
                 path: path.to_path_buf(),
                 source: e,
             })?;
@@ -441,31 +451,47 @@ impl ViewGraph {
             ViewGraph::new(ring_len)
         };
         if let Ok(bytes) = std::fs::read(journal) {
-            let mut at = 0;
-            while at < bytes.len() {
-                match codec::decode_record::<Change>(&bytes[at..]) {
-                    Ok((change, used)) => {
-                        at += used;
-                        match change {
-                            // Changes already in graph.bin are skipped.
-                            Change::Node(n) if (n.id as usize) < g.node_count() => {}
-                            Change::Node(n) => g.insert_node(n)?,
-                            Change::Edge(a, b, k) => g.insert_edge(a, b, k)?,
-                            Change::Pose(id, pose) => g.insert_pose(id, pose)?,
-                        }
-                    }
-                    Err(CodecError::Truncated { .. }) => break,
-                    Err(e) => {
-                        return Err(GraphError::File {
-                            path: journal.to_path_buf(),
-                            source: e,
-                        });
-                    }
-                }
-            }
+            g.apply_journal(&bytes, journal)?;
         }
         g.journal = Some(journal.to_path_buf());
         Ok(g)
+    }
+
+    /// Applies every whole record of a journal's bytes (read from `path`, named in
+    /// errors); a record cut short by a crash is where the journal ends, and changes
+    /// already in the graph are skipped.
+    pub fn apply_journal(&mut self, bytes: &[u8], path: &Path) -> Result<(), GraphError> {
+        let mut at = 0;
+        while at < bytes.len() {
+            match codec::decode_record::<Change>(&bytes[at..]) {
+                Ok((change, used)) => {
+                    at += used;
+                    match change {
+                        Change::Node(n) if (n.id as usize) < self.node_count() => {}
+                        Change::Node(n) => {
+                            if n.ring.len() != self.ring_len {
+                                return Err(GraphError::RingSize {
+                                    path: path.to_path_buf(),
+                                    found: n.ring.len(),
+                                    expected: self.ring_len,
+                                });
+                            }
+                            self.insert_node(n)?
+                        }
+                        Change::Edge(a, b, k) => self.insert_edge(a, b, k)?,
+                        Change::Pose(id, pose) => self.insert_pose(id, pose)?,
+                    }
+                }
+                Err(CodecError::Truncated { .. }) => break,
+                Err(e) => {
+                    return Err(GraphError::File {
+                        path: path.to_path_buf(),
+                        source: e,
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Writes `graph.bin` and empties the journal (everything in it is now in the file).

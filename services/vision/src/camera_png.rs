@@ -4,7 +4,7 @@
 //! 8 bits, so any ordinary PNG of the mirror can be a goal.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter};
+use std::io::BufReader;
 use std::path::Path;
 
 use vg_interfaces::messages::MAX_FRAME_PIXELS;
@@ -53,7 +53,8 @@ pub struct GreyImage {
     pub pixels: Vec<u8>,
 }
 
-/// Writes `pixels` (`width × height` grey levels) to `path` as an 8-bit grey PNG.
+/// Writes `pixels` (`width × height` grey levels) to `path` as an 8-bit grey PNG
+/// (through a temporary file, synced and renamed).
 pub fn write(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<(), PngError> {
     let name = path.display().to_string();
     let io = |source| PngError::Io {
@@ -70,13 +71,17 @@ pub fn write(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<(), 
             format!("{} bytes for a {width}x{height} image", pixels.len()),
         )));
     }
-    let file = File::create(path).map_err(io)?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), width, height);
-    encoder.set_color(png::ColorType::Grayscale);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().map_err(encode)?;
-    writer.write_image_data(pixels).map_err(encode)?;
-    writer.finish().map_err(encode)
+    let mut bytes = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut bytes, width, height);
+        encoder.set_color(png::ColorType::Grayscale);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header().map_err(encode)?;
+        writer.write_image_data(pixels).map_err(encode)?;
+        writer.finish().map_err(encode)?;
+    }
+    // Whole or not at all: a full disk leaves the old picture, never half of one.
+    vg_interfaces::codec::write_atomic(path, &bytes).map_err(io)
 }
 
 /// Reads a PNG as grey levels: grey as it is, colour as its luma (Rec. 601), alpha
@@ -84,15 +89,21 @@ pub fn write(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<(), 
 /// than a camera frame before decoding it.
 pub fn read(path: &Path) -> Result<GreyImage, PngError> {
     let name = path.display().to_string();
-    let not_png = |e: png::DecodingError| PngError::NotPng {
-        path: name.clone(),
-        reason: e.to_string(),
-    };
     let file = File::open(path).map_err(|source| PngError::Io {
         path: name.clone(),
         source,
     })?;
-    let mut decoder = png::Decoder::new(BufReader::new(file));
+    decode(BufReader::new(file), &name)
+}
+
+/// Decodes a PNG from `input` (named `name` in errors) as [`read`] does.
+pub fn decode<R: std::io::Read>(input: R, name: &str) -> Result<GreyImage, PngError> {
+    let name = name.to_owned();
+    let not_png = |e: png::DecodingError| PngError::NotPng {
+        path: name.clone(),
+        reason: e.to_string(),
+    };
+    let mut decoder = png::Decoder::new(input);
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = decoder.read_info().map_err(not_png)?;
     let (width, height) = {

@@ -20,7 +20,30 @@ use crate::view::contrast_stretch;
 pub fn load_mirror(path: &std::path::Path) -> Result<MirrorCalibration, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
-    toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))
+    parse_mirror(&text, &path.display().to_string())
+}
+
+/// Parses a mirror calibration's TOML (from `name`, named in the error) and checks that
+/// its figures can describe a mirror (finite, radii 0 < inner < outer).
+pub fn parse_mirror(text: &str, name: &str) -> Result<MirrorCalibration, String> {
+    let m: MirrorCalibration =
+        toml::from_str(text).map_err(|e| format!("{name}: {}", e.message()))?;
+    let finite = [
+        m.centre_x_px,
+        m.centre_y_px,
+        m.inner_radius_px,
+        m.outer_radius_px,
+        m.inner_elevation_deg,
+        m.outer_elevation_deg,
+    ]
+    .iter()
+    .all(|x| x.is_finite());
+    if !(finite && m.inner_radius_px > 0.0 && m.inner_radius_px < m.outer_radius_px) {
+        return Err(format!(
+            "{name}: a mirror needs finite figures and radii 0 < inner_radius_px < outer_radius_px"
+        ));
+    }
+    Ok(m)
 }
 
 /// How to unwarp.

@@ -1,0 +1,2 @@
+#![no_main]
+vg_fuzz::target!(Png);
