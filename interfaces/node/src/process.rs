@@ -116,22 +116,102 @@ impl Interrupted {
     }
 }
 
-/// Runs `main` and turns its error into one line on stderr and the exit status: 2 for
-/// input errors, 130/143 when interrupted ([`Interrupted`]), 1 for anything else.
+/// The exit status of a service that cannot write its output — the disk is full, the
+/// folder read-only, the quota spent (sysexits' `EX_IOERR`). The supervisor does not
+/// restart such a process (it would fail again) and stops the deployment with one line.
+pub const EXIT_CANNOT_WRITE: u8 = 74;
+
+/// Whether `e` comes from the file system refusing a write it will go on refusing: no
+/// space, a read-only file system, a spent quota.
+pub fn cannot_write(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .and_then(std::io::Error::raw_os_error)
+            .map(nix::errno::Errno::from_raw)
+            .is_some_and(|code| {
+                use nix::errno::Errno;
+                [Errno::ENOSPC, Errno::EROFS, Errno::EDQUOT].contains(&code)
+            })
+    })
+}
+
+/// Checks that files can be written into `dir` (a probe written, synced and removed),
+/// so that a read-only or full output folder is said before any work is done. The
+/// error is the file system's (status 1, or [`EXIT_CANNOT_WRITE`] from a service).
+pub fn check_writable(dir: &std::path::Path) -> anyhow::Result<()> {
+    use std::io::Write;
+    let probe = dir.join(format!(".vg-write-probe-{}", std::process::id()));
+    let written = std::fs::File::create(&probe)
+        .and_then(|mut f| f.write_all(&[0u8; 4096]).and_then(|()| f.sync_all()));
+    let _ = std::fs::remove_file(&probe);
+    written.map_err(|e| {
+        anyhow::Error::new(e).context(format!("{}: cannot write there", dir.display()))
+    })
+}
+
+/// Creates the output folder `dir` if need be and checks it can be written
+/// ([`check_writable`]). A path that cannot be a folder is an input error (status 2); a
+/// disk that refuses the write is not (status 1).
+pub fn prepare_out(dir: &std::path::Path) -> anyhow::Result<()> {
+    if let Err(e) = std::fs::create_dir_all(dir) {
+        let e = anyhow::Error::new(e).context(format!("{}: cannot create", dir.display()));
+        return Err(if cannot_write(&e) {
+            e
+        } else {
+            input(one_line(&e))
+        });
+    }
+    check_writable(dir)
+}
+
+/// Runs a service's `main` and turns its error into one line on stderr and the exit
+/// status: 2 for input errors, 130/143 when interrupted ([`Interrupted`]),
+/// [`EXIT_CANNOT_WRITE`] when the disk refuses its output ([`cannot_write`]), 1 for
+/// anything else.
 pub fn exit_with(bin: &str, result: anyhow::Result<()>) -> ExitCode {
+    exit_as(bin, result, EXIT_CANNOT_WRITE)
+}
+
+/// [`exit_with`] for the command line, where a disk that refuses the output is a
+/// failure like any other: status 1.
+pub fn exit_with_cli(bin: &str, result: anyhow::Result<()>) -> ExitCode {
+    exit_as(bin, result, 1)
+}
+
+fn exit_as(bin: &str, result: anyhow::Result<()>, cannot_write_status: u8) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("{bin}: {}", format!("{e:#}").replace('\n', " "));
+            eprintln!("{bin}: {}", one_line(&e));
             if let Some(i) = e.downcast_ref::<Interrupted>() {
                 ExitCode::from(i.exit_code())
             } else if is_input(&e) {
                 ExitCode::from(2)
+            } else if cannot_write(&e) {
+                ExitCode::from(cannot_write_status)
             } else {
                 ExitCode::FAILURE
             }
         }
     }
+}
+
+/// An error and its causes on one line, each cause said once: a cause whose text the
+/// message so far already holds (an error that prints its source, as most here do) is
+/// left out.
+pub fn one_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string().replace('\n', " ");
+        if line.contains(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
 }
 
 /// What to do with an input of a given sequence number.
@@ -232,6 +312,20 @@ impl<T> OnePerSeq<T> {
 
 #[cfg(test)]
 mod tests {
+    /// "graph.bin: No space left on device" once, not once per error in the chain that
+    /// prints its source; a context that adds something keeps it.
+    #[test]
+    fn an_error_chain_says_each_cause_once() {
+        let io = std::io::Error::other("No space left on device");
+        let e = anyhow::Error::new(io).context("out/graph.bin: No space left on device");
+        assert_eq!(
+            super::one_line(&e),
+            "out/graph.bin: No space left on device"
+        );
+        let e = anyhow::anyhow!("disk full").context("saving the graph");
+        assert_eq!(super::one_line(&e), "saving the graph: disk full");
+    }
+
     #[test]
     fn published_rejections_include_samples_of_another_version() {
         let mut c = Counters::new(vg_interfaces::StageId::Graph);

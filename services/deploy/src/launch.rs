@@ -490,7 +490,9 @@ impl Supervisor {
 
     /// Reaps processes that ended and restarts those due. A process that exits with
     /// status 2 (bad input) before it was ever up for a second is fatal: everything is
-    /// shut down and the error returned.
+    /// shut down and the error returned. So is one that exits with
+    /// [`EXIT_CANNOT_WRITE`](vg_node::process::EXIT_CANNOT_WRITE) at any time (a full
+    /// disk, a read-only folder).
     pub fn poll(&mut self) -> Result<()> {
         let now = Instant::now();
         let mut cleaned = false;
@@ -518,6 +520,14 @@ impl Supervisor {
                     return Err(input(format!(
                         "{name} refused its arguments ({how}); see its line above"
                     )));
+                }
+                // The disk refuses its output: a restart would fail again.
+                if status.code() == Some(i32::from(vg_node::process::EXIT_CANNOT_WRITE)) {
+                    let name = slot.command.name.clone();
+                    self.shutdown();
+                    return Err(anyhow::anyhow!(
+                        "{name} cannot write its output (the disk is full or read-only; its line above says which file): stopped"
+                    ));
                 }
                 let again = match slot.command.restart {
                     Restart::Never => false,

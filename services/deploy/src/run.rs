@@ -86,8 +86,7 @@ pub fn prepare(
         )));
     }
     let (prefix, lock) = free_prefix(prefix, opts.prefix.is_some())?;
-    std::fs::create_dir_all(&opts.out)
-        .map_err(|e| input(format!("{}: cannot create: {e}", opts.out.display())))?;
+    vg_node::process::prepare_out(&opts.out)?;
     let clock = opts.clock.unwrap_or(launch.file.clock);
     let rate_hz = match clock {
         Clock::Lockstep => launch.file.lockstep_rate_hz,

@@ -374,8 +374,13 @@ impl ViewGraph {
             .append(true)
             .open(path)
             .map_err(|e| err(e.into()))?;
-        f.write_all(&bytes).map_err(|e| err(e.into()))?;
-        f.sync_data().map_err(|e| err(e.into()))?;
+        let before = f.metadata().map_err(|e| err(e.into()))?.len();
+        if let Err(e) = f.write_all(&bytes).and_then(|()| f.sync_data()) {
+            // A full disk: take back what part of the record went in, so that the next
+            // record (after a restart, with space again) follows a whole one.
+            let _ = f.set_len(before);
+            return Err(err(e.into()));
+        }
         Ok(())
     }
 
@@ -451,7 +456,19 @@ impl ViewGraph {
             ViewGraph::new(ring_len)
         };
         if let Ok(bytes) = std::fs::read(journal) {
-            g.apply_journal(&bytes, journal)?;
+            let whole = g.apply_journal(&bytes, journal)?;
+            if whole < bytes.len() {
+                // A record cut short by a crash: cut it off, or the next record appended
+                // would follow garbage and the journal would no longer read.
+                OpenOptions::new()
+                    .write(true)
+                    .open(journal)
+                    .and_then(|f| f.set_len(whole as u64))
+                    .map_err(|e| GraphError::File {
+                        path: journal.to_path_buf(),
+                        source: e.into(),
+                    })?;
+            }
         }
         g.journal = Some(journal.to_path_buf());
         Ok(g)
@@ -459,8 +476,8 @@ impl ViewGraph {
 
     /// Applies every whole record of a journal's bytes (read from `path`, named in
     /// errors); a record cut short by a crash is where the journal ends, and changes
-    /// already in the graph are skipped.
-    pub fn apply_journal(&mut self, bytes: &[u8], path: &Path) -> Result<(), GraphError> {
+    /// already in the graph are skipped. Returns the bytes of whole records read.
+    pub fn apply_journal(&mut self, bytes: &[u8], path: &Path) -> Result<usize, GraphError> {
         let mut at = 0;
         while at < bytes.len() {
             match codec::decode_record::<Change>(&bytes[at..]) {
@@ -491,7 +508,7 @@ impl ViewGraph {
                 }
             }
         }
-        Ok(())
+        Ok(at)
     }
 
     /// Writes `graph.bin` and empties the journal (everything in it is now in the file).
@@ -595,9 +612,16 @@ mod tests {
         // A crash in the middle of the last record.
         let bytes = std::fs::read(&journal).expect("journal");
         std::fs::write(&journal, &bytes[..bytes.len() - 5]).expect("cut");
-        let back = ViewGraph::resume(&file, &journal, 72).expect("resume");
+        let mut back = ViewGraph::resume(&file, &journal, 72).expect("resume");
         assert_eq!(back.node_count(), 4);
         assert!(back.has(2, 3, EdgeKind::Link));
+        // The restarted process goes on journaling: its records follow the last whole
+        // one (the cut record's bytes are gone), so the journal reads to its end again.
+        back.add_node(&ring(9), 3.0, None).expect("node");
+        back.add_edge(3, 4, EdgeKind::Link).expect("edge");
+        let again = ViewGraph::resume(&file, &journal, 72).expect("resume again");
+        assert_eq!(again.node_count(), 5);
+        assert!(again.has(3, 4, EdgeKind::Link));
     }
 
     #[test]

@@ -25,7 +25,8 @@ pub fn draw_classifier(
         hist[usize::from(!close)][b] += 1;
     }
     let top = hist.iter().flatten().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
-    let root = BitMapBackend::new(png, (900, 520)).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root = BitMapBackend::new(out.path(), (900, 520)).into_drawing_area();
     let mut chart = chart(
         &root,
         png,
@@ -55,7 +56,8 @@ pub fn draw_classifier(
         .map_err(|e| plot_error(png, e))?
         .label(format!("threshold {threshold:.3}"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-    finish(&mut chart, &root, png)
+    finish(&mut chart, &root, png)?;
+    out.commit()
 }
 
 /// Fig. 4: homeward component against distance, one curve per method, with the 0.5 line
@@ -65,7 +67,8 @@ pub fn draw_homing(
     results: &[vg_eval::homing::MethodResult],
     title: &str,
 ) -> Result<()> {
-    let root = BitMapBackend::new(png, (900, 560)).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root = BitMapBackend::new(out.path(), (900, 560)).into_drawing_area();
     let max_d = results
         .iter()
         .flat_map(|r| {
@@ -104,5 +107,6 @@ pub fn draw_homing(
             ))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    finish(&mut chart, &root, png)
+    finish(&mut chart, &root, png)?;
+    out.commit()
 }

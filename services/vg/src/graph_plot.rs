@@ -15,7 +15,8 @@ use vg_eval::harness::Growth;
 /// Fig. 7: the arena, the links (blue), the non-links (red, thin) and the snapshots at
 /// their true positions.
 pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph) -> Result<()> {
-    let root = BitMapBackend::new(png, top_view_size(world)).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root = BitMapBackend::new(out.path(), top_view_size(world)).into_drawing_area();
     paint_world(&root, world, png)?;
     let at = |id: u64| {
         graph
@@ -43,7 +44,7 @@ pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph) -> Result<()> {
         }
     }
     root.present().map_err(|e| plot_error(png, e))?;
-    Ok(())
+    out.commit()
 }
 
 /// Fig. 6: nodes and links against exploration time.
@@ -56,7 +57,8 @@ pub fn draw_growth(png: &Path, growth: &[Growth]) -> Result<()> {
         .unwrap_or(1)
         .max(1) as f64
         * 1.1;
-    let root = BitMapBackend::new(png, (900, 520)).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root = BitMapBackend::new(out.path(), (900, 520)).into_drawing_area();
     let mut chart = chart(
         &root,
         png,
@@ -83,5 +85,6 @@ pub fn draw_growth(png: &Path, growth: &[Growth]) -> Result<()> {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
     }
-    finish(&mut chart, &root, png)
+    finish(&mut chart, &root, png)?;
+    out.commit()
 }

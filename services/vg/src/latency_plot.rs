@@ -13,7 +13,9 @@ use crate::plot::{chart, finish, plot_error};
 pub fn draw_histograms(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Result<()> {
     let series = log.series();
     crate::plot::init_fonts();
-    let root = BitMapBackend::new(png, (900, 220 * series.len() as u32 + 40)).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root =
+        BitMapBackend::new(out.path(), (900, 220 * series.len() as u32 + 40)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
     let (head, body) = root.split_vertically(40);
     head.draw_text(
@@ -62,7 +64,7 @@ pub fn draw_histograms(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Res
         .map_err(|e| plot_error(png, e))?;
     }
     root.present().map_err(|e| plot_error(png, e))?;
-    Ok(())
+    out.commit()
 }
 
 /// Draws the distribution of each stage's latency and the end-to-end latency as
@@ -74,7 +76,8 @@ pub fn draw_cdf(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Result<()>
         .filter_map(|(_, v)| quantile(v, 0.99))
         .fold(1.0f64, f64::max)
         * 1.3;
-    let root = BitMapBackend::new(png, (900, 560)).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root = BitMapBackend::new(out.path(), (900, 560)).into_drawing_area();
     let mut c = chart(
         &root,
         png,
@@ -99,5 +102,6 @@ pub fn draw_cdf(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Result<()>
                 PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
             });
     }
-    finish(&mut c, &root, png)
+    finish(&mut c, &root, png)?;
+    out.commit()
 }

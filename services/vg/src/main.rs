@@ -10,7 +10,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use vg_node::process::{InvalidParam, exit_with, input, parse_args};
+use vg_node::process::{InvalidParam, input, parse_args};
 
 mod bench_bus;
 mod cli;
@@ -120,7 +120,7 @@ fn main() -> ExitCode {
         Command::Experiment { command } => cli::experiment::experiment(command),
         Command::Bench { command } => cli::bench::bench(command),
     };
-    exit_with("vg", result.map_err(as_typed))
+    vg_node::process::exit_with_cli("vg", result.map_err(as_typed))
 }
 
 /// The flags whose names are not the library's parameter with `-` for `_`.

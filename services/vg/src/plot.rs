@@ -23,9 +23,53 @@ pub fn init_fonts() {
     });
 }
 
-/// An error writing a plot: the path, and why.
+/// An error writing a plot: the path, and why. Not the user's input (a full disk, a
+/// read-only folder): exit status 1.
 pub fn plot_error(png: &Path, e: impl std::fmt::Display) -> anyhow::Error {
-    crate::error::input(format!("{}: cannot write PNG: {e}", png.display()))
+    anyhow::anyhow!("{}: cannot write PNG: {e}", png.display())
+}
+
+/// A PNG drawn into a temporary file beside its destination and renamed into place
+/// once whole: a plot that fails part way (a full disk) leaves the old file, or none,
+/// never half a picture. The temporary file goes when this is dropped uncommitted.
+pub struct Staged {
+    tmp: std::path::PathBuf,
+    png: std::path::PathBuf,
+}
+
+impl Staged {
+    /// A staging file for `png` (its name ends in `.png`: the backend picks the format
+    /// by the extension).
+    pub fn new(png: &Path) -> Staged {
+        let dir = png
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        let name = png
+            .file_name()
+            .map_or_else(|| "plot".into(), |n| n.to_string_lossy().into_owned());
+        Staged {
+            tmp: dir.join(format!(".{name}.tmp-{}.png", std::process::id())),
+            png: png.to_path_buf(),
+        }
+    }
+
+    /// Where to draw.
+    pub fn path(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// Moves the drawn picture into place.
+    pub fn commit(&self) -> anyhow::Result<()> {
+        std::fs::rename(&self.tmp, &self.png).map_err(|e| plot_error(&self.png, e))
+    }
+}
+
+impl Drop for Staged {
+    fn drop(&mut self) {
+        // Committed, it is gone already; otherwise it is half a picture.
+        let _ = std::fs::remove_file(&self.tmp);
+    }
 }
 
 /// Checks that the PNG's folder exists, so that a wrong path is one clear line before

@@ -179,7 +179,8 @@ pub fn to_px(world: &World, x: f64, y: f64) -> (i32, i32) {
 
 /// Draws the arena from above into `png`: floor, wall stripes, obstacles, start pose.
 pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
-    let root = BitMapBackend::new(png, top_view_size(world)).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root = BitMapBackend::new(out.path(), top_view_size(world)).into_drawing_area();
     paint_world(&root, world, png)?;
     let st = world.start;
     let c = to_px(world, st.x_m, st.y_m);
@@ -194,7 +195,7 @@ pub fn draw_top_view(world: &World, png: &Path) -> Result<()> {
     root.draw(&PathElement::new(vec![c, tip], RED.stroke_width(2)))
         .map_err(|e| plot_error(png, e))?;
     root.present().map_err(|e| plot_error(png, e))?;
-    Ok(())
+    out.commit()
 }
 
 /// Paints floor, wall stripes and obstacles of `world` onto a top-view drawing area.
@@ -318,7 +319,8 @@ fn draw_view(png: &Path, image: &[u8], w: u32, h: u32, ring: &[f32]) -> Result<(
     let pad = 16u32;
     let right_w = 720u32;
     let total = (w + right_w + 3 * pad, h.max(256) + 2 * pad);
-    let root = BitMapBackend::new(png, total).into_drawing_area();
+    let out = crate::plot::Staged::new(png);
+    let root = BitMapBackend::new(out.path(), total).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
     for y in 0..h {
         for x in 0..w {
@@ -361,7 +363,7 @@ fn draw_view(png: &Path, image: &[u8], w: u32, h: u32, ring: &[f32]) -> Result<(
     root.draw(&PathElement::new(line, BLUE.stroke_width(2)))
         .map_err(|e| plot_error(png, e))?;
     root.present().map_err(|e| plot_error(png, e))?;
-    Ok(())
+    out.commit()
 }
 
 #[cfg(test)]

@@ -119,7 +119,7 @@ pub fn run(target: Target, data: &[u8]) -> bool {
             let mut g = seed_graph();
             let n = g.node_count();
             match g.apply_journal(data, here) {
-                Ok(()) => {
+                Ok(_) => {
                     assert!(g.node_count() >= n, "a journal removed nodes");
                     check_graph(&g);
                     true

@@ -80,8 +80,7 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
             Some(vg_graph::calibration::Calibration::load(file).map_err(|e| input(e.to_string()))?);
     }
     let duration = config.duration_s;
-    std::fs::create_dir_all(out)
-        .map_err(|e| input(format!("{}: cannot create: {e}", out.display())))?;
+    vg_node::process::prepare_out(out)?;
     let started = std::time::Instant::now();
     let mut last = -1i64;
     let (result, graph) = vg_eval::explore::explore(&w, &config, &mut |stage| match stage {
