@@ -893,3 +893,30 @@ fn an_interrupted_run_exits_130_or_143_and_keeps_an_evaluable_graph() {
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
+
+/// SIGSTOP then SIGCONT (Ctrl-Z and `fg`, a debugger, `vg chaos`) wakes every blocking
+/// wait with EINTR — epoll and sleeps are never restarted after a stop — and must not
+/// read as a request to stop: every process, and `vg launch` itself, goes on.
+#[test]
+fn a_stopped_and_continued_process_goes_on() {
+    let prefix = unique_prefix("stopcont");
+    let dir = temp(&prefix);
+    let launch = launch("launch/sim.toml", "lockstep", &prefix, &dir);
+    wait_for_frame(&prefix, 20, Duration::from_secs(60));
+    let mut pids: Vec<(u32, String)> = launch.children();
+    pids.push((launch.pid(), "vg".to_owned()));
+    for (pid, name) in &pids {
+        let p = Pid::from_raw(*pid as i32);
+        kill(p, Signal::SIGSTOP).expect("SIGSTOP");
+        std::thread::sleep(Duration::from_millis(300));
+        kill(p, Signal::SIGCONT).expect("SIGCONT");
+        std::thread::sleep(Duration::from_millis(300));
+        assert!(alive(*pid), "{name} ended after SIGSTOP and SIGCONT");
+    }
+    let seen = wait_for_frame(&prefix, 0, Duration::from_secs(10));
+    wait_for_frame(&prefix, seen + 20, Duration::from_secs(60));
+    for (pid, name) in &pids {
+        assert!(alive(*pid), "{name} ended");
+    }
+    assert_eq!(launch.children().len(), pids.len() - 1, "nothing restarted");
+}

@@ -141,7 +141,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         caps.card
     );
     loop {
-        if bus.node().wait(std::time::Duration::ZERO).is_err() {
+        if vg_node::bus::sleep_or_stop(bus.node(), std::time::Duration::ZERO) {
             return Ok(());
         }
         let (buffer, meta) = match stream.next() {

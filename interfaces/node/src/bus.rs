@@ -375,10 +375,29 @@ impl Bus {
 /// Whether a WaitSet run ended because the process was asked to stop (Ctrl-C, SIGTERM).
 pub fn stopping(result: iceoryx2::waitset::WaitSetRunResult) -> bool {
     use iceoryx2::waitset::WaitSetRunResult;
-    matches!(
-        result,
-        WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
-    )
+    match result {
+        WaitSetRunResult::TerminationRequest => true,
+        // Any signal cuts a wait short — SIGCONT after a SIGSTOP does even without a
+        // handler (epoll is never restarted after a stop) — and only SIGINT or SIGTERM,
+        // which iceoryx2's handler records, asks to stop.
+        WaitSetRunResult::Interrupt => {
+            iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+        }
+        _ => false,
+    }
+}
+
+/// Sleeps up to `timeout` on `node`; whether the process was asked to stop (SIGINT,
+/// SIGTERM) — not merely woken by another signal, as SIGCONT after a SIGSTOP wakes it.
+pub fn sleep_or_stop(node: &Node<Ipc>, timeout: Duration) -> bool {
+    use iceoryx2::node::NodeWaitFailure;
+    match node.wait(timeout) {
+        Ok(()) => false,
+        Err(NodeWaitFailure::TerminationRequest) => true,
+        Err(NodeWaitFailure::Interrupt) => {
+            iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+        }
+    }
 }
 
 /// Waits until something attached to `waitset` is ready (the caller then receives);
@@ -455,7 +474,9 @@ pub fn wait_timeout_or_stop(
         // The WaitSet consumed the signal's record: it came between the check above
         // and the wait, and which one it was is lost; Ctrl-C is the likelier.
         WaitSetRunResult::TerminationRequest => Some(Interrupted::Sigint),
-        WaitSetRunResult::Interrupt => Some(caught().unwrap_or(Interrupted::Sigint)),
+        // Woken by a signal: SIGINT or SIGTERM asks to stop, any other (SIGCONT after
+        // a SIGSTOP) does not.
+        WaitSetRunResult::Interrupt => caught(),
         _ => None,
     })
 }

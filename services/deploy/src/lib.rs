@@ -22,6 +22,7 @@
 #![warn(missing_docs)]
 
 pub mod latency;
+pub mod chaos;
 pub mod launch;
 pub mod navigate;
 pub mod prefix;

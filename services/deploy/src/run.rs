@@ -173,7 +173,7 @@ pub fn launch(opts: &DeployOptions) -> Result<()> {
         }
     };
     loop {
-        if node.node().wait(Duration::from_millis(100)).is_err() {
+        if vg_node::bus::sleep_or_stop(node.node(), Duration::from_millis(100)) {
             eprintln!("[launch] stopping");
             sup.shutdown();
             keep();

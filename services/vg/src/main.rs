@@ -39,6 +39,9 @@ enum Command {
     Run(cli::deploy::RunArgs),
     /// Starts and supervises the processes a launch file names, until Ctrl-C.
     Launch(cli::deploy::LaunchArgs),
+    /// The main job again and again, killing a random process at random moments:
+    /// reports kills, restarts, what was lost, services left and memory growth.
+    Chaos(cli::deploy::ChaosArgs),
     /// The deployments running on this machine: prefix, the holder's pid, uptime, the
     /// processes it started.
     Ps {
@@ -96,6 +99,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(a) => cli::deploy::run(a),
         Command::Launch(a) => cli::deploy::launch(a),
+        Command::Chaos(a) => cli::deploy::chaos(a),
         Command::Ps { json } => cli::deploy::ps(json),
         Command::Navigate(a) => cli::deploy::navigate(a),
         Command::Trace(a) => cli::bus::trace(a),

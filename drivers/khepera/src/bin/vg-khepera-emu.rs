@@ -291,7 +291,7 @@ fn run(args: &Args) -> Result<()> {
     let mut hung_up_until: Option<Instant> = None;
     loop {
         // Ctrl-C, SIGTERM.
-        if bus.node().wait(Duration::ZERO).is_err() {
+        if vg_node::bus::sleep_or_stop(bus.node(), Duration::ZERO) {
             return Ok(());
         }
         // Control requests (teleport stops the wheels, as the sim's does).

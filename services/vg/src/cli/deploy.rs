@@ -42,6 +42,87 @@ pub struct RunArgs {
     pub json: bool,
 }
 
+/// The flags of `vg chaos`.
+#[derive(Debug, clap::Args)]
+pub struct ChaosArgs {
+    /// Launch file (run it against your own before trusting a robot with it).
+    #[arg(long, default_value = vg_deploy::run::DEFAULT_LAUNCH)]
+    pub launch: PathBuf,
+    /// World file.
+    #[arg(long, default_value = DEFAULT_WORLD)]
+    pub world: PathBuf,
+    /// Wall-clock seconds: runs start until they are spent.
+    #[arg(long, default_value_t = 600.0, allow_hyphen_values = true)]
+    pub seconds: f64,
+    /// Mean wall-clock seconds between kills (0: none — a soak).
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
+    pub kill_every: f64,
+    /// Seed of the runs and of the kills.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulated seconds of exploration per run.
+    #[arg(long, default_value_t = 300.0, allow_hyphen_values = true)]
+    pub duration: f64,
+    /// Navigation trials per run.
+    #[arg(long, default_value_t = 5)]
+    pub trials: usize,
+    /// Overrides the launch file's clock (realtime for a soak at video rate).
+    #[arg(long, value_enum)]
+    pub clock: Option<vg_deploy::launch::Clock>,
+    /// Reuse a calibration instead of driving it in every run.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Output folder of the runs (each replaces the last).
+    #[arg(long, default_value = "out/chaos")]
+    pub out: PathBuf,
+    /// Print the report as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `vg chaos`: exit 0 when every run completed with nothing lost and nothing left, 1
+/// otherwise.
+pub fn chaos(a: ChaosArgs) -> Result<()> {
+    let opts = vg_deploy::chaos::ChaosOptions {
+        run: vg_deploy::run::RunOptions {
+            deploy: vg_deploy::run::DeployOptions {
+                launch: a.launch,
+                world: a.world,
+                seed: a.seed,
+                out: a.out,
+                prefix: None,
+                clock: a.clock,
+                duration_s: a.duration,
+                calibration: a.calibration,
+                calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
+            },
+            trials: a.trials,
+        },
+        seconds: a.seconds,
+        kill_every_s: a.kill_every,
+        seed: a.seed,
+    };
+    let report = vg_deploy::chaos::chaos(&opts, &|line: &str| eprintln!("{line}"))?;
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", vg_deploy::chaos::table(&report));
+    }
+    if !report.completed || report.lost > 0 || report.services_left > 0 {
+        anyhow::bail!(
+            "chaos: {} (lost {}, services left {})",
+            if report.completed {
+                "every run completed"
+            } else {
+                "a run did not complete"
+            },
+            report.lost,
+            report.services_left
+        );
+    }
+    Ok(())
+}
+
 /// The flags of `vg launch`.
 #[derive(Debug, clap::Args)]
 pub struct LaunchArgs {

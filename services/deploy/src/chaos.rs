@@ -1,0 +1,449 @@
+//! `vg chaos`: the main job ([`crate::run::run`]) again and again until the time is
+//! spent, with a process of the deployment killed at random moments — `SIGKILL`, or one
+//! time in five `SIGSTOP` for 2 s then `SIGCONT` — and what a user must be able to
+//! trust checked after every run:
+//!
+//! - **completed**: every run finished (the restarts survived, no wait left hanging);
+//! - **lost**: before each kill, the nodes and links committed so far (graph.bin plus
+//!   the journal, read from a copy of the bytes, never touching the files) must all be
+//!   in that run's final graph, with the same views;
+//! - **services left**: no iceoryx2 service of the run's prefix after it ended;
+//! - **memory**: `RssAnon` of every process that was not killed, sampled every 10 s
+//!   after a warm-up, and of this one, which supervises, after each run; the largest
+//!   last/first ratio is `rss_growth_max` (shared-memory pages are not anonymous and do
+//!   not count).
+//!
+//! With `kill_every_s` 0 nothing is killed: a soak.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use vg_eval::harness::RING;
+use vg_graph::ViewGraph;
+
+use crate::run::{Progress, RunOptions, run};
+
+/// What `vg chaos` runs.
+#[derive(Debug, Clone)]
+pub struct ChaosOptions {
+    /// Each run, as `vg run` would do it (its prefix is chosen per run).
+    pub run: RunOptions,
+    /// Runs start until this many wall-clock seconds are spent.
+    pub seconds: f64,
+    /// Mean wall-clock seconds between kills (each interval drawn from 0.5–1.5 × this);
+    /// 0: no kills.
+    pub kill_every_s: f64,
+    /// Seed of the kills' timing, targets and kinds.
+    pub seed: u64,
+}
+
+/// One process's anonymous memory over a run (`vg chaos --json`, `rss`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RssSeries {
+    /// The process (a launch-file name, or `vg` for the supervisor).
+    pub name: String,
+    /// Its pid.
+    pub pid: u32,
+    /// RssAnon at the first sample after the warm-up, KiB.
+    pub first_kib: u64,
+    /// RssAnon at the last sample, KiB.
+    pub last_kib: u64,
+    /// Samples taken.
+    pub samples: u32,
+}
+
+/// `vg chaos`'s report (docs/json.md).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ChaosReport {
+    /// Every run finished.
+    pub completed: bool,
+    /// Runs started.
+    pub runs: u64,
+    /// Signals that ended a process (SIGKILL).
+    pub kills: u64,
+    /// SIGSTOP–SIGCONT pauses of 2 s.
+    pub stops: u64,
+    /// Restarts the supervisor made, over all runs that finished.
+    pub restarts: u64,
+    /// Nodes and links committed before a kill and missing (or changed) after.
+    pub lost: u64,
+    /// iceoryx2 services of a run's prefix left after it ended.
+    pub services_left: u64,
+    /// The largest last/first ratio of a series of `rss` (1 when none has two samples).
+    pub rss_growth_max: f64,
+    /// The memory series, of processes never killed.
+    pub rss: Vec<RssSeries>,
+    /// How the runs that did not finish failed.
+    pub failures: Vec<String>,
+    /// Wall-clock seconds spent.
+    pub seconds: f64,
+}
+
+/// Seconds of a run before its processes' memory is first sampled.
+const WARM_UP: Duration = Duration::from_secs(10);
+/// Wall-clock seconds of chaos before the supervisor's memory is first sampled: glibc
+/// hands each new thread an arena, and the first runs' threads grow the heap to where it
+/// stays (measured: 2.6 → 4.2 MiB over three runs, flat for the next seven).
+const SUPERVISOR_WARM_UP: Duration = Duration::from_secs(30);
+/// Between two memory samples.
+const SAMPLE_EVERY: Duration = Duration::from_secs(10);
+/// How long a SIGSTOP lasts.
+const STOP_FOR: Duration = Duration::from_secs(2);
+
+/// The direct children of this process: (pid, command name).
+fn children() -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return out;
+    };
+    for t in tasks.flatten() {
+        let Ok(list) = std::fs::read_to_string(t.path().join("children")) else {
+            continue;
+        };
+        for pid in list.split_whitespace().filter_map(|p| p.parse::<u32>().ok()) {
+            let name = std::fs::read_to_string(format!("/proc/{pid}/comm"))
+                .map(|n| n.trim().to_owned())
+                .unwrap_or_default();
+            out.push((pid, name));
+        }
+    }
+    out
+}
+
+/// `RssAnon` of process `pid` (`self` for this one), KiB.
+fn rss_anon_kib(pid: &str) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("RssAnon:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+}
+
+/// What graph.bin and the journal in `dir` hold now, read from their bytes (the live
+/// files are never opened for writing: resuming would cut a record being appended).
+fn committed(dir: &Path) -> Option<ViewGraph> {
+    let file = dir.join("graph.bin");
+    let mut g = match std::fs::read(&file) {
+        Ok(bytes) => ViewGraph::from_bytes(&bytes, &file, RING).ok()?,
+        Err(_) => ViewGraph::new(RING),
+    };
+    let journal = dir.join("graph.journal");
+    if let Ok(bytes) = std::fs::read(&journal) {
+        g.apply_journal(&bytes, &journal).ok()?;
+    }
+    Some(g)
+}
+
+/// The nodes and links of `before` that `after` lacks or holds changed.
+fn missing(before: &ViewGraph, after: &ViewGraph) -> u64 {
+    let nodes = before
+        .nodes()
+        .filter(|n| after.node(n.id).is_none_or(|m| m.ring != n.ring))
+        .count();
+    let edges = before
+        .edges()
+        .filter(|&&(a, b, kind)| !after.has(a, b, kind))
+        .count();
+    (nodes + edges) as u64
+}
+
+/// What the killer thread shares with the runs.
+struct Shared {
+    stop: AtomicBool,
+    kills: AtomicU64,
+    stops: AtomicU64,
+    /// Snapshots of the current run taken before its kills.
+    snapshots: Mutex<Vec<ViewGraph>>,
+    /// Pids killed (their memory series are left out).
+    killed: Mutex<Vec<u32>>,
+}
+
+/// Kills a random child now and then until told to stop.
+fn killer(shared: &Shared, out: &Path, every_s: f64, seed: u64, say: &(dyn Fn(&str) + Sync)) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut next = Instant::now() + Duration::from_secs_f64(every_s * rng.random_range(0.5..1.5));
+    while !shared.stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+        if Instant::now() < next {
+            continue;
+        }
+        next = Instant::now() + Duration::from_secs_f64(every_s * rng.random_range(0.5..1.5));
+        let live = children();
+        if live.is_empty() {
+            continue;
+        }
+        let (pid, name) = live[rng.random_range(0..live.len())].clone();
+        if let Some(g) = committed(out)
+            && let Ok(mut s) = shared.snapshots.lock()
+        {
+            s.push(g);
+        }
+        let target = Pid::from_raw(pid as i32);
+        if rng.random_range(0..5) == 0 {
+            if kill(target, Signal::SIGSTOP).is_ok() {
+                shared.stops.fetch_add(1, Ordering::Relaxed);
+                say(&format!("[chaos] SIGSTOP {name} (pid {pid}) for 2 s"));
+                std::thread::sleep(STOP_FOR);
+                let _ = kill(target, Signal::SIGCONT);
+            }
+        } else if kill(target, Signal::SIGKILL).is_ok() {
+            shared.kills.fetch_add(1, Ordering::Relaxed);
+            if let Ok(mut k) = shared.killed.lock() {
+                k.push(pid);
+            }
+            say(&format!("[chaos] SIGKILL {name} (pid {pid})"));
+        }
+    }
+}
+
+/// Samples the memory of this process's children every [`SAMPLE_EVERY`] after
+/// [`WARM_UP`], until told to stop.
+fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>) {
+    let began = Instant::now();
+    let mut next = began + WARM_UP;
+    while !shared.stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(100));
+        if Instant::now() < next {
+            continue;
+        }
+        next += SAMPLE_EVERY;
+        let now: Vec<(u32, String, u64)> = children()
+            .into_iter()
+            .filter_map(|(pid, name)| rss_anon_kib(&pid.to_string()).map(|r| (pid, name, r)))
+            .collect();
+        let Ok(mut series) = series.lock() else {
+            return;
+        };
+        for (pid, name, kib) in now {
+            match series.iter_mut().find(|s| s.pid == pid && s.name == name) {
+                Some(s) => {
+                    s.last_kib = kib;
+                    s.samples += 1;
+                }
+                None => series.push(RssSeries {
+                    name,
+                    pid,
+                    first_kib: kib,
+                    last_kib: kib,
+                    samples: 1,
+                }),
+            }
+        }
+    }
+}
+
+/// Forwards the supervisor's restart lines and the run's own, drops the rest.
+struct Quiet<'a>(&'a (dyn Fn(&str) + Sync));
+
+impl Progress for Quiet<'_> {
+    fn phase(&self, _: &str, _: u64) {}
+    fn set(&self, _: u64) {}
+    fn line(&self, line: &str) {
+        if line.starts_with("[launch]") || line.starts_with("[run] trial") {
+            (self.0)(line);
+        }
+    }
+}
+
+/// `vg chaos`: see the module documentation. `say` gets one line per event.
+pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosReport> {
+    if !(opts.seconds.is_finite() && opts.seconds > 0.0) {
+        return Err(vg_node::process::invalid("seconds", "be a positive number"));
+    }
+    if !(opts.kill_every_s.is_finite() && opts.kill_every_s >= 0.0) {
+        return Err(vg_node::process::invalid(
+            "kill_every",
+            "be 0 (no kills) or a positive number of seconds",
+        ));
+    }
+    let began = Instant::now();
+    let series = Mutex::new(Vec::<RssSeries>::new());
+    let mut report = ChaosReport {
+        completed: true,
+        runs: 0,
+        kills: 0,
+        stops: 0,
+        restarts: 0,
+        lost: 0,
+        services_left: 0,
+        rss_growth_max: 1.0,
+        rss: Vec::new(),
+        failures: Vec::new(),
+        seconds: 0.0,
+    };
+    let mut killed_all = Vec::new();
+    // Shared by the runs: the supervisor's own memory (this process) is one series
+    // over all of them.
+    while began.elapsed().as_secs_f64() < opts.seconds {
+        report.runs += 1;
+        let k = report.runs;
+        let mut run_opts = opts.run.clone();
+        let prefix = format!(
+            "{}-chaos{}-{k}",
+            vg_interfaces::topics::default_prefix(),
+            std::process::id()
+        );
+        run_opts.deploy.prefix = Some(prefix.clone());
+        let shared = Arc::new(Shared {
+            stop: AtomicBool::new(false),
+            kills: AtomicU64::new(0),
+            stops: AtomicU64::new(0),
+            snapshots: Mutex::new(Vec::new()),
+            killed: Mutex::new(Vec::new()),
+        });
+        let out = run_opts.deploy.out.clone();
+        let result = std::thread::scope(|scope| {
+            if opts.kill_every_s > 0.0 {
+                let shared = &shared;
+                let out = &out;
+                let seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(k);
+                scope.spawn(move || killer(shared, out, opts.kill_every_s, seed, say));
+            }
+            let shared_s = &shared;
+            let series_s = &series;
+            scope.spawn(move || sampler(shared_s, series_s));
+            let r = run(&run_opts, &Quiet(say));
+            shared.stop.store(true, Ordering::Relaxed);
+            r
+        });
+        report.kills += shared.kills.load(Ordering::Relaxed);
+        report.stops += shared.stops.load(Ordering::Relaxed);
+        if let Ok(k) = shared.killed.lock() {
+            killed_all.extend(k.iter().copied());
+        }
+        match result {
+            Ok(finished) => {
+                report.restarts += finished
+                    .summary
+                    .processes
+                    .iter()
+                    .map(|p| u64::from(p.restarts))
+                    .sum::<u64>();
+                let lost: u64 = shared
+                    .snapshots
+                    .lock()
+                    .map(|s| s.iter().map(|b| missing(b, &finished.graph)).sum())
+                    .unwrap_or(0);
+                report.lost += lost;
+                say(&format!(
+                    "[chaos] run {k}: {} nodes, {} links, {} restarts, lost {lost}",
+                    finished.summary.nodes,
+                    finished.summary.links,
+                    finished
+                        .summary
+                        .processes
+                        .iter()
+                        .map(|p| p.restarts)
+                        .sum::<u32>()
+                ));
+            }
+            Err(e) => {
+                report.completed = false;
+                let why = vg_node::process::one_line(&e);
+                say(&format!("[chaos] run {k} failed: {why}"));
+                report.failures.push(format!("run {k}: {why}"));
+            }
+        }
+        // The supervisor (this process) between runs, everything of the last one
+        // dropped: what it holds for a run (every frame's latency) is gone, a leak stays.
+        // Its allocator settles over the first runs (thread arenas): sampled after
+        // SUPERVISOR_WARM_UP.
+        let own = rss_anon_kib("self");
+        if let Some(kib) = own {
+            say(&format!("[chaos] run {k}: the supervisor's RssAnon {kib} KiB"));
+        }
+        if began.elapsed() < SUPERVISOR_WARM_UP {
+            // Not yet.
+        } else if let (Some(kib), Ok(mut series)) = (own, series.lock()) {
+            match series.iter_mut().find(|s| s.name == "vg") {
+                Some(s) => {
+                    s.last_kib = kib;
+                    s.samples += 1;
+                }
+                None => series.push(RssSeries {
+                    name: "vg".to_owned(),
+                    pid: std::process::id(),
+                    first_kib: kib,
+                    last_kib: kib,
+                    samples: 1,
+                }),
+            }
+        }
+        let left = vg_node::bus::services(&prefix).map_or(0, |s| s.len() as u64);
+        if left > 0 {
+            say(&format!("[chaos] run {k}: {left} services left on {prefix}"));
+        }
+        report.services_left += left;
+    }
+    let rss: Vec<RssSeries> = series
+        .into_inner()
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|s| !killed_all.contains(&s.pid))
+        .collect();
+    report.rss_growth_max = rss
+        .iter()
+        .filter(|s| s.samples >= 2 && s.first_kib > 0)
+        .map(|s| s.last_kib as f64 / s.first_kib as f64)
+        .fold(1.0, f64::max);
+    report.rss = rss;
+    report.seconds = began.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// The report as a few lines.
+pub fn table(r: &ChaosReport) -> String {
+    format!(
+        "completed        {}\nruns             {}\nkills            {} (and {} stops)\nrestarts         {}\nlost             {}\nservices left    {}\nrss growth max   {:.3}\nseconds          {:.0}\n",
+        r.completed,
+        r.runs,
+        r.kills,
+        r.stops,
+        r.restarts,
+        r.lost,
+        r.services_left,
+        r.rss_growth_max,
+        r.seconds
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vg_graph::EdgeKind;
+
+    fn ring(k: u32) -> Vec<f32> {
+        (0..RING)
+            .map(|j| 0.5 + 0.4 * ((j as f32) * 0.2 + k as f32).sin())
+            .collect()
+    }
+
+    /// What `lost` counts: a node gone, a node whose view changed, a link gone — and
+    /// nothing for a graph that only grew.
+    #[test]
+    fn missing_counts_what_a_later_graph_lacks() {
+        let mut before = ViewGraph::new(RING);
+        for k in 0..3 {
+            before.add_node(&ring(k), 0.0, None).expect("node");
+        }
+        before.add_edge(0, 1, EdgeKind::Link).expect("link");
+        let mut grown = before.clone();
+        grown.add_node(&ring(9), 1.0, None).expect("node");
+        grown.add_edge(1, 2, EdgeKind::Link).expect("link");
+        assert_eq!(missing(&before, &grown), 0);
+        let mut shorter = ViewGraph::new(RING);
+        shorter.add_node(&ring(0), 0.0, None).expect("node");
+        shorter.add_node(&ring(5), 0.0, None).expect("node");
+        // Node 1 changed, node 2 and link 0–1 gone.
+        assert_eq!(missing(&before, &shorter), 3);
+    }
+}

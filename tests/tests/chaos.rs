@@ -1,0 +1,53 @@
+//! `vg chaos` as a user runs it: the main job again and again with processes killed
+//! (and stopped) at random moments; every run completes, nothing committed is lost,
+//! nothing is left in iceoryx2.
+
+use std::time::Duration;
+
+use vg_tests::{quick_calibration, run, unique_prefix};
+
+#[test]
+fn chaos_kills_processes_and_every_run_completes_with_nothing_lost() {
+    let dir = std::env::temp_dir().join(unique_prefix("chaos"));
+    let calibration = quick_calibration(&dir);
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "chaos",
+            "--seconds",
+            "40",
+            "--kill-every",
+            "3",
+            "--duration",
+            "300",
+            "--trials",
+            "3",
+            "--seed",
+            "3",
+            "--calibration",
+            calibration.to_str().expect("utf-8"),
+            "--out",
+            dir.join("out").to_str().expect("utf-8"),
+            "--json",
+        ],
+        Duration::from_secs(600),
+    );
+    assert!(status.success(), "{err}");
+    let r: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(r["completed"], true, "{err}");
+    assert_eq!(r["lost"], 0, "{err}");
+    assert_eq!(r["services_left"], 0, "{err}");
+    let signals = r["kills"].as_u64().expect("kills") + r["stops"].as_u64().expect("stops");
+    assert!(signals >= 3, "a signal every 3 s for 40 s: {signals}; {err}");
+    assert!(r["runs"].as_u64().expect("runs") >= 2, "{err}");
+    assert!(r["rss_growth_max"].as_f64().expect("rss") >= 1.0);
+}
+
+#[test]
+fn chaos_refuses_bad_flags_with_exit_2() {
+    for bad in [["--seconds", "0"], ["--kill-every", "-1"]] {
+        let (status, _, err) = run("vg", &["chaos", bad[0], bad[1]], Duration::from_secs(30));
+        assert_eq!(status.code(), Some(2), "{bad:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+    }
+}
