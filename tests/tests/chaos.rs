@@ -38,7 +38,10 @@ fn chaos_kills_processes_and_every_run_completes_with_nothing_lost() {
     assert_eq!(r["lost"], 0, "{err}");
     assert_eq!(r["services_left"], 0, "{err}");
     let signals = r["kills"].as_u64().expect("kills") + r["stops"].as_u64().expect("stops");
-    assert!(signals >= 3, "a signal every 3 s for 40 s: {signals}; {err}");
+    assert!(
+        signals >= 3,
+        "a signal every 3 s for 40 s: {signals}; {err}"
+    );
     assert!(r["runs"].as_u64().expect("runs") >= 2, "{err}");
     assert!(r["rss_growth_max"].as_f64().expect("rss") >= 1.0);
 }

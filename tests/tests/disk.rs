@@ -235,7 +235,7 @@ fn vg_run_on_a_disk_that_fills_stops_with_one_line_and_keeps_what_was_committed(
     );
     assert!(temporaries(&out).is_empty(), "{:?}", temporaries(&out));
     // Every node committed is in the journal, which reads to its end.
-    let g = ViewGraph::resume(&out.join("graph.bin"), &out.join("graph.journal"), 72)
+    let g = ViewGraph::read_committed(&out.join("graph.bin"), &out.join("graph.journal"), 72)
         .expect("what was committed reads");
     assert!(g.node_count() > 0, "{stderr}");
     assert!(

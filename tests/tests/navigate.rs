@@ -76,7 +76,7 @@ fn navigate_goes_to_nodes_names_and_views_and_refuses_bad_goals() {
         assert!(Instant::now() < deadline, "exploration never ended");
         std::thread::sleep(Duration::from_millis(200));
     }
-    let graph = ViewGraph::resume(&out.join("graph.bin"), &out.join("graph.journal"), 72)
+    let graph = ViewGraph::read_committed(&out.join("graph.bin"), &out.join("graph.journal"), 72)
         .expect("the deployment's graph");
     assert!(graph.node_count() >= 5, "{} nodes", graph.node_count());
 

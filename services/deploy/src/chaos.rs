@@ -108,7 +108,10 @@ fn children() -> Vec<(u32, String)> {
         let Ok(list) = std::fs::read_to_string(t.path().join("children")) else {
             continue;
         };
-        for pid in list.split_whitespace().filter_map(|p| p.parse::<u32>().ok()) {
+        for pid in list
+            .split_whitespace()
+            .filter_map(|p| p.parse::<u32>().ok())
+        {
             let name = std::fs::read_to_string(format!("/proc/{pid}/comm"))
                 .map(|n| n.trim().to_owned())
                 .unwrap_or_default();
@@ -128,19 +131,10 @@ fn rss_anon_kib(pid: &str) -> Option<u64> {
         .and_then(|v| v.parse().ok())
 }
 
-/// What graph.bin and the journal in `dir` hold now, read from their bytes (the live
-/// files are never opened for writing: resuming would cut a record being appended).
+/// What graph.bin and the journal in `dir` hold now (the live files read, never
+/// written: resuming would cut a record being appended).
 fn committed(dir: &Path) -> Option<ViewGraph> {
-    let file = dir.join("graph.bin");
-    let mut g = match std::fs::read(&file) {
-        Ok(bytes) => ViewGraph::from_bytes(&bytes, &file, RING).ok()?,
-        Err(_) => ViewGraph::new(RING),
-    };
-    let journal = dir.join("graph.journal");
-    if let Ok(bytes) = std::fs::read(&journal) {
-        g.apply_journal(&bytes, &journal).ok()?;
-    }
-    Some(g)
+    ViewGraph::read_committed(&dir.join("graph.bin"), &dir.join("graph.journal"), RING).ok()
 }
 
 /// The nodes and links of `before` that `after` lacks or holds changed.
@@ -359,7 +353,9 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         // SUPERVISOR_WARM_UP.
         let own = rss_anon_kib("self");
         if let Some(kib) = own {
-            say(&format!("[chaos] run {k}: the supervisor's RssAnon {kib} KiB"));
+            say(&format!(
+                "[chaos] run {k}: the supervisor's RssAnon {kib} KiB"
+            ));
         }
         if began.elapsed() < SUPERVISOR_WARM_UP {
             // Not yet.
@@ -380,7 +376,9 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         }
         let left = vg_node::bus::services(&prefix).map_or(0, |s| s.len() as u64);
         if left > 0 {
-            say(&format!("[chaos] run {k}: {left} services left on {prefix}"));
+            say(&format!(
+                "[chaos] run {k}: {left} services left on {prefix}"
+            ));
         }
         report.services_left += left;
     }

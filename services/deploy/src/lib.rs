@@ -21,8 +21,8 @@
 
 #![warn(missing_docs)]
 
-pub mod latency;
 pub mod chaos;
+pub mod latency;
 pub mod launch;
 pub mod navigate;
 pub mod prefix;

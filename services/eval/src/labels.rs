@@ -32,7 +32,7 @@ pub fn committed_graph(dir: &Path) -> Result<ViewGraph> {
             dir.display()
         )));
     }
-    ViewGraph::resume(&file, &journal, RING).map_err(|e| input(e.to_string()))
+    ViewGraph::read_committed(&file, &journal, RING).map_err(|e| input(e.to_string()))
 }
 
 fn path(dir: &Path) -> PathBuf {

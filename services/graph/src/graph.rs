@@ -447,31 +447,57 @@ impl ViewGraph {
     }
 
     /// Loads whatever is committed: `graph.bin` if it exists, then every whole record
-    /// of the journal; a record cut short by a crash is where the journal ends. Changes
-    /// go on being journaled to `journal`.
+    /// of the journal; a record cut short by a crash is where the journal ends, and is
+    /// cut off. Changes go on being journaled to `journal`. For the process that owns
+    /// the files; a reader of a folder another process writes takes
+    /// [`ViewGraph::read_committed`].
     pub fn resume(file: &Path, journal: &Path, ring_len: usize) -> Result<ViewGraph, GraphError> {
+        let (mut g, whole) = ViewGraph::committed(file, journal, ring_len)?;
+        if let Some(whole) = whole {
+            // A record cut short by a crash: cut it off, or the next record appended
+            // would follow garbage and the journal would no longer read.
+            OpenOptions::new()
+                .write(true)
+                .open(journal)
+                .and_then(|f| f.set_len(whole as u64))
+                .map_err(|e| GraphError::File {
+                    path: journal.to_path_buf(),
+                    source: e.into(),
+                })?;
+        }
+        g.journal = Some(journal.to_path_buf());
+        Ok(g)
+    }
+
+    /// What `graph.bin` and the journal hold now, as [`ViewGraph::resume`] reads them,
+    /// without touching either file (the process writing them may be appending a
+    /// record this very moment) and without journaling.
+    pub fn read_committed(
+        file: &Path,
+        journal: &Path,
+        ring_len: usize,
+    ) -> Result<ViewGraph, GraphError> {
+        Ok(ViewGraph::committed(file, journal, ring_len)?.0)
+    }
+
+    /// The committed graph, and the length of the journal's whole records if a cut
+    /// record follows them.
+    fn committed(
+        file: &Path,
+        journal: &Path,
+        ring_len: usize,
+    ) -> Result<(ViewGraph, Option<usize>), GraphError> {
         let mut g = if file.exists() {
             ViewGraph::load(file, ring_len)?
         } else {
             ViewGraph::new(ring_len)
         };
+        let mut cut = None;
         if let Ok(bytes) = std::fs::read(journal) {
             let whole = g.apply_journal(&bytes, journal)?;
-            if whole < bytes.len() {
-                // A record cut short by a crash: cut it off, or the next record appended
-                // would follow garbage and the journal would no longer read.
-                OpenOptions::new()
-                    .write(true)
-                    .open(journal)
-                    .and_then(|f| f.set_len(whole as u64))
-                    .map_err(|e| GraphError::File {
-                        path: journal.to_path_buf(),
-                        source: e.into(),
-                    })?;
-            }
+            cut = (whole < bytes.len()).then_some(whole);
         }
-        g.journal = Some(journal.to_path_buf());
-        Ok(g)
+        Ok((g, cut))
     }
 
     /// Applies every whole record of a journal's bytes (read from `path`, named in
@@ -612,6 +638,13 @@ mod tests {
         // A crash in the middle of the last record.
         let bytes = std::fs::read(&journal).expect("journal");
         std::fs::write(&journal, &bytes[..bytes.len() - 5]).expect("cut");
+        // A reader (the writer may be appending that record right now) leaves it.
+        let read = ViewGraph::read_committed(&file, &journal, 72).expect("read");
+        assert_eq!(read.node_count(), 4);
+        assert_eq!(
+            std::fs::read(&journal).expect("journal").len(),
+            bytes.len() - 5
+        );
         let mut back = ViewGraph::resume(&file, &journal, 72).expect("resume");
         assert_eq!(back.node_count(), 4);
         assert!(back.has(2, 3, EdgeKind::Link));
