@@ -920,3 +920,60 @@ fn a_stopped_and_continued_process_goes_on() {
     }
     assert_eq!(launch.children().len(), pids.len() - 1, "nothing restarted");
 }
+
+/// `vg run` (lockstep, a calibration given) with `exe` killed at frame 1000 of
+/// exploration, or not at all; graph.bin's bytes.
+fn graph_after_kill(exe: Option<&str>) -> Vec<u8> {
+    let prefix = unique_prefix(&format!("same-{}", exe.unwrap_or("none")));
+    let dir = temp(&prefix);
+    let out = dir.join("run");
+    let calibration = vg_tests::quick_calibration(&dir);
+    let vg = Proc::start(
+        "vg",
+        &[
+            "run",
+            "--duration",
+            "300",
+            "--trials",
+            "1",
+            "--calibration",
+            s(&calibration),
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out),
+        ],
+    );
+    if let Some(exe) = exe {
+        wait_for_frame(&prefix, 1000, Duration::from_secs(120));
+        let pid = vg
+            .children()
+            .into_iter()
+            .find(|c| exe.starts_with(&c.1) && c.1.len() >= exe.len().min(15))
+            .unwrap_or_else(|| panic!("{exe} is not a child of vg run"))
+            .0;
+        kill(Pid::from_raw(pid as i32), Signal::SIGKILL).expect("kill -9");
+    }
+    let (status, _, stderr) = vg.wait_output(Duration::from_secs(600));
+    assert!(status.success(), "{stderr}");
+    if let Some(exe) = exe {
+        assert!(stderr.contains("killed by SIGKILL"), "{exe}: {stderr}");
+    }
+    std::fs::read(out.join("graph.bin")).expect("graph.bin")
+}
+
+/// The stages that keep state (the simulator its robot, the unwarper its temporal
+/// filter) save it and go on from it, and homing holds none across frames: killed
+/// during exploration, the run learns the graph the uninterrupted run learns, byte for
+/// byte. The graph process is the exception (docs/launch.md): its learner's mode, random
+/// stream and route in flight are not restored.
+#[test]
+fn a_stage_killed_in_exploration_leaves_the_graph_unchanged() {
+    let clean = graph_after_kill(None);
+    for exe in ["vg-driver-sim", "vg-unwarp", "vg-homing"] {
+        assert!(
+            graph_after_kill(Some(exe)) == clean,
+            "kill -9 of {exe} changed graph.bin"
+        );
+    }
+}

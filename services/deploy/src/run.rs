@@ -594,6 +594,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         "graph.journal",
         "sim.state",
         "khepera-emu.state",
+        "unwarp.state",
         "exploring.json",
     ];
     if d.calibration.is_none() {

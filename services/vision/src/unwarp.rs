@@ -206,6 +206,28 @@ impl Unwarper {
         self.state = None;
     }
 
+    /// The temporal filter's state: the last filtered ring before contrast stretching
+    /// (`None` before the first frame).
+    pub fn filter_state(&self) -> Option<&[f32]> {
+        self.state.as_deref()
+    }
+
+    /// Goes on from a saved [`Unwarper::filter_state`] (of an unwarper of the same
+    /// configuration); one of another length is refused.
+    pub fn restore_filter_state(&mut self, state: Option<Vec<f32>>) -> Result<(), UnwarpError> {
+        if let Some(s) = &state
+            && s.len() != self.config.samples
+        {
+            return Err(UnwarpError::Config(format!(
+                "a filter state of {} samples for rings of {}",
+                s.len(),
+                self.config.samples
+            )));
+        }
+        self.state = state;
+        Ok(())
+    }
+
     /// The step function: one camera frame in, one ring out (N samples in [−1, 1],
     /// counter-clockwise from the heading). Consecutive frames are blended by the
     /// temporal low-pass unless the view changed abruptly.

@@ -1,4 +1,10 @@
 //! `vg-unwarp`: camera/frame in, vision/ring out, one ring per frame.
+//!
+//! `--state FILE` keeps the temporal filter (and the last ring) in a file, written
+//! before each ring is published: restarted by the supervisor (`VG_RESTARTS` ≥ 1), the
+//! unwarper goes on from it, so a killed stage gives the rings it would have given. A
+//! frame whose ring was saved but maybe not published (killed in between) gets the
+//! saved ring again, not a second step of the filter.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -6,6 +12,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::Parser;
 use vg_interfaces::camera::MirrorCalibration;
+use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
 use vg_interfaces::messages::RingView;
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_node::bus::{Bus, wait};
@@ -30,6 +37,24 @@ struct Args {
     /// Weight of the new frame in the temporal low-pass (1: none).
     #[arg(long, default_value_t = 0.5)]
     temporal_weight: f32,
+    /// Keep the temporal filter in this file; a restarted unwarper goes on from it.
+    #[arg(long)]
+    state: Option<PathBuf>,
+}
+
+/// The state file.
+const STATE_FILE: FileKind = FileKind {
+    magic: *b"VGUNWST\0",
+    version: 1,
+    what: "unwarper state",
+};
+
+/// What [`STATE_FILE`] holds: the frame last answered, the filter after it, its ring.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct UnwarpState {
+    seq: u64,
+    filter: Option<Vec<f32>>,
+    ring: Vec<f32>,
 }
 
 fn main() -> ExitCode {
@@ -68,6 +93,20 @@ fn run(args: &Args) -> Result<()> {
     let mut size = (0, 0);
     let mut counters = Counters::new(StageId::Unwarp);
     let mut once = OnePerSeq::<RingView>::new();
+    // Restarted: the state the killed process saved, taken up with the first frame.
+    let mut restored: Option<UnwarpState> = match &args.state {
+        Some(path) if vg_node::process::restarts() > 0 && path.exists() => {
+            let s: UnwarpState = read_file(&STATE_FILE, path)
+                .map_err(|e| input(format!("{}: {e}", path.display())))?;
+            eprintln!(
+                "vg-unwarp: restarted: going on from frame {} ({})",
+                s.seq,
+                path.display()
+            );
+            Some(s)
+        }
+        _ => None,
+    };
     loop {
         if !wait(&waitset)? {
             return Ok(());
@@ -102,7 +141,29 @@ fn run(args: &Args) -> Result<()> {
             let Some(u) = unwarper.as_mut() else {
                 continue;
             };
-            let ring = u.step(pixels, w, h)?;
+            let ring = match restored.take() {
+                // Saved, perhaps not published: the same ring again.
+                Some(saved) if saved.seq == seq && saved.ring.len() == args.samples => {
+                    u.restore_filter_state(saved.filter)
+                        .map_err(|e| input(e.to_string()))?;
+                    saved.ring
+                }
+                Some(saved) => {
+                    u.restore_filter_state(saved.filter)
+                        .map_err(|e| input(e.to_string()))?;
+                    u.step(pixels, w, h)?
+                }
+                None => u.step(pixels, w, h)?,
+            };
+            if let Some(path) = &args.state {
+                let state = UnwarpState {
+                    seq,
+                    filter: u.filter_state().map(<[f32]>::to_vec),
+                    ring: ring.clone(),
+                };
+                write_file_quick(&STATE_FILE, path, &state)
+                    .with_context(|| format!("saving the state to {}", path.display()))?;
+            }
             let msg = RingView::new(
                 Header::forward(&frame.header, StageId::Unwarp, received),
                 &ring,
