@@ -369,6 +369,16 @@ fn assert_evaluable(dir: &Path) {
     assert!(nav.contains("success_rate"));
 }
 
+/// The pid of `vg`'s child running `exe` (the kernel keeps the first 15 bytes of a
+/// command's name).
+fn child_pid(vg: &Proc, exe: &str) -> u32 {
+    vg.children()
+        .into_iter()
+        .find(|c| exe.starts_with(&c.1) && c.1.len() >= exe.len().min(15))
+        .unwrap_or_else(|| panic!("{exe} is not a child of vg run"))
+        .0
+}
+
 /// When a kill falls.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Phase {
@@ -440,13 +450,7 @@ fn survive_kill_in(launch_file: &str, exe: &str, name: &str, phase: Phase) {
             0
         }
     };
-    let pid = vg
-        .children()
-        .into_iter()
-        // The kernel keeps the first 15 bytes of a command's name.
-        .find(|c| exe.starts_with(&c.1) && c.1.len() >= exe.len().min(15))
-        .unwrap_or_else(|| panic!("{exe} is not a child of vg run"))
-        .0;
+    let pid = child_pid(&vg, exe);
     // What was committed before the kill: graph.bin and the journal as they are now.
     let snap = dir.join("before");
     std::fs::create_dir_all(&snap).expect("snapshot folder");
@@ -946,12 +950,7 @@ fn graph_after_kill(exe: Option<&str>) -> Vec<u8> {
     );
     if let Some(exe) = exe {
         wait_for_frame(&prefix, 1000, Duration::from_secs(120));
-        let pid = vg
-            .children()
-            .into_iter()
-            .find(|c| exe.starts_with(&c.1) && c.1.len() >= exe.len().min(15))
-            .unwrap_or_else(|| panic!("{exe} is not a child of vg run"))
-            .0;
+        let pid = child_pid(&vg, exe);
         kill(Pid::from_raw(pid as i32), Signal::SIGKILL).expect("kill -9");
     }
     let (status, _, stderr) = vg.wait_output(Duration::from_secs(600));
