@@ -861,32 +861,41 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     }
 }
 
+/// Starts a short `vg run` (lockstep, 300 s of exploration, a quick calibration given,
+/// `trials` navigation trials) on a fresh prefix named after `tag`; the process, the
+/// prefix and the run's --out folder.
+fn short_run(tag: &str, trials: usize) -> (Proc, String, PathBuf) {
+    let prefix = unique_prefix(tag);
+    let dir = temp(&prefix);
+    let out = dir.join("run");
+    let calibration = vg_tests::quick_calibration(&dir);
+    let trials = trials.to_string();
+    let vg = Proc::start(
+        "vg",
+        &[
+            "run",
+            "--duration",
+            "300",
+            "--trials",
+            &trials,
+            "--calibration",
+            s(&calibration),
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out),
+        ],
+    );
+    (vg, prefix, out)
+}
+
 /// Ctrl-C or SIGTERM to `vg run` after exploration (in the link test): a clean shutdown,
 /// the exit status a shell gives a process the signal ended (130, 143), and a run.json
 /// beside the graph so that `vg eval navigation --dir` takes the graph learnt so far.
 #[test]
 fn an_interrupted_run_exits_130_or_143_and_keeps_an_evaluable_graph() {
     for (signal, code) in [(Signal::SIGINT, 130), (Signal::SIGTERM, 143)] {
-        let prefix = unique_prefix(&format!("interrupt-{}", code));
-        let dir = temp(&prefix);
-        let out = dir.join("run");
-        let calibration = vg_tests::quick_calibration(&dir);
-        let vg = Proc::start(
-            "vg",
-            &[
-                "run",
-                "--duration",
-                "300",
-                "--trials",
-                "3",
-                "--calibration",
-                s(&calibration),
-                "--prefix",
-                &prefix,
-                "--out",
-                s(&out),
-            ],
-        );
+        let (vg, prefix, out) = short_run(&format!("interrupt-{code}"), 3);
         wait_for_frame(&prefix, 3300, Duration::from_secs(120));
         vg.signal(signal);
         let (status, _, stderr) = vg.wait_output(Duration::from_secs(60));
@@ -894,7 +903,9 @@ fn an_interrupted_run_exits_130_or_143_and_keeps_an_evaluable_graph() {
         assert!(out.join("run.json").exists(), "{signal:?}: {stderr}");
         assert!(services(&prefix).expect("list").is_empty());
         assert_evaluable(&out);
-        let _ = std::fs::remove_dir_all(&dir);
+        if let Some(dir) = out.parent() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
     }
 }
 
@@ -928,26 +939,7 @@ fn a_stopped_and_continued_process_goes_on() {
 /// `vg run` (lockstep, a calibration given) with `exe` killed at frame 1000 of
 /// exploration, or not at all; graph.bin's bytes.
 fn graph_after_kill(exe: Option<&str>) -> Vec<u8> {
-    let prefix = unique_prefix(&format!("same-{}", exe.unwrap_or("none")));
-    let dir = temp(&prefix);
-    let out = dir.join("run");
-    let calibration = vg_tests::quick_calibration(&dir);
-    let vg = Proc::start(
-        "vg",
-        &[
-            "run",
-            "--duration",
-            "300",
-            "--trials",
-            "1",
-            "--calibration",
-            s(&calibration),
-            "--prefix",
-            &prefix,
-            "--out",
-            s(&out),
-        ],
-    );
+    let (vg, prefix, out) = short_run(&format!("same-{}", exe.unwrap_or("none")), 1);
     if let Some(exe) = exe {
         wait_for_frame(&prefix, 1000, Duration::from_secs(120));
         let pid = child_pid(&vg, exe);
