@@ -133,6 +133,24 @@ impl Header {
         &self.hops[..(self.hop_count as usize).min(MAX_HOPS)]
     }
 
+    /// Checks the hop trace another process wrote (the version is the subscriber's
+    /// first check, [`HEADER_VERSION`]): every stored hop names a known stage, has zero
+    /// padding and was sent no earlier than it was received.
+    pub fn check(&self) -> Result<(), &'static str> {
+        for hop in self.hops() {
+            if StageId::from_u32(hop.stage).is_none() {
+                return Err("a hop of an unknown stage");
+            }
+            if hop.reserved != 0 {
+                return Err("a hop's padding is not zero");
+            }
+            if hop.sent_ns < hop.received_ns {
+                return Err("a hop sent before it was received");
+            }
+        }
+        Ok(())
+    }
+
     /// A header for the output of a stage that received `input` at `received_ns`: same
     /// frame, same capture time, the input's hops plus this one (sent now).
     pub fn forward(input: &Header, stage: StageId, received_ns: u64) -> Header {

@@ -862,16 +862,74 @@ mod tests {
 pub trait Message: std::fmt::Debug + ZeroCopySend + 'static {
     /// The sample's header.
     fn header(&self) -> &Header;
+
+    /// Checks a sample another process wrote before anything reads it: the header's
+    /// hops, lengths within capacity, enum values known, padding zero, floats finite
+    /// and within what a Khepera-scale robot can do. The reason, when it fails, is a
+    /// short phrase for a warning line.
+    fn check(&self) -> Result<(), &'static str>;
 }
 
-macro_rules! message {
-    ($($t:ty),* $(,)?) => {
-        $(impl Message for $t {
-            fn header(&self) -> &Header {
-                &self.header
-            }
-        })*
-    };
+/// The fastest a wheel of a Khepera-scale robot is ever commanded or measured to
+/// turn, m/s (a Khepera II peaks near 1 m/s): a wheel speed beyond it is garbage.
+pub const MAX_WHEEL_MPS: f32 = 2.0;
+
+/// The largest counter a [`Diagnostics`] sample can plausibly hold (2^48: a million
+/// years of frames at 10 kHz).
+pub const MAX_COUNTER: u64 = 1 << 48;
+
+fn finite32(xs: &[f32]) -> Result<(), &'static str> {
+    if xs.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err("a float that is not finite")
+    }
+}
+
+fn finite64(xs: &[f64]) -> Result<(), &'static str> {
+    if xs.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err("a float that is not finite")
+    }
+}
+
+fn flag(x: u8) -> Result<(), &'static str> {
+    if x <= 1 {
+        Ok(())
+    } else {
+        Err("a flag that is neither 0 nor 1")
+    }
+}
+
+fn zero(padding: &[u8]) -> Result<(), &'static str> {
+    if padding.iter().all(|&b| b == 0) {
+        Ok(())
+    } else {
+        Err("padding that is not zero")
+    }
+}
+
+fn known(value: Option<impl Sized>, what: &'static str) -> Result<(), &'static str> {
+    value.map(|_| ()).ok_or(what)
+}
+
+fn ring_len(len: u32) -> Result<usize, &'static str> {
+    let n = len as usize;
+    if n <= MAX_RING {
+        Ok(n)
+    } else {
+        Err("a ring longer than its storage")
+    }
+}
+
+fn wheel(mps: f32) -> Result<(), &'static str> {
+    finite32(&[mps])?;
+    if mps.abs() <= MAX_WHEEL_MPS {
+        Ok(())
+    } else {
+        Err("a wheel speed beyond any robot's")
+    }
 }
 
 /// A bare header is a message too (the bus benchmark's ping).
@@ -879,9 +937,133 @@ impl Message for Header {
     fn header(&self) -> &Header {
         self
     }
+
+    fn check(&self) -> Result<(), &'static str> {
+        Header::check(self)
+    }
 }
 
-message!(
+macro_rules! message {
+    ($($t:ty => |$m:ident| $body:expr;)*) => {
+        $(impl Message for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+
+            fn check(&self) -> Result<(), &'static str> {
+                self.header.check()?;
+                let $m = self;
+                $body
+            }
+        })*
+    };
+}
+
+message! {
+    CameraFrame => |m| {
+        frame_pixels(m.width_px, m.height_px).map_err(|_| "an image larger than its storage")?;
+        if m.width_px == 0 || m.height_px == 0 {
+            return Err("an empty image");
+        }
+        Ok(())
+    };
+    RingView => |m| {
+        let n = ring_len(m.len)?;
+        zero(&m.reserved.to_ne_bytes())?;
+        finite32(&m.samples[..n])
+    };
+    HomingGoal => |m| {
+        known(m.command(), "an unknown goal command")?;
+        let n = ring_len(m.len)?;
+        finite32(&m.snapshot[..n])
+    };
+    HomingVector => |m| {
+        finite32(&[m.direction_rad, m.psi_rad, m.rho, m.match_error])?;
+        flag(m.active)?;
+        flag(m.arrived)?;
+        zero(&m.reserved)
+    };
+    MotionCommand => |m| {
+        wheel(m.left_mps)?;
+        wheel(m.right_mps)
+    };
+    SensorReading => |m| {
+        zero(&m.reserved)?;
+        if m.ir_proximity.iter().any(|&v| v > IR_MAX) {
+            return Err("an IR reading beyond the sensor's range");
+        }
+        finite64(&[m.left_odometry_m, m.right_odometry_m])?;
+        wheel(m.left_speed_mps)?;
+        wheel(m.right_speed_mps)
+    };
+    SimPose => |m| {
+        finite64(&[m.x_m, m.y_m, m.heading_rad, m.sim_time_s])?;
+        flag(m.collided)?;
+        zero(&m.reserved)
+    };
+    GraphEvent => |m| {
+        known(GraphEventKind::from_u32(m.kind), "an unknown graph event")?;
+        zero(&m.reserved.to_ne_bytes())
+    };
+    GraphCommand => |m| {
+        known(TrialKind::from_u32(m.kind), "an unknown trial kind")?;
+        zero(&m.reserved.to_ne_bytes())
+    };
+    TrialReport => |m| {
+        known(TrialState::from_u32(m.state), "an unknown trial state")?;
+        finite64(&[m.driven_m])?;
+        if m.driven_m < 0.0 {
+            return Err("a negative distance driven");
+        }
+        Ok(())
+    };
+    Diagnostics => |m| {
+        known(crate::StageId::from_u32(m.stage), "counters of an unknown stage")?;
+        if [m.frames, m.repeats, m.rejected, m.dropped]
+            .iter()
+            .any(|&c| c > MAX_COUNTER)
+        {
+            return Err("a counter beyond any run's");
+        }
+        Ok(())
+    };
+}
+
+/// A message every bit pattern of whose bytes is a value of it: integers, floats and
+/// arrays of them, nothing else. What another process writes into shared memory can
+/// only be judged ([`Message::check`]) if reading it is sound whatever it holds; the
+/// hostile-sample injector writes such bytes on purpose.
+///
+/// # Safety
+///
+/// The type must have no field with invalid bit patterns (no `bool`, `char`, enum,
+/// reference or pointer), recursively.
+pub unsafe trait AnyBits: Message + Sized {
+    /// The value these bytes hold, if they are exactly one value's size and aligned
+    /// for it.
+    fn view(bytes: &[u8]) -> Option<&Self> {
+        let p = bytes.as_ptr();
+        if bytes.len() != std::mem::size_of::<Self>() || !p.cast::<Self>().is_aligned() {
+            return None;
+        }
+        // SAFETY: the bytes are initialised (a `&[u8]`), exactly one `Self` long and
+        // aligned for it, and `Self: AnyBits` makes every bit pattern a valid value;
+        // the borrow keeps them alive and unchanged for the lifetime returned.
+        Some(unsafe { &*p.cast::<Self>() })
+    }
+}
+
+macro_rules! any_bits {
+    ($($t:ty),* $(,)?) => {
+        // SAFETY: each of these is `#[repr(C)]` of u8/u16/u32/u64/f32/f64 fields, arrays
+        // of them and `Header` (itself u32/u64 fields and an array of `Hop`s of u32/u64
+        // fields); the layout tests above pin every field.
+        $(unsafe impl AnyBits for $t {})*
+    };
+}
+
+any_bits!(
+    Header,
     CameraFrame,
     RingView,
     HomingGoal,
@@ -894,3 +1076,33 @@ message!(
     TrialReport,
     Diagnostics,
 );
+
+impl SimControlResponse {
+    /// The answer to a request that was not carried out and says nothing of the
+    /// simulator (a malformed one).
+    pub fn refused() -> SimControlResponse {
+        SimControlResponse {
+            ok: 0,
+            paused: 0,
+            reserved: [0; 6],
+            next_seq: 0,
+            x_m: 0.0,
+            y_m: 0.0,
+            heading_rad: 0.0,
+            sim_time_s: 0.0,
+        }
+    }
+}
+
+impl SimControlRequest {
+    /// Checks a request another process wrote: a known command, zero padding, a finite
+    /// pose.
+    pub fn check(&self) -> Result<(), &'static str> {
+        known(
+            SimCommand::from_u32(self.command),
+            "an unknown control command",
+        )?;
+        zero(&self.reserved.to_ne_bytes())?;
+        finite64(&[self.x_m, self.y_m, self.heading_rad])
+    }
+}

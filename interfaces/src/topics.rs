@@ -35,8 +35,9 @@ impl<T> Topic<T> {
 
 /// Most subscribers of one topic: the pipeline plus tools (trace, echo, recorder).
 pub const MAX_SUBSCRIBERS: usize = 8;
-/// Most publishers of one topic (a driver, a replay, a restarted process overlapping).
-pub const MAX_PUBLISHERS: usize = 4;
+/// Most publishers of one topic: `diagnostics` has one per stage (five), plus a replay,
+/// the hostile-sample injector and a restarted process overlapping its old self.
+pub const MAX_PUBLISHERS: usize = 8;
 /// Most nodes attached to one service.
 pub const MAX_NODES: usize = 20;
 
@@ -148,8 +149,8 @@ topic_table! { $
     /// Per-process counters (frames, repeats, rejected and dropped samples, restarts):
     /// the services → tools.
     DIAGNOSTICS: Diagnostics = "diagnostics", buffer 16, history 4,
-        publishers ["vg-unwarp", "vg-homing", "vg-graph", "vg replay"],
-        subscribers ["vg record", "vg topic"];
+        publishers ["vg-driver-sim", "vg-driver-khepera", "vg-unwarp", "vg-homing", "vg-graph", "vg replay"],
+        subscribers ["vg trace", "vg record", "vg topic"];
 }
 
 /// Request-response control of the simulator: tools → sim.

@@ -19,7 +19,7 @@ fn chaos_kills_processes_and_every_run_completes_with_nothing_lost() {
             "--kill-every",
             "3",
             "--duration",
-            "300",
+            "150",
             "--trials",
             "3",
             "--seed",

@@ -187,18 +187,19 @@ fn the_driver_stops_the_wheels_250_ms_after_the_last_command() {
     let bus = Bus::open(&r.prefix, "test-deadman").expect("bus");
     let poses = bus.subscriber(&topics::SIM_POSE).expect("poses");
     let motion = bus.publisher(&topics::ROBOT_MOTION).expect("motion");
-    // Drive for two seconds, then say nothing.
+    // Drive for two seconds, then say nothing. Each command answers the newest frame
+    // (the driver applies no command for a frame the camera has not sent).
     let until = Instant::now() + Duration::from_secs(2);
     let mut k = 0;
     let mut poses_before = Vec::new();
     while Instant::now() < until {
         while let Some(p) = poses.receive().expect("pose") {
             poses_before.push([p.x_m, p.y_m]);
+            k = p.header.seq;
         }
         motion
             .send(MotionCommand::new(Header::new(k, 0), 0.016, 0.016))
             .expect("send");
-        k += 1;
         std::thread::sleep(Duration::from_millis(50));
     }
     let last_command = vg_interfaces::monotonic_ns();

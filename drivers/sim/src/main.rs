@@ -7,7 +7,7 @@
 //! Realtime clock: frames at `--rate-hz` against the wall clock; the wheels stop when no
 //! motion command has arrived for 250 ms.
 
-use std::cell::Cell;
+use std::cell::{Cell, RefCell};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -17,10 +17,10 @@ use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
 use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{SimDriver, WheelTimeline};
-use vg_interfaces::messages::MotionCommand;
+use vg_interfaces::messages::{Diagnostics, MotionCommand};
 use vg_interfaces::{StageId, monotonic_ns, topics};
-use vg_node::bus::{Bus, ControlServer, Subscriber, stopping, wait_timeout};
-use vg_node::process::{exit_with, input, parse_args};
+use vg_node::bus::{Bus, ControlServer, Publisher, Subscriber, stopping, wait_timeout};
+use vg_node::process::{Counters, MotionGate, exit_with, input, parse_args};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Clock {
@@ -81,6 +81,8 @@ struct Ports {
     out: SimPorts,
     motion: Subscriber<MotionCommand>,
     control: ControlServer,
+    diagnostics: Publisher<Diagnostics>,
+    counters: RefCell<Counters>,
 }
 
 impl Ports {
@@ -90,6 +92,8 @@ impl Ports {
             out: SimPorts::open(bus, true, StageId::Sim)?,
             motion: bus.subscriber(&topics::ROBOT_MOTION)?,
             control: bus.control_server()?,
+            diagnostics: bus.publisher(&topics::DIAGNOSTICS)?,
+            counters: RefCell::new(Counters::new(StageId::Sim)),
         })
     }
 
@@ -98,7 +102,20 @@ impl Ports {
     /// k − 1, which every stage would drop as already answered.
     fn publish(&self, driver: &mut SimDriver, received_ns: u64) -> Result<()> {
         self.save(driver)?;
-        self.out.publish(driver, received_ns)
+        self.out.publish(driver, received_ns)?;
+        self.count(driver.seq())
+    }
+
+    /// Counts a frame sent and, once a second, publishes the counters: frames sent and
+    /// the motion commands and control requests refused as malformed.
+    fn count(&self, seq: u64) -> Result<()> {
+        let mut c = self.counters.borrow_mut();
+        c.now.frames += 1;
+        c.refused(self.motion.refused() + self.control.malformed());
+        if let Some(d) = c.due(seq) {
+            self.diagnostics.send(d)?;
+        }
+        Ok(())
     }
 
     /// Writes the state file, if there is one.
@@ -180,6 +197,7 @@ fn realtime(
     let epoch = Instant::now();
     let secs = |t: Instant| t.duration_since(epoch).as_secs_f64();
     let mut wheels = WheelTimeline::new(0.0);
+    let mut gate = MotionGate::new();
     ports.publish(driver, monotonic_ns())?;
     loop {
         let ticked = Cell::new(false);
@@ -196,6 +214,11 @@ fn realtime(
         }
         ports.serve(driver)?;
         while let Some(sample) = ports.motion.receive()? {
+            if !gate.admit(sample.header.seq, driver.seq()) {
+                // A command for a frame never sent or older than the last applied.
+                ports.counters.borrow_mut().now.rejected += 1;
+                continue;
+            }
             wheels.command(
                 secs(Instant::now()),
                 f64::from(sample.left_mps),

@@ -17,7 +17,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
 use vg_interfaces::messages::{
-    CameraFrame, FrameSlots, Message, SimControlRequest, SimControlResponse,
+    AnyBits, CameraFrame, FrameSlots, Message, SimControlRequest, SimControlResponse,
 };
 use vg_interfaces::topics::{self, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, Topic};
 use vg_interfaces::{HEADER_VERSION, Header, MessageError};
@@ -279,7 +279,7 @@ impl Bus {
             service: full,
             subscriber,
             listener,
-            foreign: std::sync::atomic::AtomicU64::new(0),
+            guard: Guard::new(self.node.name().as_str()),
         })
     }
 
@@ -334,6 +334,7 @@ impl Bus {
                 .create()
                 .map_err(|e| port(cause(e)))?,
             service: full,
+            malformed: std::cell::Cell::new(0),
         })
     }
 
@@ -534,6 +535,34 @@ impl<T: std::fmt::Debug + ZeroCopySend + 'static> Publisher<T> {
     }
 }
 
+impl<T: AnyBits> Publisher<T> {
+    /// Sends a sample whose bytes `fill` writes as it likes — garbage included (the
+    /// hostile-sample injector's port): the slot is zeroed, handed to `fill` as bytes,
+    /// sent and notified.
+    pub fn send_bytes(&self, fill: impl FnOnce(&mut [u8])) -> Result<(), BusError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| self.send_err(cause(e)))?;
+        let slot: &mut MaybeUninit<T> = sample.payload_mut();
+        let p = slot.as_mut_ptr().cast::<u8>();
+        let n = std::mem::size_of::<T>();
+        // SAFETY: `p` points to the `n` writable bytes of one `T` in the loaned slot (we
+        // hold the `&mut`); zeroing them all initialises them, so the slice covers
+        // initialised bytes only.
+        let bytes = unsafe {
+            std::ptr::write_bytes(p, 0, n);
+            std::slice::from_raw_parts_mut(p, n)
+        };
+        fill(bytes);
+        // SAFETY: every byte was initialised above, and `T: AnyBits` makes whatever
+        // `fill` left there a valid `T`.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| self.send_err(cause(e)))?;
+        self.notify()
+    }
+}
+
 impl Publisher<CameraFrame> {
     /// Loans a frame in shared memory, lets `fill` write its `width`×`height` pixels in
     /// place and return the frame's header, sends it and notifies.
@@ -568,13 +597,112 @@ impl Publisher<CameraFrame> {
 }
 
 /// Receives `T` from one topic; attach it to a WaitSet to wait for samples.
+///
+/// A sample in shared memory was written by another process and may be garbage, so
+/// every one is checked before [`Subscriber::receive`] hands it out: its format version,
+/// [`Message::check`] (lengths, enum values, floats, padding) and a sequence number
+/// within [`SEQ_WINDOW`] of the last one taken. A bad sample is dropped, counted
+/// ([`Subscriber::foreign`], [`Subscriber::malformed`]) and reported on stderr at most
+/// once every [`WARN_EVERY`].
 #[derive(Debug)]
 pub struct Subscriber<T: std::fmt::Debug + ZeroCopySend + 'static> {
     service: String,
     subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
-    /// Samples dropped for another format version.
+    guard: Guard,
+}
+
+/// How far a sample's sequence number may lie from the last one a subscriber took
+/// (2^24 frames: six days at 30 Hz, four hours at 1 kHz in lockstep). One further out
+/// is dropped, unless the next sample lies within the window of it too: then the
+/// sequence has really moved (a simulator restarted without its state, a replay from
+/// another frame) and the subscriber follows it. Two garbage numbers that close fall
+/// together with a chance of 2^-39.
+pub const SEQ_WINDOW: u64 = 1 << 24;
+
+/// The least time between two warnings of one subscriber about dropped samples.
+pub const WARN_EVERY: Duration = Duration::from_secs(10);
+
+/// Sentinel for "none yet" in [`Guard`]'s sequence numbers.
+const NO_SEQ: u64 = u64::MAX;
+
+/// What a subscriber remembers to judge the next sample: the last sequence number it
+/// took, one out of the window it refused, its counts and when it last warned.
+#[derive(Debug)]
+struct Guard {
+    node: String,
+    last_seq: std::sync::atomic::AtomicU64,
+    outlier: std::sync::atomic::AtomicU64,
     foreign: std::sync::atomic::AtomicU64,
+    malformed: std::sync::atomic::AtomicU64,
+    warned_at: std::sync::Mutex<Option<Instant>>,
+}
+
+/// Whether `a` and `b` are within [`SEQ_WINDOW`] of each other.
+fn near(a: u64, b: u64) -> bool {
+    a.abs_diff(b) <= SEQ_WINDOW
+}
+
+impl Guard {
+    fn new(node: &str) -> Guard {
+        Guard {
+            node: node.to_owned(),
+            last_seq: std::sync::atomic::AtomicU64::new(NO_SEQ),
+            outlier: std::sync::atomic::AtomicU64::new(NO_SEQ),
+            foreign: std::sync::atomic::AtomicU64::new(0),
+            malformed: std::sync::atomic::AtomicU64::new(0),
+            warned_at: std::sync::Mutex::new(None),
+        }
+    }
+
+    /// Judges one sample: true to hand it out; false when it was dropped (and counted).
+    fn admit<T: Message>(&self, m: &T, service: &str) -> bool {
+        use std::sync::atomic::Ordering::Relaxed;
+        let h = m.header();
+        if h.version != HEADER_VERSION {
+            self.foreign.fetch_add(1, Relaxed);
+            self.warn(service, "another format version");
+            return false;
+        }
+        let verdict = m.check().and_then(|()| {
+            let seq = h.seq;
+            let last = self.last_seq.load(Relaxed);
+            let outlier = self.outlier.load(Relaxed);
+            if last == NO_SEQ || near(seq, last) || (outlier != NO_SEQ && near(seq, outlier)) {
+                self.last_seq.store(seq, Relaxed);
+                self.outlier.store(NO_SEQ, Relaxed);
+                Ok(())
+            } else {
+                self.outlier.store(seq, Relaxed);
+                Err("a sequence number far from the last one")
+            }
+        });
+        match verdict {
+            Ok(()) => true,
+            Err(why) => {
+                self.malformed.fetch_add(1, Relaxed);
+                self.warn(service, why);
+                false
+            }
+        }
+    }
+
+    /// Says on stderr that samples were dropped, at most once every [`WARN_EVERY`].
+    fn warn(&self, service: &str, why: &str) {
+        let Ok(mut at) = self.warned_at.lock() else {
+            return;
+        };
+        if at.is_some_and(|t| t.elapsed() < WARN_EVERY) {
+            return;
+        }
+        *at = Some(Instant::now());
+        use std::sync::atomic::Ordering::Relaxed;
+        let n = self.foreign.load(Relaxed) + self.malformed.load(Relaxed);
+        eprintln!(
+            "{}: {service}: dropped a malformed sample ({why}); {n} dropped so far",
+            self.node
+        );
+    }
 }
 
 impl<T: Message> Subscriber<T> {
@@ -585,13 +713,30 @@ impl<T: Message> Subscriber<T> {
 
     /// Samples dropped so far because their header has another format version.
     pub fn foreign(&self) -> u64 {
-        self.foreign.load(std::sync::atomic::Ordering::Relaxed)
+        self.guard
+            .foreign
+            .load(std::sync::atomic::Ordering::Relaxed)
     }
 
-    /// Takes the next sample, if one is waiting. When none is, pending wake-ups are
-    /// consumed (so a WaitSet does not wake again for samples already taken) and the
-    /// queue is looked at once more: a sample sent after that look notifies anew, so none
-    /// is missed, and the hot path — a sample waiting — costs no system call.
+    /// Samples of this version dropped so far as malformed: a failed
+    /// [`Message::check`], or a sequence number out of [`SEQ_WINDOW`].
+    pub fn malformed(&self) -> u64 {
+        self.guard
+            .malformed
+            .load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Every sample dropped so far: [`Subscriber::foreign`] and
+    /// [`Subscriber::malformed`].
+    pub fn refused(&self) -> u64 {
+        self.foreign() + self.malformed()
+    }
+
+    /// Takes the next sample that passes the checks, if one is waiting. When none is,
+    /// pending wake-ups are consumed (so a WaitSet does not wake again for samples
+    /// already taken) and the queue is looked at once more: a sample sent after that
+    /// look notifies anew, so none is missed, and the hot path — a sample waiting —
+    /// costs no system call.
     pub fn receive(&self) -> Result<Option<Received<T>>, BusError> {
         let take = || -> Result<Option<Received<T>>, BusError> {
             while let Some(s) = self
@@ -599,11 +744,9 @@ impl<T: Message> Subscriber<T> {
                 .receive()
                 .map_err(|e| self.receive_err(cause(e)))?
             {
-                if s.payload().header().version == HEADER_VERSION {
+                if self.guard.admit(s.payload(), &self.service) {
                     return Ok(Some(s));
                 }
-                self.foreign
-                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             }
             Ok(None)
         };
@@ -657,10 +800,18 @@ pub struct ControlServer {
     server: iceoryx2::port::server::Server<Ipc, SimControlRequest, (), SimControlResponse, ()>,
     listener: Listener<Ipc>,
     notifier: Notifier<Ipc>,
+    malformed: std::cell::Cell<u64>,
 }
 
 impl ControlServer {
-    /// Answers every waiting request with `answer`; returns how many were answered.
+    /// Requests refused so far as malformed ([`SimControlRequest::check`]): each was
+    /// answered "not carried out" without reaching the simulator.
+    pub fn malformed(&self) -> u64 {
+        self.malformed.get()
+    }
+
+    /// Answers every waiting request with `answer` (a malformed one with "not carried
+    /// out", counted); returns how many were passed to `answer`.
     pub fn serve(
         &self,
         mut answer: impl FnMut(&SimControlRequest) -> SimControlResponse,
@@ -672,12 +823,27 @@ impl ControlServer {
         self.listener.try_wait(|_| {}).map_err(|e| err(cause(e)))?;
         let mut n = 0;
         while let Some(req) = self.server.receive().map_err(|e| err(cause(e)))? {
-            let resp = answer(req.payload());
+            let resp = match req.payload().check() {
+                Ok(()) => {
+                    n += 1;
+                    answer(req.payload())
+                }
+                Err(why) => {
+                    let count = self.malformed.get() + 1;
+                    self.malformed.set(count);
+                    if count == 1 || count.is_power_of_two() {
+                        eprintln!(
+                            "{}: refused a malformed request ({why}); {count} so far",
+                            self.service
+                        );
+                    }
+                    SimControlResponse::refused()
+                }
+            };
             req.send_copy(resp).map_err(|e| BusError::Send {
                 service: self.service.clone(),
                 source: cause(e),
             })?;
-            n += 1;
         }
         if n > 0 {
             self.notifier.notify().map_err(|e| BusError::Send {

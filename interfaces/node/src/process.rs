@@ -310,8 +310,52 @@ impl<T> OnePerSeq<T> {
     }
 }
 
+/// Which motion commands a motor driver applies: only one answering a frame the
+/// camera has sent (its sequence number at most the newest frame's) and no older than
+/// the last one applied. A command for a frame not yet taken, or from before the last,
+/// is a stray (a replay, a garbled sample) and leaves the wheels alone. When the
+/// camera's count goes back (it restarted without its state), the gate follows it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MotionGate {
+    last: Option<u64>,
+}
+
+impl MotionGate {
+    /// A gate that has applied nothing yet.
+    pub fn new() -> MotionGate {
+        MotionGate::default()
+    }
+
+    /// Whether to apply a command for frame `seq`, the newest frame sent being
+    /// `newest_frame`; an applied one becomes the last.
+    pub fn admit(&mut self, seq: u64, newest_frame: u64) -> bool {
+        let camera_went_back = self.last.is_some_and(|l| newest_frame < l);
+        let in_order = self.last.is_none_or(|l| seq >= l) || camera_went_back;
+        if seq <= newest_frame && in_order {
+            self.last = Some(seq);
+            true
+        } else {
+            false
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_motion_gate_applies_answers_to_sent_frames_in_order() {
+        let mut g = super::MotionGate::new();
+        assert!(g.admit(5, 5));
+        assert!(!g.admit(6, 5), "a frame not sent yet");
+        assert!(!g.admit(4, 6), "older than the last applied");
+        assert!(g.admit(5, 6), "a repeat of the last is applied again");
+        assert!(g.admit(6, 6));
+        assert!(!g.admit(u64::MAX, 6));
+        // The camera restarted its count.
+        assert!(g.admit(0, 1));
+        assert!(g.admit(1, 1));
+    }
+
     /// "graph.bin: No space left on device" once, not once per error in the chain that
     /// prints its source; a context that adds something keeps it.
     #[test]
@@ -330,7 +374,7 @@ mod tests {
     fn published_rejections_include_samples_of_another_version() {
         let mut c = Counters::new(vg_interfaces::StageId::Graph);
         c.now.rejected = 2;
-        c.foreign(3);
+        c.refused(3);
         let d = c.due(7).expect("the first sample is due at once");
         assert_eq!((d.rejected, d.header.seq), (5, 7));
         assert_eq!(c.now.rejected, 2);
@@ -397,9 +441,9 @@ pub fn restarts() -> u32 {
 #[derive(Debug, Clone)]
 pub struct Counters {
     /// The counters as last updated (`rejected`: the samples the process itself
-    /// refused; the published count adds [`Counters::foreign`]'s).
+    /// refused; the published count adds [`Counters::refused`]'s).
     pub now: vg_interfaces::messages::Diagnostics,
-    foreign: u64,
+    refused: u64,
     last_sent_ns: Option<u64>,
 }
 
@@ -421,16 +465,17 @@ impl Counters {
                 rejected: 0,
                 dropped: 0,
             },
-            foreign: 0,
+            refused: 0,
             last_sent_ns: None,
         }
     }
 
-    /// The samples of another header version the process's subscribers have dropped so
-    /// far (the sum of their [`Subscriber::foreign`](crate::bus::Subscriber::foreign)):
-    /// counted as rejected in what is published.
-    pub fn foreign(&mut self, dropped: u64) {
-        self.foreign = dropped;
+    /// The samples the process's subscribers have dropped so far — another format
+    /// version or malformed (the sum of their
+    /// [`Subscriber::refused`](crate::bus::Subscriber::refused)): counted as rejected in
+    /// what is published.
+    pub fn refused(&mut self, dropped: u64) {
+        self.refused = dropped;
     }
 
     /// The sample to publish after answering frame `seq`, if a second has passed since
@@ -446,7 +491,7 @@ impl Counters {
         self.last_sent_ns = Some(t);
         self.now.header = vg_interfaces::Header::new(seq, t);
         let mut d = self.now;
-        d.rejected += self.foreign;
+        d.rejected += self.refused;
         Some(d)
     }
 }

@@ -17,6 +17,7 @@ mod cli;
 mod error;
 mod eval_plot;
 mod graph_plot;
+mod inject;
 mod latency_plot;
 mod plot;
 mod record;

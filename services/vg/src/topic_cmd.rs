@@ -356,16 +356,22 @@ pub fn hz(prefix: &str, topic: &str, seconds: f64) -> Result<Rate> {
 }
 
 /// `vg trace`: the hop traces of robot/motion (the end of the loop) for `seconds`.
-pub fn trace(prefix: &str, seconds: f64) -> Result<vg_deploy::latency::LatencyLog> {
+pub fn trace(
+    prefix: &str,
+    seconds: f64,
+) -> Result<(vg_deploy::latency::LatencyLog, Vec<StageCounters>)> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(input("--seconds must be a positive number"));
     }
     let bus = Bus::open(prefix, "vg-trace")?;
     let sub = bus.subscriber(&topics::ROBOT_MOTION)?;
+    let diagnostics = bus.subscriber(&topics::DIAGNOSTICS)?;
     let waitset = bus.waitset()?;
     let _g = vg_node::bus::attach(&waitset, &sub)?;
+    let _d = vg_node::bus::attach(&waitset, &diagnostics)?;
     let end = Instant::now() + Duration::from_secs_f64(seconds);
     let mut log = vg_deploy::latency::LatencyLog::new();
+    let mut counters = CountersLog::default();
     while Instant::now() < end {
         if !wait_timeout(&waitset, Duration::from_millis(100))? {
             break;
@@ -373,8 +379,92 @@ pub fn trace(prefix: &str, seconds: f64) -> Result<vg_deploy::latency::LatencyLo
         while let Some(m) = sub.receive()? {
             log.add(&m.header);
         }
+        while let Some(d) = diagnostics.receive()? {
+            counters.add(&d);
+        }
     }
-    Ok(log)
+    Ok((log, counters.rows))
+}
+
+/// One stage's counters as `vg trace` reports them: the last diagnostics sample of the
+/// trace and how much its rejected count grew while the trace listened.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageCounters {
+    /// The stage's name.
+    pub stage: String,
+    /// Frames answered since the process started.
+    pub frames: u64,
+    /// Frames answered again.
+    pub repeats: u64,
+    /// Malformed samples refused since it started.
+    pub rejected: u64,
+    /// Malformed samples refused while the trace listened.
+    pub rejected_during: u64,
+    /// Frames given up incomplete.
+    pub dropped: u64,
+    /// Times the supervisor restarted it.
+    pub restarts: u32,
+}
+
+#[derive(Debug, Default)]
+struct CountersLog {
+    rows: Vec<StageCounters>,
+    first_rejected: Vec<u64>,
+}
+
+impl CountersLog {
+    fn add(&mut self, d: &Diagnostics) {
+        let Some(stage) = vg_interfaces::StageId::from_u32(d.stage) else {
+            return;
+        };
+        let i = match self.rows.iter().position(|r| r.stage == stage.name()) {
+            Some(i) => i,
+            None => {
+                self.first_rejected.push(d.rejected);
+                self.rows.push(StageCounters {
+                    stage: stage.name().to_owned(),
+                    frames: 0,
+                    repeats: 0,
+                    rejected: 0,
+                    rejected_during: 0,
+                    dropped: 0,
+                    restarts: 0,
+                });
+                self.rows.len() - 1
+            }
+        };
+        // A restarted process counts from zero again: its first sample is the new base.
+        if d.rejected < self.rows[i].rejected {
+            self.first_rejected[i] = d.rejected;
+        }
+        let during = self.rows[i]
+            .rejected_during
+            .max(d.rejected - self.first_rejected[i].min(d.rejected));
+        self.rows[i] = StageCounters {
+            stage: stage.name().to_owned(),
+            frames: d.frames,
+            repeats: d.repeats,
+            rejected: d.rejected,
+            rejected_during: during,
+            dropped: d.dropped,
+            restarts: d.restarts,
+        };
+    }
+}
+
+/// The text table of the stages' counters.
+pub fn counters_table(rows: &[StageCounters]) -> String {
+    let mut out = format!(
+        "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+        "stage", "frames", "repeats", "rejected", "dropped", "restarts"
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+            r.stage, r.frames, r.repeats, r.rejected, r.dropped, r.restarts
+        ));
+    }
+    out
 }
 
 /// The text table of a latency report.

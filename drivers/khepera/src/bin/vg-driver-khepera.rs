@@ -19,7 +19,7 @@ use vg_driver_khepera::{Link, LinkError, Readings, Units, bumpers_from_ir};
 use vg_interfaces::messages::SensorReading;
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
 use vg_node::bus::{Bus, Publisher, wait};
-use vg_node::process::{OnePerSeq, exit_with, input, parse_args};
+use vg_node::process::{Counters, MotionGate, OnePerSeq, exit_with, input, parse_args};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Model {
@@ -242,15 +242,24 @@ fn run(args: &Args) -> Result<()> {
     let _tick = vg_node::bus::attach_interval(&waitset, Duration::from_millis(50))?;
     let mut once = OnePerSeq::<SensorReading>::new();
     let mut pending: BTreeMap<u64, Header> = BTreeMap::new();
+    let mut gate = MotionGate::new();
+    let mut newest_frame: Option<u64> = None;
+    let diagnostics = bus.publisher(&topics::DIAGNOSTICS)?;
+    let mut counters = Counters::new(StageId::Khepera);
     loop {
         if !wait(&waitset)? {
             break;
         }
-        while let Some(m) = motion.receive()? {
-            robot.drive(f64::from(m.left_mps), f64::from(m.right_mps));
-        }
         while let Some(f) = frames.receive()? {
+            newest_frame = Some(f.header.seq);
             pending.insert(f.header.seq, f.header);
+        }
+        while let Some(m) = motion.receive()? {
+            if newest_frame.is_some_and(|n| gate.admit(m.header.seq, n)) {
+                robot.drive(f64::from(m.left_mps), f64::from(m.right_mps));
+            } else {
+                counters.now.rejected += 1;
+            }
         }
         // The newest frame only: older ones were overtaken while the port was busy.
         if let Some((&seq, &header)) = pending.iter().next_back() {
@@ -263,6 +272,11 @@ fn run(args: &Args) -> Result<()> {
                     robot.reading(Header::forward(&header, StageId::Khepera, received), &r);
                 sensors.send(reading)?;
                 once.done(seq, reading);
+                counters.now.frames += 1;
+            }
+            counters.refused(frames.refused() + motion.refused());
+            if let Some(d) = counters.due(seq) {
+                diagnostics.send(d)?;
             }
         }
         robot.deadman();

@@ -361,12 +361,12 @@ fn run(args: &Args) -> Result<()> {
             answered += 1;
             counters.now.frames = answered;
             counters.now.dropped = join.dropped();
-            counters.foreign(
-                rings.foreign()
-                    + vectors.foreign()
-                    + sensors.foreign()
-                    + poses.foreign()
-                    + commands.foreign(),
+            counters.refused(
+                rings.refused()
+                    + vectors.refused()
+                    + sensors.refused()
+                    + poses.refused()
+                    + commands.refused(),
             );
             if let Some(d) = counters.due(frame.seq) {
                 diagnostics.send(d)?;

@@ -98,6 +98,33 @@ pub enum TopicCommand {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// Malformed samples on a live deployment's topics, at a multiple of each topic's
+    /// rate: a test that every subscriber refuses and counts them (see `vg trace`).
+    Inject {
+        /// Topics to garble (default: every topic).
+        topics: Vec<String>,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Seconds to inject for.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Garbage rate as a multiple of each topic's rate (at least this many Hz).
+        #[arg(long, default_value_t = 10.0)]
+        factor: f64,
+        /// Seconds to listen first, to learn each topic's rate.
+        #[arg(long, default_value_t = 2.0)]
+        measure: f64,
+        /// Seed of the garbage.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Leave sim/control alone (by default it gets garbage requests too).
+        #[arg(long)]
+        no_control: bool,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// The rate of a topic.
     Hz {
         /// The topic, e.g. camera/frame.
@@ -128,7 +155,7 @@ pub fn trace(a: TraceArgs) -> Result<()> {
     let prefix = prefix_or_default(prefix);
     let motion = vg_interfaces::topics::ROBOT_MOTION.name;
     eprintln!("vg trace: listening to {prefix}/{motion} for {seconds} s");
-    let log = crate::topic_cmd::trace(&prefix, seconds)?;
+    let (log, counters) = crate::topic_cmd::trace(&prefix, seconds)?;
     if log.frames() == 0 {
         return Err(input(format!(
             "no frames on {prefix}/{motion} in {seconds} s: is a deployment running (vg launch)?"
@@ -143,9 +170,16 @@ pub fn trace(a: TraceArgs) -> Result<()> {
         )?;
     }
     if json {
-        println!("{}", serde_json::to_string(&r)?);
+        let mut v = serde_json::to_value(&r)?;
+        if let Some(o) = v.as_object_mut() {
+            o.insert("counters".to_owned(), serde_json::to_value(&counters)?);
+        }
+        println!("{v}");
     } else {
         print!("{}", crate::topic_cmd::latency_table(&r));
+        if !counters.is_empty() {
+            print!("\n{}", crate::topic_cmd::counters_table(&counters));
+        }
     }
     Ok(())
 }
@@ -258,6 +292,48 @@ pub fn topic(cmd: TopicCommand) -> Result<()> {
             }
             let prefix = prefix_or_default(prefix);
             crate::topic_cmd::echo(&prefix, &topic, count, seconds, &mut |l| println!("{l}"))?;
+            Ok(())
+        }
+        TopicCommand::Inject {
+            topics,
+            prefix,
+            seconds,
+            factor,
+            measure,
+            seed,
+            no_control,
+            json,
+        } => {
+            let prefix = prefix_or_default(prefix);
+            let o = crate::inject::InjectOptions {
+                topics,
+                seconds,
+                factor,
+                measure_s: measure,
+                seed,
+                control: !no_control,
+            };
+            let r = crate::inject::inject(&prefix, &o, &|l| eprintln!("vg topic inject: {l}"))?;
+            report(json, &r, |r| {
+                let mut out = format!(
+                    "{} malformed samples in {:.1} s ({} {} requests, {} answered)",
+                    r.sent,
+                    r.seconds,
+                    r.control_requests,
+                    vg_interfaces::topics::SIM_CONTROL,
+                    r.control_answered
+                );
+                for t in &r.topics {
+                    out.push_str(&format!(
+                        "\n  {:<16} {:>7.1} Hz live, {:>7} sent, {} pass the checks",
+                        t.topic, t.rate_hz, t.sent, t.pass_check
+                    ));
+                }
+                out
+            })?;
+            if r.sent == 0 {
+                return Err(anyhow::anyhow!("sent nothing"));
+            }
             Ok(())
         }
         TopicCommand::Hz {

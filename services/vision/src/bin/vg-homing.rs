@@ -126,7 +126,7 @@ fn run(args: &Args) -> Result<()> {
             vectors.send(msg)?;
             once.done(seq, msg);
             counters.now.frames += 1;
-            counters.foreign(rings.foreign() + goals.foreign());
+            counters.refused(rings.refused() + goals.refused());
             if let Some(d) = counters.due(seq) {
                 diagnostics.send(d)?;
             }

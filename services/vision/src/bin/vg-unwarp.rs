@@ -171,7 +171,7 @@ fn run(args: &Args) -> Result<()> {
             rings.send(msg)?;
             once.done(seq, msg);
             counters.now.frames += 1;
-            counters.foreign(frames.foreign());
+            counters.refused(frames.refused());
             if let Some(d) = counters.due(seq) {
                 diagnostics.send(d)?;
             }
