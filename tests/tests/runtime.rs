@@ -950,18 +950,23 @@ fn graph_after_kill(exe: Option<&str>) -> Vec<u8> {
     if let Some(exe) = exe {
         assert!(stderr.contains("killed by SIGKILL"), "{exe}: {stderr}");
     }
+    if exe == Some("vg-graph") {
+        assert!(
+            stderr.contains("vg-graph: restarted: going on from frame"),
+            "the learner's state was not taken up: {stderr}"
+        );
+    }
     std::fs::read(out.join("graph.bin")).expect("graph.bin")
 }
 
 /// The stages that keep state (the simulator its robot, the unwarper its temporal
-/// filter) save it and go on from it, and homing holds none across frames: killed
-/// during exploration, the run learns the graph the uninterrupted run learns, byte for
-/// byte. The graph process is the exception (docs/launch.md): its learner's mode, random
-/// stream and route in flight are not restored.
+/// filter, the graph process its learner) save it and go on from it, and homing holds
+/// none across frames: killed during exploration, the run learns the graph the
+/// uninterrupted run learns, byte for byte.
 #[test]
 fn a_stage_killed_in_exploration_leaves_the_graph_unchanged() {
     let clean = graph_after_kill(None);
-    for exe in ["vg-driver-sim", "vg-unwarp", "vg-homing"] {
+    for exe in ["vg-graph", "vg-driver-sim", "vg-unwarp", "vg-homing"] {
         assert!(
             graph_after_kill(Some(exe)) == clean,
             "kill -9 of {exe} changed graph.bin"

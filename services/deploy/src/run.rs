@@ -595,6 +595,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         "sim.state",
         "khepera-emu.state",
         "unwarp.state",
+        "graph.state",
         "exploring.json",
     ];
     if d.calibration.is_none() {

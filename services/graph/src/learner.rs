@@ -182,7 +182,7 @@ pub struct Input<'a> {
 }
 
 /// A homing goal command.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum GoalOut {
     /// Home to node `id`, whose snapshot this is.
     Home {
@@ -222,7 +222,7 @@ pub struct Output {
 }
 
 /// Why homing to a node.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 enum Purpose {
     /// Link verification from the last node `from`.
     Verify { from: u64 },
@@ -233,7 +233,7 @@ enum Purpose {
     Relocalise,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 enum Mode {
     Straight,
     Turn {
@@ -342,6 +342,27 @@ impl Navigator {
     }
 }
 
+/// What a learner holds beyond its configuration and its graph: all it needs to go on
+/// after a restart exactly as it would have (the graph itself comes back from
+/// graph.bin and the journal). `vg-graph --state` keeps it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LearnerState {
+    rng_word_pos: u128,
+    mode: Mode,
+    last: Option<u64>,
+    heading_from_last: f64,
+    blocked: BTreeMap<u64, Vec<f64>>,
+    prev_ring: Option<Vec<f32>>,
+    prev_t: Option<f64>,
+    ahead_checked: BTreeSet<u64>,
+    relocalise_failed: BTreeSet<u64>,
+    asked: BTreeMap<u64, (f64, bool)>,
+    nav_committed: f64,
+    nav_recent: Vec<(f64, f64)>,
+    travelled_from: Option<u64>,
+    travels_in_row: u32,
+}
+
 /// The learner.
 #[derive(Debug, Clone)]
 pub struct Learner {
@@ -393,6 +414,47 @@ impl Learner {
             travelled_from: None,
             travels_in_row: 0,
         }
+    }
+
+    /// The learner's state beyond its configuration and graph (see [`LearnerState`]).
+    pub fn state(&self) -> LearnerState {
+        LearnerState {
+            rng_word_pos: self.rng.get_word_pos(),
+            mode: self.mode.clone(),
+            last: self.last,
+            heading_from_last: self.heading_from_last,
+            blocked: self.blocked.clone(),
+            prev_ring: self.prev_ring.clone(),
+            prev_t: self.prev_t,
+            ahead_checked: self.ahead_checked.clone(),
+            relocalise_failed: self.relocalise_failed.clone(),
+            asked: self.asked.clone(),
+            nav_committed: self.nav.committed,
+            nav_recent: self.nav.recent.iter().copied().collect(),
+            travelled_from: self.travelled_from,
+            travels_in_row: self.travels_in_row,
+        }
+    }
+
+    /// Goes on from `state`, saved by a learner of the same configuration on the same
+    /// graph (the random stream is the configuration's seed at the saved position).
+    pub fn restore(&mut self, state: LearnerState) {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed);
+        rng.set_word_pos(state.rng_word_pos);
+        self.rng = rng;
+        self.mode = state.mode;
+        self.last = state.last;
+        self.heading_from_last = state.heading_from_last;
+        self.blocked = state.blocked;
+        self.prev_ring = state.prev_ring;
+        self.prev_t = state.prev_t;
+        self.ahead_checked = state.ahead_checked;
+        self.relocalise_failed = state.relocalise_failed;
+        self.asked = state.asked;
+        self.nav.committed = state.nav_committed;
+        self.nav.recent = state.nav_recent.into_iter().collect();
+        self.travelled_from = state.travelled_from;
+        self.travels_in_row = state.travels_in_row;
     }
 
     /// The graph, giving the learner up.

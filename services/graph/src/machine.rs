@@ -39,7 +39,9 @@ use vg_interfaces::messages::{
 use crate::calibration::{Calibration, CalibrationError};
 use crate::drive::Drive;
 use crate::graph::{GraphError, ViewGraph};
-use crate::learner::{Event, GoalOut, Input, Learner, LearnerConfig, VectorIn, exploration_frames};
+use crate::learner::{
+    Event, GoalOut, Input, Learner, LearnerConfig, LearnerState, VectorIn, exploration_frames,
+};
 use crate::route::{Route, RouteEnd};
 
 /// How the machine runs.
@@ -407,6 +409,29 @@ impl Machine {
         m.explore_from = Some(explore_from);
         m.announced = true;
         m
+    }
+
+    /// A machine resumed after a restart in the middle of exploration, going on exactly
+    /// as the one that saved `state` ([`Machine::exploring_state`]) would have.
+    pub fn resume_exploring(
+        config: MachineConfig,
+        graph: ViewGraph,
+        explore_from: u64,
+        state: LearnerState,
+    ) -> Machine {
+        let mut m = Machine::resume(config, graph, explore_from);
+        m.learner.restore(state);
+        m
+    }
+
+    /// The learner's state while exploring (none in calibration, holding or a trial:
+    /// a restart there starts those afresh — calibration from its start, a trial
+    /// retried by the tool that sent it).
+    pub fn exploring_state(&self) -> Option<LearnerState> {
+        match self.mode {
+            Mode::Exploring if self.announced => Some(self.learner.state()),
+            _ => None,
+        }
     }
 
     /// A machine on a learnt graph, holding for trials from the start (the harness's

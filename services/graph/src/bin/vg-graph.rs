@@ -23,11 +23,12 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::Parser;
 use vg_graph::calibration::Calibration;
-use vg_graph::learner::{Event, GoalOut, LearnerConfig};
+use vg_graph::learner::{Event, GoalOut, LearnerConfig, LearnerState};
 use vg_graph::machine::{
     Calibrate, CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest,
 };
 use vg_graph::{Strategy, ViewGraph};
+use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
 use vg_interfaces::messages::{
     GraphEvent, GraphEventKind, HomingGoal, MotionCommand, NO_NODE, TrialReport,
 };
@@ -85,6 +86,14 @@ struct Args {
     /// for its pose too. Never set it where no simulator publishes poses.
     #[arg(long)]
     record_poses: bool,
+    /// Keep the learner's state during exploration in this file (its mode, random
+    /// stream, route in flight and the last frame's answer), written after each frame's
+    /// changes are journaled and before its answer goes out. When the supervisor
+    /// restarts the process (`VG_RESTARTS` ≥ 1) mid-exploration it goes on from there
+    /// as if it had never stopped; without it, a restarted learner keeps every
+    /// committed node and link but explores on afresh.
+    #[arg(long)]
+    state: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -99,6 +108,85 @@ struct Answer {
     goal: Option<HomingGoal>,
 }
 
+/// The `--state` file.
+const STATE_FILE: FileKind = FileKind {
+    magic: *b"VGGRAPHS",
+    version: 1,
+    what: "graph learner state",
+};
+
+/// What the `--state` file holds: the learner's state after frame `seq`, the graph's
+/// size then (a restart checks that graph.bin and the journal hold exactly that), and
+/// the frame's answer (sent again if the frame comes again).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct SavedState {
+    seq: u64,
+    explore_from: u64,
+    nodes: u64,
+    links: u64,
+    nonlinks: u64,
+    answered: u64,
+    learner: LearnerState,
+    motion: MotionCommand,
+    goal: Option<(Header, GoalOut)>,
+}
+
+impl SavedState {
+    /// Whether this state was saved on `graph` as it is now, in the exploration that
+    /// started at `explore_from`; why not, if not.
+    fn fits(&self, graph: &ViewGraph, explore_from: u64) -> Result<(), String> {
+        let now = (
+            graph.node_count() as u64,
+            graph.link_count() as u64,
+            graph.nonlink_count() as u64,
+        );
+        if self.explore_from != explore_from {
+            return Err(format!(
+                "saved in the exploration from frame {}, not {explore_from}",
+                self.explore_from
+            ));
+        }
+        if now != (self.nodes, self.links, self.nonlinks) {
+            return Err(format!(
+                "saved with {} nodes, {} links, {} non-links; the graph has {}, {}, {}",
+                self.nodes, self.links, self.nonlinks, now.0, now.1, now.2
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The learner's saved state, if the supervisor restarted this process in the middle
+/// of the exploration that started at `explore_from` and the state fits the graph; a
+/// state that does not fit (the process died between journaling a frame's changes and
+/// saving) is said and set aside.
+fn saved_state(args: &Args, graph: &ViewGraph, explore_from: u64) -> Option<SavedState> {
+    let path = args.state.as_ref()?;
+    if vg_node::process::restarts() == 0 || !path.exists() {
+        return None;
+    }
+    let verdict = read_file::<SavedState>(&STATE_FILE, path)
+        .map_err(|e| e.to_string())
+        .and_then(|s| s.fits(graph, explore_from).map(|()| s));
+    match verdict {
+        Ok(s) => {
+            eprintln!(
+                "vg-graph: restarted: going on from frame {} ({})",
+                s.seq,
+                path.display()
+            );
+            Some(s)
+        }
+        Err(why) => {
+            eprintln!(
+                "vg-graph: restarted: {} not used ({why}); exploring on from the graph alone",
+                path.display()
+            );
+            None
+        }
+    }
+}
+
 struct Ports {
     motion: Publisher<MotionCommand>,
     goals: Publisher<HomingGoal>,
@@ -106,12 +194,17 @@ struct Ports {
     reports: Publisher<TrialReport>,
 }
 
+/// The `homing/goal` message of a goal.
+fn goal_message(header: Header, goal: &GoalOut) -> Result<HomingGoal> {
+    Ok(match goal {
+        GoalOut::Home { id, snapshot } => HomingGoal::home(header, *id, snapshot)?,
+        GoalOut::Cancel => HomingGoal::cancel(header, 0),
+    })
+}
+
 impl Ports {
     fn goal(&self, header: Header, goal: &GoalOut) -> Result<HomingGoal> {
-        let g = match goal {
-            GoalOut::Home { id, snapshot } => HomingGoal::home(header, *id, snapshot)?,
-            GoalOut::Cancel => HomingGoal::cancel(header, 0),
-        };
+        let g = goal_message(header, goal)?;
         self.goals.send(g)?;
         Ok(g)
     }
@@ -225,9 +318,17 @@ fn run(args: &Args) -> Result<()> {
         ViewGraph::resume(&file, &journal, args.samples).map_err(|e| input(e.to_string()))?;
     // A restart after exploration holds for trials at once (a trial request may come
     // before any frame); one during exploration goes on from where it started.
+    let mut restored = None;
     let mut machine = match explore_from {
         Some(e) if e.explored => Machine::for_trials(config, graph),
-        Some(e) => Machine::resume(config, graph, e.from_seq),
+        Some(e) => match saved_state(args, &graph, e.from_seq) {
+            Some(s) => {
+                let learner = s.learner.clone();
+                restored = Some(s);
+                Machine::resume_exploring(config, graph, e.from_seq, learner)
+            }
+            None => Machine::resume(config, graph, e.from_seq),
+        },
         None => Machine::new(config, graph),
     };
     let mut exploring = explore_from;
@@ -257,6 +358,20 @@ fn run(args: &Args) -> Result<()> {
     let mut join = FrameJoin::new(args.record_poses);
     let mut once = OnePerSeq::<Answer>::new();
     let mut answered = 0u64;
+    if let Some(s) = restored {
+        let goal = match &s.goal {
+            Some((h, g)) => Some(goal_message(*h, g)?),
+            None => None,
+        };
+        once.done(
+            s.seq,
+            Answer {
+                motion: s.motion,
+                goal,
+            },
+        );
+        answered = s.answered;
+    }
     let mut progress: Option<(u64, Option<u64>, Option<u64>)> = None;
     while wait(&waitset)? {
         while let Some(c) = commands.receive()? {
@@ -356,6 +471,28 @@ fn run(args: &Args) -> Result<()> {
                 }
             }
             let m = MotionCommand::new(header, reply.left_mps as f32, reply.right_mps as f32);
+            // The state after this frame, its changes already journaled, before its
+            // answer goes out: a process killed after the answer comes back at this
+            // frame, never one behind it.
+            if let (Some(path), Some(learner), Some(e)) =
+                (&args.state, machine.exploring_state(), exploring)
+                && !e.explored
+            {
+                let g = machine.graph();
+                let saved = SavedState {
+                    seq: frame.seq,
+                    explore_from: e.from_seq,
+                    nodes: g.node_count() as u64,
+                    links: g.link_count() as u64,
+                    nonlinks: g.nonlink_count() as u64,
+                    answered: answered + 1,
+                    learner,
+                    motion: m,
+                    goal: reply.goal.clone().map(|g| (header, g)),
+                };
+                write_file_quick(&STATE_FILE, path, &saved)
+                    .with_context(|| format!("saving the state to {}", path.display()))?;
+            }
             ports.motion.send(m)?;
             once.done(frame.seq, Answer { motion: m, goal });
             answered += 1;
