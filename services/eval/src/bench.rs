@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vg_sim::{Pose, World};
-use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, reference};
+use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, WarpTables, reference};
 use vg_vision::view::{ViewIndex, aligned_distance};
 
 use crate::views::{ViewMaker, ViewSource};
@@ -33,8 +33,12 @@ pub struct HomingBench {
     pub same_result: bool,
     /// Inputs (snapshot, current view pairs) timed.
     pub inputs: usize,
-    /// Median time to prepare a snapshot's warp tables (once per goal), µs.
+    /// Median time to prepare a snapshot from nothing (its warp geometry and its
+    /// warped table), µs.
     pub prepare_us: f64,
+    /// Median time to prepare a new goal on the grid's warp geometry computed before
+    /// (what `vg-homing` pays on a goal change), µs.
+    pub goal_us: f64,
 }
 
 /// Random free poses of `world` (3 cm from walls and obstacles), any heading.
@@ -58,7 +62,9 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
     let mut maker = ViewMaker::new(world.clone(), &source, seed)?;
     let mut free = free_poses(world, seed);
     let grid = HomingGrid::for_ring(source.samples);
-    let (mut naive, mut fast, mut prep) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut naive, mut fast, mut prep, mut goal) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let tables = std::sync::Arc::new(WarpTables::new(&grid, WarpModel::Exact, source.samples)?);
     let mut same = true;
     for _ in 0..inputs.max(1) {
         let (a, b) = (free(), free());
@@ -70,6 +76,10 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         let t = Instant::now();
         let prepared = PreparedSnapshot::new(&snapshot, &grid, WarpModel::Exact)?;
         prep.push(t.elapsed().as_secs_f64() * 1e6);
+        let t = Instant::now();
+        let on_tables = PreparedSnapshot::with_tables(&snapshot, &tables)?;
+        goal.push(t.elapsed().as_secs_f64() * 1e6);
+        same &= on_tables.search(&current)? == prepared.search(&current)?;
         for _ in 0..fast_repeats.max(1) {
             let t = Instant::now();
             let got = prepared.search(&current)?;
@@ -88,6 +98,7 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         same_result: same,
         inputs: inputs.max(1),
         prepare_us: median(&prep),
+        goal_us: median(&goal),
     })
 }
 

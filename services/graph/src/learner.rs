@@ -23,7 +23,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vg_interfaces::messages::{IR_BEARINGS_DEG, IR_SENSORS, WHEEL_BASE_M};
 use vg_vision::classifier::{Learned, features};
-use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel};
+use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, WarpTables};
 use vg_vision::view::aligned_distance;
 
 use crate::calibration::Calibration;
@@ -378,6 +378,8 @@ pub struct Learner {
     prev_ring: Option<Vec<f32>>,
     prev_t: Option<f64>,
     grid: HomingGrid,
+    /// The grid's warp geometry, shared by every snapshot the learner homes to.
+    tables: Option<std::sync::Arc<WarpTables>>,
     /// Already-linked nodes whose direction was checked since the last node was left.
     ahead_checked: BTreeSet<u64>,
     /// Lost: nodes re-localising on failed since.
@@ -395,6 +397,9 @@ impl Learner {
     /// A learner starting from `graph` (empty, or resumed).
     pub fn new(config: LearnerConfig, graph: ViewGraph) -> Learner {
         let grid = HomingGrid::for_ring(graph.ring_len());
+        let tables = WarpTables::new(&grid, WarpModel::Exact, graph.ring_len())
+            .ok()
+            .map(std::sync::Arc::new);
         let nav = Navigator::new(config.cruise_mps, config.wheel_base_m, config.turn_rad_s);
         Learner {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
@@ -407,6 +412,7 @@ impl Learner {
             prev_ring: None,
             prev_t: None,
             grid,
+            tables,
             ahead_checked: BTreeSet::new(),
             relocalise_failed: BTreeSet::new(),
             asked: BTreeMap::new(),
@@ -727,8 +733,11 @@ impl Learner {
         let Some(node) = self.graph.node(id) else {
             return Ok(None);
         };
-        let prepared = PreparedSnapshot::new(&node.ring, &self.grid, WarpModel::Exact)
-            .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+        let prepared = match &self.tables {
+            Some(t) => PreparedSnapshot::with_tables(&node.ring, t),
+            None => PreparedSnapshot::new(&node.ring, &self.grid, WarpModel::Exact),
+        }
+        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
         let est = prepared
             .search(ring)
             .map_err(|e| GraphError::Inconsistent(e.to_string()))?;

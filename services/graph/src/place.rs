@@ -39,7 +39,7 @@ use std::f64::consts::PI;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel};
+use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, WarpTables};
 
 use crate::graph::{GraphError, ViewGraph};
 use crate::learner::{Input, LearnerConfig, blocked_ahead, learned_close};
@@ -176,10 +176,13 @@ pub fn nearest_by_warping(
     }
     // Finer in ρ than homing's grid (0.05): neighbouring candidates differ by less.
     let grid = HomingGrid::with_rho(graph.ring_len(), RHO_STEPS, RHO_MAX);
+    let tables = WarpTables::new(&grid, WarpModel::Exact, graph.ring_len())
+        .map(std::sync::Arc::new)
+        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
     let mut best: Option<(f64, u64)> = None;
     for &id in close {
         let node = graph.node(id).ok_or(GraphError::NoNode(id))?;
-        let rho = PreparedSnapshot::new(&node.ring, &grid, WarpModel::Exact)
+        let rho = PreparedSnapshot::with_tables(&node.ring, &tables)
             .and_then(|p| p.search(ring))
             .map_err(|e| GraphError::Inconsistent(e.to_string()))?
             .rho;

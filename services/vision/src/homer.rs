@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 
-use crate::homing::{Estimate, HomingError, HomingGrid, PreparedSnapshot, WarpModel};
+use crate::homing::{Estimate, HomingError, HomingGrid, PreparedSnapshot, WarpModel, WarpTables};
 
 /// How arrival is judged.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,6 +53,8 @@ pub struct Homer {
     arrival: ArrivalConfig,
     goal: Option<(u64, PreparedSnapshot)>,
     recent: VecDeque<Estimate>,
+    /// The grid's warp geometry, computed with the first goal and shared by the next.
+    tables: Option<std::sync::Arc<WarpTables>>,
 }
 
 impl Homer {
@@ -64,12 +66,22 @@ impl Homer {
             arrival,
             goal: None,
             recent: VecDeque::new(),
+            tables: None,
         }
     }
 
     /// Homes to `snapshot` from now on (replacing any goal).
     pub fn set_goal(&mut self, goal_id: u64, snapshot: &[f32]) -> Result<(), HomingError> {
-        let prepared = PreparedSnapshot::new(snapshot, &self.grid, self.model)?;
+        let tables = match &self.tables {
+            Some(t) if t.ring_len() == snapshot.len() => std::sync::Arc::clone(t),
+            _ => {
+                let t =
+                    std::sync::Arc::new(WarpTables::new(&self.grid, self.model, snapshot.len())?);
+                self.tables = Some(std::sync::Arc::clone(&t));
+                t
+            }
+        };
+        let prepared = PreparedSnapshot::with_tables(snapshot, &tables)?;
         self.goal = Some((goal_id, prepared));
         self.recent.clear();
         Ok(())

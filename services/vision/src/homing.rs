@@ -218,93 +218,225 @@ pub fn reference(
 /// Cells the fast search re-scores exactly.
 const RESCORE: usize = 8;
 
-/// A snapshot with its warp tables, ready to be homed to at frame rate.
+/// The warp geometry of one grid and model for rings of `n` samples — where each
+/// snapshot sample lands in the current view for every ρ — which every snapshot homed
+/// to on that grid shares. Compute it once ([`WarpTables::new`]) and prepare each new
+/// goal from it ([`PreparedSnapshot::with_tables`]): the trigonometry is then not paid
+/// again per goal.
 #[derive(Debug, Clone)]
-pub struct PreparedSnapshot {
-    snapshot: Vec<f32>,
+pub struct WarpTables {
     grid: HomingGrid,
     model: WarpModel,
     n: usize,
     /// Samples per α step and per ψ step.
     a_step: usize,
     b_step: usize,
-    /// Row of (ρ, α = 0) in `w`; rows of one ρ are consecutive.
+    /// Row of (ρ, α = 0) in a snapshot's table; rows of one ρ are consecutive.
     row_of_rho: Vec<usize>,
-    /// Rows padded to a multiple of 4 for the kernel; N columns.
-    w: Vec<f32>,
+    /// Rows padded to a multiple of 4 for the kernel.
+    padded_rows: usize,
     /// Per ρ and relative sample j: floor of the warped position (wrapped into 0..N)
     /// and its fraction.
     base: Vec<usize>,
     frac: Vec<f32>,
-    snapshot_sq: f32,
     /// ψ columns padded to what the kernel consumes.
     psi_pad: usize,
     kernel: Kernel,
 }
 
-impl PreparedSnapshot {
-    /// Computes the warp tables of `snapshot` for `grid` and `model`.
-    pub fn new(snapshot: &[f32], grid: &HomingGrid, model: WarpModel) -> Result<Self, HomingError> {
-        crate::view::check(snapshot)?;
-        let n = snapshot.len();
+impl WarpTables {
+    /// The tables of `grid` and `model` for rings of `n` samples.
+    pub fn new(grid: &HomingGrid, model: WarpModel, n: usize) -> Result<WarpTables, HomingError> {
         grid.validate(n)?;
         let kernel = Kernel::detect();
-        let a_step = n / grid.alphas;
-        let b_step = n / grid.psis;
         let step = TAU / n as f64;
-        let mut floor = Vec::with_capacity(grid.rho.len() * n);
+        let mut base = Vec::with_capacity(grid.rho.len() * n);
         let mut frac = Vec::with_capacity(grid.rho.len() * n);
         for &rho in &grid.rho {
             for j in 0..n {
                 let theta = j as f64 * step;
                 let u = (theta + model.delta(theta, rho)) / step;
                 let fl = u.floor();
-                floor.push(fl as i32);
+                // The floor wrapped into 0..N once, for the table loops.
+                base.push((fl as i64).rem_euclid(n as i64) as usize);
                 frac.push((u - fl) as f32);
             }
         }
-        // The floors wrapped into 0..N once, for the table loops below.
-        let base: Vec<usize> = floor
-            .iter()
-            .map(|&e| i64::from(e).rem_euclid(n as i64) as usize)
-            .collect();
         let mut row_of_rho = Vec::with_capacity(grid.rho.len());
         let mut rows = 0;
         for r in 0..grid.rho.len() {
             row_of_rho.push(rows);
             rows += grid.alphas_at(r);
         }
-        let padded_rows = rows.div_ceil(4) * 4;
-        let mut w = vec![0.0f32; padded_rows * n];
-        for r in 0..grid.rho.len() {
-            for i in 0..grid.alphas_at(r) {
-                let row = &mut w[(row_of_rho[r] + i) * n..(row_of_rho[r] + i + 1) * n];
-                let shift = i * a_step;
-                for jr in 0..n {
-                    // Snapshot sample j = jr + shift lands between current samples
-                    // floor + shift and floor + shift + 1 (before the ψ rotation).
-                    let s = snapshot[(jr + shift) % n];
-                    let e = (base[r * n + jr] + shift) % n;
-                    let f = frac[r * n + jr];
-                    row[e] += s * (1.0 - f);
-                    row[if e + 1 == n { 0 } else { e + 1 }] += s * f;
-                }
-            }
-        }
-        Ok(PreparedSnapshot {
-            snapshot: snapshot.to_vec(),
+        Ok(WarpTables {
             grid: grid.clone(),
             model,
             n,
-            a_step,
-            b_step,
+            a_step: n / grid.alphas,
+            b_step: n / grid.psis,
             row_of_rho,
-            w,
+            padded_rows: rows.div_ceil(4) * 4,
             base,
             frac,
-            snapshot_sq: snapshot.iter().map(|x| x * x).sum(),
             psi_pad: kernel.pad(grid.psis),
             kernel,
+        })
+    }
+
+    /// Ring samples these tables are for.
+    pub fn ring_len(&self) -> usize {
+        self.n
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &HomingGrid {
+        &self.grid
+    }
+
+    /// The warp model.
+    pub fn model(&self) -> WarpModel {
+        self.model
+    }
+}
+
+/// The warped snapshot: row (ρ, α) holds, at each current-view sample, the snapshot
+/// rotated by α and warped by ρ — where each of its samples lands, split linearly
+/// between the two current samples around it.
+///
+/// Computed column-wise: for each ρ and snapshot sample j, one multiply-add over all α
+/// at once (the α rotations of the snapshot are one matrix, S[j][i] = s[j + i·step]), so
+/// the inner loop runs over contiguous memory; then each ρ's block is transposed into
+/// the kernel's row layout, rotated by α. Every table entry sums the same terms in the
+/// same order (j ascending) as the direct loop, so the numbers are the same bit for bit
+/// (tested against it).
+fn warped_table(snapshot: &[f32], t: &WarpTables) -> Vec<f32> {
+    let n = t.n;
+    let alphas = t.grid.alphas;
+    // S[j][i]: the snapshot under every α rotation.
+    let mut rotations = vec![0.0f32; n * alphas];
+    for (j, row) in rotations.chunks_exact_mut(alphas).enumerate() {
+        let mut idx = j;
+        for x in row.iter_mut() {
+            *x = snapshot[idx];
+            idx += t.a_step;
+            if idx >= n {
+                idx -= n;
+            }
+        }
+    }
+    let mut w = vec![0.0f32; t.padded_rows * n];
+    let mut block = vec![0.0f32; n * alphas];
+    for r in 0..t.grid.rho.len() {
+        let a_count = t.grid.alphas_at(r);
+        let (base, frac) = (&t.base[r * n..(r + 1) * n], &t.frac[r * n..(r + 1) * n]);
+        // block[m][i]: row (ρ, α_i) at current sample m − shift_i.
+        let block = &mut block[..n * a_count];
+        block.fill(0.0);
+        for ((&b, &f), s) in base.iter().zip(frac).zip(rotations.chunks_exact(alphas)) {
+            let s = &s[..a_count];
+            let b1 = if b + 1 == n { 0 } else { b + 1 };
+            for (x, &v) in block[b * a_count..(b + 1) * a_count].iter_mut().zip(s) {
+                *x += v * (1.0 - f);
+            }
+            for (x, &v) in block[b1 * a_count..(b1 + 1) * a_count].iter_mut().zip(s) {
+                *x += v * f;
+            }
+        }
+        let rows = &mut w[t.row_of_rho[r] * n..(t.row_of_rho[r] + a_count) * n];
+        transpose_rotated(block, rows, n, a_count, t.a_step);
+    }
+    w
+}
+
+/// Writes `block` (n rows of `a` columns: sample m of row α_i) into `rows` (a rows of
+/// n), row i rotated by i·`step`: rows[i][(m + i·step) mod n] = block[m][i]. Whole
+/// 8 × 8 tiles go through a small local array, so that both sides are read and written
+/// a run of 8 at a time; the edges go one by one.
+fn transpose_rotated(block: &[f32], rows: &mut [f32], n: usize, a: usize, step: usize) {
+    const T: usize = 8;
+    let one = |rows: &mut [f32], m: usize, i: usize| {
+        let e = (m + i * step) % n;
+        rows[i * n + e] = block[m * a + i];
+    };
+    let (full_m, full_i) = (n - n % T, a - a % T);
+    for i0 in (0..full_i).step_by(T) {
+        for m0 in (0..full_m).step_by(T) {
+            let mut src = [[0.0f32; T]; T];
+            for (dm, s) in src.iter_mut().enumerate() {
+                s.copy_from_slice(&block[(m0 + dm) * a + i0..(m0 + dm) * a + i0 + T]);
+            }
+            let mut tile = [[0.0f32; T]; T];
+            for (di, t) in tile.iter_mut().enumerate() {
+                for (dm, x) in t.iter_mut().enumerate() {
+                    *x = src[dm][di];
+                }
+            }
+            for (di, run) in tile.iter().enumerate() {
+                let i = i0 + di;
+                let start = (m0 + i * step) % n;
+                let row = &mut rows[i * n..(i + 1) * n];
+                if start + T <= n {
+                    row[start..start + T].copy_from_slice(run);
+                } else {
+                    let k = n - start;
+                    row[start..].copy_from_slice(&run[..k]);
+                    row[..T - k].copy_from_slice(&run[k..]);
+                }
+            }
+        }
+        for m in full_m..n {
+            for i in i0..i0 + T {
+                one(rows, m, i);
+            }
+        }
+    }
+    for i in full_i..a {
+        for m in 0..n {
+            one(rows, m, i);
+        }
+    }
+}
+
+/// A snapshot with its warp tables, ready to be homed to at frame rate.
+#[derive(Debug, Clone)]
+pub struct PreparedSnapshot {
+    snapshot: Vec<f32>,
+    tables: std::sync::Arc<WarpTables>,
+    /// The warped snapshot: one row of N per (ρ, α), `tables.padded_rows` rows.
+    w: Vec<f32>,
+    snapshot_sq: f32,
+}
+
+impl PreparedSnapshot {
+    /// Computes the warp tables of `snapshot` for `grid` and `model`.
+    pub fn new(snapshot: &[f32], grid: &HomingGrid, model: WarpModel) -> Result<Self, HomingError> {
+        crate::view::check(snapshot)?;
+        let tables = WarpTables::new(grid, model, snapshot.len())?;
+        PreparedSnapshot::with_tables(snapshot, &std::sync::Arc::new(tables))
+    }
+
+    /// Prepares `snapshot` on tables computed before (a new goal on the same grid):
+    /// only the warped snapshot is computed, the same numbers as [`PreparedSnapshot::new`]
+    /// gives.
+    pub fn with_tables(
+        snapshot: &[f32],
+        tables: &std::sync::Arc<WarpTables>,
+    ) -> Result<Self, HomingError> {
+        crate::view::check(snapshot)?;
+        let t = tables.as_ref();
+        let n = t.n;
+        if snapshot.len() != n {
+            return Err(HomingError::View(ViewError::SizeMismatch(
+                n,
+                snapshot.len(),
+            )));
+        }
+        let w = warped_table(snapshot, t);
+        Ok(PreparedSnapshot {
+            snapshot: snapshot.to_vec(),
+            tables: std::sync::Arc::clone(tables),
+            w,
+            snapshot_sq: snapshot.iter().map(|x| x * x).sum(),
         })
     }
 
@@ -315,7 +447,7 @@ impl PreparedSnapshot {
 
     /// The grid.
     pub fn grid(&self) -> &HomingGrid {
-        &self.grid
+        &self.tables.grid
     }
 
     /// The fast exhaustive search of the whole grid; returns the same cell as
@@ -323,16 +455,16 @@ impl PreparedSnapshot {
     pub fn search(&self, current: &[f32]) -> Result<Estimate, HomingError> {
         check_pair(&self.snapshot, current)?;
         let v = self.rotations(current);
-        let rows = self.w.len() / self.n;
-        let mut cross = vec![0.0f32; rows * self.psi_pad];
+        let rows = self.w.len() / self.tables.n;
+        let mut cross = vec![0.0f32; rows * self.tables.psi_pad];
         gemm(
-            self.kernel,
+            self.tables.kernel,
             &self.w,
             &v,
             &mut cross,
             rows,
-            self.n,
-            self.psi_pad,
+            self.tables.n,
+            self.tables.psi_pad,
         );
         let t1 = self.energies(current);
         let best = self.best_cells(&cross, &t1);
@@ -341,17 +473,17 @@ impl PreparedSnapshot {
 
     /// V[c][k] = C[(c − k·b) mod N]: the current view under every rotation ψ_k.
     fn rotations(&self, current: &[f32]) -> Vec<f32> {
-        let (n, pp, psis) = (self.n, self.psi_pad, self.grid.psis);
+        let (n, pp, psis) = (self.tables.n, self.tables.psi_pad, self.tables.grid.psis);
         let mut v = vec![0.0f32; n * pp];
         for c in 0..n {
             let row = &mut v[c * pp..c * pp + psis];
             let mut idx = c;
             for x in row.iter_mut() {
                 *x = current[idx];
-                idx = if idx >= self.b_step {
-                    idx - self.b_step
+                idx = if idx >= self.tables.b_step {
+                    idx - self.tables.b_step
                 } else {
-                    idx + n - self.b_step
+                    idx + n - self.tables.b_step
                 };
             }
         }
@@ -361,38 +493,38 @@ impl PreparedSnapshot {
     /// T1[ρ][m] = Σ_j ((1−f) C[e + m] + f C[e + 1 + m])²: the warped current view's
     /// energy, which depends on ρ and on m = α-shift − ψ-shift only.
     fn energies(&self, current: &[f32]) -> Vec<f32> {
-        let n = self.n;
+        let n = self.tables.n;
         let mut doubled = Vec::with_capacity(3 * n + 2);
         for _ in 0..3 {
             doubled.extend_from_slice(current);
         }
         doubled.extend_from_slice(&current[..2.min(n)]);
-        let mut t1 = vec![0.0f32; self.grid.rho.len() * n];
-        energy_rows(&mut t1, &doubled, &self.base, &self.frac, n);
+        let mut t1 = vec![0.0f32; self.tables.grid.rho.len() * n];
+        energy_rows(&mut t1, &doubled, &self.tables.base, &self.tables.frac, n);
         t1
     }
 
     /// The [`RESCORE`] lowest cells by their f32 error, as (error, ρ, α, ψ) indices.
     fn best_cells(&self, cross: &[f32], t1: &[f32]) -> Vec<(f32, usize, usize, usize)> {
-        let (n, pp, psis) = (self.n, self.psi_pad, self.grid.psis);
+        let (n, pp, psis) = (self.tables.n, self.tables.psi_pad, self.tables.grid.psis);
         let mut best: [(f32, usize, usize, usize); RESCORE] =
             [(f32::INFINITY, usize::MAX, 0, 0); RESCORE];
         let mut err = vec![0.0f32; psis];
         let mut reversed = vec![0.0f32; 2 * n];
-        for r in 0..self.grid.rho.len() {
+        for r in 0..self.tables.grid.rho.len() {
             let t1r = &t1[r * n..(r + 1) * n];
             // With one sample per ψ step, T1[(m0 − k) mod N] for k = 0, 1, … is a
             // contiguous run of T1 reversed and doubled.
-            if self.b_step == 1 {
+            if self.tables.b_step == 1 {
                 for (x, slot) in reversed.iter_mut().enumerate() {
                     *slot = t1r[(2 * n - 1 - x) % n];
                 }
             }
-            for i in 0..self.grid.alphas_at(r) {
-                let at = (self.row_of_rho[r] + i) * pp;
+            for i in 0..self.tables.grid.alphas_at(r) {
+                let at = (self.tables.row_of_rho[r] + i) * pp;
                 let row = &cross[at..at + psis];
-                let m0 = (i * self.a_step) % n;
-                let lowest = if self.b_step == 1 {
+                let m0 = (i * self.tables.a_step) % n;
+                let lowest = if self.tables.b_step == 1 {
                     let run = &reversed[n - 1 - m0..n - 1 - m0 + psis];
                     row_errors(run, row, &mut err)
                 } else {
@@ -400,10 +532,10 @@ impl PreparedSnapshot {
                     let mut m = m0;
                     for (e, &x) in err.iter_mut().zip(row) {
                         *e = t1r[m] - 2.0 * x;
-                        m = if m >= self.b_step {
-                            m - self.b_step
+                        m = if m >= self.tables.b_step {
+                            m - self.tables.b_step
                         } else {
-                            m + n - self.b_step
+                            m + n - self.tables.b_step
                         };
                     }
                     err.iter()
@@ -436,11 +568,11 @@ impl PreparedSnapshot {
     ) -> Result<Estimate, HomingError> {
         let mut chosen: Option<Estimate> = None;
         for &(_, r, i, k) in best {
-            let c = estimate(&self.grid, r, i, k, 0.0);
+            let c = estimate(&self.tables.grid, r, i, k, 0.0);
             let e = cell_error(
                 &self.snapshot,
                 current,
-                self.model,
+                self.tables.model,
                 c.rho,
                 c.alpha_rad,
                 c.psi_rad,
@@ -691,6 +823,49 @@ mod tests {
         (0..n)
             .map(|j| (raw[j] + raw[(j + 1) % n] + raw[(j + n - 1) % n]) / 3.0)
             .collect()
+    }
+
+    /// The warped table as the direct loop computes it: row by row, sample by sample.
+    fn warped_table_directly(snapshot: &[f32], t: &WarpTables) -> Vec<f32> {
+        let n = t.n;
+        let mut w = vec![0.0f32; t.padded_rows * n];
+        for r in 0..t.grid.rho.len() {
+            for i in 0..t.grid.alphas_at(r) {
+                let row = &mut w[(t.row_of_rho[r] + i) * n..(t.row_of_rho[r] + i + 1) * n];
+                let shift = i * t.a_step;
+                for jr in 0..n {
+                    let s = snapshot[(jr + shift) % n];
+                    let e = (t.base[r * n + jr] + shift) % n;
+                    let f = t.frac[r * n + jr];
+                    row[e] += s * (1.0 - f);
+                    row[(e + 1) % n] += s * f;
+                }
+            }
+        }
+        w
+    }
+
+    #[test]
+    fn the_column_wise_table_is_the_direct_loops_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for (n, alphas) in [(72, 72), (72, 36), (36, 12)] {
+            let grid = HomingGrid {
+                alphas,
+                psis: n,
+                ..HomingGrid::for_ring(n)
+            };
+            for model in [WarpModel::Exact, WarpModel::Approx] {
+                let t = WarpTables::new(&grid, model, n).expect("tables");
+                let s: Vec<f32> = (0..n).map(|_| rng.random::<f32>()).collect();
+                let (got, want) = (warped_table(&s, &t), warped_table_directly(&s, &t));
+                assert!(
+                    got.iter()
+                        .zip(&want)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "n {n}, {alphas} α, {model:?}"
+                );
+            }
+        }
     }
 
     #[test]
