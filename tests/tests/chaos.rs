@@ -54,3 +54,36 @@ fn chaos_refuses_bad_flags_with_exit_2() {
         assert_eq!(err.lines().count(), 1, "{err}");
     }
 }
+
+/// Ctrl-C stops the whole of `vg chaos`, not just the run under way (it used to start
+/// the next run).
+#[test]
+fn chaos_stops_on_ctrl_c_with_exit_130() {
+    let dir = std::env::temp_dir().join(unique_prefix("chaos-int"));
+    let calibration = quick_calibration(&dir);
+    let chaos = vg_tests::Proc::start(
+        "vg",
+        &[
+            "chaos",
+            "--seconds",
+            "600",
+            "--kill-every",
+            "0",
+            "--duration",
+            "3000",
+            "--calibration",
+            calibration.to_str().expect("utf-8"),
+            "--out",
+            dir.join("out").to_str().expect("utf-8"),
+        ],
+    );
+    // Past start-up, into the first run's exploration.
+    std::thread::sleep(Duration::from_secs(8));
+    chaos.signal(nix::sys::signal::Signal::SIGINT);
+    let (status, _, err) = chaos.wait_output(Duration::from_secs(60));
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(
+        !err.contains("[chaos] run 2"),
+        "a second run started: {err}"
+    );
+}

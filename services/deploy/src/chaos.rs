@@ -340,6 +340,10 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
                         .sum::<u32>()
                 ));
             }
+            Err(e) if e.downcast_ref::<vg_node::process::Interrupted>().is_some() => {
+                // Ctrl-C or SIGTERM: the user stops the whole of chaos, not one run.
+                return Err(e);
+            }
             Err(e) => {
                 report.completed = false;
                 let why = vg_node::process::one_line(&e);

@@ -124,6 +124,8 @@ fn parse_topics(list: &str) -> Result<Vec<String>> {
 trait Tap {
     /// Hands every waiting sample to `out`; returns how many were malformed.
     fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<u64>;
+    /// Samples the subscriber itself refused so far (another version, malformed).
+    fn refused(&self) -> u64;
     fn attach<'a>(
         &'a self,
         ws: &'a vg_node::bus::Waiter,
@@ -141,6 +143,9 @@ impl<T: Recordable> Tap for vg_node::bus::Subscriber<T> {
             }
         }
         Ok(rejected)
+    }
+    fn refused(&self) -> u64 {
+        vg_node::bus::Subscriber::refused(self)
     }
     fn attach<'a>(
         &'a self,
@@ -169,7 +174,7 @@ pub struct RecordSummary {
     pub samples: u64,
     /// Samples dropped because the writer fell behind.
     pub dropped: u64,
-    /// Malformed samples not recorded (a camera frame larger than its storage).
+    /// Malformed samples not recorded (refused by the subscriber's checks).
     pub rejected: u64,
     /// Bytes written.
     pub bytes: u64,
@@ -250,7 +255,7 @@ pub fn record(
     Ok(RecordSummary {
         samples,
         dropped,
-        rejected,
+        rejected: rejected + taps.iter().map(|t| t.refused()).sum::<u64>(),
         bytes,
         seconds: start.elapsed().as_secs_f64(),
     })
