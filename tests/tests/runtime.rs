@@ -14,7 +14,7 @@ use vg_graph::ViewGraph;
 use vg_interfaces::messages::TrialKind;
 use vg_interfaces::{monotonic_ns, topics};
 use vg_node::bus::{Bus, services};
-use vg_tests::{Proc, alive, launch, run, unique_prefix, workspace};
+use vg_tests::{Proc, alive, launch, quick_calibration, run, unique_prefix, workspace};
 
 fn temp(prefix: &str) -> PathBuf {
     let d = std::env::temp_dir().join(prefix);
@@ -972,4 +972,38 @@ fn a_stage_killed_in_exploration_leaves_the_graph_unchanged() {
             "kill -9 of {exe} changed graph.bin"
         );
     }
+}
+
+/// An exploration too short to give two nodes 3 links apart still ends in a summary,
+/// with no navigation trials and a line saying why (it used to exit 2, as if the input
+/// were wrong).
+#[test]
+fn a_run_too_short_to_navigate_ends_with_its_summary() {
+    let prefix = unique_prefix("tiny");
+    let dir = temp(&prefix);
+    let calibration = quick_calibration(&dir);
+    let out = dir.join("out");
+    let (status, stdout, stderr) = run(
+        "vg",
+        &[
+            "run",
+            "--duration",
+            "5",
+            "--trials",
+            "3",
+            "--calibration",
+            s(&calibration),
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out),
+            "--json",
+        ],
+        Duration::from_secs(300),
+    );
+    assert!(status.success(), "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).expect("summary JSON");
+    assert_eq!(summary["navigation"]["trials"], 0, "{stdout}");
+    assert!(stderr.contains("no navigation trials"), "{stderr}");
+    assert!(out.join("summary.json").exists() && out.join("graph.bin").exists());
 }

@@ -772,7 +772,18 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         let link_test = link_test::score(&tries, &outcomes, random, diag);
 
         // Navigation between random node pairs, as `vg eval navigation` runs it.
-        let pairs = trial_pairs(&graph, opts.trials, d.seed)?;
+        // A graph too small to navigate in (an exploration that learnt little) ends
+        // the run with no navigation trials, not without its summary.
+        let pairs = match trial_pairs(&graph, opts.trials, d.seed) {
+            Ok(p) => p,
+            Err(e) => {
+                progress.line(&format!(
+                    "[run] no navigation trials: {}",
+                    vg_node::process::one_line(&e)
+                ));
+                Vec::new()
+            }
+        };
         progress.phase("navigation", pairs.len() as u64);
         let mut outcomes = Vec::new();
         for (k, &(a, b)) in pairs.iter().enumerate() {
