@@ -9,9 +9,13 @@
 //!   in that run's final graph, with the same views;
 //! - **services left**: no iceoryx2 service of the run's prefix after it ended;
 //! - **memory**: `RssAnon` of every process that was not killed, sampled every 10 s
-//!   after a warm-up, and of this one, which supervises, after each run; the largest
-//!   last/first ratio is `rss_growth_max` (shared-memory pages are not anonymous and do
-//!   not count).
+//!   from 10 s into a run, and of this one, which supervises, after each run
+//!   (shared-memory pages are not anonymous and do not count). A process's working set
+//!   grows the first time it meets each phase (the graph process's at the start of the
+//!   trials, homing's with its first goal), so a leak is judged on the samples taken
+//!   once every phase has begun — from 10 s into the trial phase on: their largest
+//!   last/first ratio is `rss_growth_max`; the ratio over all samples is
+//!   `rss_growth_run_max`.
 //!
 //! With `kill_every_s` 0 nothing is killed: a soak.
 
@@ -58,6 +62,40 @@ pub struct RssSeries {
     pub last_kib: u64,
     /// Samples taken.
     pub samples: u32,
+    /// RssAnon at the first sample once every phase of the run had begun (10 s into
+    /// the trial phase; the supervisor: as `first_kib`), KiB; 0 without one.
+    pub steady_first_kib: u64,
+    /// RssAnon at the last of those samples, KiB.
+    pub steady_last_kib: u64,
+    /// Those samples.
+    pub steady_samples: u32,
+}
+
+impl RssSeries {
+    fn new(name: String, pid: u32, kib: u64, steady: bool) -> RssSeries {
+        RssSeries {
+            name,
+            pid,
+            first_kib: kib,
+            last_kib: kib,
+            samples: 1,
+            steady_first_kib: if steady { kib } else { 0 },
+            steady_last_kib: if steady { kib } else { 0 },
+            steady_samples: u32::from(steady),
+        }
+    }
+
+    fn add(&mut self, kib: u64, steady: bool) {
+        self.last_kib = kib;
+        self.samples += 1;
+        if steady {
+            if self.steady_samples == 0 {
+                self.steady_first_kib = kib;
+            }
+            self.steady_last_kib = kib;
+            self.steady_samples += 1;
+        }
+    }
 }
 
 /// `vg chaos`'s report (docs/json.md).
@@ -77,8 +115,13 @@ pub struct ChaosReport {
     pub lost: u64,
     /// iceoryx2 services of a run's prefix left after it ended.
     pub services_left: u64,
-    /// The largest last/first ratio of a series of `rss` (1 when none has two samples).
+    /// The largest last/first ratio of a series' steady samples (taken once every phase
+    /// had begun; 1 when no series has two).
     pub rss_growth_max: f64,
+    /// Series with at least two steady samples: what `rss_growth_max` is judged on.
+    pub rss_steady_series: u64,
+    /// The largest last/first ratio over all of a series' samples (1 when none has two).
+    pub rss_growth_run_max: f64,
     /// The memory series, of processes never killed.
     pub rss: Vec<RssSeries>,
     /// How the runs that did not finish failed.
@@ -199,17 +242,32 @@ fn killer(shared: &Shared, out: &Path, every_s: f64, seed: u64, say: &(dyn Fn(&s
     }
 }
 
+/// Whether the run writing into `out` has ended its exploration (its `exploring.json`
+/// says so): the trial phase, the last, has begun.
+fn in_trials(out: &Path) -> bool {
+    std::fs::read_to_string(out.join("exploring.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| v["explored"] == true)
+}
+
 /// Samples the memory of this process's children every [`SAMPLE_EVERY`] after
-/// [`WARM_UP`], until told to stop.
-fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>) {
+/// [`WARM_UP`], until told to stop; a sample is steady once the run's trial phase has
+/// gone on for [`WARM_UP`].
+fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>, out: &Path) {
     let began = Instant::now();
     let mut next = began + WARM_UP;
+    let mut trials_since: Option<Instant> = None;
     while !shared.stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(100));
+        if trials_since.is_none() && in_trials(out) {
+            trials_since = Some(Instant::now());
+        }
         if Instant::now() < next {
             continue;
         }
         next += SAMPLE_EVERY;
+        let steady = trials_since.is_some_and(|t| t.elapsed() >= WARM_UP);
         let now: Vec<(u32, String, u64)> = children()
             .into_iter()
             .filter_map(|(pid, name)| rss_anon_kib(&pid.to_string()).map(|r| (pid, name, r)))
@@ -219,17 +277,8 @@ fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>) {
         };
         for (pid, name, kib) in now {
             match series.iter_mut().find(|s| s.pid == pid && s.name == name) {
-                Some(s) => {
-                    s.last_kib = kib;
-                    s.samples += 1;
-                }
-                None => series.push(RssSeries {
-                    name,
-                    pid,
-                    first_kib: kib,
-                    last_kib: kib,
-                    samples: 1,
-                }),
+                Some(s) => s.add(kib, steady),
+                None => series.push(RssSeries::new(name, pid, kib, steady)),
             }
         }
     }
@@ -270,6 +319,8 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         lost: 0,
         services_left: 0,
         rss_growth_max: 1.0,
+        rss_steady_series: 0,
+        rss_growth_run_max: 1.0,
         rss: Vec::new(),
         failures: Vec::new(),
         seconds: 0.0,
@@ -304,7 +355,8 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             }
             let shared_s = &shared;
             let series_s = &series;
-            scope.spawn(move || sampler(shared_s, series_s));
+            let out_s = &out;
+            scope.spawn(move || sampler(shared_s, series_s, out_s));
             let r = run(&run_opts, &Quiet(say));
             shared.stop.store(true, Ordering::Relaxed);
             r
@@ -365,17 +417,13 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             // Not yet.
         } else if let (Some(kib), Ok(mut series)) = (own, series.lock()) {
             match series.iter_mut().find(|s| s.name == "vg") {
-                Some(s) => {
-                    s.last_kib = kib;
-                    s.samples += 1;
-                }
-                None => series.push(RssSeries {
-                    name: "vg".to_owned(),
-                    pid: std::process::id(),
-                    first_kib: kib,
-                    last_kib: kib,
-                    samples: 1,
-                }),
+                Some(s) => s.add(kib, true),
+                None => series.push(RssSeries::new(
+                    "vg".to_owned(),
+                    std::process::id(),
+                    kib,
+                    true,
+                )),
             }
         }
         let left = vg_node::bus::services(&prefix).map_or(0, |s| s.len() as u64);
@@ -392,11 +440,18 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         .into_iter()
         .filter(|s| !killed_all.contains(&s.pid))
         .collect();
-    report.rss_growth_max = rss
+    report.rss_growth_run_max = rss
         .iter()
         .filter(|s| s.samples >= 2 && s.first_kib > 0)
         .map(|s| s.last_kib as f64 / s.first_kib as f64)
         .fold(1.0, f64::max);
+    let steady: Vec<f64> = rss
+        .iter()
+        .filter(|s| s.steady_samples >= 2 && s.steady_first_kib > 0)
+        .map(|s| s.steady_last_kib as f64 / s.steady_first_kib as f64)
+        .collect();
+    report.rss_steady_series = steady.len() as u64;
+    report.rss_growth_max = steady.into_iter().fold(1.0, f64::max);
     report.rss = rss;
     report.seconds = began.elapsed().as_secs_f64();
     Ok(report)
@@ -405,7 +460,7 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
 /// The report as a few lines.
 pub fn table(r: &ChaosReport) -> String {
     format!(
-        "completed        {}\nruns             {}\nkills            {} (and {} stops)\nrestarts         {}\nlost             {}\nservices left    {}\nrss growth max   {:.3}\nseconds          {:.0}\n",
+        "completed        {}\nruns             {}\nkills            {} (and {} stops)\nrestarts         {}\nlost             {}\nservices left    {}\nrss growth max   {:.3} (steady, {} series; {:.3} over whole runs)\nseconds          {:.0}\n",
         r.completed,
         r.runs,
         r.kills,
@@ -414,6 +469,8 @@ pub fn table(r: &ChaosReport) -> String {
         r.lost,
         r.services_left,
         r.rss_growth_max,
+        r.rss_steady_series,
+        r.rss_growth_run_max,
         r.seconds
     )
 }
@@ -427,6 +484,22 @@ mod tests {
         (0..RING)
             .map(|j| 0.5 + 0.4 * ((j as f32) * 0.2 + k as f32).sin())
             .collect()
+    }
+
+    /// Growth in a phase met for the first time is not judged; growth after it is.
+    #[test]
+    fn steady_samples_start_once_every_phase_has_begun() {
+        let mut s = RssSeries::new("vg-graph".to_owned(), 7, 3600, false);
+        s.add(3700, false);
+        s.add(7400, true);
+        s.add(7400, true);
+        assert_eq!((s.first_kib, s.last_kib, s.samples), (3600, 7400, 4));
+        assert_eq!(
+            (s.steady_first_kib, s.steady_last_kib, s.steady_samples),
+            (7400, 7400, 2)
+        );
+        s.add(8200, true);
+        assert_eq!((s.steady_first_kib, s.steady_last_kib), (7400, 8200));
     }
 
     /// What `lost` counts: a node gone, a node whose view changed, a link gone — and
