@@ -348,17 +348,31 @@ impl Navigator {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LearnerState {
     rng_word_pos: u128,
+    walk: Walk,
+    nav_committed: f64,
+    nav_recent: Vec<(f64, f64)>,
+}
+
+/// The learner's own state from frame to frame (beside its random stream and the
+/// steering's memory, which live in their own types).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Walk {
     mode: Mode,
     last: Option<u64>,
+    /// The direction explored from `last`, in its snapshot's frame.
     heading_from_last: f64,
+    /// Directions known to fail, per node, in the node's frame.
     blocked: BTreeMap<u64, Vec<f64>>,
     prev_ring: Option<Vec<f32>>,
     prev_t: Option<f64>,
+    /// Already-linked nodes whose direction was checked since the last node was left.
     ahead_checked: BTreeSet<u64>,
+    /// Lost: nodes re-localising on failed since.
     relocalise_failed: BTreeSet<u64>,
+    /// The learned classifier's last answer per node (time asked, close), reused for
+    /// [`RECHECK_S`].
     asked: BTreeMap<u64, (f64, bool)>,
-    nav_committed: f64,
-    nav_recent: Vec<(f64, f64)>,
+    /// The node the robot last left, and how many travels it made in a row.
     travelled_from: Option<u64>,
     travels_in_row: u32,
 }
@@ -369,28 +383,11 @@ pub struct Learner {
     config: LearnerConfig,
     graph: ViewGraph,
     rng: ChaCha8Rng,
-    mode: Mode,
-    last: Option<u64>,
-    /// The direction explored from `last`, in its snapshot's frame.
-    heading_from_last: f64,
-    /// Directions known to fail, per node, in the node's frame.
-    blocked: BTreeMap<u64, Vec<f64>>,
-    prev_ring: Option<Vec<f32>>,
-    prev_t: Option<f64>,
+    walk: Walk,
     grid: HomingGrid,
     /// The grid's warp geometry, shared by every snapshot the learner homes to.
     tables: Option<std::sync::Arc<WarpTables>>,
-    /// Already-linked nodes whose direction was checked since the last node was left.
-    ahead_checked: BTreeSet<u64>,
-    /// Lost: nodes re-localising on failed since.
-    relocalise_failed: BTreeSet<u64>,
-    /// The learned classifier's last answer per node (time asked, close), reused for
-    /// [`RECHECK_S`].
-    asked: BTreeMap<u64, (f64, bool)>,
     nav: Navigator,
-    /// The node the robot last left, and how many travels it made in a row.
-    travelled_from: Option<u64>,
-    travels_in_row: u32,
 }
 
 impl Learner {
@@ -405,20 +402,22 @@ impl Learner {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             config,
             graph,
-            mode: Mode::Straight,
-            last: None,
-            heading_from_last: 0.0,
-            blocked: BTreeMap::new(),
-            prev_ring: None,
-            prev_t: None,
+            walk: Walk {
+                mode: Mode::Straight,
+                last: None,
+                heading_from_last: 0.0,
+                blocked: BTreeMap::new(),
+                prev_ring: None,
+                prev_t: None,
+                ahead_checked: BTreeSet::new(),
+                relocalise_failed: BTreeSet::new(),
+                asked: BTreeMap::new(),
+                travelled_from: None,
+                travels_in_row: 0,
+            },
             grid,
             tables,
-            ahead_checked: BTreeSet::new(),
-            relocalise_failed: BTreeSet::new(),
-            asked: BTreeMap::new(),
             nav,
-            travelled_from: None,
-            travels_in_row: 0,
         }
     }
 
@@ -426,19 +425,9 @@ impl Learner {
     pub fn state(&self) -> LearnerState {
         LearnerState {
             rng_word_pos: self.rng.get_word_pos(),
-            mode: self.mode.clone(),
-            last: self.last,
-            heading_from_last: self.heading_from_last,
-            blocked: self.blocked.clone(),
-            prev_ring: self.prev_ring.clone(),
-            prev_t: self.prev_t,
-            ahead_checked: self.ahead_checked.clone(),
-            relocalise_failed: self.relocalise_failed.clone(),
-            asked: self.asked.clone(),
+            walk: self.walk.clone(),
             nav_committed: self.nav.committed,
             nav_recent: self.nav.recent.iter().copied().collect(),
-            travelled_from: self.travelled_from,
-            travels_in_row: self.travels_in_row,
         }
     }
 
@@ -448,19 +437,9 @@ impl Learner {
         let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed);
         rng.set_word_pos(state.rng_word_pos);
         self.rng = rng;
-        self.mode = state.mode;
-        self.last = state.last;
-        self.heading_from_last = state.heading_from_last;
-        self.blocked = state.blocked;
-        self.prev_ring = state.prev_ring;
-        self.prev_t = state.prev_t;
-        self.ahead_checked = state.ahead_checked;
-        self.relocalise_failed = state.relocalise_failed;
-        self.asked = state.asked;
+        self.walk = state.walk;
         self.nav.committed = state.nav_committed;
         self.nav.recent = state.nav_recent.into_iter().collect();
-        self.travelled_from = state.travelled_from;
-        self.travels_in_row = state.travels_in_row;
     }
 
     /// The graph, giving the learner up.
@@ -480,7 +459,7 @@ impl Learner {
 
     /// What the learner is doing, in a word (for logs and diagnostics).
     pub fn mode_name(&self) -> &'static str {
-        match &self.mode {
+        match &self.walk.mode {
             Mode::Straight => "explore",
             Mode::Turn { .. } => "turn",
             Mode::Backup { .. } => "escape",
@@ -501,13 +480,13 @@ impl Learner {
 
     /// The step function.
     pub fn step(&mut self, input: &Input<'_>) -> Result<Output, GraphError> {
-        let dt = self.prev_t.map_or(0.0, |p| (input.t_s - p).max(0.0));
-        let change_rate = match (&self.prev_ring, dt > 0.0) {
+        let dt = self.walk.prev_t.map_or(0.0, |p| (input.t_s - p).max(0.0));
+        let change_rate = match (&self.walk.prev_ring, dt > 0.0) {
             (Some(prev), true) => f64::from(aligned_distance(prev, input.ring)?.0) / dt,
             _ => 0.0,
         };
-        self.prev_t = Some(input.t_s);
-        self.prev_ring = Some(input.ring.to_vec());
+        self.walk.prev_t = Some(input.t_s);
+        self.walk.prev_ring = Some(input.ring.to_vec());
         let mut out = Output {
             left_mps: 0.0,
             right_mps: 0.0,
@@ -519,18 +498,19 @@ impl Learner {
         // Contact behind needs nothing: driving on takes the robot away.
         let ir_max = input.ir.iter().copied().max().unwrap_or(0);
         let contact = blocked_ahead(input, self.config.ir_escape);
-        if contact && !matches!(self.mode, Mode::Backup { .. } | Mode::Turn { .. }) {
+        if contact && !matches!(self.walk.mode, Mode::Backup { .. } | Mode::Turn { .. }) {
             let away = escape_turn(input, self.config.ir_escape);
-            let resume = match &self.mode {
-                Mode::Home { .. } => self.mode.clone(),
+            let resume = match &self.walk.mode {
+                Mode::Home { .. } => self.walk.mode.clone(),
                 _ => {
                     if self.config.strategy.nonlinks
-                        && let Some(last) = self.last
+                        && let Some(last) = self.walk.last
                     {
-                        self.blocked
+                        self.walk
+                            .blocked
                             .entry(last)
                             .or_default()
-                            .push(self.heading_from_last);
+                            .push(self.walk.heading_from_last);
                     }
                     Mode::Straight
                 }
@@ -539,7 +519,7 @@ impl Learner {
                 remaining: away,
                 then: Box::new(resume),
             };
-            self.mode = if rear_clear(input, self.config.ir_escape) {
+            self.walk.mode = if rear_clear(input, self.config.ir_escape) {
                 Mode::Backup {
                     until_s: input.t_s + self.config.backup_s,
                     then: Box::new(turn),
@@ -549,8 +529,8 @@ impl Learner {
             };
         }
 
-        let mode = std::mem::replace(&mut self.mode, Mode::Straight);
-        self.mode = match mode {
+        let mode = std::mem::replace(&mut self.walk.mode, Mode::Straight);
+        self.walk.mode = match mode {
             Mode::Backup { until_s, then } => {
                 out.left_mps = -self.config.cruise_mps;
                 out.right_mps = -self.config.cruise_mps;
@@ -618,12 +598,12 @@ impl Learner {
             }
             return self.snapshot(input, out);
         }
-        let Some(last) = self.last else {
+        let Some(last) = self.walk.last else {
             // Lost: home to the nearest node found close (that has not failed since)
             // to know where the robot is again; it links nothing.
             if let Some(m) = close
                 .iter()
-                .find(|m| !self.relocalise_failed.contains(&(m.index as u64)))
+                .find(|m| !self.walk.relocalise_failed.contains(&(m.index as u64)))
             {
                 let target = m.index as u64;
                 return Ok(self.start_homing(target, Purpose::Relocalise, input.t_s, out));
@@ -642,8 +622,8 @@ impl Learner {
             .find(|m| self.graph.has(last, m.index as u64, EdgeKind::Link))
         {
             let now = m.index as u64;
-            self.last = Some(now);
-            self.ahead_checked.clear();
+            self.walk.last = Some(now);
+            self.walk.ahead_checked.clear();
             now
         } else {
             return self.snapshot(input, out);
@@ -665,7 +645,7 @@ impl Learner {
             let n = m.index as u64;
             if n == last
                 || !self.graph.has(last, n, EdgeKind::Link)
-                || !self.ahead_checked.insert(n)
+                || !self.walk.ahead_checked.insert(n)
             {
                 continue;
             }
@@ -683,7 +663,7 @@ impl Learner {
         let p = self.config.strategy.turn_rate(change_rate) * dt;
         if p > 0.0 && self.rng.random::<f64>() < p {
             let turn = self.rng.random_range(-PI..PI);
-            self.heading_from_last = vg_vision::wrap_pi(self.heading_from_last + turn);
+            self.walk.heading_from_last = vg_vision::wrap_pi(self.walk.heading_from_last + turn);
             return Ok(Mode::Turn {
                 remaining: turn,
                 then: Box::new(Mode::Straight),
@@ -700,14 +680,14 @@ impl Learner {
         let Some(model) = &self.config.learned else {
             return Ok(true);
         };
-        if let Some(&(at, close)) = self.asked.get(&id)
+        if let Some(&(at, close)) = self.walk.asked.get(&id)
             && t_s - at < RECHECK_S
         {
             return Ok(close);
         }
         let node = self.graph.node(id).ok_or(GraphError::NoNode(id))?;
         let close = learned_close(model, &node.ring, ring, &self.grid)?;
-        self.asked.insert(id, (t_s, close));
+        self.walk.asked.insert(id, (t_s, close));
         Ok(close)
     }
 
@@ -716,14 +696,14 @@ impl Learner {
     fn snapshot(&mut self, input: &Input<'_>, out: &mut Output) -> Result<Mode, GraphError> {
         let id = self.graph.add_node(input.ring, input.t_s, None)?;
         out.events.push(Event::NodeAdded(id));
-        match self.last {
+        match self.walk.last {
             Some(last) => {
                 self.graph.add_edge(last, id, EdgeKind::Link)?;
                 out.events.push(Event::LinkAdded(last, id));
             }
             None => out.events.push(Event::NewComponent(id)),
         }
-        self.last = Some(id);
+        self.walk.last = Some(id);
         self.leave_node(id, input.ring, out)
     }
 
@@ -786,7 +766,7 @@ impl Learner {
             {
                 out.events.push(Event::LinkAdded(from, target));
             }
-            self.last = Some(target);
+            self.walk.last = Some(target);
             return self.leave_node(target, input.ring, out);
         }
         if input.t_s - started_s > self.config.home_budget_s() {
@@ -800,9 +780,9 @@ impl Learner {
                 out.events.push(Event::NonLink(from, target));
             }
             // Lost: the next snapshot starts a new component.
-            self.last = None;
+            self.walk.last = None;
             if purpose == Purpose::Relocalise {
-                self.relocalise_failed.insert(target);
+                self.walk.relocalise_failed.insert(target);
             }
             let turn = self.rng.random_range(-PI..PI);
             return Ok(Mode::Turn {
@@ -825,8 +805,8 @@ impl Learner {
     /// At node `id` (just taken or just reached): pick the next direction by the
     /// strategy, or move on to a less explored neighbour.
     fn leave_node(&mut self, id: u64, ring: &[f32], out: &mut Output) -> Result<Mode, GraphError> {
-        self.ahead_checked.clear();
-        self.relocalise_failed.clear();
+        self.walk.ahead_checked.clear();
+        self.walk.relocalise_failed.clear();
         let node_ring = self
             .graph
             .node(id)
@@ -849,6 +829,7 @@ impl Learner {
             Vec::new()
         };
         let blocked: Vec<f64> = self
+            .walk
             .blocked
             .get(&id)
             .map(|v| v.iter().map(|d| vg_vision::wrap_pi(d + shift)).collect())
@@ -860,20 +841,25 @@ impl Learner {
             || strategy.open_angle
                 && link_bearings.len() >= 2
                 && crate::strategy::largest_gap(&link_bearings).0 < self.config.min_open_angle_rad;
-        let came_from = self.travelled_from.replace(id);
+        let came_from = self.walk.travelled_from.replace(id);
         if done
-            && self.travels_in_row < 2
+            && self.walk.travels_in_row < 2
             && let Some(&next) = links
                 .iter()
                 .filter(|&&n| Some(n) != came_from)
                 .min_by_key(|&&n| (self.graph.linked(n).len(), n))
         {
-            self.travels_in_row += 1;
-            return Ok(self.start_homing(next, Purpose::Travel, self.prev_t.unwrap_or(0.0), out));
+            self.walk.travels_in_row += 1;
+            return Ok(self.start_homing(
+                next,
+                Purpose::Travel,
+                self.walk.prev_t.unwrap_or(0.0),
+                out,
+            ));
         }
-        self.travels_in_row = 0;
+        self.walk.travels_in_row = 0;
         let turn = strategy.next_turn(&link_bearings, &blocked, &mut self.rng);
-        self.heading_from_last = vg_vision::wrap_pi(turn - shift);
+        self.walk.heading_from_last = vg_vision::wrap_pi(turn - shift);
         Ok(Mode::Turn {
             remaining: turn,
             then: Box::new(Mode::Straight),
