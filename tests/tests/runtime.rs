@@ -14,7 +14,7 @@ use vg_graph::ViewGraph;
 use vg_interfaces::messages::TrialKind;
 use vg_interfaces::{monotonic_ns, topics};
 use vg_node::bus::{Bus, services};
-use vg_tests::{Proc, alive, launch, quick_calibration, run, unique_prefix, workspace};
+use vg_tests::{Proc, alive, launch, run, unique_prefix, workspace};
 
 fn temp(prefix: &str) -> PathBuf {
     let d = std::env::temp_dir().join(prefix);
@@ -861,21 +861,21 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     }
 }
 
-/// Starts a short `vg run` (lockstep, 300 s of exploration, a quick calibration given,
-/// `trials` navigation trials) on a fresh prefix named after `tag`; the process, the
-/// prefix and the run's --out folder.
-fn short_run(tag: &str, trials: usize) -> (Proc, String, PathBuf) {
+/// Starts a short `vg run` (lockstep, `duration_s` of exploration, a quick calibration
+/// given, `trials` navigation trials) on a fresh prefix named after `tag`; the process,
+/// the prefix and the run's --out folder.
+fn short_run(tag: &str, duration_s: u32, trials: usize) -> (Proc, String, PathBuf) {
     let prefix = unique_prefix(tag);
     let dir = temp(&prefix);
     let out = dir.join("run");
     let calibration = vg_tests::quick_calibration(&dir);
-    let trials = trials.to_string();
+    let (duration, trials) = (duration_s.to_string(), trials.to_string());
     let vg = Proc::start(
         "vg",
         &[
             "run",
             "--duration",
-            "300",
+            &duration,
             "--trials",
             &trials,
             "--calibration",
@@ -895,7 +895,7 @@ fn short_run(tag: &str, trials: usize) -> (Proc, String, PathBuf) {
 #[test]
 fn an_interrupted_run_exits_130_or_143_and_keeps_an_evaluable_graph() {
     for (signal, code) in [(Signal::SIGINT, 130), (Signal::SIGTERM, 143)] {
-        let (vg, prefix, out) = short_run(&format!("interrupt-{code}"), 3);
+        let (vg, prefix, out) = short_run(&format!("interrupt-{code}"), 300, 3);
         wait_for_frame(&prefix, 3300, Duration::from_secs(120));
         vg.signal(signal);
         let (status, _, stderr) = vg.wait_output(Duration::from_secs(60));
@@ -939,7 +939,7 @@ fn a_stopped_and_continued_process_goes_on() {
 /// `vg run` (lockstep, a calibration given) with `exe` killed at frame 1000 of
 /// exploration, or not at all; graph.bin's bytes.
 fn graph_after_kill(exe: Option<&str>) -> Vec<u8> {
-    let (vg, prefix, out) = short_run(&format!("same-{}", exe.unwrap_or("none")), 1);
+    let (vg, prefix, out) = short_run(&format!("same-{}", exe.unwrap_or("none")), 300, 1);
     if let Some(exe) = exe {
         wait_for_frame(&prefix, 1000, Duration::from_secs(120));
         let pid = child_pid(&vg, exe);
@@ -979,31 +979,12 @@ fn a_stage_killed_in_exploration_leaves_the_graph_unchanged() {
 /// were wrong).
 #[test]
 fn a_run_too_short_to_navigate_ends_with_its_summary() {
-    let prefix = unique_prefix("tiny");
-    let dir = temp(&prefix);
-    let calibration = quick_calibration(&dir);
-    let out = dir.join("out");
-    let (status, stdout, stderr) = run(
-        "vg",
-        &[
-            "run",
-            "--duration",
-            "5",
-            "--trials",
-            "3",
-            "--calibration",
-            s(&calibration),
-            "--prefix",
-            &prefix,
-            "--out",
-            s(&out),
-            "--json",
-        ],
-        Duration::from_secs(300),
-    );
+    let (vg, _, out) = short_run("tiny", 5, 3);
+    let (status, _, stderr) = vg.wait_output(Duration::from_secs(300));
     assert!(status.success(), "{stderr}");
-    let summary: serde_json::Value = serde_json::from_str(&stdout).expect("summary JSON");
-    assert_eq!(summary["navigation"]["trials"], 0, "{stdout}");
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("summary JSON");
+    assert_eq!(summary["navigation"]["trials"], 0, "{text}");
     assert!(stderr.contains("no navigation trials"), "{stderr}");
-    assert!(out.join("summary.json").exists() && out.join("graph.bin").exists());
+    assert!(out.join("graph.bin").exists());
 }
