@@ -149,7 +149,7 @@ topic_table! { $
     /// Per-process counters (frames, repeats, rejected and dropped samples, restarts):
     /// the services → tools.
     DIAGNOSTICS: Diagnostics = "diagnostics", buffer 16, history 4,
-        publishers ["vg-driver-sim", "vg-driver-khepera", "vg-unwarp", "vg-homing", "vg-graph", "vg replay"],
+        publishers ["vg-driver-sim", "vg-khepera-emu", "vg-driver-khepera", "vg-unwarp", "vg-homing", "vg-graph", "vg replay"],
         subscribers ["vg trace", "vg record", "vg topic"];
 }
 

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use vg_interfaces::messages::MotionCommand;
-use vg_interfaces::{Header, topics};
+use vg_interfaces::{Header, StageId, topics};
 use vg_node::bus::Bus;
 use vg_tests::{Proc, run, unique_prefix};
 
@@ -228,6 +228,34 @@ fn the_driver_stops_the_wheels_250_ms_after_the_last_command() {
     let moved = (still[0][0] - before[0]).hypot(still[0][1] - before[1]);
     assert!(moved > 0.005, "the robot never moved ({moved} m)");
     drop(r.emu);
+}
+
+/// The emulator publishes its counters as every service does: frames sent, and the
+/// serial lines and control requests it could not take as rejected.
+#[test]
+fn the_emulator_counts_its_frames_on_the_diagnostics_topic() {
+    let r = rig("khepera-diag", &[], "realtime");
+    let bus = Bus::open(&r.prefix, "test-diag").expect("bus");
+    let diagnostics = bus.subscriber(&topics::DIAGNOSTICS).expect("diagnostics");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut last = None;
+    while Instant::now() < deadline {
+        if let Some(d) = diagnostics
+            .receive_timeout(Duration::from_millis(100))
+            .expect("receive")
+            && d.stage == StageId::Emulator as u32
+        {
+            last = Some(*d);
+            if d.frames >= 10 {
+                break;
+            }
+        }
+    }
+    let d = last.expect("no diagnostics from the emulator in 20 s");
+    assert!(d.frames >= 10, "{d:?}");
+    // A clean driver sends no garbage.
+    assert_eq!(d.rejected, 0, "{d:?}");
+    drop(r.driver);
 }
 
 #[test]

@@ -404,7 +404,7 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             }
         }
         // The supervisor (this process) between runs, everything of the last one
-        // dropped: what it holds for a run (every frame's latency) is gone, a leak stays.
+        // dropped: what it holds for a run (the latency histograms, the event list) is gone, a leak stays.
         // Its allocator settles over the first runs (thread arenas): sampled after
         // SUPERVISOR_WARM_UP.
         let own = rss_anon_kib("self");

@@ -2,6 +2,7 @@
 //! latency is from the previous hop's send (the capture, for the first) to its own send,
 //! so the stages of a frame add up to its end-to-end latency, capture to the last send.
 
+use hdrhistogram::Histogram;
 use serde::Serialize;
 use vg_interfaces::{Header, StageId};
 
@@ -49,18 +50,90 @@ pub struct Latency {
     pub dropped: u64,
 }
 
+/// One latency's distribution, µs, in bounded memory: exact to the microsecond up to
+/// 2 048 µs and to 1 part in 1 000 above (an HDR histogram of three significant
+/// digits), so a run of hours holds as much as a run of seconds.
+#[derive(Debug, Clone)]
+pub struct Distribution(Histogram<u32>);
+
+/// The histogram's initial range, µs (it grows when a larger latency comes).
+const INITIAL_MAX_US: u64 = 100_000;
+/// Latencies above an hour (clocks that disagree) are counted as an hour, which bounds
+/// the histogram's growth: about 23 000 four-byte counters at most.
+const MAX_US: u64 = 3_600_000_000;
+
+impl Distribution {
+    fn new() -> Distribution {
+        // 1 µs to 100 ms at three significant digits: valid bounds by construction.
+        let mut h = Histogram::new_with_bounds(1, INITIAL_MAX_US, 3)
+            .expect("1 µs to 100 ms at three digits are valid histogram bounds");
+        h.auto(true);
+        Distribution(h)
+    }
+
+    fn record_ns(&mut self, ns: u64) {
+        let us = (ns.saturating_add(500) / 1000).min(MAX_US);
+        if self.0.record(us).is_err() {
+            // Only when growing fails (a 32-bit target): counted at the range's top.
+            self.0.saturating_record(us);
+        }
+    }
+
+    /// Latencies recorded.
+    pub fn len(&self) -> u64 {
+        self.0.len()
+    }
+
+    /// Whether nothing was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// The `q`-quantile (nearest rank, as `vg_eval::stats::quantile`), µs; 0 when empty.
+    pub fn quantile(&self, q: f64) -> f64 {
+        if self.is_empty() {
+            return 0.0;
+        }
+        self.0.value_at_quantile(q) as f64
+    }
+
+    /// The largest, µs; 0 when empty.
+    pub fn max_us(&self) -> f64 {
+        if self.is_empty() {
+            return 0.0;
+        }
+        self.0.max() as f64
+    }
+
+    /// Every value recorded with how many times, ascending: (µs, count).
+    pub fn counts(&self) -> Vec<(f64, u64)> {
+        self.0
+            .iter_recorded()
+            .map(|v| (v.value_iterated_to() as f64, v.count_since_last_iteration()))
+            .collect()
+    }
+
+    fn percentiles(&self) -> Percentiles {
+        Percentiles {
+            p50_us: self.quantile(0.5),
+            p99_us: self.quantile(0.99),
+            max_us: self.max_us(),
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct Stage {
     id: StageId,
-    total: Vec<u64>,
-    compute: Vec<u64>,
-    transport: Vec<u64>,
+    total: Distribution,
+    compute: Distribution,
+    transport: Distribution,
 }
 
-/// Latencies collected frame by frame.
-#[derive(Debug, Clone, Default)]
+/// Latencies collected frame by frame, into distributions of a bounded size.
+#[derive(Debug, Clone)]
 pub struct LatencyLog {
-    end_to_end_ns: Vec<u64>,
+    end_to_end: Distribution,
     /// In the order stages were first seen.
     stages: Vec<Stage>,
     last_seq: Option<u64>,
@@ -69,10 +142,23 @@ pub struct LatencyLog {
     last_capture_ns: u64,
 }
 
+impl Default for LatencyLog {
+    fn default() -> LatencyLog {
+        LatencyLog::new()
+    }
+}
+
 impl LatencyLog {
     /// An empty log.
     pub fn new() -> LatencyLog {
-        LatencyLog::default()
+        LatencyLog {
+            end_to_end: Distribution::new(),
+            stages: Vec::new(),
+            last_seq: None,
+            dropped: 0,
+            first_capture_ns: None,
+            last_capture_ns: 0,
+        }
     }
 
     /// Adds one frame's trace (a sample at the end of the loop).
@@ -81,8 +167,8 @@ impl LatencyLog {
         let Some(last) = hops.last() else {
             return;
         };
-        self.end_to_end_ns
-            .push(last.sent_ns.saturating_sub(header.capture_ns));
+        self.end_to_end
+            .record_ns(last.sent_ns.saturating_sub(header.capture_ns));
         if let Some(l) = self.last_seq
             && header.seq > l + 1
         {
@@ -109,42 +195,42 @@ impl LatencyLog {
                 None => {
                     self.stages.push(Stage {
                         id,
-                        total: Vec::new(),
-                        compute: Vec::new(),
-                        transport: Vec::new(),
+                        total: Distribution::new(),
+                        compute: Distribution::new(),
+                        transport: Distribution::new(),
                     });
                     self.stages.len() - 1
                 }
             };
             let s = &mut self.stages[i];
-            s.total.push(transport + compute);
-            s.compute.push(compute);
-            s.transport.push(transport);
+            s.total.record_ns(transport + compute);
+            s.compute.record_ns(compute);
+            s.transport.record_ns(transport);
         }
     }
 
     /// Frames added.
     pub fn frames(&self) -> usize {
-        self.end_to_end_ns.len()
+        self.end_to_end.len() as usize
     }
 
     /// The percentiles of everything added.
     pub fn report(&self) -> Latency {
         Latency {
             frames: self.frames(),
-            end_to_end: percentiles(&self.end_to_end_ns),
+            end_to_end: self.end_to_end.percentiles(),
             stages: self
                 .stages
                 .iter()
                 .map(|s| {
-                    let p = percentiles(&s.total);
+                    let p = s.total.percentiles();
                     StageLatency {
                         stage: s.id.name().to_owned(),
                         p50_us: p.p50_us,
                         p99_us: p.p99_us,
                         max_us: p.max_us,
-                        compute: percentiles(&s.compute),
-                        transport: percentiles(&s.transport),
+                        compute: s.compute.percentiles(),
+                        transport: s.transport.percentiles(),
                     }
                 })
                 .collect(),
@@ -158,32 +244,15 @@ impl LatencyLog {
         }
     }
 
-    /// Each stage's latencies and the end-to-end ones, sorted, in µs.
-    pub fn series(&self) -> Vec<(String, Vec<f64>)> {
-        let mut series: Vec<(String, Vec<f64>)> = self
+    /// Each stage's latency distribution and the end-to-end one.
+    pub fn series(&self) -> Vec<(String, &Distribution)> {
+        let mut series: Vec<(String, &Distribution)> = self
             .stages
             .iter()
-            .map(|s| (s.id.name().to_owned(), to_us_sorted(&s.total)))
+            .map(|s| (s.id.name().to_owned(), &s.total))
             .collect();
-        series.push(("end to end".to_owned(), to_us_sorted(&self.end_to_end_ns)));
+        series.push(("end to end".to_owned(), &self.end_to_end));
         series
-    }
-}
-
-fn to_us_sorted(ns: &[u64]) -> Vec<f64> {
-    let mut v: Vec<f64> = ns.iter().map(|&n| n as f64 / 1000.0).collect();
-    v.sort_by(f64::total_cmp);
-    v
-}
-
-use vg_eval::stats::quantile;
-
-fn percentiles(ns: &[u64]) -> Percentiles {
-    let v = to_us_sorted(ns);
-    Percentiles {
-        p50_us: quantile(&v, 0.5).unwrap_or(0.0),
-        p99_us: quantile(&v, 0.99).unwrap_or(0.0),
-        max_us: v.last().copied().unwrap_or(0.0),
     }
 }
 
@@ -233,5 +302,35 @@ mod tests {
         assert_eq!(r.dropped, 5);
         // 6 frames over 10 periods of 33 ms.
         assert!((r.rate_hz - 5.0 / 0.33).abs() < 1e-6, "{}", r.rate_hz);
+    }
+
+    #[test]
+    fn long_latencies_keep_three_digits_and_the_log_stays_its_size() {
+        let mut log = LatencyLog::new();
+        // Half a million frames (4.6 h at 30 Hz), end to end 1 ms to 1.5 s.
+        let n = 500_000u64;
+        for k in 0..n {
+            let mut h = Header::new(k, 0);
+            h.push_hop(StageId::Sim, 0, 1_000_000 + k * 3_000);
+            log.add(&h);
+        }
+        let r = log.report();
+        assert_eq!(r.frames, n as usize);
+        // The exact median is 1 ms + 249 999 × 3 µs = 750.997 ms.
+        let exact = 1_000.0 + 249_999.0 * 3.0;
+        assert!(
+            (r.end_to_end.p50_us - exact).abs() / exact < 1e-3,
+            "{:?}",
+            r.end_to_end
+        );
+        let max = 1_000.0 + (n - 1) as f64 * 3.0;
+        assert!(
+            (r.end_to_end.max_us - max).abs() / max < 1e-3,
+            "{:?}",
+            r.end_to_end
+        );
+        // Its memory: distinct buckets recorded, not frames.
+        let (_, d) = &log.series()[1];
+        assert!(d.counts().len() < 20_000, "{}", d.counts().len());
     }
 }

@@ -863,7 +863,7 @@ pub struct Finished {
     pub graph: ViewGraph,
     /// The world explored.
     pub world: World,
-    /// Every frame's latency.
+    /// The loop's latency distributions, every frame counted (bounded memory).
     pub latency: LatencyLog,
 }
 

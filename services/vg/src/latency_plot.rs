@@ -4,7 +4,6 @@ use std::path::Path;
 
 use plotters::prelude::*;
 use vg_deploy::latency::LatencyLog;
-use vg_eval::stats::quantile;
 
 use crate::plot::{chart, finish, plot_error};
 
@@ -25,28 +24,28 @@ pub fn draw_histograms(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Res
     )
     .map_err(|e| plot_error(png, e))?;
     for (panel, (name, v)) in body.split_evenly((series.len(), 1)).iter().zip(&series) {
-        let top = quantile(v, 0.99).unwrap_or(1.0).max(1.0) * 1.5;
+        let top = v.quantile(0.99).max(1.0) * 1.5;
         let bins = 60usize;
-        let mut counts = vec![0u32; bins];
-        for &x in v {
+        let mut counts = vec![0u64; bins];
+        for (x, n) in v.counts() {
             let b = ((x / top) * bins as f64) as usize;
-            counts[b.min(bins - 1)] += 1;
+            counts[b.min(bins - 1)] += n;
         }
         let peak = counts.iter().copied().max().unwrap_or(1).max(1);
         let mut c = ChartBuilder::on(panel)
             .caption(
                 format!(
                     "{name}: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
-                    quantile(v, 0.5).unwrap_or(0.0),
-                    quantile(v, 0.99).unwrap_or(0.0),
-                    v.last().copied().unwrap_or(0.0)
+                    v.quantile(0.5),
+                    v.quantile(0.99),
+                    v.max_us()
                 ),
                 (crate::plot::FONT, 15),
             )
             .margin(8)
             .x_label_area_size(30)
             .y_label_area_size(50)
-            .build_cartesian_2d(0.0..top, 0.0..f64::from(peak) * 1.1)
+            .build_cartesian_2d(0.0..top, 0.0..peak as f64 * 1.1)
             .map_err(|e| plot_error(png, e))?;
         c.configure_mesh()
             .x_desc("µs (the last bin holds everything beyond)")
@@ -57,7 +56,7 @@ pub fn draw_histograms(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Res
         let w = top / bins as f64;
         c.draw_series(counts.iter().enumerate().map(|(i, &n)| {
             Rectangle::new(
-                [(i as f64 * w, 0.0), ((i + 1) as f64 * w, f64::from(n))],
+                [(i as f64 * w, 0.0), ((i + 1) as f64 * w, n as f64)],
                 BLUE.mix(0.6).filled(),
             )
         }))
@@ -73,7 +72,7 @@ pub fn draw_cdf(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Result<()>
     let series = log.series();
     let top = series
         .iter()
-        .filter_map(|(_, v)| quantile(v, 0.99))
+        .map(|(_, v)| v.quantile(0.99))
         .fold(1.0f64, f64::max)
         * 1.3;
     let out = crate::plot::Staged::new(png);
@@ -88,16 +87,18 @@ pub fn draw_cdf(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Result<()>
     for (i, (name, v)) in series.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         let n = v.len().max(1) as f64;
-        let points = v
-            .iter()
-            .enumerate()
-            .map(|(k, &x)| (x.min(top), (k + 1) as f64 / n));
+        let mut below = 0u64;
+        let points: Vec<(f64, f64)> = v
+            .counts()
+            .into_iter()
+            .map(|(x, c)| {
+                below += c;
+                (x.min(top), below as f64 / n)
+            })
+            .collect();
         c.draw_series(LineSeries::new(points, colour.stroke_width(2)))
             .map_err(|e| plot_error(png, e))?
-            .label(format!(
-                "{name}: p50 {:.0} µs",
-                quantile(v, 0.5).unwrap_or(0.0)
-            ))
+            .label(format!("{name}: p50 {:.0} µs", v.quantile(0.5)))
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
             });

@@ -409,7 +409,10 @@ pub struct StageCounters {
 #[derive(Debug, Default)]
 struct CountersLog {
     rows: Vec<StageCounters>,
-    first_rejected: Vec<u64>,
+    /// Per row: the rejected count the current process started the trace with.
+    base: Vec<u64>,
+    /// Per row: what earlier processes of the stage refused during the trace.
+    carried: Vec<u64>,
 }
 
 impl CountersLog {
@@ -420,26 +423,28 @@ impl CountersLog {
         let i = match self.rows.iter().position(|r| r.stage == stage.name()) {
             Some(i) => i,
             None => {
-                self.first_rejected.push(d.rejected);
+                self.base.push(d.rejected);
+                self.carried.push(0);
                 self.rows.push(StageCounters {
                     stage: stage.name().to_owned(),
                     frames: 0,
                     repeats: 0,
-                    rejected: 0,
+                    rejected: d.rejected,
                     rejected_during: 0,
                     dropped: 0,
-                    restarts: 0,
+                    restarts: d.restarts,
                 });
                 self.rows.len() - 1
             }
         };
-        // A restarted process counts from zero again: its first sample is the new base.
-        if d.rejected < self.rows[i].rejected {
-            self.first_rejected[i] = d.rejected;
+        // A restarted process counts from zero again, and all it refused came while the
+        // trace listened: what its predecessor refused is carried over.
+        let row = &self.rows[i];
+        if d.restarts != row.restarts || d.rejected < row.rejected {
+            self.carried[i] += row.rejected.saturating_sub(self.base[i]);
+            self.base[i] = 0;
         }
-        let during = self.rows[i]
-            .rejected_during
-            .max(d.rejected - self.first_rejected[i].min(d.rejected));
+        let during = self.carried[i] + d.rejected.saturating_sub(self.base[i]);
         self.rows[i] = StageCounters {
             stage: stage.name().to_owned(),
             frames: d.frames,
@@ -490,4 +495,38 @@ pub fn latency_table(r: &vg_deploy::latency::Latency) -> String {
         r.dropped
     ));
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vg_interfaces::{Header, StageId};
+
+    fn sample(rejected: u64, restarts: u32) -> Diagnostics {
+        Diagnostics {
+            header: Header::new(0, 0),
+            stage: StageId::Graph as u32,
+            restarts,
+            frames: 1,
+            repeats: 0,
+            rejected,
+            dropped: 0,
+        }
+    }
+
+    #[test]
+    fn rejections_during_the_trace_add_up_across_a_restart() {
+        let mut log = CountersLog::default();
+        // 100 refused before the trace began, 40 while it listened, then a restart
+        // (counting from 0 again) and 25 more.
+        for (rejected, restarts) in [(100, 0), (120, 0), (140, 0), (10, 1), (25, 1)] {
+            log.add(&sample(rejected, restarts));
+        }
+        assert_eq!(log.rows.len(), 1);
+        assert_eq!(log.rows[0].rejected, 25);
+        assert_eq!(log.rows[0].rejected_during, 40 + 25);
+        // A restart that refused nothing yet is seen by its restart count.
+        log.add(&sample(30, 2));
+        assert_eq!(log.rows[0].rejected_during, 40 + 25 + 30);
+    }
 }

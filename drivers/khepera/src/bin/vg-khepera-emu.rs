@@ -36,10 +36,10 @@ use vg_driver_khepera::protocol::{Command, Line, LineReader, Reply};
 use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{DriverState, SimDriver};
 use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
-use vg_interfaces::messages::{SimCommand, SimControlRequest};
-use vg_interfaces::{StageId, monotonic_ns};
-use vg_node::bus::{Bus, ControlServer};
-use vg_node::process::{exit_with, input, parse_args};
+use vg_interfaces::messages::{Diagnostics, SimCommand, SimControlRequest};
+use vg_interfaces::{StageId, monotonic_ns, topics};
+use vg_node::bus::{Bus, ControlServer, Publisher};
+use vg_node::process::{Counters, exit_with, input, parse_args};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Clock {
@@ -102,6 +102,32 @@ struct EmuState {
     driver: DriverState,
     speed: (i32, i32),
     offset: (i64, i64),
+}
+
+/// What the emulator publishes: the simulated robot's frames and, once a second, its
+/// counters (frames sent; rejected: serial lines it could not parse and malformed
+/// `sim/control` requests).
+struct Ports {
+    out: SimPorts,
+    diagnostics: Publisher<Diagnostics>,
+    counters: Counters,
+    /// Serial lines that were no command.
+    garbled: u64,
+}
+
+impl Ports {
+    /// Publishes the current frame and counts it; `malformed`: the control requests
+    /// refused so far.
+    fn publish(&mut self, driver: &mut SimDriver, malformed: u64) -> Result<()> {
+        self.out.publish(driver, monotonic_ns())?;
+        self.counters.now.frames += 1;
+        self.counters.now.rejected = self.garbled;
+        self.counters.refused(malformed);
+        if let Some(d) = self.counters.due(driver.seq()) {
+            self.diagnostics.send(d)?;
+        }
+        Ok(())
+    }
 }
 
 fn main() -> ExitCode {
@@ -278,14 +304,19 @@ fn run(args: &Args) -> Result<()> {
         .clone()
         .unwrap_or_else(vg_interfaces::topics::default_prefix);
     let bus = Bus::open(&prefix, "khepera-emu").context("joining the bus")?;
-    let ports = SimPorts::open(&bus, false, StageId::Emulator)?;
     let control: ControlServer = bus.control_server()?;
+    let mut ports = Ports {
+        out: SimPorts::open(&bus, false, StageId::Emulator)?,
+        diagnostics: bus.publisher(&topics::DIAGNOSTICS)?,
+        counters: Counters::new(StageId::Emulator),
+        garbled: 0,
+    };
     let mut reader = LineReader::new();
     let resend = Duration::from_millis(args.resend_ms.max(1));
     let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
     let mut last_tick = Instant::now();
     robot.save(&driver, state)?;
-    ports.publish(&mut driver, monotonic_ns())?;
+    ports.publish(&mut driver, control.malformed())?;
     let mut published = Instant::now();
     let mut moved = false;
     let mut hung_up_until: Option<Instant> = None;
@@ -346,7 +377,8 @@ fn run(args: &Args) -> Result<()> {
             for l in reader.feed(&buf[..n]) {
                 let Line::Text(text) = l else { continue };
                 let Ok(command) = Command::parse(&text) else {
-                    // The real robot ignores what it does not understand.
+                    // The real robot ignores what it does not understand (counted).
+                    ports.garbled += 1;
                     continue;
                 };
                 robot.commands += 1;
@@ -388,10 +420,10 @@ fn run(args: &Args) -> Result<()> {
                     let (l, r) = robot.mps();
                     driver.advance(l, r);
                     robot.save(&driver, state)?;
-                    ports.publish(&mut driver, monotonic_ns())?;
+                    ports.publish(&mut driver, control.malformed())?;
                     published = Instant::now();
                 } else if published.elapsed() >= resend {
-                    ports.publish(&mut driver, monotonic_ns())?;
+                    ports.publish(&mut driver, control.malformed())?;
                     published = Instant::now();
                 }
             }
@@ -402,7 +434,7 @@ fn run(args: &Args) -> Result<()> {
                     let (l, r) = robot.mps();
                     driver.advance_by(l, r, dt);
                     robot.save(&driver, state)?;
-                    ports.publish(&mut driver, monotonic_ns())?;
+                    ports.publish(&mut driver, control.malformed())?;
                 }
             }
         }
