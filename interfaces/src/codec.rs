@@ -316,6 +316,28 @@ pub fn decode_record<T: DeserializeOwned>(bytes: &[u8]) -> Result<(T, usize), Co
     Ok((decode_value(payload)?, end))
 }
 
+/// `:line:column` of where `span` starts in `text` (empty without a span): the middle of
+/// `file:line:column: message`.
+pub fn position_suffix(text: &str, span: Option<std::ops::Range<usize>>) -> String {
+    span.map_or(String::new(), |s| {
+        let (line, column) = line_column(text, s.start);
+        format!(":{line}:{column}")
+    })
+}
+
+/// The 1-based line and column (in characters) of byte `offset` of `text`: where a
+/// reader of a text file (TOML) points a user, as `file:line:column: message`.
+pub fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let mut end = offset.min(text.len());
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    let before = &text[..end];
+    let line = before.matches('\n').count() + 1;
+    let start = before.rfind('\n').map_or(0, |i| i + 1);
+    (line, before[start..].chars().count() + 1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -437,5 +459,16 @@ mod tests {
             }
         }
         assert_eq!(got, vec![0, 1, 2, 3]);
+    }
+
+    #[test]
+    fn positions_are_line_and_column_from_one() {
+        let text = "a = 1\nbé = [\n";
+        assert_eq!(line_column(text, 0), (1, 1));
+        assert_eq!(line_column(text, 4), (1, 5));
+        assert_eq!(line_column(text, 6), (2, 1));
+        // The `=` after "bé " (é is two bytes, one character).
+        assert_eq!(line_column(text, 10), (2, 4));
+        assert_eq!(line_column(text, 999), (3, 1));
     }
 }

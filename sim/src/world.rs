@@ -25,6 +25,8 @@ pub struct WorldError {
     pub file: PathBuf,
     /// 1-based line of the fault, when it can be located.
     pub line: Option<usize>,
+    /// 1-based column of the fault on that line.
+    pub column: Option<usize>,
     /// The key the fault is about, when there is one.
     pub key: Option<String>,
     /// What is wrong, in one line.
@@ -36,6 +38,9 @@ impl fmt::Display for WorldError {
         write!(f, "{}", self.file.display())?;
         if let Some(line) = self.line {
             write!(f, ":{line}")?;
+            if let Some(column) = self.column {
+                write!(f, ":{column}")?;
+            }
         }
         if let Some(key) = &self.key {
             write!(f, ": key `{key}`")?;
@@ -202,6 +207,7 @@ impl World {
         let text = std::fs::read_to_string(path).map_err(|e| WorldError {
             file: path.to_path_buf(),
             line: None,
+            column: None,
             key: None,
             message: format!("cannot read: {e}"),
         })?;
@@ -269,19 +275,17 @@ struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    fn line_of(&self, offset: usize) -> usize {
-        let end = offset.min(self.text.len());
-        self.text.as_bytes()[..end]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count()
-            + 1
+    fn at(&self, offset: usize) -> (Option<usize>, Option<usize>) {
+        let (line, column) = vg_interfaces::codec::line_column(self.text, offset);
+        (Some(line), Some(column))
     }
 
     fn error(&self, span: std::ops::Range<usize>, key: &str, message: String) -> WorldError {
+        let (line, column) = self.at(span.start);
         WorldError {
             file: self.file.to_path_buf(),
-            line: Some(self.line_of(span.start)),
+            line,
+            column,
             key: Some(key.to_owned()),
             message,
         }
@@ -290,9 +294,11 @@ impl Ctx<'_> {
     fn toml_error(&self, e: &toml::de::Error) -> WorldError {
         let message = e.message().trim().replace('\n', " ");
         let key = unknown_key(&message);
+        let (line, column) = e.span().map_or((None, None), |s| self.at(s.start));
         WorldError {
             file: self.file.to_path_buf(),
-            line: e.span().map(|s| self.line_of(s.start)),
+            line,
+            column,
             key,
             message,
         }
@@ -447,6 +453,7 @@ fn build_world(spec: WorldFile, ctx: &Ctx<'_>) -> Result<World, WorldError> {
         None => default_start(&world).ok_or_else(|| WorldError {
             file: ctx.file.to_path_buf(),
             line: None,
+            column: None,
             key: Some("start".to_owned()),
             message: "no free place for the robot: give [start] pose".to_owned(),
         })?,
@@ -638,7 +645,7 @@ sky_grey = 0.9
         assert_eq!(e.key.as_deref(), Some("colour"));
         assert_eq!(e.line, Some(16));
         let s = e.to_string();
-        assert!(s.starts_with("w.toml:16: key `colour`"), "{s}");
+        assert!(s.starts_with("w.toml:16:1: key `colour`"), "{s}");
         assert!(!s.contains('\n'));
     }
 

@@ -142,7 +142,7 @@ fn a_polygon_of_two_vertices_is_named() {
 #[test]
 fn broken_toml_is_named() {
     let (code, err) = show_text("[arena\nwidth = 1.0\n");
-    assert_one_clear_line(code, &err, &["broken.toml:1"]);
+    assert_one_clear_line(code, &err, &["broken.toml:1:"]);
     let (code, err) = show_text(&format!("{ARENA}[start]\npose = [0.5, \"north\", 0]\n"));
     assert_one_clear_line(code, &err, &["broken.toml:10"]);
 }

@@ -51,6 +51,12 @@ fn bad_launch_files_exit_2_before_anything_starts() {
             "vg-unwrap",
         ),
         (
+            // A syntax error is placed as compilers place theirs: file:line:column.
+            "unclosed.toml",
+            Box::new(|t: String| t.replace("rate_hz = 30", "rate_hz = [30")),
+            "unclosed.toml:",
+        ),
+        (
             "twice.toml",
             Box::new(|t: String| t.replace("name = \"homing\"", "name = \"unwarp\"")),
             "two processes are named \"unwarp\"",
@@ -58,6 +64,7 @@ fn bad_launch_files_exit_2_before_anything_starts() {
     ];
     for (name, edit, says) in cases {
         let file = launch_file(&dir, name, edit);
+
         let out = dir.join(format!("{name}.out"));
         let started = Instant::now();
         let (status, stdout, stderr) = run(
@@ -69,6 +76,18 @@ fn bad_launch_files_exit_2_before_anything_starts() {
         assert!(stdout.is_empty(), "{name}: {stdout}");
         assert_eq!(stderr.lines().count(), 1, "{name}: one line: {stderr}");
         assert!(stderr.contains(says), "{name}: {stderr}");
+        if name == "unclosed.toml" {
+            // …:line:column: message, both numbers.
+            let at: Vec<&str> = stderr
+                .split("unclosed.toml:")
+                .nth(1)
+                .map(|r| r.splitn(3, ':').collect())
+                .unwrap_or_default();
+            assert!(
+                at.len() == 3 && at[..2].iter().all(|n| n.parse::<usize>().is_ok()),
+                "{stderr}"
+            );
+        }
         assert!(stderr.contains(name), "{name}: names the file: {stderr}");
         assert!(!out.exists(), "{name}: nothing was created");
         assert!(

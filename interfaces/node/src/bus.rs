@@ -433,6 +433,28 @@ pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
     Ok(names.into_iter().collect())
 }
 
+/// The prefixes of every deployment whose services exist on this machine (a service
+/// named `{prefix}/{topic}` for one of our topics), sorted.
+pub fn prefixes() -> Result<Vec<String>, BusError> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let mut found = std::collections::BTreeSet::new();
+    Ipc::list(iceoryx2::config::Config::global_config(), |details| {
+        let name = details.static_details.name().to_string();
+        let ours = vg_interfaces::topics::topic_names()
+            .chain([vg_interfaces::topics::SIM_CONTROL])
+            .find_map(|t| name.strip_suffix(t).and_then(|p| p.strip_suffix('/')));
+        if let Some(p) = ours.filter(|p| !p.is_empty()) {
+            found.insert(p.to_owned());
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::Receive {
+        service: "*".into(),
+        source: cause(e),
+    })?;
+    Ok(found.into_iter().collect())
+}
+
 /// One wait of `waitset`, for at most `timeout`.
 fn wait_once(
     waitset: &WaitSet<Ipc>,

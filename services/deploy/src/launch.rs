@@ -98,10 +98,11 @@ impl LaunchFile {
     /// their names, rates and placeholders; not yet whether their binaries exist.
     pub fn parse(text: &str, path: &Path) -> Result<LaunchFile> {
         let file: LaunchFile = toml::from_str(text).map_err(|e| {
+            let at = vg_interfaces::codec::position_suffix(text, e.span());
             input(format!(
-                "{}: {}",
+                "{}{at}: {}",
                 path.display(),
-                e.to_string().trim().replace('\n', " ")
+                e.message().trim().replace('\n', " ")
             ))
         })?;
         let bad = |what: String| input(format!("{}: {what}", path.display()));

@@ -93,6 +93,20 @@ enum Command {
         #[command(subcommand)]
         command: cli::bench::BenchCommand,
     },
+    /// Prints a completion script for a shell: `source <(vg completions bash)`, or save
+    /// it where the shell loads completions from.
+    Completions {
+        /// The shell.
+        shell: clap_complete::Shell,
+    },
+}
+
+/// Whether `e` is a write to a pipe whose reader has gone.
+fn broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 fn main() -> ExitCode {
@@ -124,6 +138,21 @@ fn main() -> ExitCode {
         Command::Explore(a) => cli::explore::explore(a),
         Command::Experiment { command } => cli::experiment::experiment(command),
         Command::Bench { command } => cli::bench::bench(command),
+        Command::Completions { shell } => {
+            use clap::CommandFactory;
+            let mut out = Vec::new();
+            clap_complete::generate(shell, &mut Cli::command(), "vg", &mut out);
+            use std::io::Write;
+            std::io::stdout()
+                .write_all(&out)
+                .map_err(anyhow::Error::from)
+        }
+    };
+    // A reader that went away (`vg … | head`) ends the command quietly, as for any
+    // Unix tool.
+    let result = match result {
+        Err(e) if broken_pipe(&e) => Ok(()),
+        r => r,
     };
     vg_node::process::exit_with_cli("vg", result.map_err(as_typed))
 }

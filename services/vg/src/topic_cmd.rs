@@ -18,6 +18,56 @@ use crate::error::input;
 pub trait Describe: Message {
     /// The payload in a few words.
     fn describe(&self) -> String;
+    /// The sample as JSON (`vg topic echo --json`): its fields, the header with the hops
+    /// made only; a camera frame without its pixels (`--png` saves them).
+    fn json(&self) -> serde_json::Value;
+    /// Saves the sample as a PNG; only camera frames are pictures.
+    fn save_png(&self, path: &std::path::Path) -> Result<()> {
+        Err(input(format!(
+            "{}: only camera frames are saved as PNG",
+            path.display()
+        )))
+    }
+}
+
+/// A header as JSON: the hops made, each stage by name.
+fn header_json(h: &vg_interfaces::Header) -> serde_json::Value {
+    let hops: Vec<serde_json::Value> = h
+        .hops()
+        .iter()
+        .map(|hop| {
+            serde_json::json!({
+                "stage": vg_interfaces::StageId::from_u32(hop.stage)
+                    .map_or_else(|| hop.stage.to_string(), |s| s.name().to_owned()),
+                "received_ns": hop.received_ns,
+                "sent_ns": hop.sent_ns,
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "seq": h.seq,
+        "capture_ns": h.capture_ns,
+        "version": h.version,
+        "hops": hops,
+    })
+}
+
+/// A serialisable sample as JSON, its header as [`header_json`] writes it.
+fn fields_json<T: Serialize + Message>(m: &T) -> serde_json::Value {
+    let mut v = serde_json::to_value(m).unwrap_or(serde_json::Value::Null);
+    if let Some(o) = v.as_object_mut() {
+        o.insert("header".to_owned(), header_json(m.header()));
+    }
+    v
+}
+
+/// `Describe::json` of the messages that derive `Serialize`.
+macro_rules! json_by_serde {
+    () => {
+        fn json(&self) -> serde_json::Value {
+            fields_json(self)
+        }
+    };
 }
 
 impl Describe for CameraFrame {
@@ -31,6 +81,25 @@ impl Describe for CameraFrame {
             Err(e) => format!("malformed: {e}"),
         }
     }
+    fn json(&self) -> serde_json::Value {
+        let mean = self
+            .image()
+            .map(|px| px.iter().map(|&p| f64::from(p)).sum::<f64>() / px.len().max(1) as f64)
+            .ok();
+        serde_json::json!({
+            "header": header_json(&self.header),
+            "width_px": self.width_px(),
+            "height_px": self.height_px(),
+            "mean": mean,
+        })
+    }
+    fn save_png(&self, path: &std::path::Path) -> Result<()> {
+        let px = self
+            .image()
+            .map_err(|e| input(format!("a malformed camera frame: {e}")))?;
+        vg_vision::camera_png::write(path, self.width_px(), self.height_px(), px)?;
+        Ok(())
+    }
 }
 
 impl Describe for RingView {
@@ -42,6 +111,13 @@ impl Describe for RingView {
                 (a.min(v), b.max(v))
             });
         format!("{} samples in [{lo:.3}, {hi:.3}]", r.len())
+    }
+    fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "header": header_json(&self.header),
+            "len": self.len,
+            "samples": self.samples(),
+        })
     }
 }
 
@@ -57,9 +133,19 @@ impl Describe for HomingGoal {
             None => format!("unknown command {}", self.command),
         }
     }
+    fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "header": header_json(&self.header),
+            "goal_id": self.goal_id,
+            "command": self.command,
+            "len": self.len,
+            "snapshot": self.snapshot(),
+        })
+    }
 }
 
 impl Describe for HomingVector {
+    json_by_serde!();
     fn describe(&self) -> String {
         if self.active == 0 {
             return "inactive".to_owned();
@@ -77,6 +163,7 @@ impl Describe for HomingVector {
 }
 
 impl Describe for MotionCommand {
+    json_by_serde!();
     fn describe(&self) -> String {
         format!(
             "left {:+.4} m/s right {:+.4} m/s",
@@ -86,6 +173,7 @@ impl Describe for MotionCommand {
 }
 
 impl Describe for SensorReading {
+    json_by_serde!();
     fn describe(&self) -> String {
         format!(
             "bumpers {:08b} ir {:?} odometry {:.4} {:.4} m",
@@ -95,6 +183,7 @@ impl Describe for SensorReading {
 }
 
 impl Describe for SimPose {
+    json_by_serde!();
     fn describe(&self) -> String {
         format!(
             "x {:.4} m y {:.4} m heading {:+.1}° t {:.2} s{}",
@@ -108,6 +197,7 @@ impl Describe for SimPose {
 }
 
 impl Describe for GraphEvent {
+    json_by_serde!();
     fn describe(&self) -> String {
         match GraphEventKind::from_u32(self.kind) {
             Some(GraphEventKind::NodeAdded) => format!("node {} added", self.node_a),
@@ -131,6 +221,7 @@ impl Describe for GraphEvent {
 }
 
 impl Describe for GraphCommand {
+    json_by_serde!();
     fn describe(&self) -> String {
         format!(
             "trial {} kind {} from {} to {} at frame {}",
@@ -140,6 +231,7 @@ impl Describe for GraphCommand {
 }
 
 impl Describe for Diagnostics {
+    json_by_serde!();
     fn describe(&self) -> String {
         let stage = vg_interfaces::StageId::from_u32(self.stage)
             .map_or_else(|| format!("stage {}", self.stage), |s| s.name().to_owned());
@@ -151,6 +243,7 @@ impl Describe for Diagnostics {
 }
 
 impl Describe for TrialReport {
+    json_by_serde!();
     fn describe(&self) -> String {
         format!(
             "trial {} {:?} from {} driven {:.3} m, {} replans, {} re-localisations",
@@ -229,18 +322,37 @@ pub fn subscribers(bus: &Bus, name: &str) -> Result<usize> {
     Ok(found.map_or(0, |p| p.1))
 }
 
+/// What `vg topic echo` prints and when it stops.
+#[derive(Debug, Clone, Default)]
+pub struct EchoOptions {
+    /// Stop after this many samples.
+    pub count: Option<u64>,
+    /// Stop after this many seconds.
+    pub seconds: Option<f64>,
+    /// One JSON object a line instead of the readable line.
+    pub json: bool,
+    /// Save the first camera frame received as a PNG (camera/frame only) and stop.
+    pub png: Option<std::path::PathBuf>,
+}
+
+/// How long `vg topic echo` waits in silence before it says what it waits for.
+const QUIET_AFTER: Duration = Duration::from_secs(1);
+
 fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
     bus: &Bus,
     topic: &Topic<T>,
-    count: Option<u64>,
-    seconds: Option<f64>,
-    out: &mut dyn FnMut(String),
+    o: &EchoOptions,
+    out: &mut dyn FnMut(&str) -> std::io::Result<()>,
+    say: &dyn Fn(&str),
 ) -> Result<u64> {
     let sub = bus.subscriber(topic)?;
     let waitset = bus.waitset()?;
     let _g = vg_node::bus::attach(&waitset, &sub)?;
-    let end = seconds.map(|s| Instant::now() + Duration::from_secs_f64(s));
+    let began = Instant::now();
+    let end = o.seconds.map(|s| began + Duration::from_secs_f64(s));
+    let count = if o.png.is_some() { Some(1) } else { o.count };
     let mut n = 0;
+    let mut said = false;
     loop {
         if end.is_some_and(|e| Instant::now() >= e) || count.is_some_and(|c| n >= c) {
             return Ok(n);
@@ -248,16 +360,47 @@ fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
         if !wait_timeout(&waitset, Duration::from_millis(100))? {
             return Ok(n);
         }
+        if n == 0 && !said && began.elapsed() >= QUIET_AFTER {
+            said = true;
+            let service = topics::service_name(bus.prefix(), topic.name);
+            let publishers = bus.topic_ports(topic)?.map_or(0, |p| p.0);
+            if publishers == 0 {
+                say(&format!("waiting for a publisher on {service}"));
+            } else {
+                say(&format!(
+                    "waiting for a sample on {service} ({publishers} publishers)"
+                ));
+            }
+        }
         while let Some(sample) = sub.receive()? {
             let s: &T = &sample;
             let h = Message::header(s);
-            out(format!(
-                "{} seq {} hops {}: {}",
-                topic.name,
-                h.seq,
-                h.hops().len(),
-                s.describe()
-            ));
+            if let Some(png) = &o.png {
+                s.save_png(png)?;
+                say(&format!("saved frame {} to {}", h.seq, png.display()));
+            }
+            let line = if o.json {
+                let mut v = serde_json::json!({"topic": topic.name});
+                if let (Some(o), serde_json::Value::Object(fields)) = (v.as_object_mut(), s.json())
+                {
+                    o.extend(fields);
+                }
+                v.to_string()
+            } else {
+                format!(
+                    "{} seq {} hops {}: {}",
+                    topic.name,
+                    h.seq,
+                    h.hops().len(),
+                    s.describe()
+                )
+            };
+            match out(&line) {
+                Ok(()) => {}
+                // The reader went away (`| head`): done, quietly.
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(n + 1),
+                Err(e) => return Err(anyhow::anyhow!("writing the output: {e}")),
+            }
             n += 1;
             if count.is_some_and(|c| n >= c) {
                 return Ok(n);
@@ -266,20 +409,148 @@ fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
     }
 }
 
-/// Prints one line per sample of `topic` until `count` samples, `seconds`, or Ctrl-C.
+/// Prints one line per sample of `topic` until the options' count, seconds, or Ctrl-C;
+/// `say` tells the user what it waits for (stderr).
 pub fn echo(
     prefix: &str,
     topic: &str,
-    count: Option<u64>,
-    seconds: Option<f64>,
-    out: &mut dyn FnMut(String),
+    o: &EchoOptions,
+    out: &mut dyn FnMut(&str) -> std::io::Result<()>,
+    say: &dyn Fn(&str),
 ) -> Result<u64> {
+    if o.png.is_some() && topic != topics::CAMERA_FRAME.name {
+        return Err(input(format!(
+            "--png saves camera frames: it needs the topic {}, not {topic}",
+            topics::CAMERA_FRAME.name
+        )));
+    }
+    if let Some(p) = &o.png {
+        crate::plot::check_png_path(p)?;
+    }
     let bus = Bus::open(prefix, "vg-topic")?;
     with_topic!(
         topic,
-        |t| echo_topic(&bus, t, count, seconds, out),
+        |t| echo_topic(&bus, t, o, out, say),
         Err(unknown_topic(topic))
     )
+}
+
+/// What `vg topic pub` sent.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Published {
+    /// The topic.
+    pub topic: String,
+    /// Subscribers when it was sent.
+    pub subscribers: usize,
+    /// The sample sent, as `vg topic echo --json` prints it.
+    pub sample: serde_json::Value,
+}
+
+/// The topics `vg topic pub` sends on: the commands a tool gives. (`robot/motion` is
+/// the graph process's answer to each frame, and the motor drivers take only answers
+/// to frames they sent; drive by hand through `graph/command` instead.)
+pub const PUBLISHABLE: [&str; 1] = [topics::GRAPH_COMMAND.name];
+
+/// A `graph/command` from the user's JSON: the fields given, the rest defaulted (a
+/// fresh trial id, `from` no node, the trial starting at once); `kind` as a number or a
+/// name (`home`, `navigate`, `goto`).
+pub fn graph_command(json: &str) -> Result<GraphCommand> {
+    use vg_interfaces::messages::{NO_NODE, TrialKind};
+    let given: serde_json::Value =
+        serde_json::from_str(json).map_err(|e| input(format!("the sample is not JSON: {e}")))?;
+    let serde_json::Value::Object(mut given) = given else {
+        return Err(input(
+            "the sample must be a JSON object, e.g. '{\"kind\": \"goto\", \"target\": 12}'",
+        ));
+    };
+    if let Some(serde_json::Value::String(k)) = given.get("kind") {
+        let kind = match k.as_str() {
+            "home" => TrialKind::Home,
+            "navigate" => TrialKind::Navigate,
+            "goto" => TrialKind::Goto,
+            other => {
+                return Err(input(format!(
+                    "kind {other:?}: one of home, navigate, goto (or 0, 1, 2)"
+                )));
+            }
+        };
+        given.insert("kind".to_owned(), serde_json::json!(kind as u32));
+    }
+    if !given.contains_key("target") {
+        return Err(input("a graph/command needs a \"target\" node"));
+    }
+    let known = ["trial", "kind", "from", "target", "start_seq"];
+    if let Some(k) = given.keys().find(|k| !known.contains(&k.as_str())) {
+        return Err(input(format!(
+            "unknown field {k:?} of graph/command; the fields are {}",
+            known.join(", ")
+        )));
+    }
+    let now = vg_interfaces::monotonic_ns();
+    let base = GraphCommand {
+        header: vg_interfaces::Header::new(0, now),
+        trial: now | (1 << 63),
+        kind: TrialKind::Goto as u32,
+        reserved: 0,
+        from: NO_NODE,
+        target: NO_NODE,
+        start_seq: 0,
+    };
+    let mut v = serde_json::to_value(base)?;
+    if let Some(o) = v.as_object_mut() {
+        o.extend(given);
+    }
+    let c: GraphCommand =
+        serde_json::from_value(v).map_err(|e| input(format!("the graph/command sample: {e}")))?;
+    if TrialKind::from_u32(c.kind).is_none() {
+        return Err(input(format!(
+            "kind {}: one of home, navigate, goto (or 0, 1, 2)",
+            c.kind
+        )));
+    }
+    Ok(c)
+}
+
+/// `vg topic pub TOPIC JSON`: waits up to `wait_s` for a subscriber, then sends the
+/// sample once. A topic nobody reads is a failure (exit 1), not a success.
+pub fn publish(prefix: &str, topic: &str, json: &str, wait_s: f64) -> Result<Published> {
+    if !PUBLISHABLE.contains(&topic) {
+        if topics::info(topic).is_none() {
+            return Err(unknown_topic(topic));
+        }
+        return Err(input(format!(
+            "{topic} is not a command topic; vg topic pub sends on {}",
+            PUBLISHABLE.join(", ")
+        )));
+    }
+    let command = graph_command(json)?;
+    let bus = Bus::open(prefix, "vg-topic")?;
+    let publisher = bus.publisher(&topics::GRAPH_COMMAND)?;
+    let deadline = Instant::now() + Duration::from_secs_f64(wait_s.max(0.0));
+    let service = topics::service_name(prefix, topic);
+    let subscribers = loop {
+        let n = subscribers(&bus, topic)?;
+        if n > 0 {
+            break n;
+        }
+        if Instant::now() >= deadline {
+            return Err(anyhow::anyhow!(
+                "nothing subscribes to {service} (waited {wait_s} s): is a deployment running on that prefix?"
+            ));
+        }
+        if vg_node::bus::sleep_or_stop(bus.node(), Duration::from_millis(50)) {
+            return Err(vg_node::process::Interrupted::Sigint.into());
+        }
+    };
+    publisher.send(command)?;
+    // Sent samples stay in the publisher's history only while it lives: give the
+    // subscribers a moment to take it.
+    std::thread::sleep(Duration::from_millis(200));
+    Ok(Published {
+        topic: topic.to_owned(),
+        subscribers,
+        sample: command.json(),
+    })
 }
 
 /// `vg topic hz`'s measurement.

@@ -26,8 +26,10 @@ pub fn load_mirror(path: &std::path::Path) -> Result<MirrorCalibration, String> 
 /// Parses a mirror calibration's TOML (from `name`, named in the error) and checks that
 /// its figures can describe a mirror (finite, radii 0 < inner < outer).
 pub fn parse_mirror(text: &str, name: &str) -> Result<MirrorCalibration, String> {
-    let m: MirrorCalibration =
-        toml::from_str(text).map_err(|e| format!("{name}: {}", e.message()))?;
+    let m: MirrorCalibration = toml::from_str(text).map_err(|e| {
+        let at = vg_interfaces::codec::position_suffix(text, e.span());
+        format!("{name}{at}: {}", e.message().trim().replace('\n', " "))
+    })?;
     let finite = [
         m.centre_x_px,
         m.centre_y_px,

@@ -78,8 +78,11 @@ pub enum TopicCommand {
     /// Our topics on the bus, with their publishers and subscribers.
     List {
         /// Service-name prefix of the deployment (default vg-$USER).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "all")]
         prefix: Option<String>,
+        /// Every deployment on this machine, each under its prefix.
+        #[arg(long)]
+        all: bool,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -97,6 +100,15 @@ pub enum TopicCommand {
         /// Stop after this many seconds.
         #[arg(long)]
         seconds: Option<f64>,
+        /// Stop after the first sample (as --count 1).
+        #[arg(long, conflicts_with = "count")]
+        once: bool,
+        /// One JSON object a line: the sample's fields, the header's hops made.
+        #[arg(long)]
+        json: bool,
+        /// Save the first frame of camera/frame as a PNG and stop.
+        #[arg(long)]
+        png: Option<PathBuf>,
     },
     /// Malformed samples on a live deployment's topics, at a multiple of each topic's
     /// rate: a test that every subscriber refuses and counts them (see `vg trace`).
@@ -121,6 +133,24 @@ pub enum TopicCommand {
         /// Leave sim/control alone (by default it gets garbage requests too).
         #[arg(long)]
         no_control: bool,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Sends one sample on a command topic (graph/command), its fields as JSON: e.g.
+    /// '{"kind": "goto", "target": 12}' — unnamed fields take their defaults (a fresh
+    /// trial id, the trial starting at once).
+    Pub {
+        /// The topic: graph/command.
+        topic: String,
+        /// The sample's fields, a JSON object.
+        sample: String,
+        /// Service-name prefix of the deployment (default vg-$USER).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Seconds to wait for a subscriber.
+        #[arg(long, default_value_t = 5.0)]
+        wait_s: f64,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -253,31 +283,50 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
 /// `vg topic`.
 pub fn topic(cmd: TopicCommand) -> Result<()> {
     match cmd {
-        TopicCommand::List { prefix, json } => {
-            let prefix = prefix_or_default(prefix);
-            let (rows, others) = crate::topic_cmd::list(&prefix)?;
-            if json {
-                println!(
-                    "{}",
-                    serde_json::json!({"prefix": prefix, "topics": rows, "other_services": others})
-                );
+        TopicCommand::List { prefix, all, json } => {
+            let prefixes = if all {
+                vg_node::bus::prefixes()?
             } else {
+                vec![prefix_or_default(prefix)]
+            };
+            let mut listed = Vec::new();
+            for p in &prefixes {
+                let (rows, others) = crate::topic_cmd::list(p)?;
+                listed.push((p.clone(), rows, others));
+            }
+            if json {
+                let one = |(p, rows, others): &(String, Vec<_>, Vec<String>)| serde_json::json!({"prefix": p, "topics": rows, "other_services": others});
+                if all {
+                    let d: Vec<serde_json::Value> = listed.iter().map(one).collect();
+                    println!("{}", serde_json::json!({"deployments": d}));
+                } else if let Some(l) = listed.first() {
+                    println!("{}", one(l));
+                }
+                return Ok(());
+            }
+            for (p, rows, others) in &listed {
+                if all {
+                    println!("{p}:");
+                }
                 println!(
                     "{:<16} {:>10} {:>11}  service",
                     "topic", "publishers", "subscribers"
                 );
-                for r in &rows {
+                for r in rows {
                     println!(
                         "{:<16} {:>10} {:>11}  {}",
                         r.topic, r.publishers, r.subscribers, r.service
                     );
                 }
-                for o in &others {
+                for o in others {
                     println!("{:<16} {:>10} {:>11}  {o}", "(other)", "", "");
                 }
-                if rows.is_empty() {
-                    eprintln!("vg topic list: no topics under {prefix}: is a deployment running?");
+                if rows.is_empty() && !all {
+                    eprintln!("vg topic list: no topics under {p}: is a deployment running?");
                 }
+            }
+            if all && listed.is_empty() {
+                eprintln!("vg topic list: no deployment on this machine");
             }
             Ok(())
         }
@@ -286,12 +335,38 @@ pub fn topic(cmd: TopicCommand) -> Result<()> {
             prefix,
             count,
             seconds,
+            once,
+            json,
+            png,
         } => {
             if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
                 return Err(input("--seconds must be a positive number"));
             }
             let prefix = prefix_or_default(prefix);
-            crate::topic_cmd::echo(&prefix, &topic, count, seconds, &mut |l| println!("{l}"))?;
+            let o = crate::topic_cmd::EchoOptions {
+                count: if once { Some(1) } else { count },
+                seconds,
+                json,
+                png: png.clone(),
+            };
+            let stdout = std::io::stdout();
+            let n = crate::topic_cmd::echo(
+                &prefix,
+                &topic,
+                &o,
+                &mut |l| {
+                    use std::io::Write;
+                    writeln!(stdout.lock(), "{l}")
+                },
+                &|l| eprintln!("vg topic echo: {l}"),
+            )?;
+            if let (Some(p), 0) = (&png, n) {
+                return Err(anyhow::anyhow!(
+                    "{}: not written: no frame came on {}",
+                    p.display(),
+                    vg_interfaces::topics::CAMERA_FRAME.name
+                ));
+            }
             Ok(())
         }
         TopicCommand::Inject {
@@ -334,6 +409,23 @@ pub fn topic(cmd: TopicCommand) -> Result<()> {
             if r.sent == 0 {
                 return Err(anyhow::anyhow!("sent nothing"));
             }
+            Ok(())
+        }
+        TopicCommand::Pub {
+            topic,
+            sample,
+            prefix,
+            wait_s,
+            json,
+        } => {
+            let prefix = prefix_or_default(prefix);
+            let r = crate::topic_cmd::publish(&prefix, &topic, &sample, wait_s)?;
+            report(json, &r, |r| {
+                format!(
+                    "sent on {prefix}/{} ({} subscribers): {}",
+                    r.topic, r.subscribers, r.sample
+                )
+            })?;
             Ok(())
         }
         TopicCommand::Hz {
