@@ -45,6 +45,16 @@ fn chaos_kills_processes_and_every_run_completes_with_nothing_lost() {
     assert!(r["runs"].as_u64().expect("runs") >= 2, "{err}");
     assert!(r["rss_growth_max"].as_f64().expect("rss") >= 1.0);
     assert!(r["rss_growth_run_max"].as_f64().expect("rss over runs") >= 1.0);
+    // The supervisor's heap in use, one figure per run that ended (glibc).
+    let heap = r["supervisor_heap_kib"].as_array().expect("heap");
+    assert!(
+        heap.len() as u64 <= r["runs"].as_u64().expect("runs"),
+        "{out}"
+    );
+    assert!(
+        heap.iter().all(|h| h.as_u64().is_some_and(|k| k > 0)),
+        "{out}"
+    );
     // The supervisor's series is steady from its first sample on (after 30 s).
     assert!(r["rss_steady_series"].as_u64().is_some(), "{out}");
 }

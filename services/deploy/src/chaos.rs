@@ -124,6 +124,10 @@ pub struct ChaosReport {
     pub rss_growth_run_max: f64,
     /// The memory series, of processes never killed.
     pub rss: Vec<RssSeries>,
+    /// The supervisor's heap in use after each run, KiB (glibc's count of allocated
+    /// bytes: a leak of the supervisor grows it; empty where the C library is not
+    /// glibc).
+    pub supervisor_heap_kib: Vec<u64>,
     /// How the runs that did not finish failed.
     pub failures: Vec<String>,
     /// Wall-clock seconds spent.
@@ -162,6 +166,28 @@ fn children() -> Vec<(u32, String)> {
         }
     }
     out
+}
+
+/// The supervisor between runs: hands the heap the run freed back to the system and
+/// returns the heap still in use, KiB. glibc keeps freed memory for reuse, so without
+/// the trim RssAnon reads the heap's high-water mark (measured: 2.6–2.9 MiB resident
+/// with 0.4–0.6 MiB in use; 6.3–6.7 MiB resident in other runs), which says nothing
+/// about a leak.
+fn settle_heap() -> Option<u64> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: malloc_trim and mallinfo2 take no pointers and only walk glibc's own
+        // arenas under their locks; any thread may call them at any time.
+        let in_use = unsafe {
+            libc::malloc_trim(0);
+            libc::mallinfo2().uordblks
+        };
+        Some(in_use as u64 / 1024)
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        None
+    }
 }
 
 /// `RssAnon` of process `pid` (`self` for this one), KiB.
@@ -322,6 +348,7 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         rss_steady_series: 0,
         rss_growth_run_max: 1.0,
         rss: Vec::new(),
+        supervisor_heap_kib: Vec::new(),
         failures: Vec::new(),
         seconds: 0.0,
     };
@@ -407,10 +434,13 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         // dropped: what it holds for a run (the latency histograms, the event list) is gone, a leak stays.
         // Its allocator settles over the first runs (thread arenas): sampled after
         // SUPERVISOR_WARM_UP.
+        let heap = settle_heap();
+        report.supervisor_heap_kib.extend(heap);
         let own = rss_anon_kib("self");
         if let Some(kib) = own {
             say(&format!(
-                "[chaos] run {k}: the supervisor's RssAnon {kib} KiB"
+                "[chaos] run {k}: the supervisor's RssAnon {kib} KiB{}",
+                heap.map_or(String::new(), |h| format!(", heap in use {h} KiB"))
             ));
         }
         if began.elapsed() < SUPERVISOR_WARM_UP {

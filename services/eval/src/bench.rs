@@ -11,7 +11,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vg_sim::{Pose, World};
-use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, WarpTables, reference};
+use vg_vision::homing::{
+    HomingGrid, PreparedSnapshot, SearchScratch, WarpModel, WarpTables, reference,
+};
 use vg_vision::view::{ViewIndex, aligned_distance};
 
 use crate::views::{ViewMaker, ViewSource};
@@ -37,8 +39,15 @@ pub struct HomingBench {
     /// warped table), µs.
     pub prepare_us: f64,
     /// Median time to prepare a new goal on the grid's warp geometry computed before
-    /// (what `vg-homing` pays on a goal change), µs.
+    /// (what `vg-homing` paid on a goal change before it kept its buffers), µs.
     pub goal_us: f64,
+    /// Median time of preparing a new snapshot in the buffers of the last (what
+    /// `vg-homing` pays on a goal change), µs.
+    pub goal_in_place_us: f64,
+    /// Median time of one fast search in buffers kept from search to search (what
+    /// `vg-homing` pays per frame), µs; `fast_us` allocates them each time. The two
+    /// are timed alternately.
+    pub fast_kept_us: f64,
 }
 
 /// Random free poses of `world` (3 cm from walls and obstacles), any heading.
@@ -64,6 +73,9 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
     let grid = HomingGrid::for_ring(source.samples);
     let (mut naive, mut fast, mut prep, mut goal) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut in_place, mut kept) = (Vec::new(), Vec::new());
+    let mut scratch = SearchScratch::default();
+    let mut reused: Option<PreparedSnapshot> = None;
     let tables = std::sync::Arc::new(WarpTables::new(&grid, WarpModel::Exact, source.samples)?);
     let mut same = true;
     for _ in 0..inputs.max(1) {
@@ -80,12 +92,22 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         let on_tables = PreparedSnapshot::with_tables(&snapshot, &tables)?;
         goal.push(t.elapsed().as_secs_f64() * 1e6);
         same &= on_tables.search(&current)? == prepared.search(&current)?;
+        if let Some(r) = &mut reused {
+            let t = Instant::now();
+            r.prepare(&snapshot)?;
+            in_place.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        let r = reused.get_or_insert(on_tables);
         for _ in 0..fast_repeats.max(1) {
             let t = Instant::now();
             let got = prepared.search(&current)?;
             fast.push(t.elapsed().as_secs_f64() * 1e6);
+            let t = Instant::now();
+            let again = r.search_with(&current, &mut scratch)?;
+            kept.push(t.elapsed().as_secs_f64() * 1e6);
             same &= (got.rho_index, got.alpha_index, got.psi_index)
-                == (want.rho_index, want.alpha_index, want.psi_index);
+                == (want.rho_index, want.alpha_index, want.psi_index)
+                && again == got;
         }
     }
     let (naive_us, fast_us) = (median(&naive), median(&fast));
@@ -99,6 +121,8 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         inputs: inputs.max(1),
         prepare_us: median(&prep),
         goal_us: median(&goal),
+        goal_in_place_us: median(&in_place),
+        fast_kept_us: median(&kept),
     })
 }
 

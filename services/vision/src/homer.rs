@@ -4,7 +4,9 @@
 
 use std::collections::VecDeque;
 
-use crate::homing::{Estimate, HomingError, HomingGrid, PreparedSnapshot, WarpModel, WarpTables};
+use crate::homing::{
+    Estimate, HomingError, HomingGrid, PreparedSnapshot, SearchScratch, WarpModel, WarpTables,
+};
 
 /// How arrival is judged.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,6 +57,10 @@ pub struct Homer {
     recent: VecDeque<Estimate>,
     /// The grid's warp geometry, computed with the first goal and shared by the next.
     tables: Option<std::sync::Arc<WarpTables>>,
+    /// The last goal's prepared buffers once it is cancelled, reused by the next goal.
+    spare: Option<PreparedSnapshot>,
+    /// The search's buffers, kept from frame to frame.
+    scratch: SearchScratch,
 }
 
 impl Homer {
@@ -67,6 +73,8 @@ impl Homer {
             goal: None,
             recent: VecDeque::new(),
             tables: None,
+            spare: None,
+            scratch: SearchScratch::default(),
         }
     }
 
@@ -81,15 +89,36 @@ impl Homer {
                 t
             }
         };
-        let prepared = PreparedSnapshot::with_tables(snapshot, &tables)?;
+        // A snapshot that cannot be prepared leaves the goal held as it was.
+        crate::view::check(snapshot)?;
+        // The buffers of the goal held (or of the last one) are refilled in place: a
+        // goal change allocates nothing once the first goal has.
+        let reuse = self
+            .goal
+            .take()
+            .map(|g| g.1)
+            .or_else(|| self.spare.take())
+            .filter(|p| std::sync::Arc::ptr_eq(p.tables(), &tables));
+        let prepared = match reuse {
+            Some(mut p) => match p.prepare(snapshot) {
+                Ok(()) => p,
+                Err(e) => {
+                    self.spare = Some(p);
+                    return Err(e);
+                }
+            },
+            None => PreparedSnapshot::with_tables(snapshot, &tables)?,
+        };
         self.goal = Some((goal_id, prepared));
         self.recent.clear();
         Ok(())
     }
 
-    /// Stops homing.
+    /// Stops homing (the goal's buffers are kept for the next).
     pub fn cancel(&mut self) {
-        self.goal = None;
+        if let Some((_, p)) = self.goal.take() {
+            self.spare = Some(p);
+        }
         self.recent.clear();
     }
 
@@ -109,7 +138,7 @@ impl Homer {
                 arrived: false,
             });
         };
-        let est = prepared.search(current)?;
+        let est = prepared.search_with(current, &mut self.scratch)?;
         self.recent.push_back(est);
         while self.recent.len() > self.arrival.window.max(1) {
             self.recent.pop_front();
@@ -145,5 +174,49 @@ impl Homer {
             .iter()
             .all(|e| e.rho_index < self.grid.rho.len() / 2);
         resultant < a.inconsistency && lower_half
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn view(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+    }
+
+    /// A homer that reuses its buffers across goals and cancels answers as a fresh
+    /// homer given only the current goal.
+    #[test]
+    fn reused_buffers_answer_as_a_fresh_homer() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let n = 72;
+        let grid = HomingGrid::for_ring(n);
+        let mut kept = Homer::new(grid.clone(), WarpModel::Exact, ArrivalConfig::default());
+        for goal in 0..4u64 {
+            let snapshot = view(&mut rng, n);
+            kept.set_goal(goal, &snapshot).expect("goal");
+            let mut fresh = Homer::new(grid.clone(), WarpModel::Exact, ArrivalConfig::default());
+            fresh.set_goal(goal, &snapshot).expect("goal");
+            for _ in 0..3 {
+                let current = view(&mut rng, n);
+                let (a, b) = (
+                    kept.step(&current).expect("step"),
+                    fresh.step(&current).expect("step"),
+                );
+                assert_eq!(a.estimate, b.estimate);
+                assert_eq!(a.goal_id, Some(goal));
+            }
+            if goal % 2 == 1 {
+                kept.cancel();
+                assert_eq!(kept.step(&view(&mut rng, n)).expect("step").goal_id, None);
+            }
+        }
+        // A snapshot that cannot be a view leaves the goal held.
+        kept.set_goal(7, &view(&mut rng, n)).expect("goal");
+        assert!(kept.set_goal(99, &vec![f32::NAN; n]).is_err());
+        assert_eq!(kept.goal_id(), Some(7));
     }
 }

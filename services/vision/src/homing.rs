@@ -310,6 +310,13 @@ impl WarpTables {
 /// same order (j ascending) as the direct loop, so the numbers are the same bit for bit
 /// (tested against it).
 fn warped_table(snapshot: &[f32], t: &WarpTables) -> Vec<f32> {
+    let mut w = Vec::new();
+    warped_table_into(snapshot, t, &mut w);
+    w
+}
+
+/// [`warped_table`] into `w`, reusing its allocation (a new goal on the same grid).
+fn warped_table_into(snapshot: &[f32], t: &WarpTables, w: &mut Vec<f32>) {
     let n = t.n;
     let alphas = t.grid.alphas;
     // S[j][i]: the snapshot under every α rotation.
@@ -324,7 +331,8 @@ fn warped_table(snapshot: &[f32], t: &WarpTables) -> Vec<f32> {
             }
         }
     }
-    let mut w = vec![0.0f32; t.padded_rows * n];
+    w.clear();
+    w.resize(t.padded_rows * n, 0.0);
     let mut block = vec![0.0f32; n * alphas];
     for r in 0..t.grid.rho.len() {
         let a_count = t.grid.alphas_at(r);
@@ -345,7 +353,6 @@ fn warped_table(snapshot: &[f32], t: &WarpTables) -> Vec<f32> {
         let rows = &mut w[t.row_of_rho[r] * n..(t.row_of_rho[r] + a_count) * n];
         transpose_rotated(block, rows, n, a_count, t.a_step);
     }
-    w
 }
 
 /// Writes `block` (n rows of `a` columns: sample m of row α_i) into `rows` (a rows of
@@ -397,6 +404,19 @@ fn transpose_rotated(block: &[f32], rows: &mut [f32], n: usize, a: usize, step: 
     }
 }
 
+/// The buffers of a search ([`PreparedSnapshot::search_with`]), kept by whoever
+/// searches every frame so that a search allocates nothing (the cross table alone is
+/// ~400 KB on the default grid).
+#[derive(Debug, Clone, Default)]
+pub struct SearchScratch {
+    cross: Vec<f32>,
+    rotated: Vec<f32>,
+    energy: Vec<f32>,
+    doubled: Vec<f32>,
+    err: Vec<f32>,
+    reversed: Vec<f32>,
+}
+
 /// A snapshot with its warp tables, ready to be homed to at frame rate.
 #[derive(Debug, Clone)]
 pub struct PreparedSnapshot {
@@ -440,6 +460,29 @@ impl PreparedSnapshot {
         })
     }
 
+    /// Prepares `snapshot` in place of the one held, on the same tables, reusing the
+    /// buffers (no allocation): the same numbers as [`PreparedSnapshot::with_tables`].
+    pub fn prepare(&mut self, snapshot: &[f32]) -> Result<(), HomingError> {
+        crate::view::check(snapshot)?;
+        let n = self.tables.n;
+        if snapshot.len() != n {
+            return Err(HomingError::View(ViewError::SizeMismatch(
+                n,
+                snapshot.len(),
+            )));
+        }
+        warped_table_into(snapshot, &self.tables, &mut self.w);
+        self.snapshot.clear();
+        self.snapshot.extend_from_slice(snapshot);
+        self.snapshot_sq = snapshot.iter().map(|x| x * x).sum();
+        Ok(())
+    }
+
+    /// The tables the snapshot was prepared on.
+    pub fn tables(&self) -> &std::sync::Arc<WarpTables> {
+        &self.tables
+    }
+
     /// The snapshot.
     pub fn snapshot(&self) -> &[f32] {
         &self.snapshot
@@ -453,28 +496,48 @@ impl PreparedSnapshot {
     /// The fast exhaustive search of the whole grid; returns the same cell as
     /// [`reference()`].
     pub fn search(&self, current: &[f32]) -> Result<Estimate, HomingError> {
+        self.search_with(current, &mut SearchScratch::default())
+    }
+
+    /// [`PreparedSnapshot::search`] in buffers kept from call to call: a homer that
+    /// searches every frame allocates nothing after its first.
+    pub fn search_with(
+        &self,
+        current: &[f32],
+        scratch: &mut SearchScratch,
+    ) -> Result<Estimate, HomingError> {
         check_pair(&self.snapshot, current)?;
-        let v = self.rotations(current);
+        let SearchScratch {
+            cross,
+            rotated,
+            energy,
+            doubled,
+            err,
+            reversed,
+        } = scratch;
+        self.rotations(current, rotated);
         let rows = self.w.len() / self.tables.n;
-        let mut cross = vec![0.0f32; rows * self.tables.psi_pad];
+        cross.clear();
+        cross.resize(rows * self.tables.psi_pad, 0.0);
         gemm(
             self.tables.kernel,
             &self.w,
-            &v,
-            &mut cross,
+            rotated,
+            cross,
             rows,
             self.tables.n,
             self.tables.psi_pad,
         );
-        let t1 = self.energies(current);
-        let best = self.best_cells(&cross, &t1);
+        self.energies(current, doubled, energy);
+        let best = self.best_cells(cross, energy, err, reversed);
         self.rescore(current, &best)
     }
 
     /// V[c][k] = C[(c − k·b) mod N]: the current view under every rotation ψ_k.
-    fn rotations(&self, current: &[f32]) -> Vec<f32> {
+    fn rotations(&self, current: &[f32], v: &mut Vec<f32>) {
         let (n, pp, psis) = (self.tables.n, self.tables.psi_pad, self.tables.grid.psis);
-        let mut v = vec![0.0f32; n * pp];
+        v.clear();
+        v.resize(n * pp, 0.0);
         for c in 0..n {
             let row = &mut v[c * pp..c * pp + psis];
             let mut idx = c;
@@ -487,30 +550,37 @@ impl PreparedSnapshot {
                 };
             }
         }
-        v
     }
 
     /// T1[ρ][m] = Σ_j ((1−f) C[e + m] + f C[e + 1 + m])²: the warped current view's
     /// energy, which depends on ρ and on m = α-shift − ψ-shift only.
-    fn energies(&self, current: &[f32]) -> Vec<f32> {
+    fn energies(&self, current: &[f32], doubled: &mut Vec<f32>, t1: &mut Vec<f32>) {
         let n = self.tables.n;
-        let mut doubled = Vec::with_capacity(3 * n + 2);
+        doubled.clear();
         for _ in 0..3 {
             doubled.extend_from_slice(current);
         }
         doubled.extend_from_slice(&current[..2.min(n)]);
-        let mut t1 = vec![0.0f32; self.tables.grid.rho.len() * n];
-        energy_rows(&mut t1, &doubled, &self.tables.base, &self.tables.frac, n);
-        t1
+        t1.clear();
+        t1.resize(self.tables.grid.rho.len() * n, 0.0);
+        energy_rows(t1, doubled, &self.tables.base, &self.tables.frac, n);
     }
 
     /// The [`RESCORE`] lowest cells by their f32 error, as (error, ρ, α, ψ) indices.
-    fn best_cells(&self, cross: &[f32], t1: &[f32]) -> Vec<(f32, usize, usize, usize)> {
+    fn best_cells(
+        &self,
+        cross: &[f32],
+        t1: &[f32],
+        err: &mut Vec<f32>,
+        reversed: &mut Vec<f32>,
+    ) -> Vec<(f32, usize, usize, usize)> {
         let (n, pp, psis) = (self.tables.n, self.tables.psi_pad, self.tables.grid.psis);
         let mut best: [(f32, usize, usize, usize); RESCORE] =
             [(f32::INFINITY, usize::MAX, 0, 0); RESCORE];
-        let mut err = vec![0.0f32; psis];
-        let mut reversed = vec![0.0f32; 2 * n];
+        err.clear();
+        err.resize(psis, 0.0);
+        reversed.clear();
+        reversed.resize(2 * n, 0.0);
         for r in 0..self.tables.grid.rho.len() {
             let t1r = &t1[r * n..(r + 1) * n];
             // With one sample per ψ step, T1[(m0 − k) mod N] for k = 0, 1, … is a
@@ -526,7 +596,7 @@ impl PreparedSnapshot {
                 let m0 = (i * self.tables.a_step) % n;
                 let lowest = if self.tables.b_step == 1 {
                     let run = &reversed[n - 1 - m0..n - 1 - m0 + psis];
-                    row_errors(run, row, &mut err)
+                    row_errors(run, row, err)
                 } else {
                     // m = (α shift − ψ shift) mod N, stepped down by one ψ step per k.
                     let mut m = m0;
@@ -866,6 +936,41 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn prepared_in_place_with_kept_buffers_searches_as_prepared_afresh() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let n = 72;
+        let grid = HomingGrid::for_ring(n);
+        let tables =
+            std::sync::Arc::new(WarpTables::new(&grid, WarpModel::Exact, n).expect("tables"));
+        let first = random_view(&mut rng, n);
+        let mut reused = PreparedSnapshot::with_tables(&first, &tables).expect("prepare");
+        let mut scratch = SearchScratch::default();
+        for _ in 0..3 {
+            let s = random_view(&mut rng, n);
+            reused.prepare(&s).expect("prepare in place");
+            let fresh = PreparedSnapshot::with_tables(&s, &tables).expect("prepare");
+            assert!(
+                reused
+                    .w
+                    .iter()
+                    .zip(&fresh.w)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+            );
+            assert_eq!(reused.snapshot_sq.to_bits(), fresh.snapshot_sq.to_bits());
+            for _ in 0..2 {
+                let c = random_view(&mut rng, n);
+                let want = fresh.search(&c).expect("search");
+                assert_eq!(reused.search_with(&c, &mut scratch).expect("search"), want);
+            }
+        }
+        // A bad snapshot leaves the prepared one as it was.
+        let before = reused.snapshot().to_vec();
+        assert!(reused.prepare(&vec![f32::NAN; n]).is_err());
+        assert!(reused.prepare(&vec![0.5; n - 1]).is_err());
+        assert_eq!(reused.snapshot(), &before[..]);
     }
 
     #[test]

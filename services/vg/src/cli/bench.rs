@@ -154,8 +154,16 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
             let r = vg_eval::bench::homing(&w, inputs, repeats, 1)?;
             report(json, &r, |r| {
                 format!(
-                    "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs, {:.0}x, same result: {}",
-                    r.grid, r.ring, r.naive_us, r.fast_us, r.speedup, r.same_result
+                    "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs ({:.1} µs in kept buffers), {:.0}x, same result: {}; a new goal {:.0} µs ({:.0} µs in the last goal's buffers)",
+                    r.grid,
+                    r.ring,
+                    r.naive_us,
+                    r.fast_us,
+                    r.fast_kept_us,
+                    r.speedup,
+                    r.same_result,
+                    r.goal_us,
+                    r.goal_in_place_us
                 )
             })?;
             Ok(())
