@@ -22,6 +22,7 @@
 
 #![warn(missing_docs)]
 
+pub mod bundled;
 pub mod camera;
 pub mod codec;
 pub mod header;

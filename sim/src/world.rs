@@ -202,14 +202,15 @@ pub struct World {
 }
 
 impl World {
-    /// Reads and validates a world file.
+    /// Reads and validates a world file (a shipped world, `worlds/….toml`, from any
+    /// directory: [`vg_interfaces::bundled`]).
     pub fn load(path: &Path) -> Result<World, WorldError> {
-        let text = std::fs::read_to_string(path).map_err(|e| WorldError {
+        let text = vg_interfaces::bundled::read(path).map_err(|message| WorldError {
             file: path.to_path_buf(),
             line: None,
             column: None,
             key: None,
-            message: format!("cannot read: {e}"),
+            message,
         })?;
         World::parse(&text, path)
     }

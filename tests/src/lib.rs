@@ -101,10 +101,15 @@ impl Proc {
 
     /// As [`Proc::start`], with environment variables `env` set.
     pub fn start_env(name: &str, args: &[&str], env: &[(&str, &str)]) -> Proc {
+        Proc::start_at(name, args, env, &workspace())
+    }
+
+    /// As [`Proc::start_env`], in folder `dir`.
+    pub fn start_at(name: &str, args: &[&str], env: &[(&str, &str)], dir: &Path) -> Proc {
         let mut child = Command::new(bin(name))
             .args(args)
             .envs(env.iter().copied())
-            .current_dir(workspace())
+            .current_dir(dir)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

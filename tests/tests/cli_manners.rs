@@ -330,3 +330,59 @@ fn completions_load_in_each_shell() {
     let (status, _, err) = run("vg", &["completions", "tcsh"], t);
     assert_eq!(status.code(), Some(2), "{err}");
 }
+
+/// The shipped worlds and launch files are found from any directory, and a missing one
+/// is named with where vg looked.
+#[test]
+fn shipped_files_are_found_from_any_directory() {
+    let prefix = unique_prefix("anywhere");
+    let elsewhere = temp(&prefix);
+    let t = Duration::from_secs(120);
+    let png = elsewhere.join("hall.png");
+    let (status, _, err) = Proc::start_at(
+        "vg",
+        &["world", "show", "worlds/hall.toml", "--png", s(&png)],
+        &[],
+        &elsewhere,
+    )
+    .wait_output(t);
+    assert!(status.success(), "{err}");
+    assert!(png.exists());
+    // The main job, its launch file and the world its processes read, all shipped.
+    let calibration = vg_tests::quick_calibration(&elsewhere);
+    let out = elsewhere.join("run");
+    let (status, _, err) = Proc::start_at(
+        "vg",
+        &[
+            "run",
+            "--duration",
+            "20",
+            "--trials",
+            "1",
+            "--calibration",
+            s(&calibration),
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out),
+        ],
+        &[],
+        &elsewhere,
+    )
+    .wait_output(t);
+    assert!(status.success(), "{err}");
+    assert!(out.join("graph.bin").exists());
+    let (status, _, err) = Proc::start_at(
+        "vg",
+        &["world", "show", "worlds/nope.toml", "--png", s(&png)],
+        &[],
+        &elsewhere,
+    )
+    .wait_output(t);
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&elsewhere.join("worlds/nope.toml").display().to_string())
+            && err.contains("worlds/triangles.toml"),
+        "{err}"
+    );
+}

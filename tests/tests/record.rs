@@ -98,19 +98,8 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
     let replayed = unique_prefix("rec-replay");
     let copy = dir.join("replay.rec");
     let recorder = start_recorder(&copy, VISION_RING.name, &replayed, &[]);
-    let _unwarp = Proc::start("vg-unwarp", &["--prefix", &replayed]);
-    let _homing = Proc::start("vg-homing", &["--prefix", &replayed]);
-    let _graph = Proc::start(
-        "vg-graph",
-        &[
-            "--prefix",
-            &replayed,
-            "--out",
-            s(&dir.join("g")),
-            "--close",
-            "4.8",
-        ],
-    );
+    // The services without a simulator: launch/replay.toml.
+    let _services = vg_tests::launch("launch/replay.toml", "realtime", &replayed, &dir.join("g"));
     let (status, out, err) = run(
         "vg",
         &[

@@ -190,10 +190,11 @@ pub struct Launch {
 }
 
 impl Launch {
-    /// Reads and checks a launch file.
+    /// Reads and checks a launch file (a shipped one, `launch/….toml`, from any
+    /// directory: [`vg_interfaces::bundled`]).
     pub fn load(path: &Path) -> Result<Launch> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| input(format!("{}: cannot read: {e}", path.display())))?;
+        let text = vg_interfaces::bundled::read(path)
+            .map_err(|e| input(format!("{}: {e}", path.display())))?;
         Launch::parse(&text, path)
     }
 

@@ -925,8 +925,12 @@ pub fn table(s: &RunSummary) -> String {
     row(
         "graph",
         format!(
-            "{} nodes, {} links, {} non-links, {} components",
-            s.nodes, s.links, s.nonlinks, s.components
+            "{} nodes, {} links, {} non-links, {} component{}",
+            s.nodes,
+            s.links,
+            s.nonlinks,
+            s.components,
+            if s.components == 1 { "" } else { "s" }
         ),
     );
     row(

@@ -18,8 +18,8 @@ use crate::view::contrast_stretch;
 /// `inner_radius_px`, `outer_radius_px`, `inner_elevation_deg`, `outer_elevation_deg`;
 /// `launch/mirror-640x480.toml` is one). The error is one line naming the file.
 pub fn load_mirror(path: &std::path::Path) -> Result<MirrorCalibration, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+    let text =
+        vg_interfaces::bundled::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     parse_mirror(&text, &path.display().to_string())
 }
 

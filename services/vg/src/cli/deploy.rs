@@ -155,17 +155,31 @@ pub struct LaunchArgs {
     pub calibration_segments: usize,
 }
 
-/// The progress bar of `vg run`, on stderr.
-struct Bar(indicatif::ProgressBar);
+/// The progress of `vg run` on stderr: a bar on a terminal; otherwise a line at each
+/// phase and each tenth of it, as `vg explore` prints its progress.
+struct Bar(indicatif::ProgressBar, std::cell::Cell<(u64, i64)>);
 
 impl vg_deploy::run::Progress for Bar {
     fn phase(&self, name: &str, len: u64) {
         self.0.set_length(len);
         self.0.set_position(0);
         self.0.set_message(name.to_owned());
+        self.1.set((len, -1));
+        if self.0.is_hidden() {
+            eprintln!("vg run: {name}");
+        }
     }
     fn set(&self, done: u64) {
         self.0.set_position(done);
+        let (len, last) = self.1.get();
+        if !self.0.is_hidden() || len <= 1 {
+            return;
+        }
+        let pct = (done.min(len) * 100 / len) as i64;
+        if pct / 10 != last / 10 {
+            self.1.set((len, pct));
+            eprintln!("vg run: {} {pct}% ({done} of {len})", self.0.message());
+        }
     }
     fn line(&self, line: &str) {
         // A hidden bar (stderr is no terminal) prints nothing, not even println.
@@ -202,7 +216,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let bar = Bar(bar);
+    let bar = Bar(bar, std::cell::Cell::new((0, -1)));
     let finished = vg_deploy::run::run(&opts, &bar);
     bar.0.finish_and_clear();
     let finished = finished?;

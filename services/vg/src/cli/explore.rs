@@ -24,8 +24,8 @@ pub struct ExploreArgs {
     /// Seed of the run.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Output folder (created if missing).
-    #[arg(long)]
+    /// Output folder (created if missing; an earlier run's files are replaced).
+    #[arg(long, default_value = "out/explore")]
     pub out: PathBuf,
     /// Ideal rings instead of rendering and unwarping the camera image.
     #[arg(long)]
@@ -102,13 +102,14 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
     crate::graph_plot::draw_growth(&out.join("growth.png"), &result.growth)?;
     report(json, &result, |result| {
         format!(
-            "{} nodes, {} links, {} non-links, {} components; link test {}/{} ({:.1}%; \
+            "{} nodes, {} links, {} non-links, {} component{}; link test {}/{} ({:.1}%; \
              median link {:.1} cm; baselines: declared at the start {:.1}%, random {:.1}%); \
              longest stall {:.0} s; in {:.1} s",
             result.nodes,
             result.links,
             result.nonlinks,
             result.components,
+            if result.components == 1 { "" } else { "s" },
             result.link_test.succeeded,
             result.link_test.tried,
             100.0 * result.link_test.rate,
