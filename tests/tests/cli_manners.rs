@@ -372,6 +372,10 @@ fn shipped_files_are_found_from_any_directory() {
     .wait_output(t);
     assert!(status.success(), "{err}");
     assert!(out.join("graph.bin").exists());
+    // stderr is no terminal here: the phases come as lines, as vg explore prints its.
+    for phase in ["vg run: exploring", "vg run: link test"] {
+        assert!(err.contains(phase), "no {phase:?} in {err}");
+    }
     let (status, _, err) = Proc::start_at(
         "vg",
         &["world", "show", "worlds/nope.toml", "--png", s(&png)],

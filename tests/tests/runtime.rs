@@ -829,6 +829,7 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     }
 
     let png = dir.join("trace.png");
+    let perfetto = dir.join("trace.json");
     let (status, out, err) = run(
         "vg",
         &[
@@ -840,6 +841,8 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
             "--json",
             "--png",
             s(&png),
+            "--perfetto",
+            s(&perfetto),
         ],
         t,
     );
@@ -854,6 +857,36 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
         assert!(tr["end_to_end"][key].as_f64().expect(key) > 0.0);
     }
     assert!(png.exists());
+    // The Chrome trace: each frame's slices run from the sim's compute to the graph's,
+    // back to back, one frame per motion sample the trace heard.
+    let chrome: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&perfetto).expect("trace file"))
+            .expect("Chrome trace JSON");
+    let mut by_frame: std::collections::BTreeMap<u64, Vec<(f64, f64, String)>> = Default::default();
+    for e in chrome["traceEvents"].as_array().expect("events") {
+        if e["ph"] == "X" {
+            by_frame
+                .entry(e["args"]["seq"].as_u64().expect("seq"))
+                .or_default()
+                .push((
+                    e["ts"].as_f64().expect("ts"),
+                    e["dur"].as_f64().expect("dur"),
+                    e["name"].as_str().expect("name").to_owned(),
+                ));
+        }
+    }
+    assert_eq!(
+        by_frame.len() as u64,
+        tr["frames"].as_u64().expect("frames")
+    );
+    for (seq, mut slices) in by_frame {
+        slices.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert_eq!(slices[0].2, "compute sim", "frame {seq}");
+        assert_eq!(slices[slices.len() - 1].2, "compute graph", "frame {seq}");
+        for w in slices.windows(2) {
+            assert!((w[0].0 + w[0].1 - w[1].0).abs() < 1.0, "frame {seq}: {w:?}");
+        }
+    }
 
     let wrong = format!("{}s", topics::CAMERA_FRAME.name);
     let (status, _, err) = run("vg", &["topic", "echo", &wrong, "--prefix", &prefix], t);

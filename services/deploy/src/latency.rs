@@ -256,6 +256,85 @@ impl LatencyLog {
     }
 }
 
+/// Frames kept for a trace file at most (an hour at 30 Hz; the rest are counted).
+pub const MAX_TRACE_FRAMES: usize = 108_000;
+
+/// The hop traces of frames as Chrome trace-event JSON, which Perfetto and
+/// `chrome://tracing` open (`vg trace --perfetto`): one track per stage ("process"
+/// `vg-<stage>`) with a compute slice per frame, transport slices on a track of their
+/// own (one row per receiving stage), and each frame's slices joined by a flow. Times
+/// are µs on CLOCK_MONOTONIC; a frame's slices tile its end-to-end latency, capture to
+/// the last send.
+pub fn chrome_trace(frames: &[Header]) -> serde_json::Value {
+    use serde_json::json;
+    // pid 1: transport; pid 10 + stage id: each stage.
+    const TRANSPORT_PID: u32 = 1;
+    let us = |ns: u64| ns as f64 / 1000.0;
+    let mut events = vec![
+        json!({"ph": "M", "name": "process_name", "pid": TRANSPORT_PID,
+        "args": {"name": "transport"}}),
+    ];
+    let mut named = std::collections::BTreeSet::new();
+    for h in frames {
+        let mut prev = h.capture_ns;
+        let mut slices = Vec::new();
+        for hop in h.hops() {
+            let Some(stage) = StageId::from_u32(hop.stage) else {
+                continue;
+            };
+            let pid = 10 + hop.stage;
+            if named.insert(hop.stage) {
+                events.push(json!({"ph": "M", "name": "process_name", "pid": pid,
+                    "args": {"name": format!("vg-{}", stage.name())}}));
+                events.push(
+                    json!({"ph": "M", "name": "thread_name", "pid": TRANSPORT_PID,
+                    "tid": pid, "args": {"name": format!("to {}", stage.name())}}),
+                );
+            }
+            // The source's compute runs from the capture; a later stage's from receipt.
+            let received = if slices.is_empty() {
+                h.capture_ns
+            } else {
+                hop.received_ns.max(prev)
+            };
+            if received > prev {
+                slices.push((
+                    TRANSPORT_PID,
+                    pid,
+                    "transport",
+                    stage.name(),
+                    prev,
+                    received,
+                ));
+            }
+            let sent = hop.sent_ns.max(received);
+            slices.push((pid, pid, "compute", stage.name(), received, sent));
+            prev = sent;
+        }
+        let last = slices.len();
+        for (k, (pid, tid, cat, stage, from, to)) in slices.into_iter().enumerate() {
+            events.push(
+                json!({"ph": "X", "name": format!("{cat} {stage}"), "cat": cat,
+                "pid": pid, "tid": tid, "ts": us(from), "dur": us(to) - us(from),
+                "args": {"seq": h.seq}}),
+            );
+            // The frame's flow: from its first slice through each next one.
+            let ph = match k {
+                0 => "s",
+                k if k + 1 == last => "f",
+                _ => "t",
+            };
+            if last > 1 {
+                events.push(
+                    json!({"ph": ph, "name": "frame", "cat": "frame", "id": h.seq,
+                    "pid": pid, "tid": tid, "ts": us(from), "bp": "e"}),
+                );
+            }
+        }
+    }
+    json!({"traceEvents": events, "displayTimeUnit": "ns"})
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -332,5 +411,90 @@ mod tests {
         // Its memory: distinct buckets recorded, not frames.
         let (_, d) = &log.series()[1];
         assert!(d.counts().len() < 20_000, "{}", d.counts().len());
+    }
+
+    /// Checks a Chrome trace: every frame's slices tile capture → last send within
+    /// 1 µs, compute and transport alternate, and a flow joins them. Returns the frames.
+    pub(crate) fn check_tiling(trace: &serde_json::Value, frames: &[Header]) -> usize {
+        let events = trace["traceEvents"].as_array().expect("events");
+        let mut checked = 0;
+        for h in frames {
+            let mut slices: Vec<(f64, f64, String)> = events
+                .iter()
+                .filter(|e| e["ph"] == "X" && e["args"]["seq"] == h.seq)
+                .map(|e| {
+                    (
+                        e["ts"].as_f64().expect("ts"),
+                        e["dur"].as_f64().expect("dur"),
+                        e["cat"].as_str().expect("cat").to_owned(),
+                    )
+                })
+                .collect();
+            slices.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let Some(last) = h.hops().last() else {
+                continue;
+            };
+            let (start, end) = (h.capture_ns as f64 / 1e3, last.sent_ns as f64 / 1e3);
+            assert!(
+                (slices[0].0 - start).abs() < 1.0,
+                "frame {} starts late",
+                h.seq
+            );
+            for w in slices.windows(2) {
+                assert!(
+                    (w[0].0 + w[0].1 - w[1].0).abs() < 1.0,
+                    "a gap in frame {}",
+                    h.seq
+                );
+            }
+            let total: f64 = slices.iter().map(|s| s.1).sum();
+            assert!(
+                (total - (end - start)).abs() < 1.0,
+                "frame {}: {total} vs {}",
+                h.seq,
+                end - start
+            );
+            let flows = events
+                .iter()
+                .filter(|e| e["cat"] == "frame" && e["id"] == h.seq)
+                .count();
+            assert_eq!(
+                flows,
+                slices.len(),
+                "frame {}: a flow step per slice",
+                h.seq
+            );
+            checked += 1;
+        }
+        checked
+    }
+
+    #[test]
+    fn a_chrome_trace_tiles_each_frame() {
+        let frames: Vec<Header> = (0..20u64)
+            .map(|k| {
+                let t = 1_000_000_000 + k * 33_000_000;
+                let mut h = Header::new(k, t);
+                h.push_hop(StageId::Sim, t - 5_000, t + 250_123);
+                h.push_hop(StageId::Unwarp, t + 330_456, t + 355_000 + k * 10);
+                h.push_hop(StageId::Homing, t + 420_000, t + 433_000);
+                h.push_hop(StageId::Graph, t + 500_000, t + 515_777);
+                h
+            })
+            .collect();
+        let trace = chrome_trace(&frames);
+        assert_eq!(check_tiling(&trace, &frames), 20);
+        // Named tracks: one per stage and the transport one.
+        let names: Vec<&str> = trace["traceEvents"]
+            .as_array()
+            .expect("events")
+            .iter()
+            .filter(|e| e["name"] == "process_name")
+            .filter_map(|e| e["args"]["name"].as_str())
+            .collect();
+        assert_eq!(
+            names,
+            ["transport", "vg-sim", "vg-unwarp", "vg-homing", "vg-graph"]
+        );
     }
 }

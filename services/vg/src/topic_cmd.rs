@@ -627,10 +627,20 @@ pub fn hz(prefix: &str, topic: &str, seconds: f64) -> Result<Rate> {
 }
 
 /// `vg trace`: the hop traces of robot/motion (the end of the loop) for `seconds`.
-pub fn trace(
-    prefix: &str,
-    seconds: f64,
-) -> Result<(vg_deploy::latency::LatencyLog, Vec<StageCounters>)> {
+/// What `vg trace` heard: the latency log, each stage's counters, and (when asked to
+/// keep them, for `--perfetto`) the hop traces of the frames, at most
+/// [`vg_deploy::latency::MAX_TRACE_FRAMES`].
+pub struct Traced {
+    /// The loop's latency.
+    pub log: vg_deploy::latency::LatencyLog,
+    /// Each stage's counters.
+    pub counters: Vec<StageCounters>,
+    /// The frames' headers, if kept.
+    pub frames: Vec<vg_interfaces::Header>,
+}
+
+/// Listens to the loop's last topic for `seconds`: see [`Traced`].
+pub fn trace(prefix: &str, seconds: f64, keep_frames: bool) -> Result<Traced> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(input("--seconds must be a positive number"));
     }
@@ -643,18 +653,26 @@ pub fn trace(
     let end = Instant::now() + Duration::from_secs_f64(seconds);
     let mut log = vg_deploy::latency::LatencyLog::new();
     let mut counters = CountersLog::default();
+    let mut frames = Vec::new();
     while Instant::now() < end {
         if !wait_timeout(&waitset, Duration::from_millis(100))? {
             break;
         }
         while let Some(m) = sub.receive()? {
             log.add(&m.header);
+            if keep_frames && frames.len() < vg_deploy::latency::MAX_TRACE_FRAMES {
+                frames.push(m.header);
+            }
         }
         while let Some(d) = diagnostics.receive()? {
             counters.add(&d);
         }
     }
-    Ok((log, counters.rows))
+    Ok(Traced {
+        log,
+        counters: counters.rows,
+        frames,
+    })
 }
 
 /// One stage's counters as `vg trace` reports them: the last diagnostics sample of the

@@ -20,6 +20,10 @@ pub struct TraceArgs {
     /// Draw a histogram per stage into this PNG.
     #[arg(long)]
     pub png: Option<PathBuf>,
+    /// Write the frames' hop traces as Chrome trace-event JSON (open it in Perfetto,
+    /// ui.perfetto.dev, or chrome://tracing).
+    #[arg(long)]
+    pub perfetto: Option<PathBuf>,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -177,6 +181,7 @@ pub fn trace(a: TraceArgs) -> Result<()> {
         seconds,
         prefix,
         png,
+        perfetto,
         json,
     } = a;
     if let Some(p) = &png {
@@ -185,13 +190,27 @@ pub fn trace(a: TraceArgs) -> Result<()> {
     let prefix = prefix_or_default(prefix);
     let motion = vg_interfaces::topics::ROBOT_MOTION.name;
     eprintln!("vg trace: listening to {prefix}/{motion} for {seconds} s");
-    let (log, counters) = crate::topic_cmd::trace(&prefix, seconds)?;
+    let crate::topic_cmd::Traced {
+        log,
+        counters,
+        frames,
+    } = crate::topic_cmd::trace(&prefix, seconds, perfetto.is_some())?;
     if log.frames() == 0 {
         return Err(input(format!(
             "no frames on {prefix}/{motion} in {seconds} s: is a deployment running (vg launch)?"
         )));
     }
     let r = log.report();
+    if let Some(p) = &perfetto {
+        let text = serde_json::to_string(&vg_deploy::latency::chrome_trace(&frames))?;
+        vg_interfaces::codec::write_atomic(p, text.as_bytes())
+            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        eprintln!(
+            "vg trace: {} frames' hop traces -> {} (Perfetto: ui.perfetto.dev, Open trace file)",
+            frames.len(),
+            p.display()
+        );
+    }
     if let Some(p) = &png {
         crate::latency_plot::draw_histograms(
             &log,
