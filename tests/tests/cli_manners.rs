@@ -390,3 +390,63 @@ fn shipped_files_are_found_from_any_directory() {
         "{err}"
     );
 }
+
+/// Logs go through `tracing`: RUST_LOG reaches the processes `vg launch` starts, the
+/// supervisor keeps its `[name]` prefix in text, and `--log-format json` makes every
+/// line an object with a `process` field.
+#[test]
+fn logs_follow_rust_log_and_the_log_format() {
+    let prefix = unique_prefix("logs");
+    let dir = temp(&prefix);
+    let calibration = vg_tests::quick_calibration(&dir);
+    let launch = |format: &str, rust_log: &str, tag: &str| {
+        let p = format!("{prefix}-{tag}");
+        let out = dir.join(tag);
+        let vg = Proc::start_env(
+            "vg",
+            &[
+                "launch",
+                "launch/sim.toml",
+                "--clock",
+                "lockstep",
+                "--prefix",
+                &p,
+                "--out",
+                s(&out),
+                "--calibration",
+                s(&calibration),
+                "--log-format",
+                format,
+            ],
+            &[("RUST_LOG", rust_log)],
+        );
+        std::thread::sleep(Duration::from_secs(6));
+        vg.signal(Signal::SIGINT);
+        // vg launch ends on Ctrl-C: that is how it is stopped.
+        let (status, _, err) = vg.wait_output(Duration::from_secs(30));
+        assert!(status.success(), "{err}");
+        err
+    };
+    let debug = launch("text", "vg_graph=debug", "debug");
+    assert!(
+        debug
+            .lines()
+            .any(|l| l.starts_with("[graph] vg-graph: debug: graph event NodeAdded")),
+        "{debug}"
+    );
+    let quiet = launch("text", "info", "info");
+    assert!(!quiet.contains("debug:"), "{quiet}");
+    assert!(quiet.lines().any(|l| l.starts_with("[launch] ")), "{quiet}");
+    let json = launch("json", "vg_graph=debug", "json");
+    let mut processes = std::collections::BTreeSet::new();
+    for l in json.lines() {
+        let v: serde_json::Value =
+            serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"));
+        processes.insert(v["process"].as_str().expect("process").to_owned());
+        assert!(v["message"].is_string(), "{l}");
+    }
+    assert!(
+        processes.contains("vg-graph") && processes.contains("vg"),
+        "{processes:?}"
+    );
+}

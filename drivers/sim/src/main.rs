@@ -52,6 +52,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-driver-sim");
+    vg_node::log::init("vg-driver-sim");
     exit_with("vg-driver-sim", run(&args))
 }
 
@@ -67,8 +68,8 @@ fn build_driver(args: &Args) -> Result<SimDriver> {
         driver
             .restore(&state)
             .map_err(|e| input(format!("{}: {e}", path.display())))?;
-        eprintln!(
-            "vg-driver-sim: restarted: going on from frame {} ({})",
+        tracing::info!(
+            "restarted: going on from frame {} ({})",
             state.seq,
             path.display()
         );

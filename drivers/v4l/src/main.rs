@@ -35,6 +35,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-driver-v4l");
+    vg_node::log::init("vg-driver-v4l");
     exit_with("vg-driver-v4l", run(&args))
 }
 
@@ -136,10 +137,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
     let bus = vg_node::bus::Bus::open(&prefix, "camera").context("joining the bus")?;
     let frames = bus.publisher(&topics::CAMERA_FRAME)?;
-    eprintln!(
-        "vg-driver-v4l: {dev_name} ({}) {w}x{h} {pixel:?}",
-        caps.card
-    );
+    tracing::info!("{dev_name} ({}) {w}x{h} {pixel:?}", caps.card);
     loop {
         if vg_node::bus::sleep_or_stop(bus.node(), std::time::Duration::ZERO) {
             return Ok(());
@@ -165,7 +163,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
             header
         })?;
         if let Err(e) = result {
-            eprintln!("vg-driver-v4l: frame {}: {e}", meta.sequence);
+            tracing::info!("frame {}: {e}", meta.sequence);
         }
     }
 }

@@ -279,7 +279,7 @@ impl Bus {
             service: full,
             subscriber,
             listener,
-            guard: Guard::new(self.node.name().as_str()),
+            guard: Guard::new(),
         })
     }
 
@@ -652,7 +652,6 @@ const NO_SEQ: u64 = u64::MAX;
 /// took, one out of the window it refused, its counts and when it last warned.
 #[derive(Debug)]
 struct Guard {
-    node: String,
     last_seq: std::sync::atomic::AtomicU64,
     outlier: std::sync::atomic::AtomicU64,
     foreign: std::sync::atomic::AtomicU64,
@@ -666,9 +665,8 @@ fn near(a: u64, b: u64) -> bool {
 }
 
 impl Guard {
-    fn new(node: &str) -> Guard {
+    fn new() -> Guard {
         Guard {
-            node: node.to_owned(),
             last_seq: std::sync::atomic::AtomicU64::new(NO_SEQ),
             outlier: std::sync::atomic::AtomicU64::new(NO_SEQ),
             foreign: std::sync::atomic::AtomicU64::new(0),
@@ -720,10 +718,7 @@ impl Guard {
         *at = Some(Instant::now());
         use std::sync::atomic::Ordering::Relaxed;
         let n = self.foreign.load(Relaxed) + self.malformed.load(Relaxed);
-        eprintln!(
-            "{}: {service}: dropped a malformed sample ({why}); {n} dropped so far",
-            self.node
-        );
+        tracing::warn!("{service}: dropped a malformed sample ({why}); {n} dropped so far");
     }
 }
 
@@ -854,7 +849,7 @@ impl ControlServer {
                     let count = self.malformed.get() + 1;
                     self.malformed.set(count);
                     if count == 1 || count.is_power_of_two() {
-                        eprintln!(
+                        tracing::warn!(
                             "{}: refused a malformed request ({why}); {count} so far",
                             self.service
                         );

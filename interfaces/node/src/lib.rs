@@ -19,4 +19,5 @@
 #![warn(missing_docs)]
 
 pub mod bus;
+pub mod log;
 pub mod process;

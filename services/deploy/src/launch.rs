@@ -440,6 +440,7 @@ impl Supervisor {
         cmd.args(&slot.command.args)
             .env("VG_PROCESS", &slot.command.name)
             .env("VG_RESTARTS", slot.status.restarts.to_string())
+            .env(vg_node::log::FORMAT_ENV, vg_node::log::format().name())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -476,7 +477,7 @@ impl Supervisor {
             std::thread::spawn(move || {
                 for line in BufReader::new(stream).lines() {
                     match line {
-                        Ok(l) => log(&format!("[{name}] {l}")),
+                        Ok(l) => log(&vg_node::log::relay(vg_node::log::format(), &name, &l)),
                         Err(_) => break,
                     }
                 }

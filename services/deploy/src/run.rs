@@ -137,9 +137,9 @@ fn free_prefix(prefix: String, asked: bool) -> Result<(String, PrefixLock)> {
     for k in 2..100 {
         let candidate = format!("{prefix}-{k}");
         if let Ok(lock) = PrefixLock::take(&candidate)? {
-            eprintln!(
+            say(&format!(
                 "[launch] prefix {prefix} is held by a running deployment (pid {holder}): this one is {candidate} (give --prefix {candidate} to vg topic, trace, navigate)"
-            );
+            ));
             return Ok((candidate, lock));
         }
     }
@@ -148,19 +148,24 @@ fn free_prefix(prefix: String, asked: bool) -> Result<(String, PrefixLock)> {
     )))
 }
 
+/// A line of the supervisor's on stderr, in the log format (`vg_node::log`).
+fn say(line: &str) {
+    eprintln!("{}", vg_node::log::supervisor_line(line));
+}
+
 /// `vg launch`: starts the deployment and supervises it until Ctrl-C or SIGTERM (or
 /// until every process has ended for good).
 pub fn launch(opts: &DeployOptions) -> Result<()> {
     let (launch, values, _, _lock) = prepare(opts, topics::default_prefix())?;
-    let log: LogSink = Arc::new(|line: &str| eprintln!("{line}"));
+    let log: LogSink = Arc::new(|line: &str| say(line));
     let mut sup = Supervisor::start(launch.commands(&values), &values.prefix, log)?;
-    eprintln!(
+    say(&format!(
         "[launch] {} processes from {} on prefix {} ({}); Ctrl-C stops them",
         launch.file.process.len(),
         launch.path.display(),
         values.prefix,
         values.clock.name()
-    );
+    ));
     let node = Bus::open(&values.prefix, "launch-wait").context("joining the bus")?;
     // Its folder gets a run.json as vg run's has, so its graph can be evaluated.
     let keep = || {
@@ -169,19 +174,19 @@ pub fn launch(opts: &DeployOptions) -> Result<()> {
             &mut run_info(&launch, &values),
             &values.calibration,
         ) {
-            eprintln!("{}", said.replacen("[run]", "[launch]", 1));
+            say(&said.replacen("[run]", "[launch]", 1));
         }
     };
     loop {
         if vg_node::bus::sleep_or_stop(node.node(), Duration::from_millis(100)) {
-            eprintln!("[launch] stopping");
+            say("[launch] stopping");
             sup.shutdown();
             keep();
             return Ok(());
         }
         sup.poll()?;
         if sup.all_done() {
-            eprintln!("[launch] every process has ended");
+            say("[launch] every process has ended");
             sup.shutdown();
             keep();
             return Ok(());

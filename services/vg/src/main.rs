@@ -29,6 +29,10 @@ mod world_cmd;
 #[derive(Debug, Parser)]
 #[command(name = "vg", version, propagate_version = true)]
 struct Cli {
+    /// Log lines as text (`process: message`) or one JSON object a line (the processes a
+    /// deployment starts log the same way); RUST_LOG filters them (e.g. vg_graph=debug).
+    #[arg(long, global = true, value_enum)]
+    log_format: Option<vg_node::log::LogFormat>,
     #[command(subcommand)]
     command: Command,
 }
@@ -111,6 +115,11 @@ fn broken_pipe(e: &anyhow::Error) -> bool {
 
 fn main() -> ExitCode {
     let cli = parse_args::<Cli>("vg");
+    vg_node::log::init_as(
+        "vg",
+        cli.log_format
+            .unwrap_or_else(vg_node::log::LogFormat::from_env),
+    );
     let result = match cli.command {
         Command::Run(a) => cli::deploy::run(a),
         Command::Launch(a) => cli::deploy::launch(a),

@@ -68,6 +68,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-driver-khepera");
+    vg_node::log::init("vg-driver-khepera");
     exit_with("vg-driver-khepera", run(&args))
 }
 
@@ -104,7 +105,7 @@ struct Robot<'a> {
 impl Robot<'_> {
     /// Reports `e`, tries to stop the wheels, and drops the port to open it again.
     fn fault(&mut self, what: &str, e: &LinkError) {
-        eprintln!("vg-driver-khepera: {what}: {e}; stopping the wheels and reconnecting");
+        tracing::warn!("{what}: {e}; stopping the wheels and reconnecting");
         if let Some(link) = &mut self.link {
             let _ = link.set_speed(&self.units, 0.0, 0.0);
         }
@@ -122,18 +123,12 @@ impl Robot<'_> {
         match open(self.args) {
             Ok(mut link) => match link.set_speed(&self.units, 0.0, 0.0) {
                 Ok(()) => {
-                    eprintln!(
-                        "vg-driver-khepera: {} answers again",
-                        self.args.port.display()
-                    );
+                    tracing::info!("{} answers again", self.args.port.display());
                     self.link = Some(link);
                 }
-                Err(e) => eprintln!("vg-driver-khepera: reconnected, but: {e}"),
+                Err(e) => tracing::warn!("reconnected, but: {e}"),
             },
-            Err(e) => eprintln!(
-                "vg-driver-khepera: {}: cannot open yet: {e}",
-                self.args.port.display()
-            ),
+            Err(e) => tracing::warn!("{}: cannot open yet: {e}", self.args.port.display()),
         }
     }
 

@@ -132,6 +132,7 @@ impl Ports {
 
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-khepera-emu");
+    vg_node::log::init("vg-khepera-emu");
     exit_with("vg-khepera-emu", run(&args))
 }
 
@@ -292,8 +293,8 @@ fn run(args: &Args) -> Result<()> {
             .map_err(|e| input(format!("{}: {e}", path.display())))?;
         robot.speed = saved.speed;
         robot.offset = saved.offset;
-        eprintln!(
-            "vg-khepera-emu: restarted: going on from frame {} ({})",
+        tracing::info!(
+            "restarted: going on from frame {} ({})",
             saved.driver.seq,
             path.display()
         );
@@ -343,7 +344,7 @@ fn run(args: &Args) -> Result<()> {
             line = Some(Pty::open(&args.link)?);
             reader.clear();
             hung_up_until = None;
-            eprintln!("vg-khepera-emu: line back");
+            tracing::info!("line back");
         }
         let Some(pty) = &mut line else {
             continue;
@@ -400,7 +401,7 @@ fn run(args: &Args) -> Result<()> {
                 moved |= motion;
                 if args.disconnect_every > 0 && robot.commands.is_multiple_of(args.disconnect_every)
                 {
-                    eprintln!("vg-khepera-emu: hanging up the line");
+                    tracing::warn!("hanging up the line");
                     hung_up_until = Some(Instant::now() + Duration::from_secs(1));
                     break;
                 }

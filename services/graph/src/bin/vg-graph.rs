@@ -98,6 +98,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-graph");
+    vg_node::log::init("vg-graph");
     exit_with("vg-graph", run(&args))
 }
 
@@ -170,16 +171,16 @@ fn saved_state(args: &Args, graph: &ViewGraph, explore_from: u64) -> Option<Save
         .and_then(|s| s.fits(graph, explore_from).map(|()| s));
     match verdict {
         Ok(s) => {
-            eprintln!(
-                "vg-graph: restarted: going on from frame {} ({})",
+            tracing::info!(
+                "restarted: going on from frame {} ({})",
                 s.seq,
                 path.display()
             );
             Some(s)
         }
         Err(why) => {
-            eprintln!(
-                "vg-graph: restarted: {} not used ({why}); exploring on from the graph alone",
+            tracing::warn!(
+                "restarted: {} not used ({why}); exploring on from the graph alone",
                 path.display()
             );
             None
@@ -231,6 +232,13 @@ impl Ports {
         ab: (u64, u64),
         component: u64,
     ) -> Result<()> {
+        tracing::debug!(
+            frame = header.seq,
+            a = ab.0,
+            b = ab.1,
+            component,
+            "graph event {kind:?}"
+        );
         self.events.send(GraphEvent {
             header,
             kind: kind as u32,
@@ -381,7 +389,7 @@ fn run(args: &Args) -> Result<()> {
                 Err(why) => CommandReply::refusal(c.trial, why),
             };
             if let Some(why) = &reply.refused {
-                eprintln!("vg-graph: trial {} refused: {why}", c.trial);
+                tracing::warn!("trial {} refused: {why}", c.trial);
             }
             // Homing gets the first goal before the trial's first frame exists.
             if let Some(g) = &reply.goal {
@@ -435,8 +443,8 @@ fn run(args: &Args) -> Result<()> {
                 && let Some(path) = &args.calibration
             {
                 c.save(path)?;
-                eprintln!(
-                    "vg-graph: calibrated on {} pairs (threshold {:.4}): {}",
+                tracing::info!(
+                    "calibrated on {} pairs (threshold {:.4}): {}",
                     c.pairs,
                     c.threshold,
                     path.display()

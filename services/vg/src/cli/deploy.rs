@@ -102,7 +102,9 @@ pub fn chaos(a: ChaosArgs) -> Result<()> {
         kill_every_s: a.kill_every,
         seed: a.seed,
     };
-    let report = vg_deploy::chaos::chaos(&opts, &|line: &str| eprintln!("{line}"))?;
+    let report = vg_deploy::chaos::chaos(&opts, &|line: &str| {
+        eprintln!("{}", vg_node::log::supervisor_line(line))
+    })?;
     if a.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -166,7 +168,10 @@ impl vg_deploy::run::Progress for Bar {
         self.0.set_message(name.to_owned());
         self.1.set((len, -1));
         if self.0.is_hidden() {
-            eprintln!("vg run: {name}");
+            eprintln!(
+                "{}",
+                vg_node::log::supervisor_line(&format!("vg run: {name}"))
+            );
         }
     }
     fn set(&self, done: u64) {
@@ -178,13 +183,19 @@ impl vg_deploy::run::Progress for Bar {
         let pct = (done.min(len) * 100 / len) as i64;
         if pct / 10 != last / 10 {
             self.1.set((len, pct));
-            eprintln!("vg run: {} {pct}% ({done} of {len})", self.0.message());
+            eprintln!(
+                "{}",
+                vg_node::log::supervisor_line(&format!(
+                    "vg run: {} {pct}% ({done} of {len})",
+                    self.0.message()
+                ))
+            );
         }
     }
     fn line(&self, line: &str) {
         // A hidden bar (stderr is no terminal) prints nothing, not even println.
         if self.0.is_hidden() {
-            eprintln!("{line}");
+            eprintln!("{}", vg_node::log::supervisor_line(line));
         } else {
             self.0.println(line);
         }

@@ -41,6 +41,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-homing");
+    vg_node::log::init("vg-homing");
     exit_with("vg-homing", run(&args))
 }
 
@@ -114,7 +115,7 @@ fn run(args: &Args) -> Result<()> {
                     // A ring the goal cannot be compared with: say so, stop homing, and
                     // keep the loop going with an inactive vector.
                     counters.now.rejected += 1;
-                    eprintln!("vg-homing: frame {seq}: {e}; goal cancelled");
+                    tracing::warn!("frame {seq}: {e}; goal cancelled");
                     homer.cancel();
                     homer.step(ring.samples())?
                 }
@@ -142,15 +143,12 @@ fn apply_goals(goals: &Subscriber<HomingGoal>, homer: &mut Homer) -> Result<()> 
         match goal.command() {
             Some(GoalCommand::Home) => {
                 if let Err(e) = homer.set_goal(goal.goal_id, goal.snapshot()) {
-                    eprintln!("vg-homing: goal {} refused: {e}", goal.goal_id);
+                    tracing::warn!("goal {} refused: {e}", goal.goal_id);
                     homer.cancel();
                 }
             }
             Some(GoalCommand::Cancel) => homer.cancel(),
-            None => eprintln!(
-                "vg-homing: goal message with unknown command {}",
-                goal.command
-            ),
+            None => tracing::warn!("goal message with unknown command {}", goal.command),
         }
     }
     Ok(())

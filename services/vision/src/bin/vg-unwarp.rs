@@ -59,6 +59,7 @@ struct UnwarpState {
 
 fn main() -> ExitCode {
     let args = parse_args::<Args>("vg-unwarp");
+    vg_node::log::init("vg-unwarp");
     exit_with("vg-unwarp", run(&args))
 }
 
@@ -98,8 +99,8 @@ fn run(args: &Args) -> Result<()> {
         Some(path) if vg_node::process::restarts() > 0 && path.exists() => {
             let s: UnwarpState = read_file(&STATE_FILE, path)
                 .map_err(|e| input(format!("{}: {e}", path.display())))?;
-            eprintln!(
-                "vg-unwarp: restarted: going on from frame {} ({})",
+            tracing::info!(
+                "restarted: going on from frame {} ({})",
                 s.seq,
                 path.display()
             );
@@ -126,7 +127,7 @@ fn run(args: &Args) -> Result<()> {
                     counters.now.rejected += 1;
                     let n = counters.now.rejected;
                     if n.is_power_of_two() {
-                        eprintln!("vg-unwarp: frame {seq} rejected ({n} so far): {e}");
+                        tracing::warn!("frame {seq} rejected ({n} so far): {e}");
                     }
                     continue;
                 }
