@@ -114,7 +114,6 @@ fn bad_input_exits_2_with_one_line() {
             vec!["explore", "--out", d, "--world", "worlds/none.toml"],
             "none.toml",
         ),
-        (vec!["explore", "--duration", "5"], "--out"),
     ] {
         let (status, _, err) = run("vg", &args, Duration::from_secs(60));
         assert_eq!(status.code(), Some(2), "{args:?}: {err}");

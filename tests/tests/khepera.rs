@@ -236,7 +236,7 @@ fn the_driver_stops_the_wheels_250_ms_after_the_last_command() {
 fn the_emulator_counts_its_frames_on_the_diagnostics_topic() {
     let r = rig("khepera-diag", &[], "realtime");
     let bus = Bus::open(&r.prefix, "test-diag").expect("bus");
-    let diagnostics = bus.subscriber(&topics::DIAGNOSTICS).expect("diagnostics");
+    let diagnostics = bus.subscriber(&topics::DIAGNOSTICS).expect("subscriber");
     let deadline = Instant::now() + Duration::from_secs(20);
     let mut last = None;
     while Instant::now() < deadline {
@@ -251,7 +251,7 @@ fn the_emulator_counts_its_frames_on_the_diagnostics_topic() {
             }
         }
     }
-    let d = last.expect("no diagnostics from the emulator in 20 s");
+    let d = last.expect("no counters from the emulator in 20 s");
     assert!(d.frames >= 10, "{d:?}");
     // A clean driver sends no garbage.
     assert_eq!(d.rejected, 0, "{d:?}");

@@ -48,6 +48,9 @@ pub struct Latency {
     pub rate_hz: f64,
     /// Frames missing between the first and last seen (gaps in sequence numbers).
     pub dropped: u64,
+    /// The part of the loop's time spent between stages (transport, 0–1): all frames'
+    /// transport over all frames' end-to-end latency.
+    pub transport_share: f64,
 }
 
 /// One latency's distribution, µs, in bounded memory: exact to the microsecond up to
@@ -140,6 +143,9 @@ pub struct LatencyLog {
     dropped: u64,
     first_capture_ns: Option<u64>,
     last_capture_ns: u64,
+    /// Σ transport and Σ end-to-end over the frames, ns.
+    transport_ns: u128,
+    end_to_end_ns: u128,
 }
 
 impl Default for LatencyLog {
@@ -158,6 +164,8 @@ impl LatencyLog {
             dropped: 0,
             first_capture_ns: None,
             last_capture_ns: 0,
+            transport_ns: 0,
+            end_to_end_ns: 0,
         }
     }
 
@@ -167,8 +175,9 @@ impl LatencyLog {
         let Some(last) = hops.last() else {
             return;
         };
-        self.end_to_end
-            .record_ns(last.sent_ns.saturating_sub(header.capture_ns));
+        let end_to_end = last.sent_ns.saturating_sub(header.capture_ns);
+        self.end_to_end.record_ns(end_to_end);
+        self.end_to_end_ns += u128::from(end_to_end);
         if let Some(l) = self.last_seq
             && header.seq > l + 1
         {
@@ -202,6 +211,7 @@ impl LatencyLog {
                     self.stages.len() - 1
                 }
             };
+            self.transport_ns += u128::from(transport);
             let s = &mut self.stages[i];
             s.total.record_ns(transport + compute);
             s.compute.record_ns(compute);
@@ -241,6 +251,11 @@ impl LatencyLog {
                 _ => 0.0,
             },
             dropped: self.dropped,
+            transport_share: if self.end_to_end_ns > 0 {
+                (self.transport_ns as f64 / self.end_to_end_ns as f64).min(1.0)
+            } else {
+                0.0
+            },
         }
     }
 
@@ -367,6 +382,13 @@ mod tests {
         assert_eq!(r.stages[0].compute.p50_us, 200.0);
         assert_eq!(r.stages[0].transport.max_us, 0.0);
         assert_eq!(r.dropped, 0);
+        // Transport: 10 µs to unwarp and 80 µs to the graph of each frame's 400 + k µs.
+        let e2e: f64 = (0..100).map(|k| 400.0 + f64::from(k)).sum();
+        assert!(
+            (r.transport_share - 90.0 * 100.0 / e2e).abs() < 1e-9,
+            "{}",
+            r.transport_share
+        );
     }
 
     #[test]

@@ -477,12 +477,16 @@ pub fn graph_command(json: &str) -> Result<GraphCommand> {
         given.insert("kind".to_owned(), serde_json::json!(kind as u32));
     }
     if !given.contains_key("target") {
-        return Err(input("a graph/command needs a \"target\" node"));
+        return Err(input(format!(
+            "a {} needs a \"target\" node",
+            topics::GRAPH_COMMAND.name
+        )));
     }
     let known = ["trial", "kind", "from", "target", "start_seq"];
     if let Some(k) = given.keys().find(|k| !known.contains(&k.as_str())) {
         return Err(input(format!(
-            "unknown field {k:?} of graph/command; the fields are {}",
+            "unknown field {k:?} of {}; the fields are {}",
+            topics::GRAPH_COMMAND.name,
             known.join(", ")
         )));
     }
@@ -500,8 +504,8 @@ pub fn graph_command(json: &str) -> Result<GraphCommand> {
     if let Some(o) = v.as_object_mut() {
         o.extend(given);
     }
-    let c: GraphCommand =
-        serde_json::from_value(v).map_err(|e| input(format!("the graph/command sample: {e}")))?;
+    let c: GraphCommand = serde_json::from_value(v)
+        .map_err(|e| input(format!("the {} sample: {e}", topics::GRAPH_COMMAND.name)))?;
     if TrialKind::from_u32(c.kind).is_none() {
         return Err(input(format!(
             "kind {}: one of home, navigate, goto (or 0, 1, 2)",
@@ -774,14 +778,15 @@ pub fn latency_table(r: &vg_deploy::latency::Latency) -> String {
         ));
     }
     out.push_str(&format!(
-        "{:<12} {:>9.0} {:>9.0} {:>9.0}\n{} frames at {:.1} Hz, {} dropped\n",
+        "{:<12} {:>9.0} {:>9.0} {:>9.0}\n{} frames at {:.1} Hz, {} dropped; {:.0} % of the loop's time between stages\n",
         "end to end",
         r.end_to_end.p50_us,
         r.end_to_end.p99_us,
         r.end_to_end.max_us,
         r.frames,
         r.rate_hz,
-        r.dropped
+        r.dropped,
+        100.0 * r.transport_share
     ));
     out
 }
