@@ -376,6 +376,20 @@ fn shipped_files_are_found_from_any_directory() {
     for phase in ["vg run: exploring", "vg run: link test"] {
         assert!(err.contains(phase), "no {phase:?} in {err}");
     }
+    // vg graph show draws it; a picture that is no .png, or a folder, is refused.
+    let shown = elsewhere.join("shown.png");
+    let (status, _, err) = run("vg", &["graph", "show", s(&out), "--png", s(&shown)], t);
+    assert!(status.success(), "{err}");
+    let bytes = std::fs::read(&shown).expect("the picture");
+    assert!(bytes.starts_with(b"\x89PNG"), "not a PNG");
+    for (bad, says) in [
+        (elsewhere.join("shown.jpg"), "PNG only"),
+        (elsewhere.clone(), "is a folder"),
+    ] {
+        let (status, _, err) = run("vg", &["graph", "show", s(&out), "--png", s(&bad)], t);
+        assert_eq!(status.code(), Some(2), "{err}");
+        assert!(err.contains(says) && err.lines().count() == 1, "{err}");
+    }
     let (status, _, err) = Proc::start_at(
         "vg",
         &["world", "show", "worlds/nope.toml", "--png", s(&png)],

@@ -12,8 +12,9 @@ use crate::plot::{chart, finish, plot_error};
 use crate::world_cmd::{paint_world, to_px, top_view_size};
 use vg_eval::harness::Growth;
 
-/// Fig. 7: the arena, the links (blue), the non-links (red, thin) and the snapshots at
-/// their true positions.
+/// Fig. 7: the arena, the snapshots at their true positions and their links, each
+/// component in a colour of its own (the first blue), and the non-links — verifications
+/// that failed — in red, thin.
 pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph) -> Result<()> {
     let out = crate::plot::Staged::new(png);
     let root = BitMapBackend::new(out.path(), top_view_size(world)).into_drawing_area();
@@ -24,12 +25,27 @@ pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph) -> Result<()> {
             .and_then(|n| n.pose)
             .map(|p| to_px(world, p[0], p[1]))
     };
+    let components = graph.components();
+    // Components numbered in order of their smallest node; the first keeps Fig. 7's blue.
+    let mut order: Vec<u64> = components.clone();
+    order.sort_unstable();
+    order.dedup();
+    let colour = |id: u64| -> RGBColor {
+        let c = components.get(id as usize).copied().unwrap_or(id);
+        match order.iter().position(|&o| o == c).unwrap_or(0) {
+            0 => RGBColor(40, 90, 230),
+            k => {
+                let (r, g, b) = Palette99::pick(k + 1).rgb();
+                RGBColor(r, g, b)
+            }
+        }
+    };
     for &(a, b, kind) in graph.edges() {
         let (Some(pa), Some(pb)) = (at(a), at(b)) else {
             continue;
         };
         let style = match kind {
-            EdgeKind::Link => RGBColor(40, 90, 230).stroke_width(2),
+            EdgeKind::Link => colour(a).stroke_width(2),
             EdgeKind::NonLink => RED.mix(0.7).stroke_width(1),
         };
         root.draw(&PathElement::new(vec![pa, pb], style))
@@ -37,7 +53,12 @@ pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph) -> Result<()> {
     }
     for n in graph.nodes() {
         if let Some(p) = at(n.id) {
-            root.draw(&Circle::new(p, 4, RGBColor(255, 200, 0).filled()))
+            let fill = if order.len() > 1 {
+                colour(n.id)
+            } else {
+                RGBColor(255, 200, 0)
+            };
+            root.draw(&Circle::new(p, 4, fill.filled()))
                 .map_err(|e| plot_error(png, e))?;
             root.draw(&Circle::new(p, 4, BLACK.stroke_width(1)))
                 .map_err(|e| plot_error(png, e))?;
@@ -45,6 +66,35 @@ pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph) -> Result<()> {
     }
     root.present().map_err(|e| plot_error(png, e))?;
     out.commit()
+}
+
+/// `vg graph show DIR --png F`: DIR's graph drawn as [`draw_graph`] draws graph.png.
+pub fn show(dir: &Path, png: &Path) -> Result<()> {
+    crate::plot::check_png_path(png)?;
+    let (_, world, graph) = vg_eval::run_info::load(dir)?;
+    if graph.node_count() > 0 && graph.nodes().all(|n| n.pose.is_none()) {
+        return Err(crate::error::input(format!(
+            "{}: its nodes have no recorded poses (vg-graph --record-poses, simulation \
+             only) to draw them at; vg graph export {} --format dot gives Graphviz a graph to lay out",
+            dir.join("graph.bin").display(),
+            dir.display()
+        )));
+    }
+    draw_graph(png, &world, &graph)?;
+    eprintln!(
+        "{}: {} nodes, {} links, {} component{} -> {}",
+        dir.display(),
+        graph.node_count(),
+        graph.link_count(),
+        graph.component_count(),
+        if graph.component_count() == 1 {
+            ""
+        } else {
+            "s"
+        },
+        png.display()
+    );
+    Ok(())
 }
 
 /// Fig. 6: nodes and links against exploration time.

@@ -135,6 +135,9 @@ fn main() -> ExitCode {
             command: cli::graph::GraphCommand::Export { dir, format, out },
         } => vg_eval::export::export(&dir, format, out.as_deref()),
         Command::Graph {
+            command: cli::graph::GraphCommand::Show { dir, png },
+        } => graph_plot::show(&dir, &png),
+        Command::Graph {
             command: cli::graph::GraphCommand::Label { dir, node, name },
         } => vg_eval::labels::label(&dir, node, &name).map(|l| {
             println!(

@@ -75,6 +75,22 @@ impl Drop for Staged {
 /// Checks that the PNG's folder exists, so that a wrong path is one clear line before
 /// any work is done.
 pub fn check_png_path(png: &Path) -> anyhow::Result<()> {
+    if png.is_dir() {
+        return Err(crate::error::input(format!(
+            "{}: is a folder; give a file name ending in .png",
+            png.display()
+        )));
+    }
+    let is_png = png
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !is_png {
+        return Err(crate::error::input(format!(
+            "{}: pictures are written as PNG only: give a file name ending in .png",
+            png.display()
+        )));
+    }
     let dir = png
         .parent()
         .filter(|d| !d.as_os_str().is_empty())

@@ -18,6 +18,15 @@ pub enum GraphCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Draws DIR's graph over the world's top view: nodes at their recorded poses, each
+    /// component in a colour of its own, non-links (failed verifications) in red.
+    Show {
+        /// A run folder (vg explore, vg run, vg launch) whose graph recorded poses.
+        dir: PathBuf,
+        /// The picture to write (.png).
+        #[arg(long)]
+        png: PathBuf,
+    },
     /// Names a node (DIR/labels.json), so that `vg navigate --to NAME` goes there.
     Label {
         /// A run folder (vg explore, vg run, vg launch).
