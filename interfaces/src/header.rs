@@ -60,7 +60,8 @@ impl StageId {
     }
 }
 
-/// One process's passage of a frame: when it received the input and sent its output.
+/// One process's passage of a frame: when it received the input and sent its output,
+/// and the CPU time its thread spent in between.
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
@@ -69,8 +70,10 @@ impl StageId {
 pub struct Hop {
     /// Raw [`StageId`].
     pub stage: u32,
-    /// Explicit padding, always zero.
-    pub reserved: u32,
+    /// CPU time the stage's thread spent on the frame, from receipt to send, µs
+    /// (`CLOCK_THREAD_CPUTIME_ID`; saturating; 0 where not measured). Header version 2
+    /// on; padding before.
+    pub cpu_us: u32,
     /// When the stage received its input, CLOCK_MONOTONIC ns.
     pub received_ns: u64,
     /// When the stage sent its output, CLOCK_MONOTONIC ns.
@@ -78,8 +81,34 @@ pub struct Hop {
 }
 
 /// The version of the message formats: the header, the hop trace and every payload
-/// layout. Raise it with any change to a layout.
-pub const HEADER_VERSION: u32 = 1;
+/// layout. Raise it with any change to a layout. 2: hops carry the CPU time spent.
+pub const HEADER_VERSION: u32 = 2;
+
+/// When a stage took its input in: the wall clock and its thread's CPU clock, so that
+/// the hop it adds says both how long the frame took there and how much CPU it cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Receipt {
+    /// CLOCK_MONOTONIC, ns.
+    pub wall_ns: u64,
+    /// CLOCK_THREAD_CPUTIME_ID of the receiving thread, ns.
+    pub cpu_ns: u64,
+}
+
+impl Receipt {
+    /// Now, on the calling thread.
+    pub fn now() -> Receipt {
+        Receipt {
+            wall_ns: crate::monotonic_ns(),
+            cpu_ns: crate::time::thread_cpu_ns(),
+        }
+    }
+
+    /// The CPU time the calling thread has spent since, µs (saturating at u32::MAX).
+    pub fn cpu_us_since(&self) -> u32 {
+        let us = crate::time::thread_cpu_ns().saturating_sub(self.cpu_ns) / 1000;
+        u32::try_from(us).unwrap_or(u32::MAX)
+    }
+}
 
 /// The common header: sequence number, capture time and the hop trace.
 #[derive(
@@ -114,18 +143,30 @@ impl Header {
         }
     }
 
-    /// Appends a hop; hops past [`MAX_HOPS`] are counted but not stored.
+    /// Appends a hop without a CPU time; hops past [`MAX_HOPS`] are counted but not
+    /// stored.
     pub fn push_hop(&mut self, stage: StageId, received_ns: u64, sent_ns: u64) {
+        self.push_hop_cpu(stage, received_ns, sent_ns, 0);
+    }
+
+    /// Appends a hop with the CPU time the stage spent on it, µs.
+    pub fn push_hop_cpu(&mut self, stage: StageId, received_ns: u64, sent_ns: u64, cpu_us: u32) {
         let i = self.hop_count as usize;
         if i < MAX_HOPS {
             self.hops[i] = Hop {
                 stage: stage as u32,
-                reserved: 0,
+                cpu_us,
                 received_ns,
                 sent_ns,
             };
         }
         self.hop_count = self.hop_count.saturating_add(1);
+    }
+
+    /// Appends the hop of a stage that took its input in at `received` and sends now.
+    pub fn push_hop_now(&mut self, stage: StageId, received: &Receipt) {
+        let cpu_us = received.cpu_us_since();
+        self.push_hop_cpu(stage, received.wall_ns, crate::monotonic_ns(), cpu_us);
     }
 
     /// The stored hops.
@@ -134,28 +175,30 @@ impl Header {
     }
 
     /// Checks the hop trace another process wrote (the version is the subscriber's
-    /// first check, [`HEADER_VERSION`]): every stored hop names a known stage, has zero
-    /// padding and was sent no earlier than it was received.
+    /// first check, [`HEADER_VERSION`]): every stored hop names a known stage, was sent
+    /// no earlier than it was received, and spent no more CPU time than wall time (one
+    /// thread; 1 ms of slack for the clocks' granularity).
     pub fn check(&self) -> Result<(), &'static str> {
         for hop in self.hops() {
             if StageId::from_u32(hop.stage).is_none() {
                 return Err("a hop of an unknown stage");
             }
-            if hop.reserved != 0 {
-                return Err("a hop's padding is not zero");
-            }
             if hop.sent_ns < hop.received_ns {
                 return Err("a hop sent before it was received");
+            }
+            if u64::from(hop.cpu_us) > (hop.sent_ns - hop.received_ns) / 1000 + 1000 {
+                return Err("a hop that spent more CPU time than wall time");
             }
         }
         Ok(())
     }
 
-    /// A header for the output of a stage that received `input` at `received_ns`: same
-    /// frame, same capture time, the input's hops plus this one (sent now).
-    pub fn forward(input: &Header, stage: StageId, received_ns: u64) -> Header {
+    /// A header for the output of a stage that took `input` in at `received`: same
+    /// frame, same capture time, the input's hops plus this one (sent now, with the CPU
+    /// time spent since).
+    pub fn forward(input: &Header, stage: StageId, received: &Receipt) -> Header {
         let mut h = *input;
-        h.push_hop(stage, received_ns, crate::monotonic_ns());
+        h.push_hop_now(stage, received);
         h
     }
 }
@@ -164,6 +207,33 @@ impl Header {
 mod tests {
     use super::*;
     use std::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn a_hop_cannot_spend_more_cpu_than_wall_time() {
+        let mut h = Header::new(1, 0);
+        h.push_hop_cpu(StageId::Unwarp, 1_000_000, 1_500_000, 500);
+        assert!(h.check().is_ok());
+        // 1 ms of slack for the clocks' granularity, and no more.
+        let mut h = Header::new(1, 0);
+        h.push_hop_cpu(StageId::Unwarp, 1_000_000, 1_500_000, 1_500);
+        assert!(h.check().is_ok());
+        h.push_hop_cpu(StageId::Homing, 1_600_000, 1_700_000, 1_101);
+        assert_eq!(
+            h.check(),
+            Err("a hop that spent more CPU time than wall time")
+        );
+        // A receipt measures this thread's CPU time.
+        let r = Receipt::now();
+        let mut x = 1u64;
+        for i in 0..3_000_000u64 {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(i);
+        }
+        std::hint::black_box(x);
+        let mut h = Header::new(2, r.wall_ns);
+        h.push_hop_now(StageId::Graph, &r);
+        assert!(h.hops()[0].cpu_us > 0, "{:?}", h.hops()[0]);
+        assert!(h.check().is_ok());
+    }
 
     #[test]
     fn header_layout_is_fixed() {

@@ -30,7 +30,7 @@ pub mod messages;
 pub mod time;
 pub mod topics;
 
-pub use header::{HEADER_VERSION, Header, Hop, MAX_HOPS, StageId};
+pub use header::{HEADER_VERSION, Header, Hop, MAX_HOPS, Receipt, StageId};
 /// The trait every message type implements (re-exported for generic tools).
 pub use iceoryx2::prelude::ZeroCopySend;
 pub use messages::MessageError;

@@ -856,6 +856,16 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     for key in ["p50_us", "p99_us", "max_us"] {
         assert!(tr["end_to_end"][key].as_f64().expect(key) > 0.0);
     }
+    // Each stage's CPU time per frame: measured (some frame costs a µs or more) and a
+    // part of its compute time (one thread; the clocks' 1 ms of slack).
+    for st in tr["stages"].as_array().expect("stages") {
+        let cpu = st["cpu"]["p50_us"].as_f64().expect("cpu");
+        let compute = st["compute"]["p50_us"].as_f64().expect("compute");
+        assert!(st["cpu"]["max_us"].as_f64().expect("cpu max") > 0.0, "{st}");
+        assert!(cpu <= compute + 1000.0, "{st}");
+    }
+    let share = tr["transport_share"].as_f64().expect("transport_share");
+    assert!((0.0..=1.0).contains(&share) && share > 0.0, "{share}");
     assert!(png.exists());
     // The Chrome trace: each frame's slices run from the sim's compute to the graph's,
     // back to back, one frame per motion sample the trace heard.

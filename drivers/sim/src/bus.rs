@@ -94,14 +94,21 @@ impl SimPorts {
     /// sensors (if this process publishes them) and the pose, all with its sequence
     /// number. `received_ns` is when the input that led to this frame arrived.
     pub fn publish(&self, driver: &mut SimDriver, received_ns: u64) -> anyhow::Result<()> {
-        let capture_ns = monotonic_ns();
+        // The source's CPU time is its rendering's: from the capture to the send.
+        let capture = vg_interfaces::Receipt::now();
+        let capture_ns = capture.wall_ns;
         let (w, h) = driver.image_size();
         let seq = driver.seq();
         let mut render = Ok(());
         let mut header = Header::new(seq, capture_ns);
         self.frames.send_frame(w, h, |pixels| {
             render = driver.render_frame(pixels);
-            header.push_hop(self.stage, received_ns, monotonic_ns());
+            header.push_hop_cpu(
+                self.stage,
+                received_ns.min(capture_ns),
+                monotonic_ns(),
+                capture.cpu_us_since(),
+            );
             header
         })?;
         render.map_err(|e| anyhow::anyhow!("rendering the camera image: {e}"))?;

@@ -87,7 +87,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     use v4l::io::traits::CaptureStream;
     use v4l::video::Capture;
     use vg_driver_v4l::{PixelFormat, to_grey};
-    use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+    use vg_interfaces::{Header, StageId, topics};
     use vg_node::process::input;
 
     let (w, h) = size(&args.size)?;
@@ -147,7 +147,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
             Err(e) => return Err(anyhow::anyhow!("{dev_name}: capture failed: {e}")),
         };
-        let received = monotonic_ns();
+        let receipt = vg_interfaces::Receipt::now();
+        let received = receipt.wall_ns;
         let stamp = meta.timestamp;
         let capture_ns = (stamp.sec as u64) * 1_000_000_000 + (stamp.usec as u64) * 1000;
         let capture_ns = if capture_ns == 0 {
@@ -159,7 +160,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         frames.send_frame(w, h, |px| {
             result = to_grey(pixel, buffer, w as usize, h as usize, stride, px);
             let mut header = Header::new(u64::from(meta.sequence), capture_ns);
-            header.push_hop(StageId::Camera, received, monotonic_ns());
+            header.push_hop_now(StageId::Camera, &receipt);
             header
         })?;
         if let Err(e) = result {

@@ -33,6 +33,9 @@ pub struct StageLatency {
     pub compute: Percentiles,
     /// On the way to it (zero for the source).
     pub transport: Percentiles,
+    /// CPU time its thread spent on the frame (the hop's `cpu_us`; the source's: from
+    /// the capture), a part of `compute` — the rest is waiting or being preempted.
+    pub cpu: Percentiles,
 }
 
 /// The latency report (docs/json.md, `vg trace`; `latency` in `vg run`'s summary).
@@ -131,6 +134,7 @@ struct Stage {
     total: Distribution,
     compute: Distribution,
     transport: Distribution,
+    cpu: Distribution,
 }
 
 /// Latencies collected frame by frame, into distributions of a bounded size.
@@ -207,6 +211,7 @@ impl LatencyLog {
                         total: Distribution::new(),
                         compute: Distribution::new(),
                         transport: Distribution::new(),
+                        cpu: Distribution::new(),
                     });
                     self.stages.len() - 1
                 }
@@ -216,6 +221,7 @@ impl LatencyLog {
             s.total.record_ns(transport + compute);
             s.compute.record_ns(compute);
             s.transport.record_ns(transport);
+            s.cpu.record_ns(u64::from(hop.cpu_us) * 1000);
         }
     }
 
@@ -241,6 +247,7 @@ impl LatencyLog {
                         max_us: p.max_us,
                         compute: s.compute.percentiles(),
                         transport: s.transport.percentiles(),
+                        cpu: s.cpu.percentiles(),
                     }
                 })
                 .collect(),

@@ -768,13 +768,19 @@ pub fn counters_table(rows: &[StageCounters]) -> String {
 /// The text table of a latency report.
 pub fn latency_table(r: &vg_deploy::latency::Latency) -> String {
     let mut out = format!(
-        "{:<12} {:>9} {:>9} {:>9}   {:>12} {:>12}\n",
-        "stage", "p50 µs", "p99 µs", "max µs", "compute p50", "transport p50"
+        "{:<12} {:>9} {:>9} {:>9}   {:>12} {:>12} {:>12}\n",
+        "stage", "p50 µs", "p99 µs", "max µs", "compute p50", "cpu p50", "transport p50"
     );
     for s in &r.stages {
         out.push_str(&format!(
-            "{:<12} {:>9.0} {:>9.0} {:>9.0}   {:>12.0} {:>12.0}\n",
-            s.stage, s.p50_us, s.p99_us, s.max_us, s.compute.p50_us, s.transport.p50_us
+            "{:<12} {:>9.0} {:>9.0} {:>9.0}   {:>12.0} {:>12.0} {:>12.0}\n",
+            s.stage,
+            s.p50_us,
+            s.p99_us,
+            s.max_us,
+            s.compute.p50_us,
+            s.cpu.p50_us,
+            s.transport.p50_us
         ));
     }
     out.push_str(&format!(

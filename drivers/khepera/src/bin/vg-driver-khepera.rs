@@ -17,7 +17,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use vg_driver_khepera::{Link, LinkError, Readings, Units, bumpers_from_ir};
 use vg_interfaces::messages::SensorReading;
-use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_interfaces::{Header, StageId, topics};
 use vg_node::bus::{Bus, Publisher, wait};
 use vg_node::process::{Counters, MotionGate, OnePerSeq, exit_with, input, parse_args};
 
@@ -259,12 +259,12 @@ fn run(args: &Args) -> Result<()> {
         // The newest frame only: older ones were overtaken while the port was busy.
         if let Some((&seq, &header)) = pending.iter().next_back() {
             pending.clear();
-            let received = monotonic_ns();
+            let received = vg_interfaces::Receipt::now();
             if once.is_new(seq, |r| sensors.send(*r))?
                 && let Some(r) = robot.read()
             {
                 let reading =
-                    robot.reading(Header::forward(&header, StageId::Khepera, received), &r);
+                    robot.reading(Header::forward(&header, StageId::Khepera, &received), &r);
                 sensors.send(reading)?;
                 once.done(seq, reading);
                 counters.now.frames += 1;

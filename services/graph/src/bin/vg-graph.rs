@@ -410,7 +410,7 @@ fn run(args: &Args) -> Result<()> {
             join.vector(&v);
         }
         for frame in join.take_ready() {
-            let received = monotonic_ns();
+            let received = vg_interfaces::Receipt::now();
             let resend = |a: &Answer| {
                 if let Some(g) = a.goal {
                     ports.goals.send(g)?;
@@ -424,7 +424,7 @@ fn run(args: &Args) -> Result<()> {
             let reply = machine.frame(&frame.frame())?;
             // The hop is stamped once the step is done, so that its send time closes
             // the stage's compute.
-            let header = Header::forward(&frame.vector_header, StageId::Graph, received);
+            let header = Header::forward(&frame.vector_header, StageId::Graph, &received);
             // The goal first: homing applies it before the next frame's ring.
             let goal = match &reply.goal {
                 Some(g) => Some(ports.goal(header, g)?),

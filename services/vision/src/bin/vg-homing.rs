@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
-use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_interfaces::{Header, StageId, topics};
 use vg_node::bus::{Bus, Subscriber, wait};
 use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_vision::homer::{ArrivalConfig, Homer};
@@ -98,7 +98,7 @@ fn run(args: &Args) -> Result<()> {
             return Ok(());
         }
         while let Some(ring) = rings.receive()? {
-            let received = monotonic_ns();
+            let received = vg_interfaces::Receipt::now();
             // Goals after each ring is received: a goal sent in answer to frame k goes out
             // before the motion command that leads to ring k + 1, so it is queued by the
             // time that ring is, and applies from it on, however the processes are
@@ -121,7 +121,7 @@ fn run(args: &Args) -> Result<()> {
                 }
             };
             let msg = message(
-                Header::forward(&ring.header, StageId::Homing, received),
+                Header::forward(&ring.header, StageId::Homing, &received),
                 &answer,
             );
             vectors.send(msg)?;

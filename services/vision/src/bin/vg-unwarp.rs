@@ -14,7 +14,7 @@ use clap::Parser;
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
 use vg_interfaces::messages::RingView;
-use vg_interfaces::{Header, StageId, monotonic_ns, topics};
+use vg_interfaces::{Header, StageId, topics};
 use vg_node::bus::{Bus, wait};
 use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_vision::unwarp::{UnwarpConfig, Unwarper, load_mirror};
@@ -113,7 +113,7 @@ fn run(args: &Args) -> Result<()> {
             return Ok(());
         }
         while let Some(frame) = frames.receive()? {
-            let received = monotonic_ns();
+            let received = vg_interfaces::Receipt::now();
             let seq = frame.header.seq;
             if !once.is_new(seq, |out| rings.send(*out))? {
                 counters.now.repeats += 1;
@@ -166,7 +166,7 @@ fn run(args: &Args) -> Result<()> {
                     .with_context(|| format!("saving the state to {}", path.display()))?;
             }
             let msg = RingView::new(
-                Header::forward(&frame.header, StageId::Unwarp, received),
+                Header::forward(&frame.header, StageId::Unwarp, &received),
                 &ring,
             )?;
             rings.send(msg)?;
