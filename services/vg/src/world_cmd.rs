@@ -158,13 +158,19 @@ fn scale(world: &World) -> f64 {
 
 /// Margin round the arena in top views, pixels (the wall band).
 const MARGIN: u32 = 12;
+/// Room for the metre scale left of the wall band, pixels.
+const AXIS_LEFT: u32 = 44;
+/// Room for the metre scale below the wall band, pixels.
+const AXIS_BOTTOM: u32 = 30;
+/// Room right of the wall band for the last x label's overhang, pixels.
+const AXIS_RIGHT: u32 = 14;
 
 /// Size in pixels of a top view of `world`.
 pub fn top_view_size(world: &World) -> (u32, u32) {
     let s = scale(world);
     (
-        (world.width_m * s).round() as u32 + 2 * MARGIN,
-        (world.depth_m * s).round() as u32 + 2 * MARGIN,
+        (world.width_m * s).round() as u32 + 2 * MARGIN + AXIS_LEFT + AXIS_RIGHT,
+        (world.depth_m * s).round() as u32 + 2 * MARGIN + AXIS_BOTTOM,
     )
 }
 
@@ -172,9 +178,71 @@ pub fn top_view_size(world: &World) -> (u32, u32) {
 pub fn to_px(world: &World, x: f64, y: f64) -> (i32, i32) {
     let s = scale(world);
     (
-        MARGIN as i32 + (x * s).round() as i32,
+        (AXIS_LEFT + MARGIN) as i32 + (x * s).round() as i32,
         MARGIN as i32 + ((world.depth_m - y) * s).round() as i32,
     )
+}
+
+/// A tick spacing of 1, 2 or 5 × 10^k m giving 4–10 ticks over `span_m`.
+fn tick_step(span_m: f64) -> f64 {
+    let raw = span_m / 6.0;
+    let p = 10f64.powf(raw.log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * p)
+        .find(|&t| span_m / t <= 10.0)
+        .unwrap_or(10.0 * p)
+}
+
+/// A tick of a scale, in pixels: its line's two ends and where its label goes.
+type Tick = ((i32, i32), (i32, i32), (i32, i32));
+
+/// The metre scale of a top view: x ticks under the arena, y ticks left of it, labelled
+/// in metres (the coordinates `--at` and launch files take).
+fn draw_axes(
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    world: &World,
+    png: &Path,
+) -> Result<()> {
+    crate::plot::init_fonts();
+    let font = (crate::plot::FONT, 13).into_font().color(&BLACK);
+    let below = to_px(world, 0.0, 0.0).1 + MARGIN as i32;
+    let left = to_px(world, 0.0, 0.0).0 - MARGIN as i32;
+    let ticks = |span: f64, at: &dyn Fn(f64) -> Tick| {
+        let step = tick_step(span);
+        let mut k = 0;
+        loop {
+            let v = k as f64 * step;
+            if v > span + 1e-9 {
+                return Ok::<(), anyhow::Error>(());
+            }
+            let (a, b, label_at) = at(v);
+            root.draw(&PathElement::new(vec![a, b], BLACK.stroke_width(1)))
+                .map_err(|e| plot_error(png, e))?;
+            let text = if step >= 1.0 {
+                format!("{v:.0}")
+            } else if step >= 0.1 {
+                format!("{v:.1}")
+            } else {
+                format!("{v:.2}")
+            };
+            root.draw_text(&text, &font, label_at)
+                .map_err(|e| plot_error(png, e))?;
+            k += 1;
+        }
+    };
+    ticks(world.width_m, &|x| {
+        let px = to_px(world, x, 0.0).0;
+        ((px, below), (px, below + 5), (px - 10, below + 8))
+    })?;
+    ticks(world.depth_m, &|y| {
+        let py = to_px(world, 0.0, y).1;
+        ((left - 5, py), (left, py), (left - 40, py - 6))
+    })?;
+    // The unit, in the corner the two scales leave free.
+    root.draw_text("m", &font, (left - 30, below + 8))
+        .map_err(|e| plot_error(png, e))?;
+    Ok(())
 }
 
 /// Draws the arena from above into `png`: floor, wall stripes, obstacles, start pose.
@@ -245,7 +313,7 @@ pub fn paint_world(
         root.draw(&PathElement::new(outline, BLACK.stroke_width(2)))
             .map_err(|e| plot_error(png, e))?;
     }
-    Ok(())
+    draw_axes(root, world, png)
 }
 
 /// The point of the walls at perimeter coordinate `s` (inverse of
