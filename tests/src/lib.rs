@@ -286,6 +286,19 @@ impl Drop for Proc {
     }
 }
 
+/// Runs `vg topic echo TOPIC --prefix PREFIX EXTRA…` to completion (at most
+/// `timeout`); returns status, stdout, stderr.
+pub fn topic_echo(
+    prefix: &str,
+    topic: &str,
+    extra: &[&str],
+    timeout: Duration,
+) -> (ExitStatus, String, String) {
+    let mut args = vec!["topic", "echo", topic, "--prefix", prefix];
+    args.extend_from_slice(extra);
+    run("vg", &args, timeout)
+}
+
 /// Runs binary `name` to completion (at most `timeout`); returns status, stdout, stderr.
 pub fn run(name: &str, args: &[&str], timeout: Duration) -> (ExitStatus, String, String) {
     Proc::start(name, args).wait_output(timeout)

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use nix::sys::signal::Signal;
 use vg_interfaces::messages::TrialState;
 use vg_interfaces::topics;
-use vg_tests::{Proc, bin, launch, run, unique_prefix};
+use vg_tests::{Proc, bin, launch, run, topic_echo, unique_prefix};
 
 fn temp(prefix: &str) -> PathBuf {
     let d = std::env::temp_dir().join(prefix);
@@ -26,18 +26,10 @@ fn s(p: &Path) -> &str {
 fn wait_for_camera(prefix: &str) {
     let deadline = Instant::now() + Duration::from_secs(60);
     while Instant::now() < deadline {
-        let (status, out, _) = run(
-            "vg",
-            &[
-                "topic",
-                "echo",
-                topics::SIM_POSE.name,
-                "--prefix",
-                prefix,
-                "--once",
-                "--seconds",
-                "2",
-            ],
+        let (status, out, _) = topic_echo(
+            prefix,
+            topics::SIM_POSE.name,
+            &["--once", "--seconds", "2"],
             Duration::from_secs(20),
         );
         if status.success() && out.lines().count() == 1 {
@@ -52,19 +44,7 @@ fn echo_behaves_in_pipes_under_signals_and_in_silence() {
     let t = Duration::from_secs(30);
     // Nothing running: it says what it waits for, then ends at --seconds with nothing.
     let lonely = unique_prefix("echo-lonely");
-    let (status, out, err) = run(
-        "vg",
-        &[
-            "topic",
-            "echo",
-            topics::ROBOT_MOTION.name,
-            "--prefix",
-            &lonely,
-            "--seconds",
-            "2",
-        ],
-        t,
-    );
+    let (status, out, err) = topic_echo(&lonely, topics::ROBOT_MOTION.name, &["--seconds", "2"], t);
     assert!(status.success(), "{err}");
     assert!(out.is_empty(), "{out}");
     assert!(
@@ -159,19 +139,7 @@ fn echo_behaves_in_pipes_under_signals_and_in_silence() {
     );
 
     // --once --json: one JSON object, the pose's fields and the header's hops by name.
-    let (status, out, err) = run(
-        "vg",
-        &[
-            "topic",
-            "echo",
-            topics::SIM_POSE.name,
-            "--prefix",
-            &prefix,
-            "--once",
-            "--json",
-        ],
-        t,
-    );
+    let (status, out, err) = topic_echo(&prefix, topics::SIM_POSE.name, &["--once", "--json"], t);
     assert!(status.success(), "{err}");
     assert_eq!(out.lines().count(), 1, "{out}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).expect("JSON");
@@ -181,18 +149,10 @@ fn echo_behaves_in_pipes_under_signals_and_in_silence() {
     assert!(v["header"]["seq"].is_u64(), "{v}");
 
     // A ring as JSON carries its samples.
-    let (status, out, err) = run(
-        "vg",
-        &[
-            "topic",
-            "echo",
-            topics::VISION_RING.name,
-            "--prefix",
-            &prefix,
-            "--count",
-            "2",
-            "--json",
-        ],
+    let (status, out, err) = topic_echo(
+        &prefix,
+        topics::VISION_RING.name,
+        &["--count", "2", "--json"],
         t,
     );
     assert!(status.success(), "{err}");
@@ -205,36 +165,13 @@ fn echo_behaves_in_pipes_under_signals_and_in_silence() {
 
     // --png saves one camera frame: a PNG of the frame's size.
     let png = dir.join("frame.png");
-    let (status, _out, err) = run(
-        "vg",
-        &[
-            "topic",
-            "echo",
-            topics::CAMERA_FRAME.name,
-            "--prefix",
-            &prefix,
-            "--png",
-            s(&png),
-        ],
-        t,
-    );
+    let (status, _out, err) =
+        topic_echo(&prefix, topics::CAMERA_FRAME.name, &["--png", s(&png)], t);
     assert!(status.success(), "{err}");
     let img = vg_vision::camera_png::read(&png).expect("a PNG vg can read back");
     assert!(img.width > 0 && img.height > 0);
     // --png on another topic is bad input.
-    let (status, _out, err) = run(
-        "vg",
-        &[
-            "topic",
-            "echo",
-            topics::SIM_POSE.name,
-            "--prefix",
-            &prefix,
-            "--png",
-            s(&png),
-        ],
-        t,
-    );
+    let (status, _out, err) = topic_echo(&prefix, topics::SIM_POSE.name, &["--png", s(&png)], t);
     assert_eq!(status.code(), Some(2), "{err}");
     assert!(err.contains("--png saves camera frames"), "{err}");
 

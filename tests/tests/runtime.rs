@@ -14,7 +14,7 @@ use vg_graph::ViewGraph;
 use vg_interfaces::messages::TrialKind;
 use vg_interfaces::{monotonic_ns, topics};
 use vg_node::bus::{Bus, services};
-use vg_tests::{Proc, alive, launch, run, unique_prefix, workspace};
+use vg_tests::{Proc, alive, launch, run, topic_echo, unique_prefix, workspace};
 
 fn temp(prefix: &str) -> PathBuf {
     let d = std::env::temp_dir().join(prefix);
@@ -777,19 +777,7 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     let rate = hz["hz"].as_f64().expect("hz");
     assert!((20.0..40.0).contains(&rate), "camera at {rate} Hz");
 
-    let (status, out, err) = run(
-        "vg",
-        &[
-            "topic",
-            "echo",
-            topics::SIM_POSE.name,
-            "--prefix",
-            &prefix,
-            "--count",
-            "3",
-        ],
-        t,
-    );
+    let (status, out, err) = topic_echo(&prefix, topics::SIM_POSE.name, &["--count", "3"], t);
     assert!(status.success(), "{err}");
     assert_eq!(out.lines().count(), 3, "{out}");
     assert!(
@@ -799,19 +787,7 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     );
 
     // Each service counts what it answered, once a second, on the diagnostics topic.
-    let (status, out, err) = run(
-        "vg",
-        &[
-            "topic",
-            "echo",
-            topics::DIAGNOSTICS.name,
-            "--prefix",
-            &prefix,
-            "--seconds",
-            "3",
-        ],
-        t,
-    );
+    let (status, out, err) = topic_echo(&prefix, topics::DIAGNOSTICS.name, &["--seconds", "3"], t);
     assert!(status.success(), "{err}");
     for stage in ["unwarp", "homing", "graph"] {
         let line = out
