@@ -146,6 +146,7 @@ fn echo_behaves_in_pipes_under_signals_and_in_silence() {
     assert_eq!(v["topic"], topics::SIM_POSE.name);
     assert!(v["x_m"].is_f64(), "{v}");
     assert_eq!(v["header"]["hops"][0]["stage"], "sim", "{v}");
+    assert!(v["header"]["hops"][0]["cpu_us"].is_u64(), "{v}");
     assert!(v["header"]["seq"].is_u64(), "{v}");
 
     // A ring as JSON carries its samples.

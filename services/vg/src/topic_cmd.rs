@@ -41,6 +41,7 @@ fn header_json(h: &vg_interfaces::Header) -> serde_json::Value {
                     .map_or_else(|| hop.stage.to_string(), |s| s.name().to_owned()),
                 "received_ns": hop.received_ns,
                 "sent_ns": hop.sent_ns,
+                "cpu_us": hop.cpu_us,
             })
         })
         .collect();
