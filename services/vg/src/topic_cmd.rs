@@ -2,7 +2,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::Serialize;
 use vg_interfaces::messages::{
     CameraFrame, Diagnostics, GraphCommand, GraphEvent, GraphEventKind, HomingGoal, HomingVector,
@@ -396,12 +396,9 @@ fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
                     s.describe()
                 )
             };
-            match out(&line) {
-                Ok(()) => {}
-                // The reader went away (`| head`): done, quietly.
-                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(n + 1),
-                Err(e) => return Err(anyhow::anyhow!("writing the output: {e}")),
-            }
+            // A reader that went away (`| head`) ends the command quietly: `vg`'s main
+            // takes a broken pipe anywhere in the error's chain for success.
+            out(&line).context("writing the output")?;
             n += 1;
             if count.is_some_and(|c| n >= c) {
                 return Ok(n);
