@@ -71,7 +71,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
     let seconds = record_seconds();
     let live = unique_prefix("rec-live");
     let dir = temp(&live);
-    let original = dir.join("live.rec");
+    let original = dir.join("live.mcap");
     // The recorder first, so that it sees the loop from its first frame.
     let recorder = start_recorder(
         &original,
@@ -96,7 +96,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
 
     // The same frames, replayed in the simulator's place.
     let replayed = unique_prefix("rec-replay");
-    let copy = dir.join("replay.rec");
+    let copy = dir.join("replay.mcap");
     let recorder = start_recorder(&copy, VISION_RING.name, &replayed, &[]);
     // The services without a simulator: launch/replay.toml.
     let _services = vg_tests::launch("launch/replay.toml", "realtime", &replayed, &dir.join("g"));
@@ -163,7 +163,7 @@ fn replayed_frames_give_the_same_rings_bit_for_bit() {
 fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
     let prefix = unique_prefix("rec-cut");
     let dir = temp(&prefix);
-    let file = dir.join("cut.rec");
+    let file = dir.join("cut.mcap");
     let recorder = start_recorder(
         &file,
         &format!("{},{}", CAMERA_FRAME.name, SIM_POSE.name),
@@ -210,21 +210,39 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
     assert!(status.success(), "{err}");
     assert!(out.contains("cut short"), "{out}");
 
-    // One flipped byte among the pixels of a frame half way through.
+    // `vg record info` on the cut file: said cut short, the channels counted.
+    let (status, out, err) = run("vg", &["record", "info", s(&file), "--json"], t);
+    assert!(status.success(), "{err}");
+    let info: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(info["complete"], false, "{out}");
+    let frames = rec
+        .samples
+        .iter()
+        .filter(|(_, _, p)| matches!(p, Payload::Frame { .. }))
+        .count() as u64;
+    let counted = info["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .find(|c| c["topic"] == CAMERA_FRAME.name)
+        .expect("the camera's channel");
+    assert_eq!(counted["messages"].as_u64(), Some(frames), "{out}");
+    assert_eq!(counted["schema"], "foxglove.RawImage", "{out}");
+
+    // Bytes flipped across the middle of the file, where the chunks of frames are (a
+    // chunk is ~1 MiB; the message indexes between them are a few hundred bytes).
     let mut bytes = std::fs::read(&file).expect("read");
-    let k = (0..rec.samples.len())
-        .rev()
-        .skip(rec.samples.len() / 2)
-        .find(|&k| matches!(rec.samples[k].2, Payload::Frame { .. }))
-        .expect("a frame");
-    bytes[rec.offsets[k] as usize + 8 + 5000] ^= 0x5a;
-    let bad = dir.join("bad.rec");
+    let mid = bytes.len() / 2;
+    for k in 0..64 {
+        bytes[mid - 32 * 1024 + k * 1024] ^= 0x5a;
+    }
+    let bad = dir.join("bad.mcap");
     std::fs::write(&bad, &bytes).expect("write");
     let (status, _, err) = run("vg", &["replay", s(&bad), "--prefix", &prefix], t);
     assert_eq!(status.code(), Some(2), "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
-        err.contains("bad.rec") && err.contains("corrupted"),
+        err.contains("bad.mcap") && err.contains("corrupted"),
         "{err}"
     );
     // Not a recording at all.
@@ -240,7 +258,7 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
         "vg",
         &[
             "record",
-            s(&dir.join("x.rec")),
+            s(&dir.join("x.mcap")),
             "--topics",
             &format!("{},cam/era", CAMERA_FRAME.name),
             "--prefix",
@@ -273,7 +291,7 @@ fn a_recording_cut_short_reads_and_a_corrupt_one_is_refused() {
 fn recording_with_nothing_published_fails_and_says_so() {
     let prefix = unique_prefix("rec-none");
     let dir = temp(&prefix);
-    let file = dir.join("none.rec");
+    let file = dir.join("none.mcap");
     let (status, out, err) = run(
         "vg",
         &[
@@ -293,5 +311,151 @@ fn recording_with_nothing_published_fails_and_says_so() {
     // The file is still a valid, complete recording of nothing.
     let rec = Recording::read(&file).expect("reads");
     assert!(rec.complete && rec.samples.is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Reads an MCAP file with Foxglove's Python `mcap` reader (a reader no one here wrote)
+/// and prints, per channel, `topic<TAB>schema<TAB>messages`; `None` where python3 or the
+/// package is missing (`.ci/run` installs it).
+fn python_mcap_channels(file: &Path) -> Option<BTreeMap<String, (String, u64)>> {
+    let script = r#"
+import sys
+from mcap.reader import make_reader
+counts = {}
+with open(sys.argv[1], 'rb') as f:
+    for schema, channel, message in make_reader(f).iter_messages():
+        k = (channel.topic, schema.name if schema else '')
+        counts[k] = counts.get(k, 0) + 1
+for (topic, schema), n in sorted(counts.items()):
+    print(f'{topic}\t{schema}\t{n}')
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", script, s(file)])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => Some(
+            String::from_utf8_lossy(&o.stdout)
+                .lines()
+                .filter_map(|l| {
+                    let mut f = l.split('\t');
+                    let (t, sc, n) = (f.next()?, f.next()?, f.next()?.parse().ok()?);
+                    Some((t.to_owned(), (sc.to_owned(), n)))
+                })
+                .collect(),
+        ),
+        Ok(o) => {
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(
+                err.contains("No module named 'mcap'"),
+                "the Python mcap reader refused the recording: {err}"
+            );
+            eprintln!("Python mcap check skipped: the mcap package is not installed");
+            None
+        }
+        Err(e) => {
+            eprintln!("Python mcap check skipped: {e}");
+            None
+        }
+    }
+}
+
+#[test]
+fn every_topic_recorded_as_mcap_reads_in_the_python_reader_at_half_the_raw_size() {
+    let seconds = record_seconds();
+    let prefix = unique_prefix("rec-all");
+    let dir = temp(&prefix);
+    let file = dir.join("all.mcap");
+    let launch = launch("launch/sim.toml", "realtime", &prefix, &dir.join("out"));
+    // Once the loop runs (the simulator publishes), so that the clock is the simulator's.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let (_, out, _) = run(
+            "vg",
+            &["topic", "list", "--prefix", &prefix, "--json"],
+            Duration::from_secs(30),
+        );
+        if out.contains(SIM_POSE.name) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "no simulator on {prefix}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (status, out, err) = run(
+        "vg",
+        &[
+            "record",
+            s(&file),
+            "--topics",
+            "all",
+            "--prefix",
+            &prefix,
+            "--seconds",
+            &seconds.to_string(),
+            "--json",
+        ],
+        Duration::from_secs(seconds + 60),
+    );
+    drop(launch);
+    assert!(status.success(), "{err}");
+    let summary: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(summary["dropped"], 0, "{out}");
+    assert_eq!(summary["clock"], "sim", "{out}");
+    let frames = summary["topics"][CAMERA_FRAME.name]
+        .as_u64()
+        .expect("frames");
+    assert!(
+        frames >= 20 * seconds,
+        "{frames} frames in {seconds} s: {out}"
+    );
+    // The issue's bound: at most half the samples' raw bytes (headers and used bytes).
+    let ratio = summary["ratio"].as_f64().expect("ratio");
+    assert!(
+        ratio <= 0.5,
+        "the recording is {ratio:.3} of the raw bytes: {out}"
+    );
+    eprintln!("{seconds} s of every topic: {ratio:.3} of the raw bytes; {out}");
+
+    // What we wrote, read back by ourselves: every sample, in order, exactly.
+    let rec = Recording::read(&file).expect("reads");
+    assert!(rec.complete);
+    for (topic, n) in summary["topics"].as_object().expect("topics") {
+        let k = rec.topics.iter().position(|t| t == topic).expect("a topic");
+        let got = rec
+            .samples
+            .iter()
+            .filter(|(t, _, _)| *t as usize == k)
+            .count() as u64;
+        assert_eq!(Some(got), n.as_u64(), "{topic}");
+    }
+    // Log times are the simulator's: they grow with the frames' sequence numbers.
+    let times: BTreeMap<u64, u64> = rec
+        .samples
+        .iter()
+        .filter(|(_, _, p)| matches!(p, Payload::Frame { .. }))
+        .map(|(_, t, p)| (p.header().seq, *t))
+        .collect();
+    let t: Vec<u64> = times.values().copied().collect();
+    assert!(
+        t.windows(2).all(|w| w[0] < w[1]),
+        "frame times do not grow with seq: {times:?}"
+    );
+
+    // And by the Python mcap reader: every channel, its schema, its count.
+    if let Some(channels) = python_mcap_channels(&file) {
+        let ours = summary["channels"].as_object().expect("channels");
+        let theirs: BTreeMap<&str, u64> = channels
+            .iter()
+            .map(|(t, (_, n))| (t.as_str(), *n))
+            .collect();
+        let ours: BTreeMap<&str, u64> = ours
+            .iter()
+            .map(|(t, n)| (t.as_str(), n.as_u64().expect("count")))
+            .collect();
+        assert_eq!(theirs, ours);
+        assert_eq!(channels[CAMERA_FRAME.name].0, "foxglove.RawImage");
+        assert_eq!(channels[VISION_RING.name].0, "vg.RingView");
+        assert_eq!(channels["viz/pose"].0, "foxglove.PoseInFrame");
+        assert_eq!(channels["viz/tf"].0, "foxglove.FrameTransform");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -205,7 +205,7 @@ fn every_topic_round_trips_through_list_echo_record_and_replay() {
     for row in TABLE {
         let name = row.name;
         let prefix = unique_prefix("table");
-        let file = dir.join(format!("{}.rec", name.replace('/', "-")));
+        let file = dir.join(format!("{}.mcap", name.replace('/', "-")));
         let f = file.to_str().expect("utf-8");
         let recorder = Proc::start("vg", &["record", f, "--topics", name, "--prefix", &prefix]);
         let echo = std::cell::RefCell::new(Proc::start(

@@ -1,25 +1,40 @@
-//! The recording container of `vg record` and `vg replay`: its records, a reader and a
-//! writer. A library of its own, so that a process that only publishes and subscribes
-//! never links it.
+//! The recordings of `vg record` and `vg replay`: MCAP files that Foxglove, the `mcap`
+//! command-line tools and any MCAP reader open. A library of its own, so that a process
+//! that only publishes and subscribes never links it.
 //!
-//! A recording is a stream file (through the codec): magic and format version, then
-//! records — a [`Record::Meta`] naming the topics, one [`Record::Sample`] per sample
-//! (its topic, when it arrived, its payload with the header it carried), and on a clean
-//! stop a [`Record::Index`] of every sample's offset. A recording cut short (the
-//! recorder killed) reads up to its last whole sample; a record whose checksum fails is
-//! corruption.
+//! A recording is MCAP (chunked, zstd-compressed, chunk CRCs, a summary with its index
+//! and statistics), through the `mcap` crate. Each recorded bus topic is one channel,
+//! named as the bus spells it (`camera/frame`, no leading `/`):
+//!
+//! - `camera/frame` as `foxglove.RawImage` (protobuf, `mono8`, only the used bytes),
+//!   with the frame's header beside it on `camera/frame/header` (`vg.Header`, JSON);
+//! - every other topic as JSON with a JSON schema (`vg.RingView`, `vg.HomingVector`,
+//!   …): the message's fields by name, its header (and hop trace) included, every float
+//!   written so that it reads back to the bit.
+//!
+//! So every sample is kept exactly and reads back as the [`Payload`] recorded. For the
+//! viewer the writer adds channels derived from what it records (never read back):
+//! `viz/pose` (`foxglove.PoseInFrame`) and `viz/tf` (`foxglove.FrameTransform`, world →
+//! robot) from `sim/pose`, and `viz/graph` (`foxglove.SceneUpdate`: nodes as spheres,
+//! links as lines, non-links in red) from `graph/event`.
+//!
+//! The writer finishes a chunk at least every [`FLUSH_EVERY_NS`] of log time, so a
+//! recorder killed part way leaves a file that reads up to its last complete chunk; a
+//! clean stop writes the summary. A file in the format of earlier releases (`VGREC`)
+//! is read for this release with [`Format::Legacy`] (the caller says so in one line);
+//! the next release refuses it.
 //!
 //! ```
 //! use vg_interfaces::Header;
 //! use vg_interfaces::messages::MotionCommand;
-//! use vg_record::{Recordable, Recording, Writer};
+//! use vg_record::{Clock, Recordable, Recording, Writer};
 //!
 //! let dir = std::env::temp_dir().join(format!("vg-record-doc-{}", std::process::id()));
 //! std::fs::create_dir_all(&dir).unwrap();
-//! let path = dir.join("r.vgrec");
+//! let path = dir.join("r.mcap");
 //! let motion = MotionCommand::new(Header::new(3, 0), 0.05, 0.04);
-//! let mut w = Writer::create(&path, &["robot/motion".to_owned()], "doc").unwrap();
-//! w.sample(0, 42, motion.payload().unwrap()).unwrap();
+//! let mut w = Writer::create(&path, &["robot/motion".to_owned()], "doc", Clock::Sim).unwrap();
+//! w.sample(0, 42, &motion.payload().unwrap()).unwrap();
 //! w.finish(0).unwrap();
 //! let r = Recording::read(&path).unwrap();
 //! assert!(r.complete);
@@ -30,19 +45,23 @@
 
 #![warn(missing_docs)]
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+mod channels;
+pub mod legacy;
+mod read;
+mod write;
+
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 use vg_interfaces::Header;
-use vg_interfaces::codec::{
-    CodecError, FileKind, check_stream_header, decode_record, encode_record, stream_header,
-};
+use vg_interfaces::codec::CodecError;
 use vg_interfaces::messages::{
     CameraFrame, Diagnostics, GraphCommand, GraphEvent, HomingGoal, HomingVector, Message,
     MotionCommand, RingView, SensorReading, SimPose, TrialReport,
 };
+
+pub use read::{ChannelInfo, Info, info};
+pub use write::{Clock, FLUSH_EVERY_NS, Writer, Written};
 
 /// What went wrong reading or writing a recording.
 #[derive(Debug, thiserror::Error)]
@@ -63,20 +82,22 @@ pub enum RecordingError {
     Malformed {
         /// The file.
         path: PathBuf,
-        /// What is wrong, and at which byte.
+        /// What is wrong, and where.
         what: String,
+    },
+    /// The MCAP writer failed.
+    #[error("{}: cannot write the recording: {source}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: mcap::McapError,
     },
     /// A record could not be encoded.
     #[error("encoding a record: {0}")]
     Encode(#[from] CodecError),
 }
-
-/// The recording file.
-pub const RECORDING: FileKind = FileKind {
-    magic: *b"VGREC\0\0\x01",
-    version: 1,
-    what: "recording",
-};
 
 /// A sample's payload as recorded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -145,6 +166,25 @@ impl Payload {
             Payload::Diagnostics(m) => &m.header,
         }
     }
+
+    /// The sample's raw size on the bus: its header plus the bytes it uses (a frame's
+    /// used pixels, not its whole slot) — what a recording's size is compared with.
+    pub fn raw_len(&self) -> u64 {
+        let header = std::mem::size_of::<Header>() as u64;
+        match self {
+            Payload::Frame { pixels, .. } => header + 8 + pixels.len() as u64,
+            Payload::Ring { samples, .. } => header + 4 + 4 * samples.len() as u64,
+            Payload::Goal { snapshot, .. } => header + 16 + 4 * snapshot.len() as u64,
+            Payload::Vector(_) => std::mem::size_of::<HomingVector>() as u64,
+            Payload::Motion(_) => std::mem::size_of::<MotionCommand>() as u64,
+            Payload::Sensors(_) => std::mem::size_of::<SensorReading>() as u64,
+            Payload::Pose(_) => std::mem::size_of::<SimPose>() as u64,
+            Payload::Event(_) => std::mem::size_of::<GraphEvent>() as u64,
+            Payload::Command(_) => std::mem::size_of::<GraphCommand>() as u64,
+            Payload::Trial(_) => std::mem::size_of::<TrialReport>() as u64,
+            Payload::Diagnostics(_) => std::mem::size_of::<Diagnostics>() as u64,
+        }
+    }
 }
 
 /// A message type that can be recorded.
@@ -199,35 +239,14 @@ plain!(Diagnostics, Diagnostics);
 plain!(GraphCommand, Command);
 plain!(TrialReport, Trial);
 
-/// Where a sample is: (byte offset, topic index, t_ns).
-pub type IndexEntry = (u64, u16, u64);
-
-/// One record of a recording.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Record {
-    /// First: what was recorded.
-    Meta {
-        /// The topics, in the order `Sample::topic` indexes.
-        topics: Vec<String>,
-        /// The deployment's prefix.
-        prefix: String,
-    },
-    /// One sample.
-    Sample {
-        /// Index into the meta's topics.
-        topic: u16,
-        /// When it arrived, ns since recording started.
-        t_ns: u64,
-        /// The sample.
-        payload: Box<Payload>,
-    },
-    /// Last, on a clean stop: where each sample is.
-    Index {
-        /// Every sample, in file order.
-        entries: Vec<IndexEntry>,
-        /// Samples the writer could not keep up with.
-        dropped: u64,
-    },
+/// Which format a recording was read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Format {
+    /// MCAP, this release's format.
+    Mcap,
+    /// The stream format of earlier releases, read for this release only.
+    Legacy,
 }
 
 /// A recording read back.
@@ -237,20 +256,21 @@ pub struct Recording {
     pub topics: Vec<String>,
     /// The prefix they were recorded on.
     pub prefix: String,
-    /// (topic index, t_ns, payload) in order.
+    /// (topic index, t_ns since the recording's start, payload) in file order.
     pub samples: Vec<(u16, u64, Payload)>,
-    /// Each sample's byte offset in the file.
-    pub offsets: Vec<u64>,
-    /// Whether the recording ended cleanly (with its index).
+    /// Whether the recording ended cleanly (an MCAP summary, or the old index).
     pub complete: bool,
     /// Samples dropped while recording (known only from a complete recording).
     pub dropped: u64,
+    /// The format it was read from.
+    pub format: Format,
 }
 
 impl Recording {
-    /// Reads `path`. A recording cut short reads up to its last whole sample; anything
-    /// else wrong is an input error naming the file and the byte.
-    pub fn read(path: &Path) -> Result<Recording, RecordingError> {
+    /// Reads `path`. A recording cut short reads up to its last complete chunk (old
+    /// format: its last whole sample); anything else wrong is an input error naming the
+    /// file.
+    pub fn read(path: &std::path::Path) -> Result<Recording, RecordingError> {
         let bytes = std::fs::read(path).map_err(|e| RecordingError::Io {
             path: path.to_path_buf(),
             what: "cannot read",
@@ -260,165 +280,139 @@ impl Recording {
     }
 
     /// Decodes a recording's bytes (read from `path`, named in errors), as
-    /// [`Recording::read`] does.
-    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recording, RecordingError> {
-        let bad = |what: String| RecordingError::Malformed {
-            path: path.to_path_buf(),
-            what,
-        };
-        let mut at = check_stream_header(&RECORDING, bytes).map_err(|e| bad(e.to_string()))?;
-        let mut meta = None;
-        let mut samples = Vec::new();
-        let mut offsets = Vec::new();
-        let (mut complete, mut dropped) = (false, 0);
-        while at < bytes.len() {
-            let (record, used) = match decode_record::<Record>(&bytes[at..]) {
-                Ok(r) => r,
-                // Cut short: the writer was killed part way through this record.
-                Err(CodecError::Truncated { .. }) => break,
-                Err(e) => return Err(bad(format!("record at byte {at}: {e}"))),
-            };
-            match record {
-                Record::Meta { topics, prefix } if meta.is_none() => meta = Some((topics, prefix)),
-                Record::Meta { .. } => return Err(bad(format!("second header at byte {at}"))),
-                Record::Sample {
-                    topic,
-                    t_ns,
-                    payload,
-                } => {
-                    let known = meta
-                        .as_ref()
-                        .is_some_and(|(t, _): &(Vec<String>, String)| (topic as usize) < t.len());
-                    if !known {
-                        return Err(bad(format!(
-                            "sample at byte {at} names topic {topic}, which the header does not"
-                        )));
-                    }
-                    samples.push((topic, t_ns, *payload));
-                    offsets.push(at as u64);
-                }
-                Record::Index {
-                    entries,
-                    dropped: d,
-                } => {
-                    if entries.len() != samples.len() {
-                        return Err(bad(format!(
-                            "the index lists {} samples, the file holds {}",
-                            entries.len(),
-                            samples.len()
-                        )));
-                    }
-                    complete = true;
-                    dropped = d;
-                    at += used;
-                    if at != bytes.len() {
-                        return Err(bad(format!("{} bytes after the index", bytes.len() - at)));
-                    }
-                    break;
-                }
+    /// [`Recording::read`] does: MCAP, or the old format by its magic.
+    pub fn from_bytes(bytes: &[u8], path: &std::path::Path) -> Result<Recording, RecordingError> {
+        if bytes.starts_with(&legacy::RECORDING.magic) {
+            legacy::from_bytes(bytes, path)
+        } else {
+            read::from_bytes(bytes, path)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("vg-record-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        dir.join(name)
+    }
+
+    /// Frames and rings at 30 Hz of simulated time for `seconds`.
+    fn samples(seconds: u64) -> Vec<(u16, u64, Payload)> {
+        (0..30 * seconds)
+            .flat_map(|k| {
+                let t = k * 1_000_000_000 / 30;
+                let mut h = Header::new(k, t);
+                h.push_hop_cpu(vg_interfaces::StageId::Sim, t, t + 10, 7);
+                let pixels = (0..64 * 48)
+                    .map(|i| ((i * 7 + k as usize) % 251) as u8)
+                    .collect();
+                let samples = (0..72)
+                    .map(|j| (j as f32 * 0.37 + k as f32).sin() / 3.0)
+                    .collect();
+                [
+                    (
+                        0,
+                        t,
+                        Payload::Frame {
+                            header: h,
+                            width: 64,
+                            height: 48,
+                            pixels,
+                        },
+                    ),
+                    (1, t, Payload::Ring { header: h, samples }),
+                ]
+            })
+            .collect()
+    }
+
+    fn topics() -> Vec<String> {
+        vec!["camera/frame".into(), "vision/ring".into()]
+    }
+
+    #[test]
+    fn an_mcap_recording_reads_back_every_sample_exactly() {
+        let path = scratch("whole.mcap");
+        let all = samples(3);
+        let mut w = Writer::create(&path, &topics(), "test", Clock::Sim).expect("create");
+        for (t, ns, p) in &all {
+            w.sample(*t, *ns, p).expect("sample");
+        }
+        assert_eq!(w.counts()["camera/frame"], 90);
+        assert_eq!(w.counts()["camera/frame/header"], 90);
+        w.finish(4).expect("finish");
+        let r = Recording::read(&path).expect("reads");
+        assert!(r.complete);
+        assert_eq!(
+            (r.format, r.dropped, r.prefix.as_str()),
+            (Format::Mcap, 4, "test")
+        );
+        assert_eq!(r.topics, topics());
+        assert_eq!(r.samples, all);
+        let i = info(&path).expect("info");
+        assert_eq!(
+            (i.messages, i.compression.as_str(), i.clock.as_str()),
+            (270, "zstd", "sim")
+        );
+        assert!(
+            (i.duration_s - 89.0 / 30.0).abs() < 1e-6,
+            "{}",
+            i.duration_s
+        );
+        let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
+    }
+
+    #[test]
+    fn a_recording_cut_short_reads_to_its_last_complete_chunk() {
+        let path = scratch("cut.mcap");
+        let all = samples(4);
+        let mut w = Writer::create(&path, &topics(), "test", Clock::Sim).expect("create");
+        for (t, ns, p) in &all {
+            w.sample(*t, *ns, p).expect("sample");
+        }
+        // What a kill -9 now would leave: the chunks finished so far, none of the summary.
+        let cut = std::fs::read(&path).expect("read");
+        w.finish(0).expect("finish");
+        let r = Recording::from_bytes(&cut, &path).expect("a cut recording reads");
+        assert!(!r.complete);
+        // Chunks are finished each second of log time: at most the last second is lost.
+        assert!(
+            r.samples.len() >= all.len() - 2 * 31,
+            "{} of {}",
+            r.samples.len(),
+            all.len()
+        );
+        assert_eq!(r.samples[..], all[..r.samples.len()]);
+        // Cut anywhere, it reads a prefix of what was written or refuses cleanly.
+        let whole = std::fs::read(&path).expect("read");
+        for n in (0..whole.len()).step_by(whole.len() / 97 + 1) {
+            if let Ok(r) = Recording::from_bytes(&whole[..n], &path) {
+                assert_eq!(r.samples[..], all[..r.samples.len()], "cut at {n}");
             }
-            at += used;
         }
-        let (topics, prefix) = meta.ok_or_else(|| bad("no header record".into()))?;
-        Ok(Recording {
-            topics,
-            prefix,
-            samples,
-            offsets,
-            complete,
-            dropped,
-        })
-    }
-}
-
-/// Writes a recording record by record. Each sample is flushed as it is written, so a
-/// writer killed part way loses at most the sample it was writing and the file reads up
-/// to it; [`Writer::finish`] appends the index, which marks a clean stop.
-pub struct Writer {
-    path: PathBuf,
-    out: BufWriter<File>,
-    written: u64,
-    index: Vec<IndexEntry>,
-}
-
-impl Writer {
-    /// Creates `path` (replacing it) and writes the stream header and the meta record.
-    pub fn create(path: &Path, topics: &[String], prefix: &str) -> Result<Writer, RecordingError> {
-        let file = File::create(path).map_err(|e| RecordingError::Io {
-            path: path.to_path_buf(),
-            what: "cannot create",
-            source: e,
-        })?;
-        let mut w = Writer {
-            path: path.to_path_buf(),
-            out: BufWriter::new(file),
-            written: 0,
-            index: Vec::new(),
-        };
-        let head = stream_header(&RECORDING);
-        w.write(&head)?;
-        w.put(&Record::Meta {
-            topics: topics.to_vec(),
-            prefix: prefix.to_owned(),
-        })?;
-        w.flush()?;
-        Ok(w)
+        let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
     }
 
-    fn write(&mut self, bytes: &[u8]) -> Result<u64, RecordingError> {
-        self.out.write_all(bytes).map_err(|e| self.io(e))?;
-        let at = self.written;
-        self.written += bytes.len() as u64;
-        Ok(at)
-    }
-
-    fn put(&mut self, r: &Record) -> Result<u64, RecordingError> {
-        let bytes = encode_record(r)?;
-        self.write(&bytes)
-    }
-
-    fn flush(&mut self) -> Result<(), RecordingError> {
-        self.out.flush().map_err(|e| self.io(e))
-    }
-
-    fn io(&self, e: std::io::Error) -> RecordingError {
-        RecordingError::Io {
-            path: self.path.clone(),
-            what: "cannot write",
-            source: e,
+    #[test]
+    fn the_old_format_reads_for_this_release() {
+        let path = scratch("old.rec");
+        let all = samples(1);
+        let mut w = legacy::Writer::create(&path, &topics(), "old").expect("create");
+        for (t, ns, p) in all.clone() {
+            w.sample(t, ns, p).expect("sample");
         }
-    }
-
-    /// Appends one sample of topic index `topic` that arrived `t_ns` after the start.
-    pub fn sample(
-        &mut self,
-        topic: u16,
-        t_ns: u64,
-        payload: Payload,
-    ) -> Result<(), RecordingError> {
-        let at = self.put(&Record::Sample {
-            topic,
-            t_ns,
-            payload: Box::new(payload),
-        })?;
-        self.flush()?;
-        self.index.push((at, topic, t_ns));
-        Ok(())
-    }
-
-    /// Bytes written so far.
-    pub fn bytes(&self) -> u64 {
-        self.written
-    }
-
-    /// Appends the index (with the count of samples `dropped` while recording) and
-    /// syncs the file; returns the bytes written in all.
-    pub fn finish(mut self, dropped: u64) -> Result<u64, RecordingError> {
-        let entries = std::mem::take(&mut self.index);
-        self.put(&Record::Index { entries, dropped })?;
-        self.flush()?;
-        let file = self.out.get_ref();
-        file.sync_all().map_err(|e| self.io(e))?;
-        Ok(self.written)
+        w.finish(0).expect("finish");
+        let r = Recording::read(&path).expect("reads");
+        assert_eq!((r.format, r.complete), (Format::Legacy, true));
+        assert_eq!(r.samples, all);
+        assert_eq!(info(&path).expect("info").format, Format::Legacy);
+        // Neither format: one clear refusal.
+        let not = Recording::from_bytes(b"hello", &path).expect_err("refused");
+        assert!(not.to_string().contains("not a recording"), "{not}");
+        let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
     }
 }

@@ -1,16 +1,22 @@
-//! `vg record` and `vg replay`: the bus side. The file is [`vg_record`]'s container; a
+//! `vg record` and `vg replay`: the bus side. The file is [`vg_record`]'s MCAP; a
 //! recording that cannot be read is an input error.
 //!
 //! The recorder's subscriber loop only copies samples into a bounded crossbeam channel;
-//! a writer thread encodes and writes them, so a slow disk never holds a sample in
-//! shared memory (if the writer falls behind by the whole channel, samples are counted as
-//! dropped rather than waited for).
+//! a writer thread encodes, compresses and writes them, so a slow disk never holds a
+//! sample in shared memory (if the writer falls behind by the whole channel, samples are
+//! counted as dropped rather than waited for).
+//!
+//! Log times are the simulator's when one publishes `sim/pose` (lockstep or realtime;
+//! `--clock auto`), else the wall clock: a sample of frame k takes the simulated time of
+//! pose k (the simulator publishes frame k just before pose k, so a frame a step ahead of
+//! the last pose seen is placed one frame period on).
 //!
 //! Replay republishes the samples of the chosen topics at their recorded pace divided by
 //! `--speed`, each with its recorded sequence number and a fresh header (capture time
 //! now, one `replay` hop), so that downstream stages see a live source.
 
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
@@ -22,7 +28,7 @@ use vg_interfaces::messages::{
 use vg_interfaces::topics::{self, Topic};
 use vg_interfaces::{Header, StageId, monotonic_ns};
 use vg_node::bus::{Bus, Publisher, wait_timeout};
-use vg_record::{Payload, Recordable, Recording, Writer};
+use vg_record::{Clock, Format, Payload, Recordable, Recording, Writer};
 
 use crate::error::input;
 
@@ -104,6 +110,9 @@ plain!(TrialReport, Trial);
 const QUEUE: usize = 1024;
 
 fn parse_topics(list: &str) -> Result<Vec<String>> {
+    if list.trim() == "all" {
+        return Ok(topics::topic_names().map(str::to_owned).collect());
+    }
     let names: Vec<String> = list
         .split(',')
         .map(|t| t.trim().to_owned())
@@ -167,10 +176,76 @@ fn open_tap(bus: &Bus, name: &str) -> Result<Box<dyn Tap>> {
     )
 }
 
+/// Which clock `vg record` stamps log times with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClockChoice {
+    /// The simulator's when one publishes sim/pose at the start, else the wall clock.
+    Auto,
+    /// The simulator's time (sim/pose).
+    Sim,
+    /// The wall clock.
+    Wall,
+}
+
+/// Simulated time by frame, learnt from `sim/pose`.
+#[derive(Debug, Default)]
+struct SimTime {
+    /// (seq, ns) of recent poses.
+    known: BTreeMap<u64, u64>,
+    /// Simulated ns between consecutive frames, once two poses were seen.
+    period_ns: Option<u64>,
+}
+
+/// Poses remembered for samples that arrive late.
+const SIM_TIME_KEPT: usize = 512;
+
+impl SimTime {
+    fn pose(&mut self, p: &SimPose) {
+        let ns = (p.sim_time_s.max(0.0) * 1e9).round() as u64;
+        if let Some((&s0, &t0)) = self.known.range(..p.header.seq).next_back()
+            && let Some(dt) = ns.checked_sub(t0)
+            && let Some(period) = dt.checked_div(p.header.seq - s0)
+        {
+            self.period_ns = Some(period);
+        }
+        self.known.insert(p.header.seq, ns);
+        while self.known.len() > SIM_TIME_KEPT {
+            self.known.pop_first();
+        }
+    }
+
+    /// The simulated time of a sample of frame `seq`: its pose's, or placed between the
+    /// nearest poses known (a frame published just ahead of its pose, or one taken from
+    /// a subscriber's backlog after later poses), frame periods apart.
+    fn at(&self, seq: u64) -> u64 {
+        if let Some(&t) = self.known.get(&seq) {
+            return t;
+        }
+        let below = self.known.range(..seq).next_back();
+        let above = self.known.range(seq..).next();
+        match (below, above, self.period_ns) {
+            (Some((&s0, &t0)), Some((&s1, &t1)), _) => {
+                t0 + (t1.saturating_sub(t0)) * (seq - s0) / (s1 - s0)
+            }
+            (Some((&s0, &t0)), None, Some(p)) => t0 + (seq - s0) * p,
+            (None, Some((&s1, &t1)), Some(p)) => t1.saturating_sub((s1 - seq) * p),
+            (Some((_, &t)), None, None) | (None, Some((_, &t)), None) => t,
+            (None, None, _) => 0,
+        }
+    }
+}
+
 /// What `vg record` did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RecordSummary {
-    /// Samples written.
+    /// The file written.
+    pub file: PathBuf,
+    /// Samples written, by recorded topic (as the bus spells it).
+    pub topics: BTreeMap<String, u64>,
+    /// Messages written, by MCAP channel (the topics, the frame headers, the viewer's
+    /// channels).
+    pub channels: BTreeMap<String, u64>,
+    /// Samples written in all.
     pub samples: u64,
     /// Samples dropped because the writer fell behind.
     pub dropped: u64,
@@ -178,6 +253,12 @@ pub struct RecordSummary {
     pub rejected: u64,
     /// Bytes written.
     pub bytes: u64,
+    /// The samples' raw size: each one's header and the bytes it uses.
+    pub raw_bytes: u64,
+    /// `bytes / raw_bytes`.
+    pub ratio: f64,
+    /// The log times' clock: "sim" or "wall".
+    pub clock: &'static str,
     /// Seconds recorded.
     pub seconds: f64,
 }
@@ -189,32 +270,65 @@ pub fn record(
     topic_list: &str,
     prefix: &str,
     seconds: Option<f64>,
+    clock: ClockChoice,
     ready: &dyn Fn(),
 ) -> Result<RecordSummary> {
     let names = parse_topics(topic_list)?;
     if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
         return Err(input("--seconds must be a positive number"));
     }
-    let mut writer = Writer::create(path, &names, prefix).map_err(|e| input(e.to_string()))?;
     let bus = Bus::open(prefix, "record")?;
+    let sim_clock = match clock {
+        ClockChoice::Sim => true,
+        ClockChoice::Wall => false,
+        ClockChoice::Auto => bus
+            .topic_ports(&topics::SIM_POSE)?
+            .is_some_and(|(publishers, _)| publishers > 0),
+    };
+    let epoch_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let log_clock = if sim_clock {
+        Clock::Sim
+    } else {
+        Clock::Wall { epoch_ns }
+    };
+    let mut writer =
+        Writer::create(path, &names, prefix, log_clock).map_err(|e| input(e.to_string()))?;
     let taps: Vec<Box<dyn Tap>> = names
         .iter()
         .map(|n| open_tap(&bus, n))
         .collect::<Result<_>>()?;
+    // The simulator's clock, when sim/pose is not recorded itself.
+    let pose_name = topics::SIM_POSE.name;
+    let clock_tap: Option<Box<dyn Tap>> = if sim_clock && !names.iter().any(|n| n == pose_name) {
+        Some(open_tap(&bus, pose_name)?)
+    } else {
+        None
+    };
     let ws = bus.waitset()?;
-    let _guards: Vec<_> = taps.iter().map(|t| t.attach(&ws)).collect::<Result<_>>()?;
+    let _guards: Vec<_> = taps
+        .iter()
+        .chain(clock_tap.as_ref())
+        .map(|t| t.attach(&ws))
+        .collect::<Result<_>>()?;
+    // sim/pose first, so that a frame's pose is known when the frame is stamped.
+    let mut order: Vec<usize> = (0..taps.len()).collect();
+    order.sort_by_key(|&i| names[i] != pose_name);
 
     let (tx, rx) = crossbeam::channel::bounded::<(u16, u64, Payload)>(QUEUE);
     let writer = std::thread::spawn(move || -> Result<Writer> {
         for (topic, t_ns, payload) in rx {
-            writer.sample(topic, t_ns, payload)?;
+            writer.sample(topic, t_ns, &payload)?;
         }
         Ok(writer)
     });
     ready();
     let start = Instant::now();
     let t0 = monotonic_ns();
-    let (mut samples, mut dropped, mut rejected) = (0u64, 0u64, 0u64);
+    let mut sim = SimTime::default();
+    let mut counts = vec![0u64; names.len()];
+    let (mut dropped, mut rejected) = (0u64, 0u64);
     let end = seconds.map(|s| start + Duration::from_secs_f64(s));
     let mut failed = None;
     while end.is_none_or(|e| Instant::now() < e) {
@@ -226,11 +340,28 @@ pub fn record(
                 break;
             }
         }
-        for (i, t) in taps.iter().enumerate() {
-            let r = t.drain(&mut |p| {
-                let now = monotonic_ns().saturating_sub(t0);
-                match tx.try_send((i as u16, now, p)) {
-                    Ok(()) => samples += 1,
+        if let Some(t) = &clock_tap {
+            match t.drain(&mut |p| {
+                if let Payload::Pose(p) = &p {
+                    sim.pose(p);
+                }
+            }) {
+                Ok(n) => rejected += n,
+                Err(e) => failed = Some(e),
+            }
+        }
+        for &i in &order {
+            let r = taps[i].drain(&mut |p| {
+                if let Payload::Pose(pose) = &p {
+                    sim.pose(pose);
+                }
+                let t = if sim_clock {
+                    sim.at(p.header().seq)
+                } else {
+                    monotonic_ns().saturating_sub(t0)
+                };
+                match tx.try_send((i as u16, t, p)) {
+                    Ok(()) => counts[i] += 1,
                     Err(_) => dropped += 1,
                 }
             });
@@ -247,16 +378,30 @@ pub fn record(
     let writer = writer
         .join()
         .map_err(|_| anyhow!("the recording writer panicked"))??;
-    // The index last: a clean stop.
-    let bytes = writer.finish(dropped)?;
+    // The summary last: a clean stop.
+    let vg_record::Written {
+        bytes,
+        channels,
+        raw_bytes,
+    } = writer.finish(dropped)?;
     if let Some(e) = failed {
         return Err(e);
     }
     Ok(RecordSummary {
-        samples,
+        file: path.to_path_buf(),
+        topics: names.iter().cloned().zip(counts.iter().copied()).collect(),
+        channels,
+        samples: counts.iter().sum(),
         dropped,
         rejected: rejected + taps.iter().map(|t| t.refused()).sum::<u64>(),
         bytes,
+        raw_bytes,
+        ratio: if raw_bytes > 0 {
+            bytes as f64 / raw_bytes as f64
+        } else {
+            0.0
+        },
+        clock: if sim_clock { "sim" } else { "wall" },
         seconds: start.elapsed().as_secs_f64(),
     })
 }
@@ -337,6 +482,8 @@ pub struct ReplaySummary {
     pub seconds: f64,
     /// Whether the recording ended cleanly.
     pub complete: bool,
+    /// The file's format: "mcap", or "legacy" (read for this release only).
+    pub format: Format,
 }
 
 /// Replays `path` onto deployment `prefix` at `speed` × the recorded pace, publishing
@@ -356,6 +503,12 @@ pub fn replay(
         return Err(input("--speed must be a positive number"));
     }
     let rec = Recording::read(path).map_err(|e| input(e.to_string()))?;
+    if rec.format == Format::Legacy {
+        eprintln!(
+            "vg replay: {} is in the old viewgraph format, read by this release only; record it again as MCAP",
+            path.display()
+        );
+    }
     let wanted: Vec<bool> = match only {
         Some(list) => {
             let names = parse_topics(list)?;
@@ -440,5 +593,44 @@ pub fn replay(
         samples: n,
         seconds: start.elapsed().as_secs_f64(),
         complete: rec.complete,
+        format: rec.format,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(seq: u64, t_s: f64) -> SimPose {
+        let mut p = base_pose();
+        p.header = Header::new(seq, 0);
+        p.sim_time_s = t_s;
+        p
+    }
+
+    fn base_pose() -> SimPose {
+        SimPose {
+            header: Header::new(0, 0),
+            x_m: 0.5,
+            y_m: 0.5,
+            heading_rad: 0.0,
+            sim_time_s: 0.0,
+            collided: 0,
+            reserved: [0; 7],
+        }
+    }
+
+    #[test]
+    fn samples_take_the_simulated_time_of_their_frame() {
+        let mut sim = SimTime::default();
+        assert_eq!(sim.at(3), 0, "nothing known yet");
+        sim.pose(&pose(10, 1.0));
+        assert_eq!(sim.at(11), 1_000_000_000, "one pose: no period yet");
+        sim.pose(&pose(12, 1.2));
+        assert_eq!(sim.at(12), 1_200_000_000);
+        assert_eq!(sim.at(11), 1_100_000_000, "between two poses");
+        assert_eq!(sim.at(13), 1_300_000_000, "a frame ahead of its pose");
+        assert_eq!(sim.at(8), 800_000_000, "a frame from a backlog");
+        assert_eq!(sim.at(0), 0, "never before the start");
+    }
 }

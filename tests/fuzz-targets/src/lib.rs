@@ -200,7 +200,12 @@ pub fn fix_checksums(target: Target, data: &mut [u8]) {
             let crc = crc32fast::hash(&data[FILE_HEADER_LEN..]);
             data[20..24].copy_from_slice(&crc.to_le_bytes());
         }
-        Target::Journal | Target::Recording => {
+        // The old recording format's records have CRCs of their own; MCAP's chunk CRCs
+        // are left for the fuzzer to meet (or not: a mismatch is a clean refusal too).
+        Target::Journal | Target::Recording
+            if target == Target::Journal
+                || data.starts_with(&vg_record::legacy::RECORDING.magic) =>
+        {
             let mut at = if target == Target::Recording {
                 STREAM_HEADER_LEN
             } else {
@@ -313,31 +318,43 @@ pub fn seeds(target: Target) -> Vec<Vec<u8>> {
         }
         Target::Recording => {
             use vg_interfaces::Header;
-            use vg_record::{Payload, Writer};
-            let f = Scratch::new("recording.rec");
+            use vg_record::{Clock, Payload, Writer, legacy};
             let topics = [
                 vg_interfaces::topics::CAMERA_FRAME.name.to_owned(),
                 vg_interfaces::topics::VISION_RING.name.to_owned(),
             ];
-            let mut w = Writer::create(&f.0, &topics, "fuzz").expect("a recording");
-            for k in 0..3u64 {
-                let frame = Payload::Frame {
-                    header: Header::new(k, 1000 * k),
-                    width: 8,
-                    height: 6,
-                    pixels: (0..48u8).map(|i| i * 5 + k as u8).collect(),
-                };
-                w.sample(0, 1000 * k, frame).expect("a frame");
-                let ring = Payload::Ring {
-                    header: Header::new(k, 1000 * k + 10),
-                    samples: ring(k as u32),
-                };
-                w.sample(1, 1000 * k + 10, ring).expect("a ring");
+            let samples: Vec<(u16, u64, Payload)> = (0..3u64)
+                .flat_map(|k| {
+                    let frame = Payload::Frame {
+                        header: Header::new(k, 1000 * k),
+                        width: 8,
+                        height: 6,
+                        pixels: (0..48u8).map(|i| i * 5 + k as u8).collect(),
+                    };
+                    let ring = Payload::Ring {
+                        header: Header::new(k, 1000 * k + 10),
+                        samples: ring(k as u32),
+                    };
+                    [(0, 1000 * k, frame), (1, 1000 * k + 10, ring)]
+                })
+                .collect();
+            // MCAP, whole and cut short.
+            let f = Scratch::new("recording.mcap");
+            let mut w = Writer::create(&f.0, &topics, "fuzz", Clock::Sim).expect("a recording");
+            for (t, ns, p) in &samples {
+                w.sample(*t, *ns, p).expect("a sample");
             }
-            w.finish(0).expect("the index");
+            w.finish(0).expect("the summary");
             let whole = f.bytes();
             let cut = whole[..whole.len() * 2 / 3].to_vec();
-            vec![whole, cut]
+            // The old format, read for this release.
+            let f = Scratch::new("recording.rec");
+            let mut w = legacy::Writer::create(&f.0, &topics, "fuzz").expect("a recording");
+            for (t, ns, p) in samples {
+                w.sample(t, ns, p).expect("a sample");
+            }
+            w.finish(0).expect("the index");
+            vec![whole, cut, f.bytes()]
         }
         Target::Khepera => {
             use vg_driver_khepera::protocol::{Command, Reply};

@@ -31,21 +31,44 @@ pub struct TraceArgs {
 
 /// The flags of `vg record`.
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct RecordArgs {
-    /// The recording file (created or replaced).
-    pub file: PathBuf,
-    /// Topics, comma-separated, e.g. camera/frame,vision/ring.
-    #[arg(long)]
-    pub topics: String,
+    /// `vg record info F.mcap`.
+    #[command(subcommand)]
+    pub command: Option<RecordCommand>,
+    /// The recording file, MCAP (created or replaced; name it F.mcap).
+    #[arg(required = true)]
+    pub file: Option<PathBuf>,
+    /// Topics, comma-separated, e.g. camera/frame,vision/ring; `all` for every topic.
+    #[arg(long, required = true)]
+    pub topics: Option<String>,
     /// Service-name prefix of the deployment (default vg-$USER).
     #[arg(long)]
     pub prefix: Option<String>,
     /// Stop after this many seconds.
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// Log times: the simulator's (sim/pose), the wall clock, or auto (the simulator's
+    /// when one is running at the start).
+    #[arg(long, value_enum, default_value_t = crate::record::ClockChoice::Auto)]
+    pub clock: crate::record::ClockChoice,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `vg record`'s subcommands.
+#[derive(Debug, Subcommand)]
+pub enum RecordCommand {
+    /// What a recording holds: channels, schemas, message counts, duration (as `ros2 bag
+    /// info`).
+    Info {
+        /// The recording.
+        file: PathBuf,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// The flags of `vg replay`.
@@ -235,9 +258,14 @@ pub fn trace(a: TraceArgs) -> Result<()> {
 
 /// `vg record`.
 pub fn record(a: RecordArgs) -> Result<()> {
+    if let Some(RecordCommand::Info { file, json }) = a.command {
+        return record_info(&file, json);
+    }
+    let (Some(file), Some(topics)) = (a.file, a.topics) else {
+        return Err(input("vg record: give the file and --topics"));
+    };
     let prefix = prefix_or_default(a.prefix);
-    let (file, topics) = (a.file, a.topics);
-    let r = crate::record::record(&file, &topics, &prefix, a.seconds, &|| {
+    let r = crate::record::record(&file, &topics, &prefix, a.seconds, a.clock, &|| {
         eprintln!(
             "vg record: recording {topics} of {prefix} into {}",
             file.display()
@@ -250,8 +278,8 @@ pub fn record(a: RecordArgs) -> Result<()> {
             String::new()
         };
         format!(
-            "{} samples ({} dropped{rejected}), {} bytes in {:.1} s",
-            r.samples, r.dropped, r.bytes, r.seconds
+            "{} samples ({} dropped{rejected}), {} bytes ({:.2} of their raw {} bytes) in {:.1} s, {} clock",
+            r.samples, r.dropped, r.bytes, r.ratio, r.raw_bytes, r.seconds, r.clock
         )
     })?;
     // Nothing recorded is a failure, not a result (the file is still a valid recording).
@@ -263,6 +291,57 @@ pub fn record(a: RecordArgs) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// `vg record info`.
+fn record_info(file: &std::path::Path, json: bool) -> Result<()> {
+    let info = vg_record::info(file).map_err(|e| input(e.to_string()))?;
+    if info.format == vg_record::Format::Legacy {
+        eprintln!(
+            "vg record info: {} is in the old viewgraph format, read by this release only; record it again as MCAP",
+            file.display()
+        );
+    }
+    report(json, &info, |i| {
+        let mut s = format!(
+            "File:              {}\nBytes:             {}\nFormat:            {}{}\nDeployment:        {}\nClock:             {}\nDuration:          {:.3} s\nStart:             {:.3} s\nEnd:               {:.3} s\nMessages:          {}\nChunks:            {} ({})\nDropped:           {}\nChannels:\n",
+            file.display(),
+            i.bytes,
+            match i.format {
+                vg_record::Format::Mcap => "MCAP",
+                vg_record::Format::Legacy => "old viewgraph format",
+            },
+            if i.complete { "" } else { ", cut short" },
+            i.prefix,
+            if i.clock.is_empty() { "-" } else { &i.clock },
+            i.duration_s,
+            i.start_ns as f64 / 1e9,
+            i.end_ns as f64 / 1e9,
+            i.messages,
+            i.chunks,
+            if i.compression.is_empty() {
+                "uncompressed"
+            } else {
+                &i.compression
+            },
+            i.dropped,
+        );
+        let width = i.channels.iter().map(|c| c.topic.len()).max().unwrap_or(0);
+        for c in &i.channels {
+            s.push_str(&format!(
+                "  {:width$}  {:>7} msgs  {} ({})\n",
+                c.topic, c.messages, c.schema, c.encoding
+            ));
+        }
+        for t in i
+            .topics
+            .iter()
+            .filter(|t| !i.channels.iter().any(|c| &c.topic == *t))
+        {
+            s.push_str(&format!("  {t:width$}  {:>7} msgs\n", 0));
+        }
+        s.trim_end().to_owned()
+    })
 }
 
 /// `vg replay`.

@@ -1,0 +1,399 @@
+//! What each channel of a recording holds, and how a [`Payload`] becomes its messages
+//! and back: the schemas, the JSON of our own messages, the Foxglove messages of the
+//! camera and of the derived viewer channels.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use foxglove::Encode;
+use foxglove::messages::{
+    Color, FrameTransform, LinePrimitive, Point3, Pose, PoseInFrame, Quaternion, RawImage,
+    SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+};
+use serde_json::Value;
+use vg_interfaces::Header;
+use vg_interfaces::messages::{GraphEventKind, SimPose};
+
+use crate::Payload;
+
+/// The camera's channel carries `foxglove.RawImage`; the frame's header goes beside it on
+/// this topic suffix.
+pub const HEADER_SUFFIX: &str = "/header";
+/// The schema of a frame's header.
+pub const HEADER_SCHEMA: &str = "vg.Header";
+/// The schema of the camera's images.
+pub const IMAGE_SCHEMA: &str = "foxglove.RawImage";
+/// Derived channels for the viewer.
+pub const VIZ_POSE: &str = "viz/pose";
+/// The robot's frame transform, world → robot.
+pub const VIZ_TF: &str = "viz/tf";
+/// The graph as a scene.
+pub const VIZ_GRAPH: &str = "viz/graph";
+
+/// The JSON schema name of each [`Payload`] variant kept as JSON.
+const JSON_TYPES: [(&str, &str); 10] = [
+    ("Ring", "vg.RingView"),
+    ("Goal", "vg.HomingGoal"),
+    ("Vector", "vg.HomingVector"),
+    ("Motion", "vg.MotionCommand"),
+    ("Sensors", "vg.SensorReading"),
+    ("Pose", "vg.SimPose"),
+    ("Event", "vg.GraphEvent"),
+    ("Command", "vg.GraphCommand"),
+    ("Trial", "vg.TrialReport"),
+    ("Diagnostics", "vg.Diagnostics"),
+];
+
+/// Whether `schema` names one of our JSON messages (or the frame header).
+pub fn is_ours(schema: &str) -> bool {
+    schema == HEADER_SCHEMA || JSON_TYPES.iter().any(|(_, s)| *s == schema)
+}
+
+/// A payload as the JSON value of its fields, with its schema's name. Floats go through
+/// `f64` (an `f32` widens exactly), so that every one reads back to the bit.
+pub fn to_json(p: &Payload) -> Result<(&'static str, Value), String> {
+    let v = serde_json::to_value(p).map_err(|e| e.to_string())?;
+    let Value::Object(outer) = v else {
+        return Err("a payload that is not a JSON object".into());
+    };
+    let (variant, inner) = outer
+        .into_iter()
+        .next()
+        .ok_or("an empty payload".to_owned())?;
+    let schema = JSON_TYPES
+        .iter()
+        .find(|(v, _)| *v == variant)
+        .map(|(_, s)| *s)
+        .ok_or_else(|| format!("{variant} is not kept as JSON"))?;
+    Ok((schema, inner))
+}
+
+/// The payload of a JSON message of `schema`.
+pub fn from_json(schema: &str, bytes: &[u8]) -> Result<Payload, String> {
+    let variant = JSON_TYPES
+        .iter()
+        .find(|(_, s)| *s == schema)
+        .map(|(v, _)| *v)
+        .ok_or_else(|| format!("unknown schema {schema}"))?;
+    let inner: Value = serde_json::from_slice(bytes).map_err(|e| e.to_string())?;
+    let mut outer = serde_json::Map::new();
+    outer.insert(variant.to_owned(), inner);
+    serde_json::from_value(Value::Object(outer)).map_err(|e| e.to_string())
+}
+
+/// A frame header as JSON.
+pub fn header_json(h: &Header) -> Result<Vec<u8>, String> {
+    serde_json::to_vec(h).map_err(|e| e.to_string())
+}
+
+/// A frame header from its JSON.
+pub fn header_from_json(bytes: &[u8]) -> Result<Header, String> {
+    serde_json::from_slice(bytes).map_err(|e| e.to_string())
+}
+
+/// The JSON schema of a value's shape (draft 2020-12): objects by their properties,
+/// arrays by their first item, numbers as integers or not as serde wrote them.
+pub fn schema_of(v: &Value) -> Value {
+    match v {
+        Value::Null => serde_json::json!({"type": "null"}),
+        Value::Bool(_) => serde_json::json!({"type": "boolean"}),
+        Value::Number(n) if n.is_f64() => serde_json::json!({"type": "number"}),
+        Value::Number(_) => serde_json::json!({"type": "integer"}),
+        Value::String(_) => serde_json::json!({"type": "string"}),
+        Value::Array(a) => match a.first() {
+            Some(first) => serde_json::json!({"type": "array", "items": schema_of(first)}),
+            None => serde_json::json!({"type": "array"}),
+        },
+        Value::Object(m) => {
+            let props: serde_json::Map<String, Value> =
+                m.iter().map(|(k, v)| (k.clone(), schema_of(v))).collect();
+            serde_json::json!({"type": "object", "properties": props})
+        }
+    }
+}
+
+/// The JSON schema document of a message named `name` shaped as `v`.
+pub fn schema_document(name: &str, v: &Value) -> Vec<u8> {
+    let mut s = schema_of(v);
+    if let Value::Object(m) = &mut s {
+        m.insert(
+            "$schema".into(),
+            "https://json-schema.org/draft/2020-12/schema".into(),
+        );
+        m.insert("title".into(), name.into());
+    }
+    s.to_string().into_bytes()
+}
+
+/// A log time (ns) as a Foxglove timestamp.
+pub fn stamp(ns: u64) -> Timestamp {
+    Timestamp::new(
+        u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX),
+        (ns % 1_000_000_000) as u32,
+    )
+}
+
+/// A camera frame as `foxglove.RawImage`, encoded.
+pub fn image_message(
+    width: u32,
+    height: u32,
+    pixels: &[u8],
+    log_ns: u64,
+) -> Result<Vec<u8>, String> {
+    let image = RawImage {
+        timestamp: Some(stamp(log_ns)),
+        frame_id: "camera".into(),
+        width,
+        height,
+        encoding: "mono8".into(),
+        step: width,
+        data: pixels.to_vec().into(),
+    };
+    encode(&image)
+}
+
+/// Any Foxglove message, encoded.
+pub fn encode<T: Encode>(m: &T) -> Result<Vec<u8>, String> {
+    let mut buf = Vec::with_capacity(m.encoded_len().unwrap_or(64));
+    m.encode(&mut buf).map_err(|e| e.to_string())?;
+    Ok(buf)
+}
+
+/// A Foxglove schema: (name, encoding, data).
+pub fn foxglove_schema<T: Encode>() -> Option<(String, String, Vec<u8>)> {
+    T::get_schema().map(|s| (s.name, s.encoding, s.data.into_owned()))
+}
+
+/// The quaternion of a heading about z.
+fn yaw(heading_rad: f64) -> Quaternion {
+    let h = heading_rad / 2.0;
+    Quaternion {
+        x: 0.0,
+        y: 0.0,
+        z: h.sin(),
+        w: h.cos(),
+    }
+}
+
+/// The robot's pose in the world frame, for the viewer.
+pub fn pose_messages(p: &SimPose, log_ns: u64) -> (PoseInFrame, FrameTransform) {
+    let position = Vector3 {
+        x: p.x_m,
+        y: p.y_m,
+        z: 0.0,
+    };
+    let pose = PoseInFrame {
+        timestamp: Some(stamp(log_ns)),
+        frame_id: "world".into(),
+        pose: Some(Pose {
+            position: Some(position),
+            orientation: Some(yaw(p.heading_rad)),
+        }),
+    };
+    let tf = FrameTransform {
+        timestamp: Some(stamp(log_ns)),
+        parent_frame_id: "world".into(),
+        child_frame_id: "robot".into(),
+        translation: Some(position),
+        rotation: Some(yaw(p.heading_rad)),
+    };
+    (pose, tf)
+}
+
+/// The graph as the events so far describe it, placed where the robot stood when each
+/// node was added (or, without poses, on a sunflower layout), for `viz/graph`.
+#[derive(Debug, Default)]
+pub struct GraphScene {
+    nodes: BTreeMap<u64, [f64; 2]>,
+    links: BTreeSet<(u64, u64)>,
+    non_links: BTreeSet<(u64, u64)>,
+    /// Whether an event changed the scene since it was last drawn.
+    pub dirty: bool,
+}
+
+impl GraphScene {
+    /// Applies a graph event; `at` is the robot's last known position.
+    pub fn apply(&mut self, kind: u32, a: u64, b: u64, at: Option<[f64; 2]>) {
+        let pair = (a.min(b), a.max(b));
+        match GraphEventKind::from_u32(kind) {
+            Some(GraphEventKind::NodeAdded) | Some(GraphEventKind::NewComponent) => {
+                let n = self.nodes.len();
+                self.nodes
+                    .entry(a)
+                    .or_insert_with(|| at.unwrap_or_else(|| sunflower(n)));
+            }
+            Some(GraphEventKind::LinkAdded) => {
+                self.links.insert(pair);
+            }
+            Some(GraphEventKind::NonLink) => {
+                self.non_links.insert(pair);
+            }
+            _ => return,
+        }
+        self.dirty = true;
+    }
+
+    /// The scene: one entity `graph` in the world frame.
+    pub fn update(&mut self, log_ns: u64) -> SceneUpdate {
+        self.dirty = false;
+        let grey = Color {
+            r: 0.2,
+            g: 0.4,
+            b: 0.9,
+            a: 1.0,
+        };
+        let spheres = self
+            .nodes
+            .values()
+            .map(|p| SpherePrimitive {
+                pose: Some(Pose {
+                    position: Some(Vector3 {
+                        x: p[0],
+                        y: p[1],
+                        z: 0.0,
+                    }),
+                    orientation: Some(yaw(0.0)),
+                }),
+                size: Some(Vector3 {
+                    x: 0.02,
+                    y: 0.02,
+                    z: 0.02,
+                }),
+                color: Some(grey),
+            })
+            .collect();
+        let line = |set: &BTreeSet<(u64, u64)>, color: Color| LinePrimitive {
+            r#type: foxglove::messages::line_primitive::Type::LineList as i32,
+            pose: Some(Pose {
+                position: Some(Vector3::default()),
+                orientation: Some(yaw(0.0)),
+            }),
+            thickness: 0.004,
+            scale_invariant: false,
+            points: set
+                .iter()
+                .filter_map(|(a, b)| Some((self.nodes.get(a)?, self.nodes.get(b)?)))
+                .flat_map(|(p, q)| {
+                    [
+                        Point3 {
+                            x: p[0],
+                            y: p[1],
+                            z: 0.0,
+                        },
+                        Point3 {
+                            x: q[0],
+                            y: q[1],
+                            z: 0.0,
+                        },
+                    ]
+                })
+                .collect(),
+            color: Some(color),
+            colors: Vec::new(),
+            indices: Vec::new(),
+        };
+        let lines = vec![
+            line(
+                &self.links,
+                Color {
+                    r: 0.1,
+                    g: 0.6,
+                    b: 0.2,
+                    a: 1.0,
+                },
+            ),
+            line(
+                &self.non_links,
+                Color {
+                    r: 0.9,
+                    g: 0.1,
+                    b: 0.1,
+                    a: 0.6,
+                },
+            ),
+        ];
+        SceneUpdate {
+            deletions: Vec::new(),
+            entities: vec![SceneEntity {
+                timestamp: Some(stamp(log_ns)),
+                frame_id: "world".into(),
+                id: "graph".into(),
+                spheres,
+                lines,
+                ..SceneEntity::default()
+            }],
+        }
+    }
+}
+
+/// The n-th point of a sunflower spiral in the unit square's middle: nodes without a
+/// recorded pose still get a layout that spreads them.
+fn sunflower(n: usize) -> [f64; 2] {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let r = 0.03 * (n as f64).sqrt();
+    let a = golden * n as f64;
+    [0.5 + r * a.cos(), 0.5 + r * a.sin()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vg_interfaces::messages::{HomingVector, MotionCommand};
+
+    #[test]
+    fn json_payloads_read_back_to_the_bit() {
+        let mut h = Header::new(7, 123_456_789);
+        h.push_hop_cpu(vg_interfaces::StageId::Homing, 5, 9, 3);
+        let samples: Vec<f32> = (0..500u32)
+            .map(|k| f32::from_bits(k.wrapping_mul(2_654_435_761) & 0x7f7f_ffff))
+            .chain([0.1, 1.0 / 3.0, f32::MIN_POSITIVE, f32::MAX, -0.0, 1e-40])
+            .collect();
+        for p in [
+            Payload::Ring {
+                header: h,
+                samples: samples.clone(),
+            },
+            Payload::Goal {
+                header: h,
+                goal_id: u64::MAX,
+                command: 2,
+                snapshot: samples,
+            },
+            Payload::Motion(MotionCommand::new(h, 0.1, -1.0 / 7.0)),
+            Payload::Vector(HomingVector {
+                direction_rad: -3.0e-7,
+                rho: 0.1,
+                ..HomingVector::inactive(h)
+            }),
+        ] {
+            let (schema, v) = to_json(&p).expect("JSON");
+            let bytes = serde_json::to_vec(&v).expect("bytes");
+            let back = from_json(schema, &bytes).expect("reads back");
+            let bits = |p: &Payload| match p {
+                Payload::Ring { samples, .. }
+                | Payload::Goal {
+                    snapshot: samples, ..
+                } => samples.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                _ => Vec::new(),
+            };
+            assert_eq!(bits(&back), bits(&p));
+            assert_eq!(back.header(), p.header());
+            assert_eq!(format!("{back:?}"), format!("{p:?}"));
+        }
+    }
+
+    #[test]
+    fn inferred_schemas_name_every_field() {
+        let p = Payload::Motion(MotionCommand::new(Header::new(1, 2), 0.5, 0.25));
+        let (name, v) = to_json(&p).expect("JSON");
+        let doc: Value = serde_json::from_slice(&schema_document(name, &v)).expect("JSON");
+        assert_eq!(doc["title"], "vg.MotionCommand");
+        assert_eq!(
+            doc["properties"]["header"]["properties"]["seq"]["type"],
+            "integer"
+        );
+        assert_eq!(
+            doc["properties"]["header"]["properties"]["hops"]["type"],
+            "array"
+        );
+    }
+}
