@@ -33,8 +33,11 @@ impl<T> Topic<T> {
     }
 }
 
-/// Most subscribers of one topic: the pipeline plus tools (trace, echo, recorder).
-pub const MAX_SUBSCRIBERS: usize = 8;
+/// Most subscribers of one topic: the pipeline's stages, each twice (a stage killed
+/// and restarted holds its old port until its dead node is cleaned up), plus the tools
+/// a user runs beside them — a viewer, a recorder, a trace, two echoes and a bridge to
+/// another host (a test holds every topic of the table to it).
+pub const MAX_SUBSCRIBERS: usize = 12;
 /// Most publishers of one topic: `diagnostics` has one per stage (five), plus a replay,
 /// the hostile-sample injector and a restarted process overlapping its old self.
 pub const MAX_PUBLISHERS: usize = 8;
@@ -109,23 +112,23 @@ topic_table! { $
     /// Grey camera images: camera driver → unwarp.
     CAMERA_FRAME: CameraFrame = "camera/frame", buffer 4, history 1,
         publishers ["vg-driver-sim", "vg-driver-v4l", "vg replay"],
-        subscribers ["vg-unwarp", "vg record", "vg topic"];
+        subscribers ["vg-unwarp", "vg view", "vg record", "vg topic"];
     /// Ring views: unwarp → homing, graph.
     VISION_RING: RingView = "vision/ring", buffer 8, history 1,
         publishers ["vg-unwarp", "vg replay"],
-        subscribers ["vg-homing", "vg-graph", "vg record", "vg topic"];
+        subscribers ["vg-homing", "vg-graph", "vg view", "vg record", "vg topic"];
     /// Homing targets: graph → homing.
     HOMING_GOAL: HomingGoal = "homing/goal", buffer 8, history 1,
         publishers ["vg-graph", "vg replay"],
-        subscribers ["vg-homing", "vg record", "vg topic"];
+        subscribers ["vg-homing", "vg view", "vg record", "vg topic"];
     /// Home vectors: homing → graph.
     HOMING_VECTOR: HomingVector = "homing/vector", buffer 8, history 1,
         publishers ["vg-homing", "vg replay"],
-        subscribers ["vg-graph", "vg record", "vg topic"];
+        subscribers ["vg-graph", "vg view", "vg record", "vg topic"];
     /// Wheel commands: graph → motor driver.
     ROBOT_MOTION: MotionCommand = "robot/motion", buffer 8, history 1,
         publishers ["vg-graph", "vg replay"],
-        subscribers ["vg-driver-sim", "vg-driver-khepera", "vg trace", "vg record", "vg topic"];
+        subscribers ["vg-driver-sim", "vg-driver-khepera", "vg trace", "vg view", "vg record", "vg topic"];
     /// Bumpers, IR and odometry: motor driver → graph.
     ROBOT_SENSORS: SensorReading = "robot/sensors", buffer 8, history 1,
         publishers ["vg-driver-sim", "vg-driver-khepera", "vg replay"],
@@ -133,11 +136,11 @@ topic_table! { $
     /// Ground truth: sim → tools (and vg-graph with --record-poses, for evaluation).
     SIM_POSE: SimPose = "sim/pose", buffer 8, history 1,
         publishers ["vg-driver-sim", "vg replay"],
-        subscribers ["vg-graph", "vg run", "vg record", "vg topic"];
+        subscribers ["vg-graph", "vg run", "vg view", "vg record", "vg topic"];
     /// Graph changes: graph → tools.
     GRAPH_EVENT: GraphEvent = "graph/event", buffer 64, history 16,
         publishers ["vg-graph", "vg replay"],
-        subscribers ["vg run", "vg record", "vg topic"];
+        subscribers ["vg run", "vg view", "vg record", "vg topic"];
     /// Trials after exploration (link test, navigation): tools → graph.
     GRAPH_COMMAND: GraphCommand = "graph/command", buffer 8, history 0,
         publishers ["vg run", "vg replay"],
@@ -145,7 +148,7 @@ topic_table! { $
     /// How trials stand: graph → tools.
     GRAPH_TRIAL: TrialReport = "graph/trial", buffer 16, history 0,
         publishers ["vg-graph", "vg replay"],
-        subscribers ["vg run", "vg record", "vg topic"];
+        subscribers ["vg run", "vg view", "vg record", "vg topic"];
     /// Per-process counters (frames, repeats, rejected and dropped samples, restarts):
     /// the services → tools.
     DIAGNOSTICS: Diagnostics = "diagnostics", buffer 16, history 4,
@@ -183,6 +186,25 @@ pub fn default_prefix() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_topic_has_room_for_its_stages_and_a_users_tools() {
+        // A viewer, a recorder, a trace, two echoes, a bridge.
+        const TOOLS: usize = 6;
+        for t in TABLE {
+            // The motor drivers are one or the other, never both.
+            let stages = t
+                .subscribers
+                .iter()
+                .filter(|s| !s.starts_with("vg ") && **s != "vg-driver-khepera")
+                .count();
+            assert!(
+                2 * stages + TOOLS <= MAX_SUBSCRIBERS,
+                "{}: {stages} stages (each maybe twice) and {TOOLS} tools exceed {MAX_SUBSCRIBERS}",
+                t.name
+            );
+        }
+    }
 
     #[test]
     fn the_visitor_and_the_table_agree() {

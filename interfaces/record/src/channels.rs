@@ -158,8 +158,11 @@ pub fn encode<T: Encode>(m: &T) -> Result<Vec<u8>, String> {
     Ok(buf)
 }
 
-/// A Foxglove schema: (name, encoding, data).
-pub fn foxglove_schema<T: Encode>() -> Option<(String, String, Vec<u8>)> {
+/// A schema as a channel needs it: (name, encoding, data).
+pub type SchemaParts = (String, String, Vec<u8>);
+
+/// A Foxglove message's schema.
+pub fn foxglove_schema<T: Encode>() -> Option<SchemaParts> {
     T::get_schema().map(|s| (s.name, s.encoding, s.data.into_owned()))
 }
 
@@ -197,6 +200,180 @@ pub fn pose_messages(p: &SimPose, log_ns: u64) -> (PoseInFrame, FrameTransform) 
         rotation: Some(yaw(p.heading_rad)),
     };
     (pose, tf)
+}
+
+/// How a message is encoded, and where its schema comes from.
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    /// A Foxglove message (protobuf), its schema from the SDK.
+    Foxglove(fn() -> Option<SchemaParts>),
+    /// JSON, its schema inferred from the message itself.
+    Json,
+}
+
+/// One message for one channel, as [`Translator::translate`] makes it: where it goes,
+/// its schema, its bytes. The MCAP writer and `vg view` both take these, so a recording
+/// and the live view hold the same channels.
+#[derive(Debug, Clone)]
+pub struct Out {
+    /// The channel's topic.
+    pub topic: String,
+    /// The schema's name (`foxglove.RawImage`, `vg.RingView`, …).
+    pub schema_name: &'static str,
+    kind: Kind,
+    /// The encoded message.
+    pub data: Vec<u8>,
+}
+
+impl Out {
+    fn foxglove<T: Encode>(topic: &str, name: &'static str, m: &T) -> Result<Out, String> {
+        Ok(Out {
+            topic: topic.to_owned(),
+            schema_name: name,
+            kind: Kind::Foxglove(foxglove_schema::<T>),
+            data: encode(m)?,
+        })
+    }
+
+    /// The messages' encoding: `protobuf` or `json`.
+    pub fn message_encoding(&self) -> &'static str {
+        match self.kind {
+            Kind::Foxglove(_) => "protobuf",
+            Kind::Json => "json",
+        }
+    }
+
+    /// The channel's schema: (name, encoding, data).
+    pub fn schema(&self) -> Result<SchemaParts, String> {
+        match self.kind {
+            Kind::Foxglove(f) => f().ok_or_else(|| format!("{} has no schema", self.schema_name)),
+            Kind::Json => {
+                let v: Value = serde_json::from_slice(&self.data).map_err(|e| e.to_string())?;
+                Ok((
+                    self.schema_name.to_owned(),
+                    "jsonschema".to_owned(),
+                    schema_document(self.schema_name, &v),
+                ))
+            }
+        }
+    }
+}
+
+/// Turns samples into channel messages: each sample exactly (the camera's frame as
+/// `foxglove.RawImage` with its header beside it, anything else as JSON), then what the
+/// viewer draws from it (`viz/pose`, `viz/tf` from a pose; `viz/graph` from graph
+/// events, at most every [`SCENE_EVERY_NS`]).
+#[derive(Debug, Default)]
+pub struct Translator {
+    scene: GraphScene,
+    last_position: Option<[f64; 2]>,
+    last_scene_ns: Option<u64>,
+    last_log_ns: u64,
+}
+
+/// The graph scene is redrawn at most this often (log time) while events come in.
+pub const SCENE_EVERY_NS: u64 = 500_000_000;
+
+impl Translator {
+    /// The messages of a sample of `topic` logged at `log_ns`: the exact ones first.
+    pub fn translate(&mut self, topic: &str, p: &Payload, log_ns: u64) -> Result<Vec<Out>, String> {
+        self.last_log_ns = self.last_log_ns.max(log_ns);
+        let mut out = Vec::with_capacity(3);
+        match p {
+            Payload::Frame {
+                header,
+                width,
+                height,
+                pixels,
+            } => {
+                out.push(Out {
+                    topic: format!("{topic}{HEADER_SUFFIX}"),
+                    schema_name: HEADER_SCHEMA,
+                    kind: Kind::Json,
+                    data: header_json(header)?,
+                });
+                out.push(Out {
+                    topic: topic.to_owned(),
+                    schema_name: IMAGE_SCHEMA,
+                    kind: Kind::Foxglove(foxglove_schema::<RawImage>),
+                    data: image_message(*width, *height, pixels, log_ns)?,
+                });
+            }
+            _ => {
+                let (schema, v) = to_json(p)?;
+                out.push(Out {
+                    topic: topic.to_owned(),
+                    schema_name: schema,
+                    kind: Kind::Json,
+                    data: serde_json::to_vec(&v).map_err(|e| e.to_string())?,
+                });
+            }
+        }
+        match p {
+            Payload::Pose(pose) => {
+                let (pose_m, tf) = pose_messages(pose, log_ns);
+                out.push(Out::foxglove(VIZ_POSE, "foxglove.PoseInFrame", &pose_m)?);
+                out.push(Out::foxglove(VIZ_TF, "foxglove.FrameTransform", &tf)?);
+                self.last_position = Some([pose.x_m, pose.y_m]);
+            }
+            Payload::Event(e) => {
+                self.scene
+                    .apply(e.kind, e.node_a, e.node_b, self.last_position);
+                let due = self
+                    .last_scene_ns
+                    .is_none_or(|t| log_ns.saturating_sub(t) >= SCENE_EVERY_NS);
+                if self.scene.dirty && due {
+                    out.push(self.scene_message(log_ns)?);
+                }
+            }
+            _ => {}
+        }
+        Ok(out)
+    }
+
+    /// The graph scene now, as a `viz/graph` message.
+    pub fn scene_message(&mut self, log_ns: u64) -> Result<Out, String> {
+        self.last_scene_ns = Some(log_ns);
+        let update = self.scene.update(log_ns);
+        Out::foxglove(VIZ_GRAPH, "foxglove.SceneUpdate", &update)
+    }
+
+    /// Whether any node is known (from events or [`Translator::preload`]).
+    pub fn has_graph(&self) -> bool {
+        !self.scene.nodes.is_empty()
+    }
+
+    /// The latest log time translated.
+    pub fn last_log_ns(&self) -> u64 {
+        self.last_log_ns
+    }
+
+    /// The last scene, if events changed it since it was drawn (at the last log time).
+    pub fn finish(&mut self) -> Result<Option<Out>, String> {
+        if self.scene.dirty {
+            let t = self.last_log_ns;
+            self.scene_message(t).map(Some)
+        } else {
+            Ok(None)
+        }
+    }
+
+    /// The graph known before the first event (a viewer started late loads graph.bin
+    /// and the journal): nodes at their recorded poses where they have one.
+    pub fn preload(&mut self, nodes: &[(u64, Option<[f64; 2]>)], edges: &[(u64, u64, bool)]) {
+        for (id, at) in nodes {
+            self.scene
+                .apply(GraphEventKind::NodeAdded as u32, *id, 0, *at);
+        }
+        for (a, b, link) in edges {
+            let kind = if *link {
+                GraphEventKind::LinkAdded
+            } else {
+                GraphEventKind::NonLink
+            };
+            self.scene.apply(kind as u32, *a, *b, None);
+        }
+    }
 }
 
 /// The graph as the events so far describe it, placed where the robot stood when each

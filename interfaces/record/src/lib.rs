@@ -45,7 +45,7 @@
 
 #![warn(missing_docs)]
 
-mod channels;
+pub mod channels;
 pub mod legacy;
 mod read;
 mod write;
@@ -331,7 +331,8 @@ mod tests {
     }
 
     fn topics() -> Vec<String> {
-        vec!["camera/frame".into(), "vision/ring".into()]
+        use vg_interfaces::topics::{CAMERA_FRAME, VISION_RING};
+        vec![CAMERA_FRAME.name.into(), VISION_RING.name.into()]
     }
 
     #[test]
@@ -342,8 +343,9 @@ mod tests {
         for (t, ns, p) in &all {
             w.sample(*t, *ns, p).expect("sample");
         }
-        assert_eq!(w.counts()["camera/frame"], 90);
-        assert_eq!(w.counts()["camera/frame/header"], 90);
+        let camera = vg_interfaces::topics::CAMERA_FRAME.name;
+        assert_eq!(w.counts()[camera], 90);
+        assert_eq!(w.counts()[&format!("{camera}/header")], 90);
         w.finish(4).expect("finish");
         let r = Recording::read(&path).expect("reads");
         assert!(r.complete);

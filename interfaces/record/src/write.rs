@@ -7,18 +7,13 @@ use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Metadata};
 
-use crate::channels::{
-    self, GraphScene, HEADER_SCHEMA, HEADER_SUFFIX, VIZ_GRAPH, VIZ_POSE, VIZ_TF,
-};
+use crate::channels::{Out, Translator};
 use crate::{Payload, RecordingError};
 
 /// The longest stretch of log time whose samples are held in an unfinished chunk: a
 /// recorder killed part way loses at most this much (and what it had not yet been
 /// handed).
 pub const FLUSH_EVERY_NS: u64 = 1_000_000_000;
-
-/// The graph scene is redrawn at most this often (log time) while events come in.
-const SCENE_EVERY_NS: u64 = 500_000_000;
 
 /// The name of the metadata record that says what was recorded.
 pub(crate) const META: &str = "viewgraph";
@@ -62,17 +57,10 @@ pub struct Writer {
     out: mcap::Writer<BufWriter<File>>,
     topics: Vec<String>,
     clock: Clock,
-    /// Each topic's channel, once it has one.
-    channels: Vec<Option<u16>>,
-    /// The frame-header channel of each topic that has one.
-    header_channels: Vec<Option<u16>>,
-    viz_pose: Option<(u16, u16)>,
-    viz_graph: Option<u16>,
-    scene: GraphScene,
-    last_position: Option<[f64; 2]>,
-    last_scene_ns: Option<u64>,
+    /// Each channel by topic, once it has one.
+    channels: BTreeMap<String, u16>,
+    translator: Translator,
     last_flush_ns: u64,
-    last_log_ns: u64,
     counts: BTreeMap<String, u64>,
     raw_bytes: u64,
 }
@@ -118,15 +106,9 @@ impl Writer {
             out,
             topics: topics.to_vec(),
             clock,
-            channels: vec![None; topics.len()],
-            header_channels: vec![None; topics.len()],
-            viz_pose: None,
-            viz_graph: None,
-            scene: GraphScene::default(),
-            last_position: None,
-            last_scene_ns: None,
+            channels: BTreeMap::new(),
+            translator: Translator::default(),
             last_flush_ns: 0,
-            last_log_ns: 0,
             counts: BTreeMap::new(),
             raw_bytes: 0,
         })
@@ -146,31 +128,24 @@ impl Writer {
         }
     }
 
-    /// Adds a channel `topic` with a schema (name, encoding, data).
-    fn channel(
-        &mut self,
-        topic: &str,
-        schema: (String, String, Vec<u8>),
-        message_encoding: &str,
-    ) -> Result<u16, RecordingError> {
-        let (name, encoding, data) = schema;
-        let schema = self
-            .out
-            .add_schema(&name, &encoding, &data)
-            .map_err(|e| self.fail(e))?;
-        self.out
-            .add_channel(schema, topic, message_encoding, &BTreeMap::new())
-            .map_err(|e| self.fail(e))
-    }
-
-    fn put(
-        &mut self,
-        channel: u16,
-        topic: &str,
-        seq: u64,
-        log_ns: u64,
-        data: &[u8],
-    ) -> Result<(), RecordingError> {
+    /// Writes one message, adding its channel (and schema) first if it is new.
+    fn put(&mut self, out: &Out, seq: u64, log_ns: u64) -> Result<(), RecordingError> {
+        let channel = match self.channels.get(&out.topic) {
+            Some(&c) => c,
+            None => {
+                let (name, encoding, data) = out.schema().map_err(|e| self.encoding(e))?;
+                let schema = self
+                    .out
+                    .add_schema(&name, &encoding, &data)
+                    .map_err(|e| self.fail(e))?;
+                let c = self
+                    .out
+                    .add_channel(schema, &out.topic, out.message_encoding(), &BTreeMap::new())
+                    .map_err(|e| self.fail(e))?;
+                self.channels.insert(out.topic.clone(), c);
+                c
+            }
+        };
         let header = MessageHeader {
             channel_id: channel,
             sequence: seq as u32,
@@ -178,9 +153,9 @@ impl Writer {
             publish_time: log_ns,
         };
         self.out
-            .write_to_known_channel(&header, data)
+            .write_to_known_channel(&header, &out.data)
             .map_err(|e| self.fail(e))?;
-        *self.counts.entry(topic.to_owned()).or_default() += 1;
+        *self.counts.entry(out.topic.clone()).or_default() += 1;
         Ok(())
     }
 
@@ -191,134 +166,24 @@ impl Writer {
         t_ns: u64,
         payload: &Payload,
     ) -> Result<(), RecordingError> {
-        let k = topic as usize;
         let name =
-            self.topics.get(k).cloned().ok_or_else(|| {
+            self.topics.get(topic as usize).cloned().ok_or_else(|| {
                 self.encoding(format!("topic #{topic} was not named at the start"))
             })?;
         let log_ns = self.clock.epoch_ns().saturating_add(t_ns);
         let seq = payload.header().seq;
-        self.last_log_ns = self.last_log_ns.max(log_ns);
-        match payload {
-            Payload::Frame {
-                header,
-                width,
-                height,
-                pixels,
-            } => {
-                let header_topic = format!("{name}{HEADER_SUFFIX}");
-                let header_bytes = channels::header_json(header).map_err(|e| self.encoding(e))?;
-                let hc = match self.header_channels[k] {
-                    Some(c) => c,
-                    None => {
-                        let v: serde_json::Value = serde_json::from_slice(&header_bytes)
-                            .map_err(|e| self.encoding(e.to_string()))?;
-                        let doc = channels::schema_document(HEADER_SCHEMA, &v);
-                        let c = self.channel(
-                            &header_topic,
-                            (HEADER_SCHEMA.into(), "jsonschema".into(), doc),
-                            "json",
-                        )?;
-                        self.header_channels[k] = Some(c);
-                        c
-                    }
-                };
-                self.put(hc, &header_topic, seq, log_ns, &header_bytes)?;
-                let c = match self.channels[k] {
-                    Some(c) => c,
-                    None => {
-                        let schema = channels::foxglove_schema::<foxglove::messages::RawImage>()
-                            .ok_or_else(|| self.encoding("RawImage has no schema".into()))?;
-                        let c = self.channel(&name, schema, "protobuf")?;
-                        self.channels[k] = Some(c);
-                        c
-                    }
-                };
-                let image = channels::image_message(*width, *height, pixels, log_ns)
-                    .map_err(|e| self.encoding(e))?;
-                self.put(c, &name, seq, log_ns, &image)?;
-            }
-            _ => {
-                let (schema, v) = channels::to_json(payload).map_err(|e| self.encoding(e))?;
-                let c = match self.channels[k] {
-                    Some(c) => c,
-                    None => {
-                        let doc = channels::schema_document(schema, &v);
-                        let c =
-                            self.channel(&name, (schema.into(), "jsonschema".into(), doc), "json")?;
-                        self.channels[k] = Some(c);
-                        c
-                    }
-                };
-                let bytes = serde_json::to_vec(&v).map_err(|e| self.encoding(e.to_string()))?;
-                self.put(c, &name, seq, log_ns, &bytes)?;
-            }
+        let outs = self
+            .translator
+            .translate(&name, payload, log_ns)
+            .map_err(|e| self.encoding(e))?;
+        for out in &outs {
+            self.put(out, seq, log_ns)?;
         }
         self.raw_bytes += payload.raw_len();
-        self.derive(payload, seq, log_ns)?;
         if log_ns.saturating_sub(self.last_flush_ns) >= FLUSH_EVERY_NS {
             self.out.flush().map_err(|e| self.fail(e))?;
             self.last_flush_ns = log_ns;
         }
-        Ok(())
-    }
-
-    /// The viewer's channels derived from `payload`.
-    fn derive(&mut self, payload: &Payload, seq: u64, log_ns: u64) -> Result<(), RecordingError> {
-        match payload {
-            Payload::Pose(p) => {
-                let (pose_c, tf_c) = match self.viz_pose {
-                    Some(c) => c,
-                    None => {
-                        let pose =
-                            channels::foxglove_schema::<foxglove::messages::PoseInFrame>()
-                                .ok_or_else(|| self.encoding("PoseInFrame has no schema".into()))?;
-                        let tf = channels::foxglove_schema::<foxglove::messages::FrameTransform>()
-                            .ok_or_else(|| self.encoding("FrameTransform has no schema".into()))?;
-                        let c = (
-                            self.channel(VIZ_POSE, pose, "protobuf")?,
-                            self.channel(VIZ_TF, tf, "protobuf")?,
-                        );
-                        self.viz_pose = Some(c);
-                        c
-                    }
-                };
-                let (pose, tf) = channels::pose_messages(p, log_ns);
-                let pose = channels::encode(&pose).map_err(|e| self.encoding(e))?;
-                let tf = channels::encode(&tf).map_err(|e| self.encoding(e))?;
-                self.put(pose_c, VIZ_POSE, seq, log_ns, &pose)?;
-                self.put(tf_c, VIZ_TF, seq, log_ns, &tf)?;
-                self.last_position = Some([p.x_m, p.y_m]);
-            }
-            Payload::Event(e) => {
-                self.scene
-                    .apply(e.kind, e.node_a, e.node_b, self.last_position);
-                let due = self
-                    .last_scene_ns
-                    .is_none_or(|t| log_ns.saturating_sub(t) >= SCENE_EVERY_NS);
-                if self.scene.dirty && due {
-                    self.draw_scene(seq, log_ns)?;
-                }
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-
-    fn draw_scene(&mut self, seq: u64, log_ns: u64) -> Result<(), RecordingError> {
-        let c = match self.viz_graph {
-            Some(c) => c,
-            None => {
-                let schema = channels::foxglove_schema::<foxglove::messages::SceneUpdate>()
-                    .ok_or_else(|| self.encoding("SceneUpdate has no schema".into()))?;
-                let c = self.channel(VIZ_GRAPH, schema, "protobuf")?;
-                self.viz_graph = Some(c);
-                c
-            }
-        };
-        let scene = channels::encode(&self.scene.update(log_ns)).map_err(|e| self.encoding(e))?;
-        self.put(c, VIZ_GRAPH, seq, log_ns, &scene)?;
-        self.last_scene_ns = Some(log_ns);
         Ok(())
     }
 
@@ -336,8 +201,9 @@ impl Writer {
     /// Draws the graph a last time if it changed, writes the count of samples `dropped`
     /// while recording and the summary, and syncs the file.
     pub fn finish(mut self, dropped: u64) -> Result<Written, RecordingError> {
-        if self.scene.dirty {
-            self.draw_scene(0, self.last_log_ns)?;
+        if let Some(scene) = self.translator.finish().map_err(|e| self.encoding(e))? {
+            let t = self.translator.last_log_ns();
+            self.put(&scene, 0, t)?;
         }
         self.out
             .write_metadata(&Metadata {

@@ -22,6 +22,7 @@ mod latency_plot;
 mod plot;
 mod record;
 mod topic_cmd;
+mod view;
 mod world_cmd;
 
 /// viewgraph: learn a view graph of an open environment from a 360° camera, and navigate
@@ -62,6 +63,9 @@ enum Command {
     Trace(cli::bus::TraceArgs),
     /// Records topics of the running bus into a file, until --seconds or Ctrl-C.
     Record(cli::bus::RecordArgs),
+    /// Serves the running deployment to Foxglove over its WebSocket protocol (open
+    /// Foxglove, "Open connection → Foxglove WebSocket", ws://127.0.0.1:8765).
+    View(cli::bus::ViewArgs),
     /// Republishes a recording with its original timing (or --speed times faster).
     Replay(cli::bus::ReplayArgs),
     /// Introspection of the running bus.
@@ -128,6 +132,7 @@ fn main() -> ExitCode {
         Command::Navigate(a) => cli::deploy::navigate(a),
         Command::Trace(a) => cli::bus::trace(a),
         Command::Record(a) => cli::bus::record(a),
+        Command::View(a) => cli::bus::view(a),
         Command::Replay(a) => cli::bus::replay(a),
         Command::Topic { command } => cli::bus::topic(command),
         Command::World { command } => world_cmd::run(command),

@@ -109,7 +109,7 @@ plain!(TrialReport, Trial);
 /// Samples queued between the subscriber loop and the writer.
 const QUEUE: usize = 1024;
 
-fn parse_topics(list: &str) -> Result<Vec<String>> {
+pub(crate) fn parse_topics(list: &str) -> Result<Vec<String>> {
     if list.trim() == "all" {
         return Ok(topics::topic_names().map(str::to_owned).collect());
     }
@@ -130,7 +130,7 @@ fn parse_topics(list: &str) -> Result<Vec<String>> {
 }
 
 /// A subscriber of one recorded topic, type erased.
-trait Tap {
+pub(crate) trait Tap {
     /// Hands every waiting sample to `out`; returns how many were malformed.
     fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<u64>;
     /// Samples the subscriber itself refused so far (another version, malformed).
@@ -168,7 +168,7 @@ fn tap<T: Recordable>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Tap>> {
     Ok(Box::new(bus.subscriber(topic)?))
 }
 
-fn open_tap(bus: &Bus, name: &str) -> Result<Box<dyn Tap>> {
+pub(crate) fn open_tap(bus: &Bus, name: &str) -> Result<Box<dyn Tap>> {
     vg_interfaces::with_topic!(
         name,
         |t| tap(bus, t),
@@ -195,6 +195,9 @@ struct SimTime {
     /// Simulated ns between consecutive frames, once two poses were seen.
     period_ns: Option<u64>,
 }
+
+/// How long samples wait at the start for the simulator's clock (two poses).
+const SIM_CLOCK_WAIT: Duration = Duration::from_secs(2);
 
 /// Poses remembered for samples that arrive late.
 const SIM_TIME_KEPT: usize = 512;
@@ -312,9 +315,6 @@ pub fn record(
         .chain(clock_tap.as_ref())
         .map(|t| t.attach(&ws))
         .collect::<Result<_>>()?;
-    // sim/pose first, so that a frame's pose is known when the frame is stamped.
-    let mut order: Vec<usize> = (0..taps.len()).collect();
-    order.sort_by_key(|&i| names[i] != pose_name);
 
     let (tx, rx) = crossbeam::channel::bounded::<(u16, u64, Payload)>(QUEUE);
     let writer = std::thread::spawn(move || -> Result<Writer> {
@@ -327,8 +327,22 @@ pub fn record(
     let start = Instant::now();
     let t0 = monotonic_ns();
     let mut sim = SimTime::default();
+    let mut pending: Vec<(usize, Payload)> = Vec::new();
     let mut counts = vec![0u64; names.len()];
     let (mut dropped, mut rejected) = (0u64, 0u64);
+    let mut stamp_and_send = |batch: &mut Vec<(usize, Payload)>, sim: &SimTime| {
+        for (i, p) in batch.drain(..) {
+            let t = if sim_clock {
+                sim.at(p.header().seq)
+            } else {
+                monotonic_ns().saturating_sub(t0)
+            };
+            match tx.try_send((i as u16, t, p)) {
+                Ok(()) => counts[i] += 1,
+                Err(_) => dropped += 1,
+            }
+        }
+    };
     let end = seconds.map(|s| start + Duration::from_secs_f64(s));
     let mut failed = None;
     while end.is_none_or(|e| Instant::now() < e) {
@@ -350,22 +364,9 @@ pub fn record(
                 Err(e) => failed = Some(e),
             }
         }
-        for &i in &order {
-            let r = taps[i].drain(&mut |p| {
-                if let Payload::Pose(pose) = &p {
-                    sim.pose(pose);
-                }
-                let t = if sim_clock {
-                    sim.at(p.header().seq)
-                } else {
-                    monotonic_ns().saturating_sub(t0)
-                };
-                match tx.try_send((i as u16, t, p)) {
-                    Ok(()) => counts[i] += 1,
-                    Err(_) => dropped += 1,
-                }
-            });
-            match r {
+        let mut batch: Vec<(usize, Payload)> = Vec::new();
+        for (i, tap) in taps.iter().enumerate() {
+            match tap.drain(&mut |p| batch.push((i, p))) {
                 Ok(n) => rejected += n,
                 Err(e) => failed = Some(e),
             }
@@ -373,7 +374,23 @@ pub fn record(
         if failed.is_some() {
             break;
         }
+        // Every pose of the batch first, so that its frames know their time.
+        for (_, p) in &batch {
+            if let Payload::Pose(pose) = p {
+                sim.pose(pose);
+            }
+        }
+        // Until two poses give the frame period, samples wait (a backlog taken at the
+        // start would otherwise be stamped before the clock is known).
+        if sim_clock && sim.period_ns.is_none() && start.elapsed() < SIM_CLOCK_WAIT {
+            pending.append(&mut batch);
+            continue;
+        }
+        pending.append(&mut batch);
+        stamp_and_send(&mut pending, &sim);
     }
+    // What waited for the clock goes too (stamped as well as it can be).
+    stamp_and_send(&mut pending, &sim);
     drop(tx);
     let writer = writer
         .join()

@@ -57,6 +57,31 @@ pub struct RecordArgs {
     pub json: bool,
 }
 
+/// The flags of `vg view`.
+#[derive(Debug, clap::Args)]
+pub struct ViewArgs {
+    /// Service-name prefix of the deployment (default vg-$USER).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Where to serve (loopback unless told otherwise; port 0 picks a free one).
+    #[arg(long, default_value = "127.0.0.1:8765")]
+    pub bind: std::net::SocketAddr,
+    /// The topics shown, comma-separated, or `all` (default: the camera, the ring, the
+    /// pose, the homing goal and vector, the motion, graph events and trials).
+    #[arg(long)]
+    pub topics: Option<String>,
+    /// The run folder (`--out` of `vg launch` or `vg run`): its graph.bin and journal are
+    /// drawn first, for a viewer started after exploration began.
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Print one JSON object on stdout when it stops.
+    #[arg(long)]
+    pub json: bool,
+}
+
 /// `vg record`'s subcommands.
 #[derive(Debug, Subcommand)]
 pub enum RecordCommand {
@@ -291,6 +316,27 @@ pub fn record(a: RecordArgs) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// `vg view`.
+pub fn view(a: ViewArgs) -> Result<()> {
+    let prefix = prefix_or_default(a.prefix);
+    let r = crate::view::view(
+        &prefix,
+        a.bind,
+        &a.topics.unwrap_or_else(crate::view::default_topics),
+        a.dir.as_deref(),
+        a.seconds,
+        &|addr| {
+            eprintln!(
+                "vg view: serving {prefix} on ws://{addr} (Foxglove: Open connection → Foxglove WebSocket)"
+            )
+        },
+    )?;
+    report(a.json, &r, |r| {
+        let n: u64 = r.channels.values().sum();
+        format!("{n} messages on {} channels served", r.channels.len())
+    })
 }
 
 /// `vg record info`.

@@ -1,0 +1,202 @@
+//! `vg view`: the running bus served over the Foxglove WebSocket protocol, so that
+//! Foxglove's app ("Open connection → Foxglove WebSocket") shows the robot live: the
+//! camera image, the ring, the pose (`viz/pose`, `viz/tf`), the graph growing
+//! (`viz/graph`; loaded from `graph.bin` and the journal first with `--dir`), the
+//! homing goal and vector — the same channels a recording holds, made by the same
+//! [`Translator`].
+//!
+//! The server is the Foxglove SDK's: each client has a bounded queue, and a client that
+//! does not keep up loses its oldest messages; nothing waits for it, so the viewer's
+//! subscriber loop — and the deployment behind it — never slows for a slow client.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Result, anyhow};
+use foxglove::{PartialMetadata, RawChannel, Schema};
+use serde::Serialize;
+use vg_node::bus::{Bus, wait_timeout};
+use vg_record::channels::{Out, Translator};
+
+use crate::error::input;
+use crate::record::{Tap, open_tap, parse_topics};
+
+/// Messages a client may have queued before its oldest are dropped.
+pub const CLIENT_BACKLOG: usize = 256;
+
+/// The graph scene is sent again this often, so that a client that subscribes while
+/// no event comes (before exploration, after it) still gets the graph.
+const SCENE_REPEAT: Duration = Duration::from_secs(1);
+
+/// The topics `vg view` serves unless told otherwise.
+pub fn default_topics() -> String {
+    use vg_interfaces::topics::{
+        CAMERA_FRAME, GRAPH_EVENT, GRAPH_TRIAL, HOMING_GOAL, HOMING_VECTOR, ROBOT_MOTION, SIM_POSE,
+        VISION_RING,
+    };
+    [
+        CAMERA_FRAME.name,
+        VISION_RING.name,
+        SIM_POSE.name,
+        HOMING_GOAL.name,
+        HOMING_VECTOR.name,
+        ROBOT_MOTION.name,
+        GRAPH_EVENT.name,
+        GRAPH_TRIAL.name,
+    ]
+    .join(",")
+}
+
+/// What `vg view` did when it stopped.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ViewSummary {
+    /// Where it served.
+    pub address: String,
+    /// Messages logged, by channel.
+    pub channels: BTreeMap<String, u64>,
+    /// Clients that connected at the end.
+    pub clients: usize,
+}
+
+/// The server's channels, added as their first message arrives.
+struct Channels {
+    ctx: Arc<foxglove::Context>,
+    open: BTreeMap<String, Arc<RawChannel>>,
+    counts: BTreeMap<String, u64>,
+}
+
+impl Channels {
+    fn log(&mut self, out: &Out, log_ns: u64) -> Result<()> {
+        let channel = match self.open.get(&out.topic) {
+            Some(c) => c.clone(),
+            None => {
+                let (name, encoding, data) = out.schema().map_err(|e| anyhow!(e))?;
+                let c = self
+                    .ctx
+                    .channel_builder(out.topic.clone())
+                    .message_encoding(out.message_encoding())
+                    .schema(Schema::new(name, encoding, data))
+                    .build_raw()?;
+                self.open.insert(out.topic.clone(), c.clone());
+                c
+            }
+        };
+        channel.log_with_meta(&out.data, PartialMetadata::with_log_time(log_ns));
+        *self.counts.entry(out.topic.clone()).or_default() += 1;
+        Ok(())
+    }
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// The graph of a run folder, for a viewer that starts after exploration began.
+fn preload(translator: &mut Translator, dir: &Path) -> Result<()> {
+    let g = vg_eval::labels::committed_graph(dir)?;
+    let nodes: Vec<(u64, Option<[f64; 2]>)> = g
+        .nodes()
+        .map(|n| (n.id, n.pose.map(|p| [p[0], p[1]])))
+        .collect();
+    let edges: Vec<(u64, u64, bool)> = g
+        .edges()
+        .map(|(a, b, k)| (*a, *b, *k == vg_graph::EdgeKind::Link))
+        .collect();
+    translator.preload(&nodes, &edges);
+    Ok(())
+}
+
+/// Serves `topic_list` of deployment `prefix` on `bind` until Ctrl-C or SIGTERM (or
+/// `seconds`); `ready` is told the address once clients can connect.
+pub fn view(
+    prefix: &str,
+    bind: SocketAddr,
+    topic_list: &str,
+    dir: Option<&Path>,
+    seconds: Option<f64>,
+    ready: &dyn Fn(SocketAddr),
+) -> Result<ViewSummary> {
+    let names = parse_topics(topic_list)?;
+    if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+        return Err(input("--seconds must be a positive number"));
+    }
+    let mut translator = Translator::default();
+    if let Some(dir) = dir {
+        preload(&mut translator, dir)?;
+    }
+    let ctx = foxglove::Context::new();
+    let server = ctx
+        .websocket_server()
+        .name(format!("viewgraph {prefix}"))
+        .bind(bind.ip().to_string(), bind.port())
+        .message_backlog_size(CLIENT_BACKLOG)
+        .start_blocking()
+        .map_err(|e| input(format!("cannot serve on {bind}: {e}")))?;
+    let address = SocketAddr::new(bind.ip(), server.port());
+    let mut channels = Channels {
+        ctx: ctx.clone(),
+        open: BTreeMap::new(),
+        counts: BTreeMap::new(),
+    };
+    let mut scene_sent: Option<std::time::Instant> = None;
+    let bus = Bus::open(prefix, "view")?;
+    let taps: Vec<Box<dyn Tap>> = names
+        .iter()
+        .map(|n| open_tap(&bus, n))
+        .collect::<Result<_>>()?;
+    let ws = bus.waitset()?;
+    let _guards: Vec<_> = taps.iter().map(|t| t.attach(&ws)).collect::<Result<_>>()?;
+    ready(address);
+    let end = seconds.map(|s| std::time::Instant::now() + Duration::from_secs_f64(s));
+    let mut failed = None;
+    while end.is_none_or(|e| std::time::Instant::now() < e) {
+        match wait_timeout(&ws, Duration::from_millis(100)) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(e) => {
+                failed = Some(anyhow!(e));
+                break;
+            }
+        }
+        for (name, tap) in names.iter().zip(&taps) {
+            let mut outs = Vec::new();
+            let drained = tap.drain(&mut |p| {
+                let now = unix_ns();
+                match translator.translate(name, &p, now) {
+                    Ok(o) => outs.extend(o.into_iter().map(|o| (o, now))),
+                    Err(e) => eprintln!("vg view: a sample of {name} not shown: {e}"),
+                }
+            });
+            if let Err(e) = drained {
+                failed = Some(e);
+            }
+            for (out, t) in &outs {
+                channels.log(out, *t)?;
+            }
+        }
+        if failed.is_some() {
+            break;
+        }
+        if translator.has_graph() && scene_sent.is_none_or(|t| t.elapsed() >= SCENE_REPEAT) {
+            let now = unix_ns();
+            let scene = translator.scene_message(now).map_err(|e| anyhow!(e))?;
+            channels.log(&scene, now)?;
+            scene_sent = Some(std::time::Instant::now());
+        }
+    }
+    let clients = server.client_count();
+    server.stop().wait_blocking();
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    Ok(ViewSummary {
+        address: address.to_string(),
+        channels: channels.counts,
+        clients,
+    })
+}
