@@ -60,13 +60,19 @@ fn malformed(path: &Path, what: String) -> RecordingError {
 
 /// The MCAP opcode of the footer record.
 const FOOTER_OPCODE: u8 = 0x02;
+/// The MCAP opcode of a chunk record.
+const CHUNK_OPCODE: u8 = 0x06;
+/// The most a chunk may claim uncompressed. The writer aims at 1 MiB a chunk (a chunk
+/// holds at least one message, a frame at most 300 KiB); the `mcap` reader allocates
+/// what a chunk claims before it decompresses, so a damaged claim is refused here.
+pub const MAX_CHUNK_BYTES: u64 = 16 << 20;
 
 /// Where the file's whole records end. MCAP frames every record as an opcode byte and a
 /// little-endian u64 length; a recorder killed part way leaves a last record that runs
 /// past the end — the chunk being written, whose length the writer fills in only when
 /// it finishes it. What comes before it is what the file holds; an error inside it is
 /// corruption, not a cut.
-fn whole_records_end(bytes: &[u8]) -> usize {
+fn whole_records_end(bytes: &[u8]) -> Result<usize, String> {
     let mut at = mcap::MAGIC.len();
     while let Some(head) = bytes.get(at..at + 9) {
         let mut len = [0u8; 8];
@@ -78,6 +84,10 @@ fn whole_records_end(bytes: &[u8]) -> usize {
         else {
             break;
         };
+        if head[0] == CHUNK_OPCODE {
+            check_chunk(&bytes[at + 9..end])
+                .map_err(|e| format!("corrupted: the chunk at byte {at}: {e}"))?;
+        }
         at = end;
         if head[0] == FOOTER_OPCODE {
             if bytes[at..] == *mcap::MAGIC {
@@ -86,7 +96,77 @@ fn whole_records_end(bytes: &[u8]) -> usize {
             break;
         }
     }
-    at
+    Ok(at)
+}
+
+/// Reads `n` little-endian bytes of `body` at `*at` as a u64, moving on.
+fn take(body: &[u8], at: &mut usize, n: usize) -> Result<u64, String> {
+    let b = body
+        .get(*at..*at + n)
+        .ok_or_else(|| "ends inside its header".to_owned())?;
+    *at += n;
+    let mut v = [0u8; 8];
+    v[..n].copy_from_slice(b);
+    Ok(u64::from_le_bytes(v))
+}
+
+/// Checks a chunk record's body before the `mcap` reader sees it: its uncompressed size
+/// within [`MAX_CHUNK_BYTES`], its records decompressing to exactly that size, and every
+/// record inside framed within it (the reader would allocate a damaged inner length).
+fn check_chunk(body: &[u8]) -> Result<(), String> {
+    let mut at = 16; // start and end time
+    let size = take(body, &mut at, 8)?;
+    if size > MAX_CHUNK_BYTES {
+        return Err(format!(
+            "claims {size} bytes uncompressed (at most {MAX_CHUNK_BYTES})"
+        ));
+    }
+    at += 4; // uncompressed CRC
+    let name_len = take(body, &mut at, 4)? as usize;
+    let compression = body
+        .get(at..at.saturating_add(name_len))
+        .ok_or_else(|| "ends inside its compression's name".to_owned())?;
+    at += name_len;
+    let records_len = take(body, &mut at, 8)?;
+    let records = usize::try_from(records_len)
+        .ok()
+        .and_then(|n| body.get(at..at.checked_add(n)?))
+        .ok_or_else(|| "its records run past it".to_owned())?;
+    let inner;
+    let data: &[u8] = match compression {
+        b"" => records,
+        b"zstd" => {
+            inner = zstd::bulk::decompress(records, size as usize)
+                .map_err(|e| format!("does not decompress: {e}"))?;
+            &inner
+        }
+        other => {
+            return Err(format!(
+                "compressed with {:?}, which this build does not read",
+                String::from_utf8_lossy(other)
+            ));
+        }
+    };
+    if data.len() as u64 != size {
+        return Err(format!(
+            "holds {} bytes, not the {size} it claims",
+            data.len()
+        ));
+    }
+    let mut at = 0;
+    while at < data.len() {
+        let mut len = [0u8; 8];
+        len.copy_from_slice(
+            data.get(at + 1..at + 9)
+                .ok_or_else(|| "ends inside a record's header".to_owned())?,
+        );
+        at = usize::try_from(u64::from_le_bytes(len))
+            .ok()
+            .and_then(|n| (at + 9).checked_add(n))
+            .filter(|&end| end <= data.len())
+            .ok_or_else(|| "a record inside it runs past its end".to_owned())?;
+    }
+    Ok(())
 }
 
 /// Whether an error of the MCAP reader means the (whole records of the) file end
@@ -109,7 +189,7 @@ fn check_magic(bytes: &[u8], path: &Path) -> Result<(), RecordingError> {
 /// Scans the records (chunks left compressed) for the metadata and the footer.
 fn outline(bytes: &[u8], path: &Path) -> Result<Outline, RecordingError> {
     let all = bytes;
-    let bytes = &bytes[..whole_records_end(bytes)];
+    let bytes = &bytes[..whole_records_end(bytes).map_err(|e| malformed(path, e))?];
     let mut o = Outline::default();
     let reader = mcap::read::LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
         .map_err(|e| malformed(path, format!("corrupted: {e}")))?;
@@ -143,7 +223,7 @@ fn messages(
     path: &Path,
     mut each: impl FnMut(mcap::Message<'static>) -> Result<(), RecordingError>,
 ) -> Result<(), RecordingError> {
-    let bytes = &bytes[..whole_records_end(bytes)];
+    let bytes = &bytes[..whole_records_end(bytes).map_err(|e| malformed(path, e))?];
     let stream = mcap::MessageStream::new_with_options(
         bytes,
         Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
