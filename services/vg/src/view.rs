@@ -111,20 +111,44 @@ fn preload(translator: &mut Translator, dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Lowers this thread's scheduling priority to `nice` (threads started after it, the
+/// server's among them, inherit it), so that on a loaded machine the loop's stages win
+/// the CPU over the viewer. Fails soft: a priority that cannot be set is said once.
+fn lower_priority(nice: i32) {
+    if nice == 0 {
+        return;
+    }
+    // SAFETY: setpriority takes plain integers and touches no memory of ours; `who` 0
+    // is the calling thread.
+    let r = unsafe { nix::libc::setpriority(nix::libc::PRIO_PROCESS, 0, nice) };
+    if r != 0 {
+        eprintln!(
+            "vg view: cannot take nice {nice} ({}); serving at normal priority",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 /// Serves `topic_list` of deployment `prefix` on `bind` until Ctrl-C or SIGTERM (or
-/// `seconds`); `ready` is told the address once clients can connect.
+/// `seconds`), at scheduling priority `nice`; `ready` is told the address once clients
+/// can connect.
 pub fn view(
     prefix: &str,
     bind: SocketAddr,
     topic_list: &str,
     dir: Option<&Path>,
     seconds: Option<f64>,
+    nice: i32,
     ready: &dyn Fn(SocketAddr),
 ) -> Result<ViewSummary> {
     let names = parse_topics(topic_list)?;
     if seconds.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
         return Err(input("--seconds must be a positive number"));
     }
+    if !(0..=19).contains(&nice) {
+        return Err(input("--nice must be 0 to 19"));
+    }
+    lower_priority(nice);
     let mut translator = Translator::default();
     if let Some(dir) = dir {
         preload(&mut translator, dir)?;

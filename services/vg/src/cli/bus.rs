@@ -77,6 +77,9 @@ pub struct ViewArgs {
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// Scheduling priority (nice, 0–19): the viewer yields the CPU to the loop's stages.
+    #[arg(long, default_value_t = 10)]
+    pub nice: i32,
     /// Print one JSON object on stdout when it stops.
     #[arg(long)]
     pub json: bool,
@@ -327,6 +330,7 @@ pub fn view(a: ViewArgs) -> Result<()> {
         &a.topics.unwrap_or_else(crate::view::default_topics),
         a.dir.as_deref(),
         a.seconds,
+        a.nice,
         &|addr| {
             eprintln!(
                 "vg view: serving {prefix} on ws://{addr} (Foxglove: Open connection → Foxglove WebSocket)"
