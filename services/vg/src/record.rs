@@ -226,12 +226,15 @@ impl SimTime {
         }
         let below = self.known.range(..seq).next_back();
         let above = self.known.range(seq..).next();
+        // Sequence numbers come from other processes: no product may overflow.
         match (below, above, self.period_ns) {
             (Some((&s0, &t0)), Some((&s1, &t1)), _) => {
-                t0 + (t1.saturating_sub(t0)) * (seq - s0) / (s1 - s0)
+                let span = u128::from(t1.saturating_sub(t0));
+                let part = span * u128::from(seq - s0) / u128::from(s1 - s0);
+                t0.saturating_add(u64::try_from(part).unwrap_or(u64::MAX))
             }
-            (Some((&s0, &t0)), None, Some(p)) => t0 + (seq - s0) * p,
-            (None, Some((&s1, &t1)), Some(p)) => t1.saturating_sub((s1 - seq) * p),
+            (Some((&s0, &t0)), None, Some(p)) => t0.saturating_add((seq - s0).saturating_mul(p)),
+            (None, Some((&s1, &t1)), Some(p)) => t1.saturating_sub((s1 - seq).saturating_mul(p)),
             (Some((_, &t)), None, None) | (None, Some((_, &t)), None) => t,
             (None, None, _) => 0,
         }
@@ -649,5 +652,7 @@ mod tests {
         assert_eq!(sim.at(13), 1_300_000_000, "a frame ahead of its pose");
         assert_eq!(sim.at(8), 800_000_000, "a frame from a backlog");
         assert_eq!(sim.at(0), 0, "never before the start");
+        // A sequence number from a hostile process overflows nothing.
+        assert_eq!(sim.at(u64::MAX), u64::MAX);
     }
 }
