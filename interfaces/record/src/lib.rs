@@ -343,10 +343,10 @@ mod tests {
         for (t, ns, p) in &all {
             w.sample(*t, *ns, p).expect("sample");
         }
+        let written = w.finish(4).expect("finish");
         let camera = vg_interfaces::topics::CAMERA_FRAME.name;
-        assert_eq!(w.counts()[camera], 90);
-        assert_eq!(w.counts()[&format!("{camera}/header")], 90);
-        w.finish(4).expect("finish");
+        assert_eq!(written.channels[camera], 90);
+        assert_eq!(written.channels[&format!("{camera}/header")], 90);
         let r = Recording::read(&path).expect("reads");
         assert!(r.complete);
         assert_eq!(

@@ -22,6 +22,8 @@ struct Outline {
     compression: Option<String>,
     /// Whether the records ran to the footer (a clean stop).
     footer: bool,
+    /// Where the whole records end (all of a complete file), chunks checked.
+    whole: usize,
 }
 
 impl Outline {
@@ -186,11 +188,16 @@ fn check_magic(bytes: &[u8], path: &Path) -> Result<(), RecordingError> {
     }
 }
 
-/// Scans the records (chunks left compressed) for the metadata and the footer.
+/// Finds the whole records (checking every chunk) and scans them, chunks left
+/// compressed, for the metadata and the footer.
 fn outline(bytes: &[u8], path: &Path) -> Result<Outline, RecordingError> {
     let all = bytes;
-    let bytes = &bytes[..whole_records_end(bytes).map_err(|e| malformed(path, e))?];
-    let mut o = Outline::default();
+    let whole = whole_records_end(bytes).map_err(|e| malformed(path, e))?;
+    let bytes = &bytes[..whole];
+    let mut o = Outline {
+        whole,
+        ..Outline::default()
+    };
     let reader = mcap::read::LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
         .map_err(|e| malformed(path, format!("corrupted: {e}")))?;
     for record in reader {
@@ -216,14 +223,13 @@ fn outline(bytes: &[u8], path: &Path) -> Result<Outline, RecordingError> {
     Ok(o)
 }
 
-/// Every message of the file in file order, as (topic, schema name, log time, sequence,
-/// data); stops quietly where a cut-short file ends.
+/// Every message of `bytes` — the whole records [`outline`] found — in file order;
+/// stops quietly where a cut-short file ends.
 fn messages(
     bytes: &[u8],
     path: &Path,
     mut each: impl FnMut(mcap::Message<'static>) -> Result<(), RecordingError>,
 ) -> Result<(), RecordingError> {
-    let bytes = &bytes[..whole_records_end(bytes).map_err(|e| malformed(path, e))?];
     let stream = mcap::MessageStream::new_with_options(
         bytes,
         Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
@@ -265,7 +271,7 @@ pub(crate) fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recording, Recordi
         };
         u16::try_from(k).map_err(|_| malformed(path, "more than 65 535 topics".into()))
     };
-    messages(bytes, path, |m| {
+    messages(&bytes[..o.whole], path, |m| {
         let schema = schema_name(&m);
         let topic = m.channel.topic.as_str();
         let bad = |what: String| {
@@ -427,7 +433,7 @@ pub fn info(path: &Path) -> Result<Info, RecordingError> {
     let o = outline(&bytes, path)?;
     let mut channels: Vec<ChannelInfo> = Vec::new();
     let (mut start, mut end, mut n) = (u64::MAX, 0u64, 0u64);
-    messages(&bytes, path, |m| {
+    messages(&bytes[..o.whole], path, |m| {
         let topic = &m.channel.topic;
         match channels.iter_mut().find(|c| &c.topic == topic) {
             Some(c) => c.messages += 1,

@@ -187,17 +187,6 @@ impl Writer {
         Ok(())
     }
 
-    /// Messages written so far, by channel topic (the recorded topics, the frame-header
-    /// channel and the viewer's channels).
-    pub fn counts(&self) -> &BTreeMap<String, u64> {
-        &self.counts
-    }
-
-    /// The raw size of the samples written so far ([`Payload::raw_len`]).
-    pub fn raw_bytes(&self) -> u64 {
-        self.raw_bytes
-    }
-
     /// Draws the graph a last time if it changed, writes the count of samples `dropped`
     /// while recording and the summary, and syncs the file.
     pub fn finish(mut self, dropped: u64) -> Result<Written, RecordingError> {
