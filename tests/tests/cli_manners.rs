@@ -318,6 +318,18 @@ fn shipped_files_are_found_from_any_directory() {
     let shown = elsewhere.join("shown.png");
     let (status, _, err) = run("vg", &["graph", "show", s(&out), "--png", s(&shown)], t);
     assert!(status.success(), "{err}");
+    assert!(err.contains("failed the link test"), "{err}");
+    // A summary.json that is not JSON is one line and exit 2; the graph stays.
+    let summary = out.join("summary.json");
+    let kept = std::fs::read(&summary).expect("summary.json");
+    std::fs::write(&summary, b"{ not json").expect("garble");
+    let (status, _, err) = run("vg", &["graph", "show", s(&out), "--png", s(&shown)], t);
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("summary.json") && err.lines().count() == 1,
+        "{err}"
+    );
+    std::fs::write(&summary, kept).expect("restore");
     let bytes = std::fs::read(&shown).expect("the picture");
     assert!(bytes.starts_with(b"\x89PNG"), "not a PNG");
     for (bad, says) in [

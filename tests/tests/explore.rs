@@ -55,9 +55,25 @@ fn explore_writes_its_files_and_a_seed_gives_the_same_graph() {
         "median_final_error_ratio",
         "start_declared_rate",
         "random_rate",
+        "failed",
     ] {
         assert!(v["link_test"].get(key).is_some(), "link_test.{key} missing");
     }
+    // The failed tries are named, one per try that did not succeed; the folder keeps
+    // the same object as summary.json.
+    let lt = &v["link_test"];
+    assert_eq!(
+        lt["failed"].as_array().map(|f| f.len() as u64),
+        lt["tried"]
+            .as_u64()
+            .zip(lt["succeeded"].as_u64())
+            .map(|(t, s)| t - s)
+    );
+    let saved: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(a.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary.json is JSON");
+    assert_eq!(saved["link_test"], v["link_test"]);
     let nodes = v["nodes"].as_u64().expect("nodes");
     assert!(
         nodes >= 5,

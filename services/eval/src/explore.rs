@@ -303,8 +303,9 @@ pub fn try_link(
     })
 }
 
-/// Writes graph.bin, calibration.json and run.json (what later commands need to know
-/// of this run) into `dir`; the figures are the caller's.
+/// Writes graph.bin, calibration.json, run.json (what later commands need to know of
+/// this run) and summary.json (the result, as `--json` prints it, as `vg run` leaves
+/// its) into `dir`; the figures are the caller's.
 pub fn write_outputs(
     dir: &Path,
     world_path: &Path,
@@ -326,6 +327,10 @@ pub fn write_outputs(
     vg_interfaces::codec::write_atomic(
         &dir.join("run.json"),
         serde_json::to_string_pretty(&info)?.as_bytes(),
+    )?;
+    vg_interfaces::codec::write_atomic(
+        &dir.join("summary.json"),
+        serde_json::to_string_pretty(result)?.as_bytes(),
     )?;
     Ok(())
 }

@@ -55,7 +55,7 @@ pub struct TryOutcome {
 }
 
 /// The link test's result (`link_test` in the JSON of `vg explore` and `vg run`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LinkTest {
     /// Directed tries: 2 × links.
     pub tried: usize,
@@ -71,6 +71,9 @@ pub struct LinkTest {
     pub start_declared_rate: f64,
     /// Baseline: share of random straight drives of the same budget within tolerance.
     pub random_rate: f64,
+    /// The tries that failed, as `[from, to]` node ids, in the order tried (what
+    /// `vg graph show` draws in red).
+    pub failed: Vec<[u64; 2]>,
 }
 
 /// The directed tries of `graph`'s links, in graph order, both directions of each link
@@ -115,11 +118,19 @@ pub fn score(
     diagonal_m: f64,
 ) -> LinkTest {
     let n = tries.len();
-    let ok = tries
+    let failed: Vec<[u64; 2]> = tries
         .iter()
-        .zip(outcomes)
-        .filter(|(t, o)| o.is_some_and(|o| succeeded(t, &o, diagonal_m)))
-        .count();
+        .enumerate()
+        .filter(|&(k, t)| {
+            !outcomes
+                .get(k)
+                .copied()
+                .flatten()
+                .is_some_and(|o| succeeded(t, &o, diagonal_m))
+        })
+        .map(|(_, t)| [t.from, t.to])
+        .collect();
+    let ok = n - failed.len();
     let early = outcomes
         .iter()
         .filter(|o| o.is_some_and(|o| o.declared && o.frames <= START_FRAMES))
@@ -138,6 +149,7 @@ pub fn score(
         median_final_error_ratio: median(&ratios),
         start_declared_rate: share(early, n),
         random_rate,
+        failed,
     }
 }
 
@@ -242,6 +254,39 @@ mod tests {
             off_m: 0.01,
         };
         assert!(succeeded(&t, &good, 1.414));
+    }
+
+    #[test]
+    fn the_failed_tries_are_named_in_order() {
+        let (a, b) = (
+            one(0.05),
+            LinkTry {
+                from: 1,
+                to: 0,
+                ..one(0.05)
+            },
+        );
+        let c = LinkTry {
+            from: 1,
+            to: 2,
+            ..one(0.05)
+        };
+        let good = TryOutcome {
+            declared: true,
+            frames: 40,
+            off_m: 0.01,
+        };
+        let far = TryOutcome {
+            off_m: 0.04,
+            ..good
+        };
+        // A success, a try ending too far off, and one that could not be run.
+        let s = score(&[a, b, c], &[Some(good), Some(far), None], 0.0, 1.414);
+        assert_eq!(s.succeeded, 1);
+        assert_eq!(s.failed, vec![[1, 0], [1, 2]]);
+        // Fewer outcomes than tries: the missing ones failed.
+        let s = score(&[a, b], &[Some(good)], 0.0, 1.414);
+        assert_eq!((s.succeeded, s.failed.clone()), (1, vec![[1, 0]]));
     }
 
     /// A growth curve with a change at each of `at` (and unchanged points between).

@@ -232,7 +232,12 @@ pub fn run(a: RunArgs) -> Result<()> {
     bar.0.finish_and_clear();
     let finished = finished?;
     let dir = &opts.deploy.out;
-    crate::graph_plot::draw_graph(&dir.join("graph.png"), &finished.world, &finished.graph)?;
+    crate::graph_plot::draw_graph(
+        &dir.join("graph.png"),
+        &finished.world,
+        &finished.graph,
+        &finished.summary.link_test.failed,
+    )?;
     crate::graph_plot::draw_growth(&dir.join("growth.png"), &finished.summary.growth)?;
     let latency = &finished.latency;
     crate::latency_plot::draw_cdf(

@@ -98,7 +98,7 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
         }
     })?;
     vg_eval::explore::write_outputs(out, world, &config, &graph, &result)?;
-    crate::graph_plot::draw_graph(&out.join("graph.png"), &w, &graph)?;
+    crate::graph_plot::draw_graph(&out.join("graph.png"), &w, &graph, &result.link_test.failed)?;
     crate::graph_plot::draw_growth(&out.join("growth.png"), &result.growth)?;
     report(json, &result, |result| {
         format!(
