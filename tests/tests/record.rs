@@ -456,6 +456,7 @@ fn every_topic_recorded_as_mcap_reads_in_the_python_reader_at_half_the_raw_size(
         assert_eq!(channels[VISION_RING.name].0, "vg.RingView");
         assert_eq!(channels["viz/pose"].0, "foxglove.PoseInFrame");
         assert_eq!(channels["viz/tf"].0, "foxglove.FrameTransform");
+        assert_eq!(channels["viz/path"].0, "foxglove.PosesInFrame");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

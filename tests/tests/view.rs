@@ -137,8 +137,9 @@ fn foxglove_sees_the_camera_and_the_graph_and_a_stalled_client_holds_nobody_back
 
     let mut ws = connect(&addr);
     let (camera, ring) = (CAMERA_FRAME.name, VISION_RING.name);
-    let channels = advertised(&mut ws, &[camera, "viz/graph", ring]);
+    let channels = advertised(&mut ws, &[camera, "viz/graph", ring, "viz/path"]);
     assert_eq!(channels[camera].1, "foxglove.RawImage");
+    assert_eq!(channels["viz/path"].1, "foxglove.PosesInFrame");
     assert_eq!(channels["viz/graph"].1, "foxglove.SceneUpdate");
     assert_eq!(channels[ring].1, "vg.RingView");
     let subscribe = |ws: &mut WebSocket<TcpStream>, subs: &[(u32, u64)]| {
@@ -199,6 +200,70 @@ fn foxglove_sees_the_camera_and_the_graph_and_a_stalled_client_holds_nobody_back
     assert!(status.success(), "{err}");
     let summary: Value = serde_json::from_str(out.trim()).expect("JSON");
     assert!(summary["channels"][camera].as_u64() > Some(90), "{out}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The viewer as one more process of a launch file (docs/launch.md): it starts with the
+/// deployment, under the supervisor's `[view]` prefix, and serves the camera.
+#[test]
+fn a_viewer_in_the_launch_file_serves_the_deployment() {
+    let prefix = unique_prefix("view-launch");
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).expect("dir");
+    // A port free a moment ago (the viewer binds it once the deployment starts).
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port();
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/sim.toml"))
+            .expect("launch/sim.toml");
+    let file = dir.join("with-view.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "{shipped}\n[[process]]\nname = \"view\"\nexec = \"vg\"\n\
+             args = [\"view\", \"--prefix\", \"{{prefix}}\", \"--bind\", \"127.0.0.1:{port}\"]\n\
+             restart = \"on-failure\"\n"
+        ),
+    )
+    .expect("launch file");
+    let deployment = launch(s(&file), "realtime", &prefix, &dir.join("out"));
+    let addr = format!("127.0.0.1:{port}");
+    let deadline = Instant::now() + T;
+    while TcpStream::connect(&addr).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "the launched viewer never served: {}",
+            deployment.stderr_so_far()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let mut ws = connect(&addr);
+    let camera = CAMERA_FRAME.name;
+    let channels = advertised(&mut ws, &[camera]);
+    ws.send(Message::text(
+        json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels[camera].0}]})
+            .to_string(),
+    ))
+    .expect("subscribe");
+    let data = loop {
+        let (sub, data) = next_data(&mut ws);
+        if sub == 1 {
+            break data;
+        }
+    };
+    let image = RawImage::decode(data.as_slice()).expect("a RawImage");
+    assert_eq!(image.data.len(), (image.width * image.height) as usize);
+    assert!(
+        deployment
+            .stderr_so_far()
+            .contains("[view] vg view: serving"),
+        "{}",
+        deployment.stderr_so_far()
+    );
+    drop(ws);
+    drop(deployment);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -6,12 +6,13 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use foxglove::Encode;
 use foxglove::messages::{
-    Color, FrameTransform, LinePrimitive, Point3, Pose, PoseInFrame, Quaternion, RawImage,
-    SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    ArrowPrimitive, Color, FrameTransform, LinePrimitive, Point3, Pose, PoseInFrame, PosesInFrame,
+    Quaternion, RawImage, SceneEntity, SceneEntityDeletion, SceneUpdate, SpherePrimitive,
+    Timestamp, Vector3,
 };
 use serde_json::Value;
 use vg_interfaces::Header;
-use vg_interfaces::messages::{GraphEventKind, SimPose};
+use vg_interfaces::messages::{GraphEventKind, HomingVector, SimPose};
 
 use crate::Payload;
 
@@ -28,6 +29,15 @@ pub const VIZ_POSE: &str = "viz/pose";
 pub const VIZ_TF: &str = "viz/tf";
 /// The graph as a scene.
 pub const VIZ_GRAPH: &str = "viz/graph";
+/// The robot's path so far (its poses, a point each [`PATH_STEP_M`] moved).
+pub const VIZ_PATH: &str = "viz/path";
+/// The homing vector as an arrow at the robot, and the goal node it homes to.
+pub const VIZ_HOMING: &str = "viz/homing";
+/// The path gains a point when the robot has moved this far from the last, m.
+pub const PATH_STEP_M: f64 = 0.005;
+/// The most points the path keeps: when full, every other point goes (the whole path at
+/// half the resolution), so a long run's path stays bounded.
+pub const PATH_MAX_POINTS: usize = 8192;
 
 /// The JSON schema name of each [`Payload`] variant kept as JSON.
 const JSON_TYPES: [(&str, &str); 10] = [
@@ -261,14 +271,19 @@ impl Out {
 
 /// Turns samples into channel messages: each sample exactly (the camera's frame as
 /// `foxglove.RawImage` with its header beside it, anything else as JSON), then what the
-/// viewer draws from it (`viz/pose`, `viz/tf` from a pose; `viz/graph` from graph
-/// events, at most every [`SCENE_EVERY_NS`]).
+/// viewer draws from it (`viz/pose`, `viz/tf` from a pose, and `viz/path` at most every
+/// [`SCENE_EVERY_NS`]; `viz/graph` from graph events, at most as often; `viz/homing` from
+/// each active homing vector, and once when homing ends).
 #[derive(Debug, Default)]
 pub struct Translator {
     scene: GraphScene,
     last_position: Option<[f64; 2]>,
+    last_heading_rad: f64,
     last_scene_ns: Option<u64>,
     last_log_ns: u64,
+    path: Vec<[f64; 2]>,
+    last_path_ns: Option<u64>,
+    homing_shown: bool,
 }
 
 /// The graph scene is redrawn at most this often (log time) while events come in.
@@ -314,7 +329,49 @@ impl Translator {
                 let (pose_m, tf) = pose_messages(pose, log_ns);
                 out.push(Out::foxglove(VIZ_POSE, "foxglove.PoseInFrame", &pose_m)?);
                 out.push(Out::foxglove(VIZ_TF, "foxglove.FrameTransform", &tf)?);
-                self.last_position = Some([pose.x_m, pose.y_m]);
+                let here = [pose.x_m, pose.y_m];
+                self.last_position = Some(here);
+                self.last_heading_rad = pose.heading_rad;
+                let moved = self
+                    .path
+                    .last()
+                    .is_none_or(|p| (p[0] - here[0]).hypot(p[1] - here[1]) >= PATH_STEP_M);
+                if moved {
+                    if self.path.len() >= PATH_MAX_POINTS {
+                        thin(&mut self.path);
+                    }
+                    self.path.push(here);
+                    let due = self
+                        .last_path_ns
+                        .is_none_or(|t| log_ns.saturating_sub(t) >= SCENE_EVERY_NS);
+                    if due {
+                        self.last_path_ns = Some(log_ns);
+                        out.push(Out::foxglove(
+                            VIZ_PATH,
+                            "foxglove.PosesInFrame",
+                            &path_message(&self.path, log_ns),
+                        )?);
+                    }
+                }
+            }
+            Payload::Vector(v) => {
+                if v.active == 1 {
+                    self.homing_shown = true;
+                    let update = self.homing_scene(v, log_ns);
+                    out.push(Out::foxglove(VIZ_HOMING, "foxglove.SceneUpdate", &update)?);
+                } else if self.homing_shown {
+                    self.homing_shown = false;
+                    let update = SceneUpdate {
+                        deletions: vec![SceneEntityDeletion {
+                            timestamp: Some(stamp(log_ns)),
+                            r#type: foxglove::messages::scene_entity_deletion::Type::MatchingId
+                                as i32,
+                            id: "homing".into(),
+                        }],
+                        entities: Vec::new(),
+                    };
+                    out.push(Out::foxglove(VIZ_HOMING, "foxglove.SceneUpdate", &update)?);
+                }
             }
             Payload::Event(e) => {
                 self.scene
@@ -329,6 +386,69 @@ impl Translator {
             _ => {}
         }
         Ok(out)
+    }
+
+    /// The homing vector `v` as an arrow at the robot's last pose (its direction is in the
+    /// robot's frame), and the goal node, where the scene knows it, as a larger sphere.
+    fn homing_scene(&self, v: &HomingVector, log_ns: u64) -> SceneUpdate {
+        let orange = Color {
+            r: 1.0,
+            g: 0.55,
+            b: 0.0,
+            a: 1.0,
+        };
+        let arrows = self
+            .last_position
+            .map(|p| ArrowPrimitive {
+                pose: Some(Pose {
+                    position: Some(Vector3 {
+                        x: p[0],
+                        y: p[1],
+                        z: 0.01,
+                    }),
+                    orientation: Some(yaw(self.last_heading_rad + f64::from(v.direction_rad))),
+                }),
+                shaft_length: 0.04,
+                shaft_diameter: 0.004,
+                head_length: 0.015,
+                head_diameter: 0.012,
+                color: Some(orange),
+            })
+            .into_iter()
+            .collect();
+        let spheres = self
+            .scene
+            .nodes
+            .get(&v.goal_id)
+            .map(|p| SpherePrimitive {
+                pose: Some(Pose {
+                    position: Some(Vector3 {
+                        x: p[0],
+                        y: p[1],
+                        z: 0.0,
+                    }),
+                    orientation: Some(yaw(0.0)),
+                }),
+                size: Some(Vector3 {
+                    x: 0.035,
+                    y: 0.035,
+                    z: 0.035,
+                }),
+                color: Some(Color { a: 0.7, ..orange }),
+            })
+            .into_iter()
+            .collect();
+        SceneUpdate {
+            deletions: Vec::new(),
+            entities: vec![SceneEntity {
+                timestamp: Some(stamp(log_ns)),
+                frame_id: "world".into(),
+                id: "homing".into(),
+                arrows,
+                spheres,
+                ..SceneEntity::default()
+            }],
+        }
     }
 
     /// The graph scene now, as a `viz/graph` message.
@@ -502,6 +622,40 @@ impl GraphScene {
     }
 }
 
+/// The robot's path as a `foxglove.PosesInFrame` in the world frame.
+fn path_message(path: &[[f64; 2]], log_ns: u64) -> PosesInFrame {
+    PosesInFrame {
+        timestamp: Some(stamp(log_ns)),
+        frame_id: "world".into(),
+        poses: path
+            .iter()
+            .map(|p| Pose {
+                position: Some(Vector3 {
+                    x: p[0],
+                    y: p[1],
+                    z: 0.0,
+                }),
+                orientation: Some(yaw(0.0)),
+            })
+            .collect(),
+    }
+}
+
+/// Keeps every other point of `path` (the first and the last kept).
+fn thin(path: &mut Vec<[f64; 2]>) {
+    let last = path.last().copied();
+    let mut k = 0;
+    path.retain(|_| {
+        k += 1;
+        k % 2 == 1
+    });
+    if let Some(l) = last
+        && path.last() != Some(&l)
+    {
+        path.push(l);
+    }
+}
+
 /// The n-th point of a sunflower spiral in the unit square's middle: nodes without a
 /// recorded pose still get a layout that spreads them.
 fn sunflower(n: usize) -> [f64; 2] {
@@ -556,6 +710,117 @@ mod tests {
             assert_eq!(back.header(), p.header());
             assert_eq!(format!("{back:?}"), format!("{p:?}"));
         }
+    }
+
+    fn pose(x: f64, heading_rad: f64) -> Payload {
+        Payload::Pose(SimPose {
+            header: Header::new(1, 2),
+            x_m: x,
+            y_m: 0.5,
+            heading_rad,
+            sim_time_s: 0.0,
+            collided: 0,
+            reserved: [0; 7],
+        })
+    }
+
+    fn on(out: &[Out], topic: &str) -> Vec<Vec<u8>> {
+        out.iter()
+            .filter(|o| o.topic == topic)
+            .map(|o| o.data.clone())
+            .collect()
+    }
+
+    #[test]
+    fn the_path_grows_by_steps_at_most_twice_a_second_and_stays_bounded() {
+        use foxglove::Decode;
+        let mut t = Translator::default();
+        let mut sent = Vec::new();
+        // 30 Hz poses, 1 mm apart: a point each 5 mm, a message each 0.5 s.
+        for k in 0..300u64 {
+            let out = t
+                .translate("sim/pose", &pose(0.001 * k as f64, 0.0), k * 33_333_333)
+                .expect("translated");
+            sent.extend(on(&out, VIZ_PATH));
+        }
+        assert!(
+            (18..=21).contains(&sent.len()),
+            "{} path messages",
+            sent.len()
+        );
+        let last = PosesInFrame::decode(sent[sent.len() - 1].as_slice()).expect("PosesInFrame");
+        assert_eq!(last.frame_id, "world");
+        let xs: Vec<f64> = last
+            .poses
+            .iter()
+            .map(|p| p.position.as_ref().map_or(f64::NAN, |v| v.x))
+            .collect();
+        assert!(
+            xs.windows(2).all(|w| w[1] - w[0] >= PATH_STEP_M - 1e-12),
+            "{xs:?}"
+        );
+        assert!(xs.len() >= 55, "{} points", xs.len());
+        // A robot standing still adds nothing.
+        let out = t
+            .translate("sim/pose", &pose(0.299, 0.0), 20_000_000_000)
+            .expect("translated");
+        assert!(on(&out, VIZ_PATH).is_empty());
+        // Far more steps than the cap: bounded, the start and the newest point kept.
+        for k in 0..3 * PATH_MAX_POINTS as u64 {
+            t.translate(
+                "sim/pose",
+                &pose(1.0 + 0.01 * k as f64, 0.0),
+                30_000_000_000 + k,
+            )
+            .expect("translated");
+        }
+        assert!(t.path.len() <= PATH_MAX_POINTS);
+        assert_eq!(t.path[0][0], 0.0);
+        assert_eq!(
+            t.path[t.path.len() - 1][0],
+            1.0 + 0.01 * (3 * PATH_MAX_POINTS - 1) as f64
+        );
+    }
+
+    #[test]
+    fn the_homing_arrow_points_the_way_in_the_world_and_goes_when_homing_ends() {
+        use foxglove::Decode;
+        let mut t = Translator::default();
+        t.preload(&[(4, Some([0.9, 0.5]))], &[]);
+        // Facing +y; the goal 90° to the right of the heading: the arrow points along +x.
+        t.translate("sim/pose", &pose(0.5, std::f64::consts::FRAC_PI_2), 1)
+            .expect("translated");
+        let active = Payload::Vector(HomingVector {
+            goal_id: 4,
+            direction_rad: -std::f32::consts::FRAC_PI_2,
+            active: 1,
+            ..HomingVector::inactive(Header::new(3, 4))
+        });
+        let out = t
+            .translate("homing/vector", &active, 2)
+            .expect("translated");
+        let scene = SceneUpdate::decode(on(&out, VIZ_HOMING)[0].as_slice()).expect("scene");
+        let e = &scene.entities[0];
+        let q = e.arrows[0]
+            .pose
+            .as_ref()
+            .and_then(|p| p.orientation)
+            .expect("q");
+        let angle = 2.0 * q.z.atan2(q.w);
+        assert!(angle.abs() < 1e-6, "arrow at {angle} rad");
+        let goal = e.spheres[0]
+            .pose
+            .as_ref()
+            .and_then(|p| p.position)
+            .expect("at");
+        assert_eq!((goal.x, goal.y), (0.9, 0.5));
+        // The end of homing deletes the entity, once.
+        let idle = Payload::Vector(HomingVector::inactive(Header::new(5, 6)));
+        let out = t.translate("homing/vector", &idle, 3).expect("translated");
+        let scene = SceneUpdate::decode(on(&out, VIZ_HOMING)[0].as_slice()).expect("scene");
+        assert_eq!(scene.deletions[0].id, "homing");
+        let out = t.translate("homing/vector", &idle, 4).expect("translated");
+        assert!(on(&out, VIZ_HOMING).is_empty());
     }
 
     #[test]

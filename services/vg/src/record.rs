@@ -164,6 +164,51 @@ impl<T: Recordable> Tap for vg_node::bus::Subscriber<T> {
     }
 }
 
+/// What [`pump`] hands on.
+#[expect(
+    clippy::large_enum_variant,
+    reason = "moved once per sample into the handler; boxing it would allocate per sample"
+)]
+pub(crate) enum Pumped {
+    /// A sample of the tap at this index.
+    Sample(usize, Payload),
+    /// Every tap was drained after a wake-up.
+    Drained,
+}
+
+/// The loop of `vg record` and `vg view`: waits on `ws` until `end` (for ever without
+/// one) or Ctrl-C/SIGTERM, and at each wake-up (or each 100 ms without one) drains every
+/// tap in order into `on`, then tells it [`Pumped::Drained`]. Returns how many samples
+/// the taps could not read as payloads; an error of the bus or of `on` ends the loop.
+pub(crate) fn pump(
+    ws: &vg_node::bus::Waiter,
+    taps: &[Box<dyn Tap>],
+    end: Option<Instant>,
+    on: &mut dyn FnMut(Pumped) -> Result<()>,
+) -> Result<u64> {
+    let mut rejected = 0;
+    while end.is_none_or(|e| Instant::now() < e) {
+        if !wait_timeout(ws, Duration::from_millis(100))? {
+            break;
+        }
+        for (i, tap) in taps.iter().enumerate() {
+            let mut failed = None;
+            rejected += tap.drain(&mut |p| {
+                if failed.is_none()
+                    && let Err(e) = on(Pumped::Sample(i, p))
+                {
+                    failed = Some(e);
+                }
+            })?;
+            if let Some(e) = failed {
+                return Err(e);
+            }
+        }
+        on(Pumped::Drained)?;
+    }
+    Ok(rejected)
+}
+
 fn tap<T: Recordable>(bus: &Bus, topic: &Topic<T>) -> Result<Box<dyn Tap>> {
     Ok(Box::new(bus.subscriber(topic)?))
 }
@@ -301,23 +346,19 @@ pub fn record(
     };
     let mut writer =
         Writer::create(path, &names, prefix, log_clock).map_err(|e| input(e.to_string()))?;
-    let taps: Vec<Box<dyn Tap>> = names
+    // A tap per recorded topic, then the simulator's clock when sim/pose is not
+    // recorded itself.
+    let mut taps: Vec<Box<dyn Tap>> = names
         .iter()
         .map(|n| open_tap(&bus, n))
         .collect::<Result<_>>()?;
-    // The simulator's clock, when sim/pose is not recorded itself.
+    let recorded = taps.len();
     let pose_name = topics::SIM_POSE.name;
-    let clock_tap: Option<Box<dyn Tap>> = if sim_clock && !names.iter().any(|n| n == pose_name) {
-        Some(open_tap(&bus, pose_name)?)
-    } else {
-        None
-    };
+    if sim_clock && !names.iter().any(|n| n == pose_name) {
+        taps.push(open_tap(&bus, pose_name)?);
+    }
     let ws = bus.waitset()?;
-    let _guards: Vec<_> = taps
-        .iter()
-        .chain(clock_tap.as_ref())
-        .map(|t| t.attach(&ws))
-        .collect::<Result<_>>()?;
+    let _guards: Vec<_> = taps.iter().map(|t| t.attach(&ws)).collect::<Result<_>>()?;
 
     let (tx, rx) = crossbeam::channel::bounded::<(u16, u64, Payload)>(QUEUE);
     let writer = std::thread::spawn(move || -> Result<Writer> {
@@ -332,7 +373,7 @@ pub fn record(
     let mut sim = SimTime::default();
     let mut pending: Vec<(usize, Payload)> = Vec::new();
     let mut counts = vec![0u64; names.len()];
-    let (mut dropped, mut rejected) = (0u64, 0u64);
+    let mut dropped = 0u64;
     let mut stamp_and_send = |batch: &mut Vec<(usize, Payload)>, sim: &SimTime| {
         for (i, p) in batch.drain(..) {
             let t = if sim_clock {
@@ -347,51 +388,33 @@ pub fn record(
         }
     };
     let end = seconds.map(|s| start + Duration::from_secs_f64(s));
-    let mut failed = None;
-    while end.is_none_or(|e| Instant::now() < e) {
-        match wait_timeout(&ws, Duration::from_millis(100)) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(e) => {
-                failed = Some(anyhow!(e));
-                break;
-            }
-        }
-        if let Some(t) = &clock_tap {
-            match t.drain(&mut |p| {
+    let mut batch: Vec<(usize, Payload)> = Vec::new();
+    let pumped = pump(&ws, &taps, end, &mut |event| {
+        match event {
+            Pumped::Sample(i, p) if i < recorded => batch.push((i, p)),
+            Pumped::Sample(_, p) => {
                 if let Payload::Pose(p) = &p {
                     sim.pose(p);
                 }
-            }) {
-                Ok(n) => rejected += n,
-                Err(e) => failed = Some(e),
+            }
+            Pumped::Drained => {
+                // Every pose of the batch first, so that its frames know their time.
+                for (_, p) in &batch {
+                    if let Payload::Pose(pose) = p {
+                        sim.pose(pose);
+                    }
+                }
+                pending.append(&mut batch);
+                // Until two poses give the frame period, samples wait (a backlog taken
+                // at the start would otherwise be stamped before the clock is known).
+                let clock_known = !sim_clock || sim.period_ns.is_some();
+                if clock_known || start.elapsed() >= SIM_CLOCK_WAIT {
+                    stamp_and_send(&mut pending, &sim);
+                }
             }
         }
-        let mut batch: Vec<(usize, Payload)> = Vec::new();
-        for (i, tap) in taps.iter().enumerate() {
-            match tap.drain(&mut |p| batch.push((i, p))) {
-                Ok(n) => rejected += n,
-                Err(e) => failed = Some(e),
-            }
-        }
-        if failed.is_some() {
-            break;
-        }
-        // Every pose of the batch first, so that its frames know their time.
-        for (_, p) in &batch {
-            if let Payload::Pose(pose) = p {
-                sim.pose(pose);
-            }
-        }
-        // Until two poses give the frame period, samples wait (a backlog taken at the
-        // start would otherwise be stamped before the clock is known).
-        if sim_clock && sim.period_ns.is_none() && start.elapsed() < SIM_CLOCK_WAIT {
-            pending.append(&mut batch);
-            continue;
-        }
-        pending.append(&mut batch);
-        stamp_and_send(&mut pending, &sim);
-    }
+        Ok(())
+    });
     // What waited for the clock goes too (stamped as well as it can be).
     stamp_and_send(&mut pending, &sim);
     drop(tx);
@@ -404,16 +427,14 @@ pub fn record(
         channels,
         raw_bytes,
     } = writer.finish(dropped)?;
-    if let Some(e) = failed {
-        return Err(e);
-    }
+    let rejected = pumped?;
     Ok(RecordSummary {
         file: path.to_path_buf(),
         topics: names.iter().cloned().zip(counts.iter().copied()).collect(),
         channels,
         samples: counts.iter().sum(),
         dropped,
-        rejected: rejected + taps.iter().map(|t| t.refused()).sum::<u64>(),
+        rejected: rejected + taps[..recorded].iter().map(|t| t.refused()).sum::<u64>(),
         bytes,
         raw_bytes,
         ratio: if raw_bytes > 0 {

@@ -1,9 +1,9 @@
 //! `vg view`: the running bus served over the Foxglove WebSocket protocol, so that
 //! Foxglove's app ("Open connection → Foxglove WebSocket") shows the robot live: the
-//! camera image, the ring, the pose (`viz/pose`, `viz/tf`), the graph growing
-//! (`viz/graph`; loaded from `graph.bin` and the journal first with `--dir`), the
-//! homing goal and vector — the same channels a recording holds, made by the same
-//! [`Translator`].
+//! camera image, the ring, the pose (`viz/pose`, `viz/tf`) and path (`viz/path`), the
+//! graph growing (`viz/graph`; loaded from `graph.bin` and the journal first with
+//! `--dir`), the homing goal and vector (`viz/homing`, beside the raw topics) — the same
+//! channels a recording holds, made by the same [`Translator`].
 //!
 //! The server is the Foxglove SDK's: each client has a bounded queue, and a client that
 //! does not keep up loses its oldest messages; nothing waits for it, so the viewer's
@@ -18,11 +18,11 @@ use std::time::Duration;
 use anyhow::{Result, anyhow};
 use foxglove::{PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
-use vg_node::bus::{Bus, wait_timeout};
+use vg_node::bus::Bus;
 use vg_record::channels::{Out, Translator};
 
 use crate::error::input;
-use crate::record::{Tap, open_tap, parse_topics};
+use crate::record::{Pumped, Tap, open_tap, parse_topics};
 
 /// Messages a client may have queued before its oldest are dropped.
 pub const CLIENT_BACKLOG: usize = 256;
@@ -129,6 +129,34 @@ fn lower_priority(nice: i32) {
     }
 }
 
+/// Samples that could not be shown: the first is said at once, then at most a line
+/// each [`UNTRANSLATED_EVERY`] with how many more there were (a fault that repeats at
+/// 30 Hz is one line, not thirty a second).
+#[derive(Default)]
+struct Untranslated {
+    said: Option<std::time::Instant>,
+    since: u64,
+}
+
+/// How often `vg view` repeats that samples cannot be shown.
+const UNTRANSLATED_EVERY: Duration = Duration::from_secs(10);
+
+impl Untranslated {
+    fn note(&mut self, topic: &str, e: &str) {
+        self.since += 1;
+        if self.said.is_none_or(|t| t.elapsed() >= UNTRANSLATED_EVERY) {
+            let more = if self.since > 1 {
+                format!(" ({} not shown since the last such line)", self.since)
+            } else {
+                String::new()
+            };
+            eprintln!("vg view: a sample of {topic} not shown: {e}{more}");
+            self.said = Some(std::time::Instant::now());
+            self.since = 0;
+        }
+    }
+}
+
 /// Serves `topic_list` of deployment `prefix` on `bind` until Ctrl-C or SIGTERM (or
 /// `seconds`), at scheduling priority `nice`; `ready` is told the address once clients
 /// can connect.
@@ -177,47 +205,35 @@ pub fn view(
     let _guards: Vec<_> = taps.iter().map(|t| t.attach(&ws)).collect::<Result<_>>()?;
     ready(address);
     let end = seconds.map(|s| std::time::Instant::now() + Duration::from_secs_f64(s));
-    let mut failed = None;
-    while end.is_none_or(|e| std::time::Instant::now() < e) {
-        match wait_timeout(&ws, Duration::from_millis(100)) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(e) => {
-                failed = Some(anyhow!(e));
-                break;
-            }
-        }
-        for (name, tap) in names.iter().zip(&taps) {
-            let mut outs = Vec::new();
-            let drained = tap.drain(&mut |p| {
+    let mut untranslated = Untranslated::default();
+    let pumped = crate::record::pump(&ws, &taps, end, &mut |event| {
+        match event {
+            Pumped::Sample(i, p) => {
                 let now = unix_ns();
-                match translator.translate(name, &p, now) {
-                    Ok(o) => outs.extend(o.into_iter().map(|o| (o, now))),
-                    Err(e) => eprintln!("vg view: a sample of {name} not shown: {e}"),
+                match translator.translate(&names[i], &p, now) {
+                    Ok(outs) => {
+                        for out in &outs {
+                            channels.log(out, now)?;
+                        }
+                    }
+                    Err(e) => untranslated.note(&names[i], &e),
                 }
-            });
-            if let Err(e) = drained {
-                failed = Some(e);
             }
-            for (out, t) in &outs {
-                channels.log(out, *t)?;
+            Pumped::Drained => {
+                let due = scene_sent.is_none_or(|t| t.elapsed() >= SCENE_REPEAT);
+                if translator.has_graph() && due {
+                    let now = unix_ns();
+                    let scene = translator.scene_message(now).map_err(|e| anyhow!(e))?;
+                    channels.log(&scene, now)?;
+                    scene_sent = Some(std::time::Instant::now());
+                }
             }
         }
-        if failed.is_some() {
-            break;
-        }
-        if translator.has_graph() && scene_sent.is_none_or(|t| t.elapsed() >= SCENE_REPEAT) {
-            let now = unix_ns();
-            let scene = translator.scene_message(now).map_err(|e| anyhow!(e))?;
-            channels.log(&scene, now)?;
-            scene_sent = Some(std::time::Instant::now());
-        }
-    }
+        Ok(())
+    });
     let clients = server.client_count();
     server.stop().wait_blocking();
-    if let Some(e) = failed {
-        return Err(e);
-    }
+    pumped?;
     Ok(ViewSummary {
         address: address.to_string(),
         channels: channels.counts,
