@@ -11,10 +11,10 @@
 //! resources the dead process left are cleaned up. Each child runs in its own process
 //! group (a Ctrl-C in the terminal reaches the supervisor only, which shuts the others
 //! down in order) and is sent SIGTERM if the supervisor itself dies. Children's output
-//! lines are prefixed with their name.
+//! lines are prefixed with their name, by one relay thread for all of them
+//! ([`crate::relay`]).
 
 use std::collections::BTreeSet;
-use std::io::{BufRead, BufReader, Read};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -395,6 +395,7 @@ const GRACE: Duration = Duration::from_secs(5);
 pub struct Supervisor {
     slots: Vec<Slot>,
     log: LogSink,
+    relay: crate::relay::Relay,
     bus: vg_node::bus::Bus,
 }
 
@@ -402,9 +403,11 @@ impl Supervisor {
     /// Starts every process of `commands`, in order, on the deployment `prefix`.
     pub fn start(commands: Vec<ProcessCommand>, prefix: &str, log: LogSink) -> Result<Supervisor> {
         let bus = vg_node::bus::Bus::open(prefix, "launch").context("joining the bus")?;
+        let relay = crate::relay::Relay::start(log.clone()).context("starting the output relay")?;
         let mut sup = Supervisor {
             slots: Vec::new(),
             log,
+            relay,
             bus,
         };
         for command in commands {
@@ -459,29 +462,11 @@ impl Supervisor {
                 slot.command.exec.display()
             ))
         })?;
-        for stream in [
-            child
-                .stdout
-                .take()
-                .map(|s| Box::new(s) as Box<dyn Read + Send>),
-            child
-                .stderr
-                .take()
-                .map(|s| Box::new(s) as Box<dyn Read + Send>),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            let log = self.log.clone();
-            let name = slot.command.name.clone();
-            std::thread::spawn(move || {
-                for line in BufReader::new(stream).lines() {
-                    match line {
-                        Ok(l) => log(&vg_node::log::relay(vg_node::log::format(), &name, &l)),
-                        Err(_) => break,
-                    }
-                }
-            });
+        if let Some(out) = child.stdout.take() {
+            self.relay.add(&slot.command.name, out.into());
+        }
+        if let Some(err) = child.stderr.take() {
+            self.relay.add(&slot.command.name, err.into());
         }
         slot.status.pid = child.id();
         slot.status.running = true;

@@ -26,4 +26,5 @@ pub mod latency;
 pub mod launch;
 pub mod navigate;
 pub mod prefix;
+pub mod relay;
 pub mod run;
