@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::Result;
 use plotters::prelude::*;
 
-use crate::plot::{chart, finish, plot_error};
+use crate::plot::{chart, finish, plot_error, split_for_legend};
 
 /// Fig. 2: the distributions of aligned view distance for close and far test pairs,
 /// with the threshold.
@@ -26,14 +26,16 @@ pub fn draw_classifier(
     }
     let top = hist.iter().flatten().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
     let out = crate::plot::Staged::new(png);
-    let root = BitMapBackend::new(out.path(), (900, 520)).into_drawing_area();
+    let root = BitMapBackend::new(out.path(), (900, 540)).into_drawing_area();
+    let (area, strip) = split_for_legend(&root, 3, png)?;
     let mut chart = chart(
-        &root,
+        &area,
         png,
         title,
         (0.0..max, "view distance after rotation"),
         (0.0..top, "pairs"),
     )?;
+    let mut legend = Vec::new();
     for (k, (name, colour)) in [("close", BLUE), ("far", RED)].into_iter().enumerate() {
         let pts: Vec<(f64, f64)> = hist[k]
             .iter()
@@ -42,21 +44,17 @@ pub fn draw_classifier(
             .collect();
         chart
             .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
-            .map_err(|e| plot_error(png, e))?
-            .label(name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
+            .map_err(|e| plot_error(png, e))?;
+        legend.push((name.to_owned(), colour.stroke_width(2)));
     }
     chart
         .draw_series(LineSeries::new(
             [(threshold, 0.0), (threshold, top)],
             BLACK.stroke_width(1),
         ))
-        .map_err(|e| plot_error(png, e))?
-        .label(format!("threshold {threshold:.3}"))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-    finish(&mut chart, &root, png)?;
+        .map_err(|e| plot_error(png, e))?;
+    legend.push((format!("threshold {threshold:.3}"), BLACK.stroke_width(1)));
+    finish(&root, &strip, &legend, png)?;
     out.commit()
 }
 
@@ -68,7 +66,8 @@ pub fn draw_homing(
     title: &str,
 ) -> Result<()> {
     let out = crate::plot::Staged::new(png);
-    let root = BitMapBackend::new(out.path(), (900, 560)).into_drawing_area();
+    let root = BitMapBackend::new(out.path(), (900, 600)).into_drawing_area();
+    let (area, strip) = split_for_legend(&root, results.len(), png)?;
     let max_d = results
         .iter()
         .flat_map(|r| {
@@ -80,7 +79,7 @@ pub fn draw_homing(
         .fold(0.1, f64::max)
         .min(1.0);
     let mut chart = chart(
-        &root,
+        &area,
         png,
         title,
         (0.0..max_d, "distance / arena diagonal"),
@@ -90,6 +89,7 @@ pub fn draw_homing(
         .draw_series(LineSeries::new([(0.0, 0.5), (max_d, 0.5)], BLACK.mix(0.4)))
         .map_err(|e| plot_error(png, e))?;
     let colours = [RED, BLUE, GREEN, MAGENTA];
+    let mut legend = Vec::new();
     for (r, colour) in results.iter().zip(colours.iter().cycle()) {
         let pts: Vec<(f64, f64)> = r
             .bins
@@ -100,13 +100,12 @@ pub fn draw_homing(
         let c = *colour;
         chart
             .draw_series(LineSeries::new(pts, c.stroke_width(2)))
-            .map_err(|e| plot_error(png, e))?
-            .label(format!(
-                "{} (catchment {:.3})",
-                r.method, r.catchment_radius
-            ))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            .map_err(|e| plot_error(png, e))?;
+        legend.push((
+            format!("{} (catchment {:.3})", r.method, r.catchment_radius),
+            c.stroke_width(2),
+        ));
     }
-    finish(&mut chart, &root, png)?;
+    finish(&root, &strip, &legend, png)?;
     out.commit()
 }

@@ -8,13 +8,14 @@ use plotters::prelude::*;
 use vg_graph::{EdgeKind, ViewGraph};
 use vg_sim::World;
 
-use crate::plot::{chart, finish, plot_error};
+use crate::plot::{chart, finish, plot_error, split_for_legend};
 use crate::world_cmd::{paint_world, to_px, top_view_size};
 use vg_eval::harness::Growth;
 
 /// Fig. 7: the arena, the snapshots at their true positions and their links, each
 /// component in a colour of its own (the first blue); links that failed the link test
-/// (`failed`: directed tries as `[from, to]`, either direction) in red over them, and
+/// (`failed`: directed tries as `[from, to]`, either direction) in red over everything,
+/// their ends ringed in red, and
 /// the non-links — verifications that failed — thin, in purple. A legend strip under
 /// the metre scale says which is which (it covers nothing of the arena).
 pub fn draw_graph(png: &Path, world: &World, graph: &ViewGraph, failed: &[[u64; 2]]) -> Result<()> {
@@ -74,7 +75,8 @@ fn paint_graph(
         }
         Ok(())
     };
-    // Non-links under the links, the failed links over them: a failure is never hidden.
+    // Non-links under the links, the failed links over everything: a failure is never
+    // hidden.
     for &(a, b, kind) in graph.edges() {
         if kind == EdgeKind::NonLink {
             line(a, b, NONLINK.mix(0.8).stroke_width(1))?;
@@ -83,11 +85,6 @@ fn paint_graph(
     for &(a, b, kind) in graph.edges() {
         if kind == EdgeKind::Link && !failed.contains(&(a.min(b), a.max(b))) {
             line(a, b, colour(a).stroke_width(2))?;
-        }
-    }
-    for &(a, b, kind) in graph.edges() {
-        if kind == EdgeKind::Link && failed.contains(&(a.min(b), a.max(b))) {
-            line(a, b, FAILED.stroke_width(3))?;
         }
     }
     for n in graph.nodes() {
@@ -101,6 +98,17 @@ fn paint_graph(
                 .map_err(|e| plot_error(png, e))?;
             root.draw(&Circle::new(p, 4, BLACK.stroke_width(1)))
                 .map_err(|e| plot_error(png, e))?;
+        }
+    }
+    // The failed links last, over the nodes too: a short one would hide under them.
+    for &(a, b, kind) in graph.edges() {
+        if kind == EdgeKind::Link && failed.contains(&(a.min(b), a.max(b))) {
+            line(a, b, FAILED.stroke_width(3))?;
+            // Its ends ringed in red too, so that a link of a few pixels still shows.
+            for p in [at(a), at(b)].into_iter().flatten() {
+                root.draw(&Circle::new(p, 7, FAILED.stroke_width(2)))
+                    .map_err(|e| plot_error(png, e))?;
+            }
         }
     }
     // The legend, in the strip under the scale.
@@ -201,14 +209,16 @@ pub fn draw_growth(png: &Path, growth: &[Growth]) -> Result<()> {
         .max(1) as f64
         * 1.1;
     let out = crate::plot::Staged::new(png);
-    let root = BitMapBackend::new(out.path(), (900, 520)).into_drawing_area();
+    let root = BitMapBackend::new(out.path(), (900, 540)).into_drawing_area();
+    let (area, strip) = split_for_legend(&root, 2, png)?;
     let mut chart = chart(
-        &root,
+        &area,
         png,
         "graph growth",
         (0.0..t_max, "exploration time, s"),
         (0.0..y_max, "count"),
     )?;
+    let mut legend = Vec::new();
     for (name, colour, pick) in [
         (
             "nodes",
@@ -222,13 +232,10 @@ pub fn draw_growth(png: &Path, growth: &[Growth]) -> Result<()> {
                 growth.iter().map(|g| (g.t_s, pick(g) as f64)),
                 colour.stroke_width(2),
             ))
-            .map_err(|e| plot_error(png, e))?
-            .label(name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
+            .map_err(|e| plot_error(png, e))?;
+        legend.push((name.to_owned(), colour.stroke_width(2)));
     }
-    finish(&mut chart, &root, png)?;
+    finish(&root, &strip, &legend, png)?;
     out.commit()
 }
 

@@ -5,7 +5,7 @@ use std::path::Path;
 use plotters::prelude::*;
 use vg_deploy::latency::LatencyLog;
 
-use crate::plot::{chart, finish, plot_error};
+use crate::plot::{chart, finish, plot_error, split_for_legend};
 
 /// Draws a histogram of each stage's latency and of the end-to-end latency, one
 /// panel each.
@@ -76,14 +76,16 @@ pub fn draw_cdf(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Result<()>
         .fold(1.0f64, f64::max)
         * 1.3;
     let out = crate::plot::Staged::new(png);
-    let root = BitMapBackend::new(out.path(), (900, 560)).into_drawing_area();
+    let root = BitMapBackend::new(out.path(), (900, 600)).into_drawing_area();
+    let (area, strip) = split_for_legend(&root, series.len(), png)?;
     let mut c = chart(
-        &root,
+        &area,
         png,
         title,
         (0.0..top, "latency, µs"),
         (0.0..1.0, "fraction of frames at or below"),
     )?;
+    let mut legend = Vec::new();
     for (i, (name, v)) in series.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         let n = v.len().max(1) as f64;
@@ -97,12 +99,12 @@ pub fn draw_cdf(log: &LatencyLog, png: &Path, title: &str) -> anyhow::Result<()>
             })
             .collect();
         c.draw_series(LineSeries::new(points, colour.stroke_width(2)))
-            .map_err(|e| plot_error(png, e))?
-            .label(format!("{name}: p50 {:.0} µs", v.quantile(0.5)))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-            });
+            .map_err(|e| plot_error(png, e))?;
+        legend.push((
+            format!("{name}: p50 {:.0} µs", v.quantile(0.5)),
+            colour.stroke_width(2),
+        ));
     }
-    finish(&mut c, &root, png)?;
+    finish(&root, &strip, &legend, png)?;
     out.commit()
 }

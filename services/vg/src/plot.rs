@@ -109,7 +109,8 @@ pub fn check_png_path(png: &Path) -> anyhow::Result<()> {
 pub type Chart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-/// A captioned chart with labelled axes and a mesh, filling `root` (cleared to white).
+/// A captioned chart with labelled axes and a mesh, filling `root` (cleared to white);
+/// its legend goes under it ([`split_for_legend`], [`finish`]).
 pub fn chart<'a, 'b>(
     root: &'a DrawingArea<BitMapBackend<'b>, Shift>,
     png: &Path,
@@ -136,19 +137,109 @@ pub fn chart<'a, 'b>(
     Ok(chart)
 }
 
-/// Draws the legend of the chart's labelled series and writes the PNG.
-pub fn finish<'a, 'b: 'a>(
-    chart: &mut Chart<'a, 'b>,
+/// A legend line: the label, and the style its series is drawn in.
+pub type Entry = (String, ShapeStyle);
+
+/// Legend entries side by side in a row.
+const LEGEND_COLUMNS: usize = 3;
+/// Height of a legend row, pixels.
+const LEGEND_ROW: u32 = 22;
+/// Where the legend's first column starts: under the plotting area's left edge.
+const LEGEND_LEFT: i32 = 70;
+
+/// Splits `root` (cleared to white) into the chart's area and, under it, a strip for a
+/// legend of `entries` lines: a legend drawn there never covers a curve, wherever the
+/// curves run.
+pub fn split_for_legend<'b>(
     root: &DrawingArea<BitMapBackend<'b>, Shift>,
+    entries: usize,
+    png: &Path,
+) -> anyhow::Result<(
+    DrawingArea<BitMapBackend<'b>, Shift>,
+    DrawingArea<BitMapBackend<'b>, Shift>,
+)> {
+    root.fill(&WHITE).map_err(|e| plot_error(png, e))?;
+    let rows = entries.div_ceil(LEGEND_COLUMNS).max(1) as u32;
+    let (_, h) = root.dim_in_pixel();
+    Ok(root.split_vertically(h.saturating_sub(rows * LEGEND_ROW + 8)))
+}
+
+/// Draws `entries` into the legend strip [`split_for_legend`] made and writes the PNG.
+pub fn finish(
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    strip: &DrawingArea<BitMapBackend<'_>, Shift>,
+    entries: &[Entry],
     png: &Path,
 ) -> anyhow::Result<()> {
-    chart
-        .configure_series_labels()
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| plot_error(png, e))?;
+    draw_legend(strip, entries, png)?;
     root.present().map_err(|e| plot_error(png, e))?;
     Ok(())
+}
+
+fn draw_legend(
+    strip: &DrawingArea<BitMapBackend<'_>, Shift>,
+    entries: &[Entry],
+    png: &Path,
+) -> anyhow::Result<()> {
+    init_fonts();
+    let font = (FONT, 14).into_font().color(&BLACK);
+    let (w, _) = strip.dim_in_pixel();
+    let column = (w as i32 - LEGEND_LEFT) / LEGEND_COLUMNS as i32;
+    for (k, (label, style)) in entries.iter().enumerate() {
+        let x = LEGEND_LEFT + (k % LEGEND_COLUMNS) as i32 * column;
+        let y = (k / LEGEND_COLUMNS) as i32 * LEGEND_ROW as i32 + LEGEND_ROW as i32 / 2;
+        strip
+            .draw(&PathElement::new(vec![(x, y), (x + 22, y)], *style))
+            .map_err(|e| plot_error(png, e))?;
+        strip
+            .draw_text(label, &font, (x + 28, y - 8))
+            .map_err(|e| plot_error(png, e))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_legend_goes_under_the_chart_and_covers_no_curve() {
+        let (w, h) = (900u32, 540u32);
+        let png = Path::new("t.png");
+        let entries: Vec<Entry> = (0..4)
+            .map(|k| (format!("series {k}"), BLACK.stroke_width(2)))
+            .collect();
+        let draw = |legend: bool| -> Vec<u8> {
+            let mut buf = vec![0u8; (3 * w * h) as usize];
+            {
+                let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+                let (area, strip) = split_for_legend(&root, entries.len(), png).expect("split");
+                let mut c =
+                    chart(&area, png, "t", (0.0..1.0, "x"), (0.0..1.0, "y")).expect("chart");
+                // Curves through all four corners of the plotting area, where a legend
+                // inside it would sit.
+                for (from, to) in [((0.0, 1.0), (1.0, 0.0)), ((0.0, 0.0), (1.0, 1.0))] {
+                    c.draw_series(LineSeries::new([from, to], RED.stroke_width(3)))
+                        .expect("series");
+                }
+                if legend {
+                    finish(&root, &strip, &entries, png).expect("finish");
+                } else {
+                    root.present().expect("present");
+                }
+            }
+            buf
+        };
+        let (with, without) = (draw(true), draw(false));
+        // Two rows of three columns for four entries, under the chart.
+        let chart_bytes = 3 * (w * (h - (2 * LEGEND_ROW + 8))) as usize;
+        assert!(
+            with[..chart_bytes] == without[..chart_bytes],
+            "the legend reaches into the chart"
+        );
+        assert!(
+            with[chart_bytes..] != without[chart_bytes..],
+            "no legend drawn"
+        );
+    }
 }
