@@ -36,8 +36,11 @@ pub const VIZ_HOMING: &str = "viz/homing";
 /// The path gains a point when the robot has moved this far from the last, m.
 pub const PATH_STEP_M: f64 = 0.005;
 /// The most points the path keeps: when full, every other point goes (the whole path at
-/// half the resolution), so a long run's path stays bounded.
-pub const PATH_MAX_POINTS: usize = 8192;
+/// half the resolution), so a long run's path stays bounded (≈ 70 KB a message).
+pub const PATH_MAX_POINTS: usize = 2048;
+/// The path is sent at most this often (log time): each message holds the whole path,
+/// for a viewer that connects late, so an hour's recording holds at most 1 800 of them.
+pub const PATH_EVERY_NS: u64 = 2_000_000_000;
 
 /// The JSON schema name of each [`Payload`] variant kept as JSON.
 const JSON_TYPES: [(&str, &str); 10] = [
@@ -272,8 +275,8 @@ impl Out {
 /// Turns samples into channel messages: each sample exactly (the camera's frame as
 /// `foxglove.RawImage` with its header beside it, anything else as JSON), then what the
 /// viewer draws from it (`viz/pose`, `viz/tf` from a pose, and `viz/path` at most every
-/// [`SCENE_EVERY_NS`]; `viz/graph` from graph events, at most as often; `viz/homing` from
-/// each active homing vector, and once when homing ends).
+/// [`PATH_EVERY_NS`]; `viz/graph` from graph events, at most every [`SCENE_EVERY_NS`];
+/// `viz/homing` from each active homing vector, and once when homing ends).
 #[derive(Debug, Default)]
 pub struct Translator {
     scene: GraphScene,
@@ -343,7 +346,7 @@ impl Translator {
                     self.path.push(here);
                     let due = self
                         .last_path_ns
-                        .is_none_or(|t| log_ns.saturating_sub(t) >= SCENE_EVERY_NS);
+                        .is_none_or(|t| log_ns.saturating_sub(t) >= PATH_EVERY_NS);
                     if due {
                         self.last_path_ns = Some(log_ns);
                         out.push(Out::foxglove(
@@ -732,11 +735,11 @@ mod tests {
     }
 
     #[test]
-    fn the_path_grows_by_steps_at_most_twice_a_second_and_stays_bounded() {
+    fn the_path_grows_by_steps_at_most_every_two_seconds_and_stays_bounded() {
         use foxglove::Decode;
         let mut t = Translator::default();
         let mut sent = Vec::new();
-        // 30 Hz poses, 1 mm apart: a point each 5 mm, a message each 0.5 s.
+        // 30 Hz poses, 1 mm apart: a point each 5 mm, a message each 2 s.
         for k in 0..300u64 {
             let out = t
                 .translate("sim/pose", &pose(0.001 * k as f64, 0.0), k * 33_333_333)
@@ -744,7 +747,7 @@ mod tests {
             sent.extend(on(&out, VIZ_PATH));
         }
         assert!(
-            (18..=21).contains(&sent.len()),
+            (5..=6).contains(&sent.len()),
             "{} path messages",
             sent.len()
         );
@@ -759,7 +762,7 @@ mod tests {
             xs.windows(2).all(|w| w[1] - w[0] >= PATH_STEP_M - 1e-12),
             "{xs:?}"
         );
-        assert!(xs.len() >= 55, "{} points", xs.len());
+        assert!(xs.len() >= 45, "{} points", xs.len());
         // A robot standing still adds nothing.
         let out = t
             .translate("sim/pose", &pose(0.299, 0.0), 20_000_000_000)
