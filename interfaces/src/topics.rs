@@ -124,7 +124,7 @@ topic_table! { $
     /// Home vectors: homing → graph.
     HOMING_VECTOR: HomingVector = "homing/vector", buffer 8, history 1,
         publishers ["vg-homing", "vg replay"],
-        subscribers ["vg-graph", "vg view", "vg record", "vg topic"];
+        subscribers ["vg-graph", "vg trace", "vg view", "vg record", "vg topic"];
     /// Wheel commands: graph → motor driver.
     ROBOT_MOTION: MotionCommand = "robot/motion", buffer 8, history 1,
         publishers ["vg-graph", "vg replay"],

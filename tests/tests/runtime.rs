@@ -842,6 +842,16 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     }
     let share = tr["transport_share"].as_f64().expect("transport_share");
     assert!((0.0..=1.0).contains(&share) && share > 0.0, "{share}");
+    // Frames homing to a new goal and to a held one: classes of the frames heard.
+    let classed: u64 = ["new_goal", "held_goal"]
+        .iter()
+        .map(|c| {
+            tr["goal_change"][c]["frames"]
+                .as_u64()
+                .expect("class frames")
+        })
+        .sum();
+    assert!(classed <= tr["frames"].as_u64().expect("frames"), "{out}");
     assert!(png.exists());
     // The Chrome trace: each frame's slices run from the sim's compute to the graph's,
     // back to back, one frame per motion sample the trace heard.

@@ -278,6 +278,90 @@ impl LatencyLog {
     }
 }
 
+/// One class of frames of a [`GoalSplit`]: how many, their end-to-end latency and the
+/// homing stage's.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GoalClass {
+    /// Frames of the class.
+    pub frames: usize,
+    /// Capture to the last stage's send.
+    pub end_to_end: Percentiles,
+    /// The homing stage (transport to it, compute in it); `None` without frames.
+    pub homing: Option<StageLatency>,
+}
+
+/// Frames that home to a goal they have just been given against frames that home to a
+/// goal held from earlier frames (`vg trace`'s `goal_change`): whether preparing a new
+/// goal costs the loop anything.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GoalChange {
+    /// The first frame homing to each goal (after no goal, or another).
+    pub new_goal: GoalClass,
+    /// The frames after it, homing to the same goal.
+    pub held_goal: GoalClass,
+}
+
+/// Sorts frames into a [`GoalChange`] by the homing vectors (active, goal id) of their
+/// sequence numbers: a frame whose vector is active for another goal than the vector
+/// before it is a new goal's first. Frames without homing are in neither class; the
+/// first vector seen is not classed (what came before it is unknown).
+#[derive(Debug, Clone, Default)]
+pub struct GoalSplit {
+    last: Option<(bool, u64)>,
+    /// Sequence number → whether its goal is new, until its frame comes.
+    pending: std::collections::BTreeMap<u64, bool>,
+    new_goal: LatencyLog,
+    held_goal: LatencyLog,
+}
+
+/// Vectors waiting for their frame at most (a frame that never ends the loop is dropped
+/// from the split with the oldest).
+const GOAL_SPLIT_PENDING: usize = 256;
+
+impl GoalSplit {
+    /// Notes the homing vector of frame `seq` (take a frame's vector before its end).
+    pub fn vector(&mut self, seq: u64, active: bool, goal_id: u64) {
+        if let Some((was_active, was_goal)) = self.last
+            && active
+        {
+            self.pending.insert(seq, !was_active || was_goal != goal_id);
+            while self.pending.len() > GOAL_SPLIT_PENDING {
+                self.pending.pop_first();
+            }
+        }
+        self.last = Some((active, goal_id));
+    }
+
+    /// Adds a frame's trace (a sample at the end of the loop) to its class, if its
+    /// vector was seen.
+    pub fn frame(&mut self, header: &Header) {
+        match self.pending.remove(&header.seq) {
+            Some(true) => self.new_goal.add(header),
+            Some(false) => self.held_goal.add(header),
+            None => {}
+        }
+    }
+
+    /// The two classes.
+    pub fn report(&self) -> GoalChange {
+        let class = |log: &LatencyLog| {
+            let r = log.report();
+            GoalClass {
+                frames: r.frames,
+                end_to_end: r.end_to_end,
+                homing: r
+                    .stages
+                    .into_iter()
+                    .find(|s| s.stage == StageId::Homing.name()),
+            }
+        };
+        GoalChange {
+            new_goal: class(&self.new_goal),
+            held_goal: class(&self.held_goal),
+        }
+    }
+}
+
 /// Frames kept for a trace file at most (an hour at 30 Hz; the rest are counted).
 pub const MAX_TRACE_FRAMES: usize = 108_000;
 
@@ -360,6 +444,44 @@ pub fn chrome_trace(frames: &[Header]) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_new_goals_first_frame_is_told_from_the_frames_that_hold_it() {
+        let mut split = GoalSplit::default();
+        // (active, goal) of frames 0..: unknown start, none, goal 4 ×3, goal 9 ×2,
+        // none, goal 9 again.
+        let vectors = [
+            (true, 4),
+            (false, 0),
+            (true, 4),
+            (true, 4),
+            (true, 4),
+            (true, 9),
+            (true, 9),
+            (false, 0),
+            (true, 9),
+        ];
+        for (k, &(active, goal)) in vectors.iter().enumerate() {
+            let k = k as u64;
+            split.vector(k, active, goal);
+            let mut h = Header::new(k, 1_000_000);
+            // New goals' frames take 300 µs in homing, the others 100 µs.
+            let homing = if [2, 5, 8].contains(&k) {
+                300_000
+            } else {
+                100_000
+            };
+            h.push_hop(StageId::Sim, 900_000, 1_100_000);
+            h.push_hop(StageId::Homing, 1_110_000, 1_110_000 + homing);
+            split.frame(&h);
+        }
+        let r = split.report();
+        assert_eq!((r.new_goal.frames, r.held_goal.frames), (3, 3));
+        let compute = |c: &GoalClass| c.homing.as_ref().map(|h| h.compute.p50_us);
+        assert_eq!(compute(&r.new_goal), Some(300.0));
+        assert_eq!(compute(&r.held_goal), Some(100.0));
+        assert_eq!(r.new_goal.end_to_end.p50_us, 410.0);
+    }
 
     #[test]
     fn stages_add_up_to_the_end_to_end_latency() {

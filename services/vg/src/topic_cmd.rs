@@ -639,6 +639,8 @@ pub struct Traced {
     pub counters: Vec<StageCounters>,
     /// The frames' headers, if kept.
     pub frames: Vec<vg_interfaces::Header>,
+    /// Frames homing to a new goal against frames homing to a held one.
+    pub goals: vg_deploy::latency::GoalSplit,
 }
 
 /// Listens to the loop's last topic for `seconds`: see [`Traced`].
@@ -649,19 +651,27 @@ pub fn trace(prefix: &str, seconds: f64, keep_frames: bool) -> Result<Traced> {
     let bus = Bus::open(prefix, "vg-trace")?;
     let sub = bus.subscriber(&topics::ROBOT_MOTION)?;
     let diagnostics = bus.subscriber(&topics::DIAGNOSTICS)?;
+    let vectors = bus.subscriber(&topics::HOMING_VECTOR)?;
     let waitset = bus.waitset()?;
     let _g = vg_node::bus::attach(&waitset, &sub)?;
     let _d = vg_node::bus::attach(&waitset, &diagnostics)?;
+    let _v = vg_node::bus::attach(&waitset, &vectors)?;
     let end = Instant::now() + Duration::from_secs_f64(seconds);
     let mut log = vg_deploy::latency::LatencyLog::new();
     let mut counters = CountersLog::default();
     let mut frames = Vec::new();
+    let mut goals = vg_deploy::latency::GoalSplit::default();
     while Instant::now() < end {
         if !wait_timeout(&waitset, Duration::from_millis(100))? {
             break;
         }
+        // A frame's vector goes out before its motion command: vectors first.
+        while let Some(v) = vectors.receive()? {
+            goals.vector(v.header.seq, v.active == 1, v.goal_id);
+        }
         while let Some(m) = sub.receive()? {
             log.add(&m.header);
+            goals.frame(&m.header);
             if keep_frames && frames.len() < vg_deploy::latency::MAX_TRACE_FRAMES {
                 frames.push(m.header);
             }
@@ -674,6 +684,7 @@ pub fn trace(prefix: &str, seconds: f64, keep_frames: bool) -> Result<Traced> {
         log,
         counters: counters.rows,
         frames,
+        goals,
     })
 }
 
@@ -761,6 +772,23 @@ pub fn counters_table(rows: &[StageCounters]) -> String {
         ));
     }
     out
+}
+
+/// The two lines of `vg trace` comparing frames homing to a new goal with frames
+/// homing to a held one.
+pub fn goal_change_lines(g: &vg_deploy::latency::GoalChange) -> String {
+    let line = |name: &str, c: &vg_deploy::latency::GoalClass| match &c.homing {
+        Some(h) => format!(
+            "{name:<12} {:>6} frames   end to end p50 {:>6.0} µs p99 {:>6.0} µs   homing compute p50 {:>5.0} µs p99 {:>5.0} µs\n",
+            c.frames, c.end_to_end.p50_us, c.end_to_end.p99_us, h.compute.p50_us, h.compute.p99_us
+        ),
+        None => format!("{name:<12} {:>6} frames\n", c.frames),
+    };
+    format!(
+        "{}{}",
+        line("new goal", &g.new_goal),
+        line("held goal", &g.held_goal)
+    )
 }
 
 /// The text table of a latency report.

@@ -245,7 +245,9 @@ pub fn trace(a: TraceArgs) -> Result<()> {
         log,
         counters,
         frames,
+        goals,
     } = crate::topic_cmd::trace(&prefix, seconds, perfetto.is_some())?;
+    let goal_change = goals.report();
     if log.frames() == 0 {
         return Err(input(format!(
             "no frames on {prefix}/{motion} in {seconds} s: is a deployment running (vg launch)?"
@@ -273,10 +275,15 @@ pub fn trace(a: TraceArgs) -> Result<()> {
         let mut v = serde_json::to_value(&r)?;
         if let Some(o) = v.as_object_mut() {
             o.insert("counters".to_owned(), serde_json::to_value(&counters)?);
+            o.insert(
+                "goal_change".to_owned(),
+                serde_json::to_value(&goal_change)?,
+            );
         }
         println!("{v}");
     } else {
         print!("{}", crate::topic_cmd::latency_table(&r));
+        print!("\n{}", crate::topic_cmd::goal_change_lines(&goal_change));
         if !counters.is_empty() {
             print!("\n{}", crate::topic_cmd::counters_table(&counters));
         }
