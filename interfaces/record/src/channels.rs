@@ -190,6 +190,31 @@ fn yaw(heading_rad: f64) -> Quaternion {
     }
 }
 
+/// A pose on the floor (z = `z_m`) at `p`, heading `heading_rad`, in the world frame.
+fn floor_pose(p: [f64; 2], z_m: f64, heading_rad: f64) -> Pose {
+    Pose {
+        position: Some(Vector3 {
+            x: p[0],
+            y: p[1],
+            z: z_m,
+        }),
+        orientation: Some(yaw(heading_rad)),
+    }
+}
+
+/// A sphere of `size_m` at `p` on the floor.
+fn sphere(p: [f64; 2], size_m: f64, color: Color) -> SpherePrimitive {
+    SpherePrimitive {
+        pose: Some(floor_pose(p, 0.0, 0.0)),
+        size: Some(Vector3 {
+            x: size_m,
+            y: size_m,
+            z: size_m,
+        }),
+        color: Some(color),
+    }
+}
+
 /// The robot's pose in the world frame, for the viewer.
 pub fn pose_messages(p: &SimPose, log_ns: u64) -> (PoseInFrame, FrameTransform) {
     let position = Vector3 {
@@ -403,14 +428,11 @@ impl Translator {
         let arrows = self
             .last_position
             .map(|p| ArrowPrimitive {
-                pose: Some(Pose {
-                    position: Some(Vector3 {
-                        x: p[0],
-                        y: p[1],
-                        z: 0.01,
-                    }),
-                    orientation: Some(yaw(self.last_heading_rad + f64::from(v.direction_rad))),
-                }),
+                pose: Some(floor_pose(
+                    p,
+                    0.01,
+                    self.last_heading_rad + f64::from(v.direction_rad),
+                )),
                 shaft_length: 0.04,
                 shaft_diameter: 0.004,
                 head_length: 0.015,
@@ -423,22 +445,7 @@ impl Translator {
             .scene
             .nodes
             .get(&v.goal_id)
-            .map(|p| SpherePrimitive {
-                pose: Some(Pose {
-                    position: Some(Vector3 {
-                        x: p[0],
-                        y: p[1],
-                        z: 0.0,
-                    }),
-                    orientation: Some(yaw(0.0)),
-                }),
-                size: Some(Vector3 {
-                    x: 0.035,
-                    y: 0.035,
-                    z: 0.035,
-                }),
-                color: Some(Color { a: 0.7, ..orange }),
-            })
+            .map(|&p| sphere(p, 0.035, Color { a: 0.7, ..orange }))
             .into_iter()
             .collect();
         SceneUpdate {
@@ -544,22 +551,7 @@ impl GraphScene {
         let spheres = self
             .nodes
             .values()
-            .map(|p| SpherePrimitive {
-                pose: Some(Pose {
-                    position: Some(Vector3 {
-                        x: p[0],
-                        y: p[1],
-                        z: 0.0,
-                    }),
-                    orientation: Some(yaw(0.0)),
-                }),
-                size: Some(Vector3 {
-                    x: 0.02,
-                    y: 0.02,
-                    z: 0.02,
-                }),
-                color: Some(grey),
-            })
+            .map(|&p| sphere(p, 0.02, grey))
             .collect();
         let line = |set: &BTreeSet<(u64, u64)>, color: Color| LinePrimitive {
             r#type: foxglove::messages::line_primitive::Type::LineList as i32,
@@ -630,17 +622,7 @@ fn path_message(path: &[[f64; 2]], log_ns: u64) -> PosesInFrame {
     PosesInFrame {
         timestamp: Some(stamp(log_ns)),
         frame_id: "world".into(),
-        poses: path
-            .iter()
-            .map(|p| Pose {
-                position: Some(Vector3 {
-                    x: p[0],
-                    y: p[1],
-                    z: 0.0,
-                }),
-                orientation: Some(yaw(0.0)),
-            })
-            .collect(),
+        poses: path.iter().map(|&p| floor_pose(p, 0.0, 0.0)).collect(),
     }
 }
 
