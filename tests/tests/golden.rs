@@ -26,37 +26,37 @@ const GOLDEN: &[(&str, u64, &str, &str)] = &[
         "triangles",
         1,
         "2873b75bdab5503b9053d8bef1c1cdbac97ff9f0eb821f7de4768c0c5bdfcb66",
-        "23e1b9ec951bbdb2d4f12946da00ffa2027a6a16e89d13d1a09123decdfd5ae4",
+        "da2098f4a9c5aa250eb81c0c9b9a85fd83443d778178b914c7e6385dea880f97",
     ),
     (
         "triangles",
         2,
         "640883b85953210cf7613ad14481ed57e620b2bfa3dc99ba7815d17de9e8e5d0",
-        "6be4a26a22d15162056513227d70da2d436cbe0acf7ce4a5abb8a6e1ee902066",
+        "242b2ed061b4c2ce05c3b212810b8f0a4bbacd183a9cd01345c28b6c1f7557ad",
     ),
     (
         "hall",
         1,
         "0a58b079203cfa63d8021ea9a297451930c957a6eebfaec3220fcae012ef8c2c",
-        "911d2a9e99ec9ab023dcf0d11fc5361464c0c371121200b5ec02ccc57ce6ce91",
+        "18d0685537a4248cd101bd8938290078b32a7aa32f230a5b0d4951435e58486d",
     ),
     (
         "hall",
         2,
         "9f4b964b18f573a59174aaea38b18cdfe0c20fd7b8b28b222dc48811b113fef4",
-        "7d03a79d4b0dcfab600d6e02d68d4c9b5d4f8d58859151fc0d8453544ab8b9d0",
+        "7e6e9973a4d57ada6870fc521104f3960304918bff4649e5f030568501be61dc",
     ),
     (
         "open",
         1,
         "f26aca6aad2b6e4da5f99473565defa3aa4af58c903cf188355751c1213e42b2",
-        "b161b80c48e1c0cbb0f157b882adbec8960aa8579b67a356ffe24f63879bae08",
+        "b69f0d7a88b973b9f8e58d71b9aed5ccef36fc0067294ec4abc2936f9851e15e",
     ),
     (
         "open",
         2,
         "36cb872f310ccd06f627c418c1469e56397b2a41e564ec5af9356cb0dd041fc1",
-        "5fe79dc70f4c7c264036e57079f9fa4ad29235462f2d74f90422fe4dca49a1f3",
+        "cc42fccb15d44f49ab2421c14a00d657b3becfc45ad6b05f7699c0874c8f46db",
     ),
 ];
 
