@@ -724,7 +724,11 @@ mod tests {
         // 30 Hz poses, 1 mm apart: a point each 5 mm, a message each 2 s.
         for k in 0..300u64 {
             let out = t
-                .translate("sim/pose", &pose(0.001 * k as f64, 0.0), k * 33_333_333)
+                .translate(
+                    vg_interfaces::topics::SIM_POSE.name,
+                    &pose(0.001 * k as f64, 0.0),
+                    k * 33_333_333,
+                )
                 .expect("translated");
             sent.extend(on(&out, VIZ_PATH));
         }
@@ -747,13 +751,17 @@ mod tests {
         assert!(xs.len() >= 45, "{} points", xs.len());
         // A robot standing still adds nothing.
         let out = t
-            .translate("sim/pose", &pose(0.299, 0.0), 20_000_000_000)
+            .translate(
+                vg_interfaces::topics::SIM_POSE.name,
+                &pose(0.299, 0.0),
+                20_000_000_000,
+            )
             .expect("translated");
         assert!(on(&out, VIZ_PATH).is_empty());
         // Far more steps than the cap: bounded, the start and the newest point kept.
         for k in 0..3 * PATH_MAX_POINTS as u64 {
             t.translate(
-                "sim/pose",
+                vg_interfaces::topics::SIM_POSE.name,
                 &pose(1.0 + 0.01 * k as f64, 0.0),
                 30_000_000_000 + k,
             )
@@ -773,8 +781,12 @@ mod tests {
         let mut t = Translator::default();
         t.preload(&[(4, Some([0.9, 0.5]))], &[]);
         // Facing +y; the goal 90° to the right of the heading: the arrow points along +x.
-        t.translate("sim/pose", &pose(0.5, std::f64::consts::FRAC_PI_2), 1)
-            .expect("translated");
+        t.translate(
+            vg_interfaces::topics::SIM_POSE.name,
+            &pose(0.5, std::f64::consts::FRAC_PI_2),
+            1,
+        )
+        .expect("translated");
         let active = Payload::Vector(HomingVector {
             goal_id: 4,
             direction_rad: -std::f32::consts::FRAC_PI_2,
@@ -782,7 +794,7 @@ mod tests {
             ..HomingVector::inactive(Header::new(3, 4))
         });
         let out = t
-            .translate("homing/vector", &active, 2)
+            .translate(vg_interfaces::topics::HOMING_VECTOR.name, &active, 2)
             .expect("translated");
         let scene = SceneUpdate::decode(on(&out, VIZ_HOMING)[0].as_slice()).expect("scene");
         let e = &scene.entities[0];
@@ -801,10 +813,14 @@ mod tests {
         assert_eq!((goal.x, goal.y), (0.9, 0.5));
         // The end of homing deletes the entity, once.
         let idle = Payload::Vector(HomingVector::inactive(Header::new(5, 6)));
-        let out = t.translate("homing/vector", &idle, 3).expect("translated");
+        let out = t
+            .translate(vg_interfaces::topics::HOMING_VECTOR.name, &idle, 3)
+            .expect("translated");
         let scene = SceneUpdate::decode(on(&out, VIZ_HOMING)[0].as_slice()).expect("scene");
         assert_eq!(scene.deletions[0].id, "homing");
-        let out = t.translate("homing/vector", &idle, 4).expect("translated");
+        let out = t
+            .translate(vg_interfaces::topics::HOMING_VECTOR.name, &idle, 4)
+            .expect("translated");
         assert!(on(&out, VIZ_HOMING).is_empty());
     }
 

@@ -18,7 +18,6 @@ use std::collections::BTreeSet;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -354,8 +353,7 @@ pub struct ProcessCommand {
     pub restart: Restart,
 }
 
-/// Where children's prefixed output lines go.
-pub type LogSink = Arc<dyn Fn(&str) + Send + Sync>;
+pub use crate::relay::LogSink;
 
 /// What the supervisor knows of one process.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -15,7 +15,8 @@ use std::time::Duration;
 
 use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
 
-use crate::launch::LogSink;
+/// Where children's prefixed output lines go.
+pub type LogSink = std::sync::Arc<dyn Fn(&str) + Send + Sync>;
 
 /// The longest line kept whole; a longer one is handed on in pieces of this size.
 const MAX_LINE: usize = 64 * 1024;
