@@ -315,7 +315,9 @@ impl HomingGoal {
 }
 
 /// A home vector (topic `homing/vector`). `active` is 0 when homing has no goal.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::HomingVector")]
 #[repr(C)]
 pub struct HomingVector {
@@ -357,7 +359,9 @@ impl HomingVector {
 }
 
 /// A wheel speed command (topic `robot/motion`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::MotionCommand")]
 #[repr(C)]
 pub struct MotionCommand {
@@ -381,7 +385,9 @@ impl MotionCommand {
 }
 
 /// Bumpers, IR proximity and odometry (topic `robot/sensors`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::SensorReading")]
 #[repr(C)]
 pub struct SensorReading {
@@ -421,7 +427,9 @@ impl SensorReading {
 }
 
 /// Ground-truth pose (topic `sim/pose`; for evaluation, never read by the services).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::SimPose")]
 #[repr(C)]
 pub struct SimPose {
@@ -479,7 +487,9 @@ impl GraphEventKind {
 }
 
 /// A change of the view graph (topic `graph/event`).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::GraphEvent")]
 #[repr(C)]
 pub struct GraphEvent {
@@ -526,7 +536,9 @@ impl TrialKind {
 /// A trial for the graph process once exploration has ended (topic `graph/command`):
 /// tools → graph. The trial starts with frame `start_seq`; earlier frames are answered
 /// by standing still. A command repeating the trial id under way is ignored.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::GraphCommand")]
 #[repr(C)]
 pub struct GraphCommand {
@@ -585,7 +597,9 @@ impl TrialState {
 
 /// A trial's progress: graph → tools. `header.seq` is the frame it refers to (for an
 /// ended trial, the frame on which it ended).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::TrialReport")]
 #[repr(C)]
 pub struct TrialReport {
@@ -617,7 +631,9 @@ pub const NO_NODE: u64 = u64::MAX;
 /// A process's counters (topic `diagnostics`), published about once a second: what it
 /// answered, what it answered again, what it refused, what it gave up on, and how often
 /// the supervisor has restarted it.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("vg::Diagnostics")]
 #[repr(C)]
 pub struct Diagnostics {

@@ -27,6 +27,11 @@ fn s(p: &Path) -> &str {
 /// A Foxglove WebSocket client on `addr`.
 fn connect(addr: &str) -> WebSocket<TcpStream> {
     let stream = TcpStream::connect(addr).expect("the viewer accepts connections");
+    handshake(addr, stream)
+}
+
+/// The Foxglove handshake on a connected `stream`.
+fn handshake(addr: &str, stream: TcpStream) -> WebSocket<TcpStream> {
     stream
         .set_read_timeout(Some(Duration::from_secs(30)))
         .expect("timeout");
@@ -200,6 +205,108 @@ fn foxglove_sees_the_camera_and_the_graph_and_a_stalled_client_holds_nobody_back
     assert!(status.success(), "{err}");
     let summary: Value = serde_json::from_str(out.trim()).expect("JSON");
     assert!(summary["channels"][camera].as_u64() > Some(90), "{out}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A free loopback port below the ephemeral range (32768 on): a port found by binding
+/// port 0 is an ephemeral one, which an outgoing connection can take before the
+/// viewer binds it.
+fn free_port_below_ephemeral() -> u16 {
+    let start = 20_000 + (std::process::id() % 10_000) as u16;
+    (start..32_000)
+        .chain(20_000..start)
+        .find(|p| std::net::TcpListener::bind(("127.0.0.1", *p)).is_ok())
+        .expect("a free port")
+}
+
+/// The viewer as one more process of a launch file (docs/launch.md): it starts with the
+/// deployment, under the supervisor's `[view]` prefix, and serves the camera. A client
+/// that connects the moment the port opens is told of every channel at once — the
+/// camera, the graph, the path, the homing arrow — and its subscription to the camera
+/// holds (the Foxglove SDK's server can refuse a subscription to a channel made while
+/// the client was connected, so the viewer makes them all before it serves).
+#[test]
+fn a_viewer_in_the_launch_file_serves_the_deployment() {
+    let prefix = unique_prefix("view-launch");
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let port = free_port_below_ephemeral();
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/sim.toml"))
+            .expect("launch/sim.toml");
+    let file = dir.join("with-view.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "{shipped}\n[[process]]\nname = \"view\"\nexec = \"vg\"\n\
+             args = [\"view\", \"--prefix\", \"{{prefix}}\", \"--bind\", \"127.0.0.1:{port}\"]\n\
+             restart = \"on-failure\"\n"
+        ),
+    )
+    .expect("launch file");
+    let deployment = launch(s(&file), "realtime", &prefix, &dir.join("out"));
+    let addr = format!("127.0.0.1:{port}");
+    let deadline = Instant::now() + T;
+    // The first connection that succeeds is the client: no pause after the port opens.
+    let mut ws = loop {
+        if let Ok(stream) = TcpStream::connect(&addr) {
+            break handshake(&addr, stream);
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the launched viewer never served: {}",
+            deployment.stderr_so_far()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let camera = CAMERA_FRAME.name;
+    // Every channel comes in the first advertisement, before any sample could make one.
+    let first = loop {
+        if let Message::Text(text) = ws.read().expect("a message") {
+            let v: Value = serde_json::from_str(&text).expect("JSON");
+            if v["op"] == "advertise" {
+                break v;
+            }
+        }
+    };
+    let channels: BTreeMap<String, u64> = first["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .map(|c| {
+            (
+                c["topic"].as_str().expect("topic").to_owned(),
+                c["id"].as_u64().expect("id"),
+            )
+        })
+        .collect();
+    for topic in [
+        camera,
+        VISION_RING.name,
+        "viz/graph",
+        "viz/path",
+        "viz/homing",
+    ] {
+        assert!(channels.contains_key(topic), "{topic} not in {channels:?}");
+    }
+    ws.send(Message::text(
+        json!({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels[camera]}]})
+            .to_string(),
+    ))
+    .expect("subscribe");
+    let data = loop {
+        let (sub, data) = next_data(&mut ws);
+        if sub == 1 {
+            break data;
+        }
+    };
+    let image = RawImage::decode(data.as_slice()).expect("a RawImage");
+    assert_eq!(image.data.len(), (image.width * image.height) as usize);
+    let log = deployment.stderr_so_far();
+    assert!(log.contains("[view] vg view: serving"), "{log}");
+    assert!(!log.contains("unknown channel"), "{log}");
+    drop(ws);
+    drop(deployment);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

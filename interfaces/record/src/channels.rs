@@ -297,6 +297,37 @@ impl Out {
     }
 }
 
+/// A channel as a server advertises it before its first message.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelSpec {
+    /// The channel's topic.
+    pub topic: String,
+    /// The messages' encoding: `protobuf` or `json`.
+    pub message_encoding: &'static str,
+    /// The schema: (name, encoding, data).
+    pub schema: SchemaParts,
+}
+
+impl Out {
+    /// The channel this message goes on.
+    pub fn spec(&self) -> Result<ChannelSpec, String> {
+        Ok(ChannelSpec {
+            topic: self.topic.clone(),
+            message_encoding: self.message_encoding(),
+            schema: self.schema()?,
+        })
+    }
+}
+
+/// The spec of a derived (`viz/…`) channel of Foxglove message `T`.
+fn foxglove_spec<T: Encode>(topic: &str, name: &str) -> Result<ChannelSpec, String> {
+    Ok(ChannelSpec {
+        topic: topic.to_owned(),
+        message_encoding: "protobuf",
+        schema: foxglove_schema::<T>().ok_or_else(|| format!("{name} has no schema"))?,
+    })
+}
+
 /// Turns samples into channel messages: each sample exactly (the camera's frame as
 /// `foxglove.RawImage` with its header beside it, anything else as JSON), then what the
 /// viewer draws from it (`viz/pose`, `viz/tf` from a pose, and `viz/path` at most every
@@ -414,6 +445,53 @@ impl Translator {
             _ => {}
         }
         Ok(out)
+    }
+
+    /// Every channel a sample of `topic` can ever produce, `example` being a payload of
+    /// its type ([`crate::Recordable::example`]): the sample's own channels and the
+    /// `viz/…` ones drawn from it. A JSON channel's schema follows from the payload's
+    /// type (every field is always written; lists are described by their first item),
+    /// so it is the one the first real sample would give — which lets a server advertise
+    /// every channel before any client connects (the Foxglove SDK's server can refuse a
+    /// subscription to a channel advertised while the client was already connected).
+    pub fn channels_of(topic: &str, example: &Payload) -> Result<Vec<ChannelSpec>, String> {
+        let mut specs = Vec::new();
+        for out in Translator::default().translate(topic, example, 0)? {
+            if !out.topic.starts_with("viz/") {
+                specs.push(out.spec()?);
+            }
+        }
+        match example {
+            Payload::Pose(_) => {
+                specs.push(foxglove_spec::<PoseInFrame>(
+                    VIZ_POSE,
+                    "foxglove.PoseInFrame",
+                )?);
+                specs.push(foxglove_spec::<FrameTransform>(
+                    VIZ_TF,
+                    "foxglove.FrameTransform",
+                )?);
+                specs.push(foxglove_spec::<PosesInFrame>(
+                    VIZ_PATH,
+                    "foxglove.PosesInFrame",
+                )?);
+            }
+            Payload::Vector(_) => {
+                specs.push(foxglove_spec::<SceneUpdate>(
+                    VIZ_HOMING,
+                    "foxglove.SceneUpdate",
+                )?);
+            }
+            Payload::Event(_) => specs.push(Translator::graph_channel()?),
+            _ => {}
+        }
+        Ok(specs)
+    }
+
+    /// The `viz/graph` channel (a viewer that preloads a graph serves it without
+    /// `graph/event`).
+    pub fn graph_channel() -> Result<ChannelSpec, String> {
+        foxglove_spec::<SceneUpdate>(VIZ_GRAPH, "foxglove.SceneUpdate")
     }
 
     /// The homing vector `v` as an arrow at the robot's last pose (its direction is in the
@@ -838,5 +916,142 @@ mod tests {
             doc["properties"]["header"]["properties"]["hops"]["type"],
             "array"
         );
+    }
+
+    fn example_of<T: crate::Recordable>(_: &vg_interfaces::topics::Topic<T>) -> Payload {
+        T::example()
+    }
+
+    /// Every channel a real sample makes is one `channels_of` named beforehand, with
+    /// the same schema: so a viewer can advertise them all before any client connects.
+    #[test]
+    fn every_channel_a_sample_makes_is_known_before_the_first_sample() {
+        use vg_interfaces::messages::{Diagnostics, GraphCommand, GraphEvent, TrialReport};
+        use vg_interfaces::topics;
+        let mut h = Header::new(9, 77);
+        h.push_hop_cpu(vg_interfaces::StageId::Homing, 5, 9, 3);
+        let specs = |name: &str| {
+            let example =
+                vg_interfaces::with_topic!(name, |t| example_of(t), panic!("no topic {name}"));
+            Translator::channels_of(name, &example).expect("specs")
+        };
+        // Every topic of the table has channels, each topic once.
+        for info in topics::TABLE {
+            let s = specs(info.name);
+            let names: BTreeSet<_> = s.iter().map(|c| c.topic.clone()).collect();
+            assert!(
+                !s.is_empty() && names.len() == s.len(),
+                "{}: {s:?}",
+                info.name
+            );
+        }
+        let ring: Vec<f32> = (0..72).map(|k| k as f32 * 0.01).collect();
+        let mut samples: Vec<(&str, Payload)> = vec![
+            (
+                topics::CAMERA_FRAME.name,
+                Payload::Frame {
+                    header: h,
+                    width: 64,
+                    height: 48,
+                    pixels: vec![7; 64 * 48],
+                },
+            ),
+            (
+                topics::VISION_RING.name,
+                Payload::Ring {
+                    header: h,
+                    samples: ring.clone(),
+                },
+            ),
+            (
+                topics::HOMING_GOAL.name,
+                Payload::Goal {
+                    header: h,
+                    goal_id: 3,
+                    command: 1,
+                    snapshot: ring,
+                },
+            ),
+            (
+                topics::ROBOT_MOTION.name,
+                Payload::Motion(MotionCommand::new(h, 0.1, -0.05)),
+            ),
+            (
+                topics::GRAPH_COMMAND.name,
+                Payload::Command(GraphCommand {
+                    header: h,
+                    trial: 4,
+                    kind: 2,
+                    target: 12,
+                    ..GraphCommand::default()
+                }),
+            ),
+            (
+                topics::GRAPH_TRIAL.name,
+                Payload::Trial(TrialReport {
+                    header: h,
+                    trial: 4,
+                    state: 1,
+                    driven_m: 0.25,
+                    ..TrialReport::default()
+                }),
+            ),
+            (
+                topics::DIAGNOSTICS.name,
+                Payload::Diagnostics(Diagnostics {
+                    header: h,
+                    stage: 2,
+                    frames: 1000,
+                    ..Diagnostics::default()
+                }),
+            ),
+        ];
+        for k in 0..40u32 {
+            samples.push((topics::SIM_POSE.name, pose(0.01 * f64::from(k), 0.1)));
+            let kind = if k % 2 == 0 {
+                GraphEventKind::NodeAdded
+            } else {
+                GraphEventKind::LinkAdded
+            };
+            samples.push((
+                topics::GRAPH_EVENT.name,
+                Payload::Event(GraphEvent {
+                    header: h,
+                    kind: kind as u32,
+                    node_a: u64::from(k),
+                    node_b: u64::from(k.saturating_sub(1)),
+                    ..GraphEvent::default()
+                }),
+            ));
+            samples.push((
+                topics::HOMING_VECTOR.name,
+                Payload::Vector(HomingVector {
+                    goal_id: u64::from(k),
+                    active: u8::from(k < 30),
+                    direction_rad: 0.5,
+                    ..HomingVector::inactive(h)
+                }),
+            ));
+        }
+        let mut t = Translator::default();
+        let mut seen = BTreeSet::new();
+        for (k, (name, p)) in samples.iter().enumerate() {
+            let known = specs(name);
+            for out in t
+                .translate(name, p, k as u64 * 300_000_000)
+                .expect("translates")
+            {
+                let spec = out.spec().expect("spec");
+                assert!(
+                    known.contains(&spec),
+                    "{name} made {spec:?}, not in {known:?}"
+                );
+                seen.insert(spec.topic);
+            }
+        }
+        // The sequence reached every derived channel.
+        for viz in [VIZ_POSE, VIZ_TF, VIZ_PATH, VIZ_HOMING, VIZ_GRAPH] {
+            assert!(seen.contains(viz), "{viz} never made: {seen:?}");
+        }
     }
 }

@@ -191,6 +191,11 @@ impl Payload {
 pub trait Recordable: Message + Sized {
     /// Its recorded form; `None` for a malformed sample (not recorded, counted).
     fn payload(&self) -> Option<Payload>;
+
+    /// A payload of this type with every field present (zeros, one element in each
+    /// list): the shape every payload of the type shares, from which a channel's schema
+    /// is made before its first sample ([`channels::Translator::channels_of`]).
+    fn example() -> Payload;
 }
 
 impl Recordable for CameraFrame {
@@ -202,6 +207,14 @@ impl Recordable for CameraFrame {
             pixels: self.image().ok()?.to_vec(),
         })
     }
+    fn example() -> Payload {
+        Payload::Frame {
+            header: Header::default(),
+            width: 1,
+            height: 1,
+            pixels: vec![0],
+        }
+    }
 }
 impl Recordable for RingView {
     fn payload(&self) -> Option<Payload> {
@@ -209,6 +222,12 @@ impl Recordable for RingView {
             header: self.header,
             samples: self.samples().to_vec(),
         })
+    }
+    fn example() -> Payload {
+        Payload::Ring {
+            header: Header::default(),
+            samples: vec![0.0],
+        }
     }
 }
 impl Recordable for HomingGoal {
@@ -220,12 +239,23 @@ impl Recordable for HomingGoal {
             snapshot: self.snapshot().to_vec(),
         })
     }
+    fn example() -> Payload {
+        Payload::Goal {
+            header: Header::default(),
+            goal_id: 0,
+            command: 0,
+            snapshot: vec![0.0],
+        }
+    }
 }
 macro_rules! plain {
     ($t:ty, $v:ident) => {
         impl Recordable for $t {
             fn payload(&self) -> Option<Payload> {
                 Some(Payload::$v(*self))
+            }
+            fn example() -> Payload {
+                Payload::$v(<$t>::default())
             }
         }
     };

@@ -135,6 +135,8 @@ pub(crate) trait Tap {
     fn drain(&self, out: &mut dyn FnMut(Payload)) -> Result<u64>;
     /// Samples the subscriber itself refused so far (another version, malformed).
     fn refused(&self) -> u64;
+    /// A payload of the topic's type ([`Recordable::example`]).
+    fn example(&self) -> Payload;
     fn attach<'a>(
         &'a self,
         ws: &'a vg_node::bus::Waiter,
@@ -155,6 +157,9 @@ impl<T: Recordable> Tap for vg_node::bus::Subscriber<T> {
     }
     fn refused(&self) -> u64 {
         vg_node::bus::Subscriber::refused(self)
+    }
+    fn example(&self) -> Payload {
+        T::example()
     }
     fn attach<'a>(
         &'a self,

@@ -19,7 +19,7 @@ use anyhow::{Result, anyhow};
 use foxglove::{PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
 use vg_node::bus::Bus;
-use vg_record::channels::{Out, Translator};
+use vg_record::channels::{ChannelSpec, Out, Translator};
 
 use crate::error::input;
 use crate::record::{Pumped, Tap, open_tap, parse_topics};
@@ -61,7 +61,10 @@ pub struct ViewSummary {
     pub clients: usize,
 }
 
-/// The server's channels, added as their first message arrives.
+/// The server's channels: every one the tapped topics can make, made before the server
+/// starts (a client that connects is then told of them all before it can subscribe;
+/// the Foxglove SDK's server can refuse a subscription to a channel made while the
+/// client was connected).
 struct Channels {
     ctx: Arc<foxglove::Context>,
     open: BTreeMap<String, Arc<RawChannel>>,
@@ -69,20 +72,25 @@ struct Channels {
 }
 
 impl Channels {
+    fn open(&mut self, spec: &ChannelSpec) -> Result<Arc<RawChannel>> {
+        if let Some(c) = self.open.get(&spec.topic) {
+            return Ok(c.clone());
+        }
+        let (name, encoding, data) = spec.schema.clone();
+        let c = self
+            .ctx
+            .channel_builder(spec.topic.clone())
+            .message_encoding(spec.message_encoding)
+            .schema(Schema::new(name, encoding, data))
+            .build_raw()?;
+        self.open.insert(spec.topic.clone(), c.clone());
+        Ok(c)
+    }
+
     fn log(&mut self, out: &Out, log_ns: u64) -> Result<()> {
         let channel = match self.open.get(&out.topic) {
             Some(c) => c.clone(),
-            None => {
-                let (name, encoding, data) = out.schema().map_err(|e| anyhow!(e))?;
-                let c = self
-                    .ctx
-                    .channel_builder(out.topic.clone())
-                    .message_encoding(out.message_encoding())
-                    .schema(Schema::new(name, encoding, data))
-                    .build_raw()?;
-                self.open.insert(out.topic.clone(), c.clone());
-                c
-            }
+            None => self.open(&out.spec().map_err(|e| anyhow!(e))?)?,
         };
         channel.log_with_meta(&out.data, PartialMetadata::with_log_time(log_ns));
         *self.counts.entry(out.topic.clone()).or_default() += 1;
@@ -182,6 +190,24 @@ pub fn view(
         preload(&mut translator, dir)?;
     }
     let ctx = foxglove::Context::new();
+    let mut channels = Channels {
+        ctx: ctx.clone(),
+        open: BTreeMap::new(),
+        counts: BTreeMap::new(),
+    };
+    let bus = Bus::open(prefix, "view")?;
+    let taps: Vec<Box<dyn Tap>> = names
+        .iter()
+        .map(|n| open_tap(&bus, n))
+        .collect::<Result<_>>()?;
+    for (name, tap) in names.iter().zip(&taps) {
+        for spec in Translator::channels_of(name, &tap.example()).map_err(|e| anyhow!(e))? {
+            channels.open(&spec)?;
+        }
+    }
+    if translator.has_graph() {
+        channels.open(&Translator::graph_channel().map_err(|e| anyhow!(e))?)?;
+    }
     let server = ctx
         .websocket_server()
         .name(format!("viewgraph {prefix}"))
@@ -190,17 +216,7 @@ pub fn view(
         .start_blocking()
         .map_err(|e| input(format!("cannot serve on {bind}: {e}")))?;
     let address = SocketAddr::new(bind.ip(), server.port());
-    let mut channels = Channels {
-        ctx: ctx.clone(),
-        open: BTreeMap::new(),
-        counts: BTreeMap::new(),
-    };
     let mut scene_sent: Option<std::time::Instant> = None;
-    let bus = Bus::open(prefix, "view")?;
-    let taps: Vec<Box<dyn Tap>> = names
-        .iter()
-        .map(|n| open_tap(&bus, n))
-        .collect::<Result<_>>()?;
     let ws = bus.waitset()?;
     let _guards: Vec<_> = taps.iter().map(|t| t.attach(&ws)).collect::<Result<_>>()?;
     ready(address);
