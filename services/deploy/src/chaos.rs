@@ -19,6 +19,7 @@
 //!
 //! With `kill_every_s` 0 nothing is killed: a soak.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -31,7 +32,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vg_eval::harness::RING;
-use vg_graph::ViewGraph;
+use vg_graph::{EdgeKind, ViewGraph};
 
 use crate::run::{Progress, RunOptions, run};
 
@@ -207,16 +208,38 @@ fn committed(dir: &Path) -> Option<ViewGraph> {
 }
 
 /// The nodes and links of `before` that `after` lacks or holds changed.
-fn missing(before: &ViewGraph, after: &ViewGraph) -> u64 {
-    let nodes = before
-        .nodes()
-        .filter(|n| after.node(n.id).is_none_or(|m| m.ring != n.ring))
-        .count();
-    let edges = before
-        .edges()
-        .filter(|&&(a, b, kind)| !after.has(a, b, kind))
-        .count();
-    (nodes + edges) as u64
+/// What a run had committed before its kills: every node (its id and ring) and every
+/// edge seen in any snapshot — bounded by the graph's size, not by the number of kills
+/// (a whole graph kept per kill made the supervisor's heap grow with them).
+#[derive(Debug, Default)]
+struct Committed {
+    nodes: BTreeMap<u64, Vec<f32>>,
+    edges: BTreeSet<(u64, u64, EdgeKind)>,
+}
+
+impl Committed {
+    /// Adds what `g` holds.
+    fn add(&mut self, g: &ViewGraph) {
+        for n in g.nodes() {
+            self.nodes.entry(n.id).or_insert_with(|| n.ring.clone());
+        }
+        self.edges.extend(g.edges().copied());
+    }
+
+    /// What `after` lacks of it: a node gone or whose view changed, an edge gone.
+    fn missing(&self, after: &ViewGraph) -> u64 {
+        let nodes = self
+            .nodes
+            .iter()
+            .filter(|(id, ring)| after.node(**id).is_none_or(|m| &m.ring != *ring))
+            .count();
+        let edges = self
+            .edges
+            .iter()
+            .filter(|&&(a, b, kind)| !after.has(a, b, kind))
+            .count();
+        (nodes + edges) as u64
+    }
 }
 
 /// What the killer thread shares with the runs.
@@ -224,8 +247,8 @@ struct Shared {
     stop: AtomicBool,
     kills: AtomicU64,
     stops: AtomicU64,
-    /// Snapshots of the current run taken before its kills.
-    snapshots: Mutex<Vec<ViewGraph>>,
+    /// What the current run had committed before its kills.
+    committed: Mutex<Committed>,
     /// Pids killed (their memory series are left out).
     killed: Mutex<Vec<u32>>,
 }
@@ -246,9 +269,9 @@ fn killer(shared: &Shared, out: &Path, every_s: f64, seed: u64, say: &(dyn Fn(&s
         }
         let (pid, name) = live[rng.random_range(0..live.len())].clone();
         if let Some(g) = committed(out)
-            && let Ok(mut s) = shared.snapshots.lock()
+            && let Ok(mut c) = shared.committed.lock()
         {
-            s.push(g);
+            c.add(&g);
         }
         let target = Pid::from_raw(pid as i32);
         if rng.random_range(0..5) == 0 {
@@ -369,7 +392,7 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             stop: AtomicBool::new(false),
             kills: AtomicU64::new(0),
             stops: AtomicU64::new(0),
-            snapshots: Mutex::new(Vec::new()),
+            committed: Mutex::new(Committed::default()),
             killed: Mutex::new(Vec::new()),
         });
         let out = run_opts.deploy.out.clone();
@@ -402,9 +425,9 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
                     .map(|p| u64::from(p.restarts))
                     .sum::<u64>();
                 let lost: u64 = shared
-                    .snapshots
+                    .committed
                     .lock()
-                    .map(|s| s.iter().map(|b| missing(b, &finished.graph)).sum())
+                    .map(|c| c.missing(&finished.graph))
                     .unwrap_or(0);
                 report.lost += lost;
                 say(&format!(
@@ -431,9 +454,10 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             }
         }
         // The supervisor (this process) between runs, everything of the last one
-        // dropped: what it holds for a run (the latency histograms, the event list) is gone, a leak stays.
-        // Its allocator settles over the first runs (thread arenas): sampled after
-        // SUPERVISOR_WARM_UP.
+        // dropped: what it holds for a run (the latency histograms, the event list, what
+        // was committed before the kills) is gone, a leak stays. Its allocator settles
+        // over the first runs (thread arenas): sampled after SUPERVISOR_WARM_UP.
+        drop(shared);
         let heap = settle_heap();
         report.supervisor_heap_kib.extend(heap);
         let own = rss_anon_kib("self");
@@ -533,7 +557,7 @@ mod tests {
     }
 
     /// What `lost` counts: a node gone, a node whose view changed, a link gone — and
-    /// nothing for a graph that only grew.
+    /// nothing for a graph that only grew; what several snapshots hold counts once.
     #[test]
     fn missing_counts_what_a_later_graph_lacks() {
         let mut before = ViewGraph::new(RING);
@@ -544,11 +568,19 @@ mod tests {
         let mut grown = before.clone();
         grown.add_node(&ring(9), 1.0, None).expect("node");
         grown.add_edge(1, 2, EdgeKind::Link).expect("link");
-        assert_eq!(missing(&before, &grown), 0);
+        let mut committed = Committed::default();
+        committed.add(&before);
+        assert_eq!(committed.missing(&grown), 0);
         let mut shorter = ViewGraph::new(RING);
         shorter.add_node(&ring(0), 0.0, None).expect("node");
         shorter.add_node(&ring(5), 0.0, None).expect("node");
         // Node 1 changed, node 2 and link 0–1 gone.
-        assert_eq!(missing(&before, &shorter), 3);
+        assert_eq!(committed.missing(&shorter), 3);
+        // The same graph snapshotted again, then the grown one: node 3 and link 1–2
+        // join, nothing is counted twice.
+        committed.add(&before);
+        committed.add(&grown);
+        assert_eq!(committed.missing(&grown), 0);
+        assert_eq!(committed.missing(&shorter), 5);
     }
 }
