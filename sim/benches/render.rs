@@ -40,18 +40,6 @@ fn bench(c: &mut Criterion) {
             black_box(&image);
         })
     });
-    // The same images on two threads (what `vg-driver-sim` does by default).
-    sim.set_render_threads(2);
-    c.bench_function("camera_image_256x256_2_threads", |b| {
-        b.iter(|| {
-            k = (k + 1) % poses.len();
-            if let Err(e) = sim.render_camera_at(&poses[k], &mut image) {
-                panic!("{e}");
-            }
-            black_box(&image);
-        })
-    });
-    sim.set_render_threads(1);
     c.bench_function("ideal_ring_72", |b| {
         b.iter(|| {
             k = (k + 1) % poses.len();

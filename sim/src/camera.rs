@@ -86,36 +86,7 @@ pub struct Camera {
     pixel: Vec<u32>,
     /// Tangent of each ray's world elevation, ascending within a column.
     tan_el: Vec<f64>,
-    /// One ray-casting scratch column per rendering thread.
-    columns: Vec<Column>,
-}
-
-/// The image being rendered, written by several threads at once: each writes only the
-/// pixels of its own columns.
-struct SharedImage {
-    ptr: *mut u8,
-    len: usize,
-}
-
-// SAFETY: a SharedImage is only made in `Camera::render_into` from a `&mut [u8]` that
-// outlives the thread scope it is shared in, and its threads write disjoint pixels (see
-// `SharedImage::set`); nothing reads it until the scope has joined them.
-unsafe impl Sync for SharedImage {}
-
-impl SharedImage {
-    /// Writes pixel `i`.
-    ///
-    /// # Safety
-    /// No other thread may write or read pixel `i` while the image is shared. So it is:
-    /// every image pixel is one ray at most (the rays are built one per pixel in
-    /// [`Camera::new`]), and each thread renders a different range of columns, so the
-    /// rays — and the pixels — of two threads never meet.
-    unsafe fn set(&self, i: usize, v: u8) {
-        assert!(i < self.len, "pixel {i} outside an image of {}", self.len);
-        // SAFETY: in bounds (checked above); no other thread touches pixel i (the
-        // caller's contract).
-        unsafe { self.ptr.add(i).write(v) }
-    }
+    column: Column,
 }
 
 impl Camera {
@@ -185,22 +156,9 @@ impl Camera {
             column_start,
             pixel: rays.iter().map(|r| r.2).collect(),
             tan_el: rays.iter().map(|r| r.1).collect(),
-            columns: vec![Column::default()],
+            column: Column::default(),
             config,
         })
-    }
-
-    /// Renders each image on `threads` threads (1: on the caller's alone), each casting
-    /// a contiguous range of the columns; the image is the same byte for byte whatever
-    /// the number (each pixel's noise draw is placed by its position in the stream, not
-    /// by the order the threads reach it).
-    pub fn set_threads(&mut self, threads: usize) {
-        self.columns.resize(threads.clamp(1, 64), Column::default());
-    }
-
-    /// Threads each image is rendered on.
-    pub fn threads(&self) -> usize {
-        self.columns.len()
     }
 
     /// The configuration.
@@ -229,95 +187,29 @@ impl Camera {
                 want: self.image_len(),
             });
         }
-        out.fill(BACKGROUND_GREY);
-        let image = SharedImage {
-            ptr: out.as_mut_ptr(),
-            len: out.len(),
-        };
-        // Column ranges of about equal ray counts, one per thread.
-        let total = self.column_start[self.config.columns] as usize;
-        let parts = self.columns.len();
-        let bounds: Vec<usize> = (0..=parts)
-            .map(|t| {
-                let rays = total * t / parts;
-                self.column_start.partition_point(|&r| (r as usize) < rays)
-            })
-            .map(|j| j.min(self.config.columns))
-            .collect();
-        let Camera {
-            config,
-            column_start,
-            pixel,
-            tan_el,
-            columns,
-        } = self;
-        let job = Job {
-            config,
-            column_start,
-            pixel,
-            tan_el,
-            caster,
-            pose,
-            noise_seed,
-            image: &image,
-        };
-        let (first, rest) = columns.split_at_mut(1);
-        std::thread::scope(|scope| {
-            for (t, column) in rest.iter_mut().enumerate() {
-                let (from, to) = (bounds[t + 1], bounds[t + 2]);
-                let job = &job;
-                scope.spawn(move || job.columns(from..to, column));
-            }
-            job.columns(bounds[0]..bounds[1], &mut first[0]);
-        });
-        Ok(())
-    }
-}
-
-/// What every thread of one image shares.
-struct Job<'a> {
-    config: &'a CameraConfig,
-    column_start: &'a [u32],
-    pixel: &'a [u32],
-    tan_el: &'a [f64],
-    caster: &'a Caster,
-    pose: &'a Pose,
-    noise_seed: u64,
-    image: &'a SharedImage,
-}
-
-impl Job<'_> {
-    /// Casts and shades columns `range` with `column` as scratch.
-    fn columns(&self, range: std::ops::Range<usize>, column: &mut Column) {
         let n = self.config.columns as f64;
-        let origin = self.pose.position();
+        let origin = pose.position();
+        out.fill(BACKGROUND_GREY);
         let sigma = self.config.noise_sigma;
-        let mut noise = NoiseStream::new(self.noise_seed);
-        // One draw per ray, in ray order: this range's first ray's draw is its index.
-        if let Some(&first) = self.column_start.get(range.start) {
-            noise.skip(u64::from(first));
-        }
-        for j in range {
-            let az = self.pose.heading_rad + std::f64::consts::TAU * j as f64 / n;
-            self.caster
-                .column_into(origin, az, self.config.height_m, column);
+        let mut noise = NoiseStream::new(noise_seed);
+        for j in 0..self.config.columns {
+            let az = pose.heading_rad + std::f64::consts::TAU * j as f64 / n;
+            caster.column_into(origin, az, self.config.height_m, &mut self.column);
             let (a, b) = (
                 self.column_start[j] as usize,
                 self.column_start[j + 1] as usize,
             );
             let pixels = &self.pixel[a..b];
-            column.shade_ascending(&self.tan_el[a..b], |k, grey| {
+            self.column.shade_ascending(&self.tan_el[a..b], |k, grey| {
                 let mut g = grey * 255.0;
                 if sigma > 0.0 {
                     g += sigma * noise.gaussian();
                 }
                 // Round half up without `f64::round` (a libm call on baseline x86-64).
-                let v = (g + 0.5).clamp(0.0, 255.0) as u8;
-                // SAFETY: pixel `pixels[k]` is this ray's alone, and this thread renders
-                // the only column it is in (`SharedImage::set`).
-                unsafe { self.image.set(pixels[k] as usize, v) };
+                out[pixels[k] as usize] = (g + 0.5).clamp(0.0, 255.0) as u8;
             });
         }
+        Ok(())
     }
 }
 
@@ -327,13 +219,6 @@ pub(crate) struct NoiseStream(u64);
 impl NoiseStream {
     pub(crate) fn new(seed: u64) -> NoiseStream {
         NoiseStream(seed)
-    }
-
-    /// Moves the stream on by `draws` draws, as that many calls of `next_u64` would.
-    pub(crate) fn skip(&mut self, draws: u64) {
-        self.0 = self
-            .0
-            .wrapping_add(draws.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     }
 
     pub(crate) fn next_u64(&mut self) -> u64 {
@@ -500,37 +385,6 @@ grey = 1.0
         )
         .expect("world");
         Caster::new(w)
-    }
-
-    /// The image is the same byte for byte on any number of threads, pixel noise
-    /// included (each thread starts its part of the noise stream where one thread
-    /// would be by then); a stream skipped ahead is the stream drawn that far.
-    #[test]
-    fn threads_render_the_image_one_thread_renders() {
-        let mut a = NoiseStream::new(11);
-        for _ in 0..37 {
-            a.next_u64();
-        }
-        let mut b = NoiseStream::new(11);
-        b.skip(37);
-        assert_eq!(a.next_u64(), b.next_u64());
-        let c = caster();
-        let config = CameraConfig {
-            noise_sigma: 5.0,
-            ..CameraConfig::default()
-        };
-        let mut cam = Camera::new(config).expect("camera");
-        let pose = Pose::new(0.31, 0.62, 1.1);
-        let mut one = vec![0u8; cam.image_len()];
-        cam.render_into(&c, &pose, 7, &mut one).expect("render");
-        assert!(one.iter().any(|&p| p != BACKGROUND_GREY));
-        for threads in [2, 3, 7] {
-            cam.set_threads(threads);
-            assert_eq!(cam.threads(), threads);
-            let mut many = vec![1u8; cam.image_len()];
-            cam.render_into(&c, &pose, 7, &mut many).expect("render");
-            assert!(one == many, "{threads} threads render another image");
-        }
     }
 
     #[test]

@@ -217,12 +217,6 @@ impl Simulation {
         self.time_s = 0.0;
     }
 
-    /// Renders each camera image on `threads` threads (1 by default); the images are
-    /// the same byte for byte on any number ([`Camera::set_threads`]).
-    pub fn set_render_threads(&mut self, threads: usize) {
-        self.camera.set_threads(threads);
-    }
-
     /// Renders the camera image at the current pose into `image`; pixel noise is drawn
     /// from the simulation's random stream.
     pub fn render_camera(&mut self, image: &mut [u8]) -> Result<(), SimError> {

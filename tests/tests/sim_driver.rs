@@ -276,13 +276,5 @@ fn a_malformed_world_exits_2_with_one_line() {
     assert!(err.contains("bad.toml:3") && err.contains("wdith"), "{err}");
     let (status, _, err) = vg_tests::run("vg-driver-sim", &["--rate-hz", "nope"], WATCHDOG);
     assert_eq!(status.code(), Some(2), "{err}");
-    let (status, _, err) = vg_tests::run(
-        "vg-driver-sim",
-        &["--render-threads", "0", "--prefix", "vgt-never"],
-        WATCHDOG,
-    );
-    assert_eq!(status.code(), Some(2), "{err}");
-    assert_eq!(err.trim().lines().count(), 1, "{err}");
-    assert!(err.contains("--render-threads 0"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -37,11 +37,6 @@ pub struct SimOptions {
     /// Bearing the sensor leans towards, degrees counter-clockwise from the heading.
     #[arg(long, default_value_t = 0.0)]
     pub tilt_bearing: f64,
-    /// Threads each camera image is rendered on (1–64): the image is the same byte for
-    /// byte on any number; in lockstep the rest of the loop waits for it, so two use
-    /// both cores of a 2-core machine.
-    #[arg(long, default_value_t = 2)]
-    pub render_threads: usize,
 }
 
 impl SimOptions {
@@ -63,14 +58,7 @@ impl SimOptions {
             },
             ..SimConfig::default()
         };
-        if !(1..=64).contains(&self.render_threads) {
-            return Err(format!(
-                "--render-threads {} must be 1 to 64",
-                self.render_threads
-            ));
-        }
-        let mut sim = Simulation::new(world, config, self.seed).map_err(|e| e.to_string())?;
-        sim.set_render_threads(self.render_threads);
+        let sim = Simulation::new(world, config, self.seed).map_err(|e| e.to_string())?;
         Ok(SimDriver::new(sim, 1.0 / self.rate_hz))
     }
 }
