@@ -87,6 +87,12 @@ fn bench(c: &mut Criterion) {
     c.bench_function("homing_prepare_snapshot", |b| {
         b.iter(|| black_box(PreparedSnapshot::new(&snapshot, &grid, WarpModel::Exact).ok()))
     });
+    // A new goal on the grid's geometry, in the buffers of the last (what `vg-homing`
+    // pays on a goal change).
+    let mut in_place = prepared.clone();
+    c.bench_function("homing_goal_in_place", |b| {
+        b.iter(|| black_box(in_place.prepare(&snapshot).ok()))
+    });
     let mut group = c.benchmark_group("slow");
     group.sample_size(10);
     group.bench_function("homing_reference_20x72x72", |b| {

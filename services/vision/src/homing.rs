@@ -315,8 +315,29 @@ fn warped_table(snapshot: &[f32], t: &WarpTables) -> Vec<f32> {
     w
 }
 
-/// [`warped_table`] into `w`, reusing its allocation (a new goal on the same grid).
+/// [`warped_table`] into `w`, reusing its allocation (a new goal on the same grid):
+/// 8-wide with AVX2 where the CPU has it (no fused multiply-add is formed, so the
+/// numbers are the portable loops' bit for bit).
 fn warped_table_into(snapshot: &[f32], t: &WarpTables, w: &mut Vec<f32>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { warped_table_avx2(snapshot, t, w) };
+        return;
+    }
+    warped_table_kernel::<false>(snapshot, t, w);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn warped_table_avx2(snapshot: &[f32], t: &WarpTables, w: &mut Vec<f32>) {
+    warped_table_kernel::<true>(snapshot, t, w);
+}
+
+/// The table's loops; `AVX`: transpose the tiles with AVX shuffles (only where the CPU
+/// has AVX2: `warped_table_avx2`).
+#[inline(always)]
+fn warped_table_kernel<const AVX: bool>(snapshot: &[f32], t: &WarpTables, w: &mut Vec<f32>) {
     let n = t.n;
     let alphas = t.grid.alphas;
     // S[j][i]: the snapshot under every α rotation.
@@ -331,8 +352,14 @@ fn warped_table_into(snapshot: &[f32], t: &WarpTables, w: &mut Vec<f32>) {
             }
         }
     }
-    w.clear();
+    // Every row of every ρ is written below: only the padding rows need zeros (a
+    // table refilled in place is not cleared first).
     w.resize(t.padded_rows * n, 0.0);
+    let used = t
+        .row_of_rho
+        .last()
+        .map_or(0, |&r| r + t.grid.alphas_at(t.grid.rho.len() - 1));
+    w[used * n..].fill(0.0);
     let mut block = vec![0.0f32; n * alphas];
     for r in 0..t.grid.rho.len() {
         let a_count = t.grid.alphas_at(r);
@@ -351,7 +378,7 @@ fn warped_table_into(snapshot: &[f32], t: &WarpTables, w: &mut Vec<f32>) {
             }
         }
         let rows = &mut w[t.row_of_rho[r] * n..(t.row_of_rho[r] + a_count) * n];
-        transpose_rotated(block, rows, n, a_count, t.a_step);
+        transpose_rotated::<AVX>(block, rows, n, a_count, t.a_step);
     }
 }
 
@@ -359,7 +386,14 @@ fn warped_table_into(snapshot: &[f32], t: &WarpTables, w: &mut Vec<f32>) {
 /// n), row i rotated by i·`step`: rows[i][(m + i·step) mod n] = block[m][i]. Whole
 /// 8 × 8 tiles go through a small local array, so that both sides are read and written
 /// a run of 8 at a time; the edges go one by one.
-fn transpose_rotated(block: &[f32], rows: &mut [f32], n: usize, a: usize, step: usize) {
+#[inline(always)]
+fn transpose_rotated<const AVX: bool>(
+    block: &[f32],
+    rows: &mut [f32],
+    n: usize,
+    a: usize,
+    step: usize,
+) {
     const T: usize = 8;
     let one = |rows: &mut [f32], m: usize, i: usize| {
         let e = (m + i * step) % n;
@@ -367,27 +401,45 @@ fn transpose_rotated(block: &[f32], rows: &mut [f32], n: usize, a: usize, step: 
     };
     let (full_m, full_i) = (n - n % T, a - a % T);
     for i0 in (0..full_i).step_by(T) {
+        // Where row i's sample 0 lands, once per row (not a division per tile).
+        let mut shift = [0usize; T];
+        for (di, s) in shift.iter_mut().enumerate() {
+            *s = (i0 + di) * step % n;
+        }
         for m0 in (0..full_m).step_by(T) {
             let mut src = [[0.0f32; T]; T];
             for (dm, s) in src.iter_mut().enumerate() {
                 s.copy_from_slice(&block[(m0 + dm) * a + i0..(m0 + dm) * a + i0 + T]);
             }
-            let mut tile = [[0.0f32; T]; T];
-            for (di, t) in tile.iter_mut().enumerate() {
-                for (dm, x) in t.iter_mut().enumerate() {
-                    *x = src[dm][di];
+            let tile = if AVX {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    // SAFETY: AVX is true only in `warped_table_avx2`, which runs only on
+                    // a CPU with AVX2 (checked in `warped_table_into`).
+                    unsafe { transpose8_avx(&src) }
                 }
-            }
+                #[cfg(not(target_arch = "x86_64"))]
+                {
+                    transpose8(&src)
+                }
+            } else {
+                transpose8(&src)
+            };
             for (di, run) in tile.iter().enumerate() {
                 let i = i0 + di;
-                let start = (m0 + i * step) % n;
+                // m0 < n and shift < n: one subtraction wraps it.
+                let start = match m0 + shift[di] {
+                    e if e >= n => e - n,
+                    e => e,
+                };
                 let row = &mut rows[i * n..(i + 1) * n];
                 if start + T <= n {
                     row[start..start + T].copy_from_slice(run);
                 } else {
-                    let k = n - start;
-                    row[start..].copy_from_slice(&run[..k]);
-                    row[..T - k].copy_from_slice(&run[k..]);
+                    for (d, &x) in run.iter().enumerate() {
+                        let e = start + d;
+                        row[if e >= n { e - n } else { e }] = x;
+                    }
                 }
             }
         }
@@ -401,6 +453,65 @@ fn transpose_rotated(block: &[f32], rows: &mut [f32], n: usize, a: usize, step: 
         for m in 0..n {
             one(rows, m, i);
         }
+    }
+}
+
+/// An 8 × 8 tile transposed.
+#[inline(always)]
+fn transpose8(src: &[[f32; 8]; 8]) -> [[f32; 8]; 8] {
+    let mut tile = [[0.0f32; 8]; 8];
+    for (di, t) in tile.iter_mut().enumerate() {
+        for (dm, x) in t.iter_mut().enumerate() {
+            *x = src[dm][di];
+        }
+    }
+    tile
+}
+
+/// [`transpose8`] in AVX registers: the same values moved, nothing computed.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn transpose8_avx(src: &[[f32; 8]; 8]) -> [[f32; 8]; 8] {
+    use std::arch::x86_64::{
+        __m256, _mm256_loadu_ps, _mm256_permute2f128_ps, _mm256_shuffle_ps, _mm256_storeu_ps,
+        _mm256_unpackhi_ps, _mm256_unpacklo_ps,
+    };
+    // SAFETY: each load and store reads or writes the 8 floats of one row of `src` or
+    // of `tile`, both [f32; 8] arrays, unaligned access allowed.
+    unsafe {
+        let r: [__m256; 8] = std::array::from_fn(|k| _mm256_loadu_ps(src[k].as_ptr()));
+        let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+        let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+        let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+        let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+        let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+        let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+        let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+        let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+        let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+        let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+        let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+        let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+        let out = [
+            _mm256_permute2f128_ps::<0x20>(u0, u4),
+            _mm256_permute2f128_ps::<0x20>(u1, u5),
+            _mm256_permute2f128_ps::<0x20>(u2, u6),
+            _mm256_permute2f128_ps::<0x20>(u3, u7),
+            _mm256_permute2f128_ps::<0x31>(u0, u4),
+            _mm256_permute2f128_ps::<0x31>(u1, u5),
+            _mm256_permute2f128_ps::<0x31>(u2, u6),
+            _mm256_permute2f128_ps::<0x31>(u3, u7),
+        ];
+        let mut tile = [[0.0f32; 8]; 8];
+        for (t, v) in tile.iter_mut().zip(out) {
+            _mm256_storeu_ps(t.as_mut_ptr(), v);
+        }
+        tile
     }
 }
 
@@ -884,6 +995,20 @@ fn gemm_kernel<const FMA: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX tile transpose moves the values the portable one does.
+    #[test]
+    fn the_avx_tile_transpose_is_the_portable_one() {
+        let src: [[f32; 8]; 8] =
+            std::array::from_fn(|m| std::array::from_fn(|i| (m * 8 + i) as f32));
+        let t = transpose8(&src);
+        assert_eq!(t[2][5], src[5][2]);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            assert_eq!(unsafe { transpose8_avx(&src) }, t);
+        }
+    }
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
