@@ -342,13 +342,21 @@ fn warped_table_kernel<const AVX: bool>(snapshot: &[f32], t: &WarpTables, w: &mu
     let alphas = t.grid.alphas;
     // S[j][i]: the snapshot under every α rotation.
     let mut rotations = vec![0.0f32; n * alphas];
-    for (j, row) in rotations.chunks_exact_mut(alphas).enumerate() {
-        let mut idx = j;
-        for x in row.iter_mut() {
-            *x = snapshot[idx];
-            idx += t.a_step;
-            if idx >= n {
-                idx -= n;
+    if t.a_step == 1 {
+        // Row j is the snapshot from sample j on, wrapped: a run of the doubled ring.
+        let doubled: Vec<f32> = snapshot.iter().chain(snapshot).copied().collect();
+        for (j, row) in rotations.chunks_exact_mut(alphas).enumerate() {
+            row.copy_from_slice(&doubled[j..j + alphas]);
+        }
+    } else {
+        for (j, row) in rotations.chunks_exact_mut(alphas).enumerate() {
+            let mut idx = j;
+            for x in row.iter_mut() {
+                *x = snapshot[idx];
+                idx += t.a_step;
+                if idx >= n {
+                    idx -= n;
+                }
             }
         }
     }
