@@ -58,6 +58,7 @@ pub fn distance(a: &[f32], b: &[f32]) -> Result<f32, ViewError> {
     Ok(sq_distance_at(a, b, 0).sqrt())
 }
 
+#[inline(always)]
 fn sq_distance_at(a: &[f32], b: &[f32], shift: usize) -> f32 {
     let n = a.len();
     let (head, tail) = b.split_at(shift % n);
@@ -76,6 +77,7 @@ fn best_shift(a: &[f32], b: &[f32]) -> (f32, usize) {
 /// the plain sequential sum bit for bit; the work runs over all shifts at once, from a
 /// doubled copy of `b` in which shift `s` of sample `j` is `twice[j + s]` — contiguous
 /// across shifts, so the inner loop vectorises.
+#[inline(always)]
 fn best_shift_below(a: &[f32], b: &[f32], limit: f32) -> Option<(f32, usize)> {
     const MAX: usize = vg_interfaces::messages::MAX_RING;
     let n = a.len();
@@ -185,6 +187,7 @@ impl SpectrumPlan {
     }
 
     /// The spectrum of `v` (which must have the plan's size).
+    #[inline(always)]
     pub fn magnitudes(&self, v: &[f32]) -> Vec<f32> {
         let n = self.n;
         self.weight
@@ -257,6 +260,7 @@ impl Band {
     }
 
     /// A view's harmonics, `A_h = Σ_j v_j e^{−2πi hj/N}`, and its energy.
+    #[inline(always)]
     fn view(&self, v: &[f32]) -> BandView {
         let n = self.n;
         let mut out = BandView {
@@ -279,6 +283,7 @@ impl Band {
     /// `d²(s) = ‖a‖² + ‖b‖² − 2c(s)`; harmonic h above K adds at most `(w_h/N)|A_h||B_h|`
     /// to `c(s)` whatever the shift — the product of the two spectra's weighted
     /// magnitudes — so harmonics 0…K and those products bound `d²(s)` from below.
+    #[inline(always)]
     fn bounds(
         &self,
         a: &BandView,
@@ -314,6 +319,7 @@ impl Band {
     /// The lowest over all shifts of the bound from harmonics 0…2 alone (those above
     /// added as magnitude products): the cheap key views are ordered and passed over by.
     /// `row` (N long) is scratch space.
+    #[inline(always)]
     fn key(
         &self,
         a: &BandView,
@@ -348,6 +354,7 @@ impl Band {
 }
 
 /// Σ x·y in eight lanes (a bound's sum: its rounding is allowed for where it is used).
+#[inline(always)]
 fn dot(x: &[f32], y: &[f32]) -> f32 {
     let mut lanes = [0.0f32; 8];
     let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
@@ -366,6 +373,7 @@ fn dot(x: &[f32], y: &[f32]) -> f32 {
 }
 
 /// The smallest of `v`, in eight lanes.
+#[inline(always)]
 fn lowest(v: &[f32]) -> f32 {
     let mut lanes = [f32::INFINITY; 8];
     let chunks = v.chunks_exact(8);
@@ -386,6 +394,7 @@ fn lowest(v: &[f32]) -> f32 {
 /// the same order as everywhere, so the result is [`best_shift_below`]'s bit for bit.
 /// The bound is rounded in f32 from sums of the size of ‖a‖² + ‖b‖² (`energy`): a
 /// shift is skipped only when it clears the limit by more than that rounding.
+#[inline(always)]
 fn best_shift_banded(
     a: &[f32],
     b: &[f32],
@@ -502,6 +511,24 @@ impl ViewIndex {
     /// order of their lower bound, and the search stops once the bound exceeds the
     /// `k`-th best distance found: place recognition over a whole graph.
     pub fn nearest_k(&self, query: &[f32], k: usize) -> Result<Vec<Match>, ViewError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { self.nearest_k_avx2(query, k) };
+        }
+        self.nearest_k_kernel(query, k)
+    }
+
+    /// [`ViewIndex::nearest_k`] compiled 8-wide (no fused multiply-add is formed and
+    /// no sum reordered, so it answers as the portable build does, bit for bit).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn nearest_k_avx2(&self, query: &[f32], k: usize) -> Result<Vec<Match>, ViewError> {
+        self.nearest_k_kernel(query, k)
+    }
+
+    #[inline(always)]
+    fn nearest_k_kernel(&self, query: &[f32], k: usize) -> Result<Vec<Match>, ViewError> {
         check(query)?;
         if self.views.is_empty() || k == 0 {
             return Ok(Vec::new());
