@@ -1003,6 +1003,8 @@ fn gemm_kernel<const FMA: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     /// The AVX tile transpose moves the values the portable one does.
     #[test]
@@ -1017,8 +1019,6 @@ mod tests {
             assert_eq!(unsafe { transpose8_avx(&src) }, t);
         }
     }
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
 
     fn random_view(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
         // Smooth-ish random panorama.
