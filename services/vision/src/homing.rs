@@ -1061,12 +1061,22 @@ mod tests {
                 let t = WarpTables::new(&grid, model, n).expect("tables");
                 let s: Vec<f32> = (0..n).map(|_| rng.random::<f32>()).collect();
                 let (got, want) = (warped_table(&s, &t), warped_table_directly(&s, &t));
-                assert!(
-                    got.iter()
-                        .zip(&want)
-                        .all(|(a, b)| a.to_bits() == b.to_bits()),
-                    "n {n}, {alphas} α, {model:?}"
-                );
+                let same = |got: &[f32]| {
+                    got.len() == want.len()
+                        && got
+                            .iter()
+                            .zip(&want)
+                            .all(|(a, b)| a.to_bits() == b.to_bits())
+                };
+                assert!(same(&got), "n {n}, {alphas} α, {model:?}");
+                // Refilled over a table of garbage (every entry is written, none is left
+                // from before), by this CPU's path and by the portable loops.
+                let mut stale = vec![f32::NAN; want.len()];
+                warped_table_into(&s, &t, &mut stale);
+                assert!(same(&stale), "refilled: n {n}, {alphas} α, {model:?}");
+                let mut portable = vec![f32::NAN; want.len()];
+                warped_table_kernel::<false>(&s, &t, &mut portable);
+                assert!(same(&portable), "portable: n {n}, {alphas} α, {model:?}");
             }
         }
     }

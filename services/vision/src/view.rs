@@ -908,6 +908,14 @@ mod tests {
                 .map(|m| (m.distance.to_bits(), m.index, m.shift))
                 .collect();
             let want: Vec<(u32, usize, usize)> = all.iter().take(k).map(|w| (w.0.to_bits(), w.1, w.2)).collect();
+            // The portable loops answer as this CPU's path does.
+            let portable: Vec<(u32, usize, usize)> = idx
+                .nearest_k_kernel(&q, k)
+                .expect("query")
+                .iter()
+                .map(|m| (m.distance.to_bits(), m.index, m.shift))
+                .collect();
+            prop_assert_eq!(&portable, &want);
             prop_assert_eq!(got, want);
         }
     }
