@@ -901,20 +901,13 @@ mod tests {
                 })
                 .collect();
             all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            let got: Vec<(u32, usize, usize)> = idx
-                .nearest_k(&q, k)
-                .expect("query")
-                .iter()
-                .map(|m| (m.distance.to_bits(), m.index, m.shift))
-                .collect();
+            let bits = |found: Vec<Match>| -> Vec<(u32, usize, usize)> {
+                found.iter().map(|m| (m.distance.to_bits(), m.index, m.shift)).collect()
+            };
+            let got = bits(idx.nearest_k(&q, k).expect("query"));
             let want: Vec<(u32, usize, usize)> = all.iter().take(k).map(|w| (w.0.to_bits(), w.1, w.2)).collect();
             // The portable loops answer as this CPU's path does.
-            let portable: Vec<(u32, usize, usize)> = idx
-                .nearest_k_kernel(&q, k)
-                .expect("query")
-                .iter()
-                .map(|m| (m.distance.to_bits(), m.index, m.shift))
-                .collect();
+            let portable = bits(idx.nearest_k_kernel(&q, k).expect("query"));
             prop_assert_eq!(&portable, &want);
             prop_assert_eq!(got, want);
         }
