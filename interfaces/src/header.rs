@@ -25,17 +25,21 @@ pub enum StageId {
     Replay = 7,
     /// The Khepera emulator.
     Emulator = 8,
+    /// The bridge between two hosts' buses (vg-bridge): the hop from the sending host's
+    /// bridge receiving the sample to the receiving host's bridge republishing it.
+    Bridge = 9,
 }
 
 impl StageId {
     /// Every stage, in loop order.
-    pub const ALL: [StageId; 8] = [
+    pub const ALL: [StageId; 9] = [
         StageId::Sim,
         StageId::Camera,
         StageId::Emulator,
         StageId::Replay,
         StageId::Unwarp,
         StageId::Homing,
+        StageId::Bridge,
         StageId::Graph,
         StageId::Khepera,
     ];
@@ -56,6 +60,7 @@ impl StageId {
             StageId::Khepera => "khepera",
             StageId::Replay => "replay",
             StageId::Emulator => "emulator",
+            StageId::Bridge => "bridge",
         }
     }
 }

@@ -879,6 +879,9 @@ pub trait Message: std::fmt::Debug + ZeroCopySend + 'static {
     /// The sample's header.
     fn header(&self) -> &Header;
 
+    /// The sample's header, to amend (a bridge extends its hop trace).
+    fn header_mut(&mut self) -> &mut Header;
+
     /// Checks a sample another process wrote before anything reads it: the header's
     /// hops, lengths within capacity, enum values known, padding zero, floats finite
     /// and within what a Khepera-scale robot can do. The reason, when it fails, is a
@@ -954,6 +957,10 @@ impl Message for Header {
         self
     }
 
+    fn header_mut(&mut self) -> &mut Header {
+        self
+    }
+
     fn check(&self) -> Result<(), &'static str> {
         Header::check(self)
     }
@@ -964,6 +971,10 @@ macro_rules! message {
         $(impl Message for $t {
             fn header(&self) -> &Header {
                 &self.header
+            }
+
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
             }
 
             fn check(&self) -> Result<(), &'static str> {
@@ -1053,7 +1064,8 @@ message! {
 /// # Safety
 ///
 /// The type must have no field with invalid bit patterns (no `bool`, `char`, enum,
-/// reference or pointer), recursively.
+/// reference or pointer), recursively, and no implicit padding (every byte belongs to
+/// a field, so that its bytes may be read: [`AnyBits::bytes`]).
 pub unsafe trait AnyBits: Message + Sized {
     /// The value these bytes hold, if they are exactly one value's size and aligned
     /// for it.
@@ -1066,6 +1078,76 @@ pub unsafe trait AnyBits: Message + Sized {
         // aligned for it, and `Self: AnyBits` makes every bit pattern a valid value;
         // the borrow keeps them alive and unchanged for the lifetime returned.
         Some(unsafe { &*p.cast::<Self>() })
+    }
+
+    /// The value these bytes hold, mutably, if they are exactly one value's size and
+    /// aligned for it.
+    fn view_mut(bytes: &mut [u8]) -> Option<&mut Self> {
+        let p = bytes.as_mut_ptr();
+        if bytes.len() != std::mem::size_of::<Self>() || !p.cast::<Self>().is_aligned() {
+            return None;
+        }
+        // SAFETY: as in `view`; the exclusive borrow of the bytes makes the returned
+        // reference the only one, and any bits written through it are a valid `Self`.
+        Some(unsafe { &mut *p.cast::<Self>() })
+    }
+
+    /// How many of the value's bytes carry meaning: the whole value, or for a payload
+    /// with storage of which only a part is in use (a frame's pixels, a ring's samples)
+    /// the bytes up to the end of that part. What a bridge to another host sends; the
+    /// bytes after it are zero on the far side.
+    fn used_len(&self) -> usize {
+        std::mem::size_of::<Self>()
+    }
+
+    /// The value's bytes, to write (any bits are a valid value).
+    fn bytes_mut(&mut self) -> &mut [u8] {
+        // SAFETY: as in `bytes` (every byte belongs to a field and is initialised); the
+        // exclusive borrow makes the slice the only access, and `Self: AnyBits` makes
+        // whatever is written a valid value.
+        unsafe {
+            std::slice::from_raw_parts_mut(
+                std::ptr::from_mut(self).cast::<u8>(),
+                std::mem::size_of::<Self>(),
+            )
+        }
+    }
+
+    /// The value's bytes.
+    fn bytes(&self) -> &[u8] {
+        // SAFETY: `Self: AnyBits` has no implicit padding, so each of its
+        // `size_of::<Self>()` bytes belongs to a field and is initialised; the borrow
+        // keeps them alive and unchanged.
+        unsafe {
+            std::slice::from_raw_parts(
+                std::ptr::from_ref(self).cast::<u8>(),
+                std::mem::size_of::<Self>(),
+            )
+        }
+    }
+}
+
+// SAFETY: `#[repr(C)]` of `Header`, two u32 and u8 pixels; no implicit padding
+// (camera_frame_layout pins the offsets and the size).
+unsafe impl AnyBits for CameraFrame {
+    fn used_len(&self) -> usize {
+        let pixels = std::mem::offset_of!(CameraFrame, pixels);
+        frame_pixels(self.width_px, self.height_px)
+            .map_or(std::mem::size_of::<Self>(), |n| pixels + n)
+    }
+}
+// SAFETY: `#[repr(C)]` of `Header`, two u32 and f32 samples; no implicit padding
+// (ring_and_goal_layout pins the offsets and the size).
+unsafe impl AnyBits for RingView {
+    fn used_len(&self) -> usize {
+        std::mem::offset_of!(RingView, samples) + 4 * (self.len as usize).min(MAX_RING)
+    }
+}
+// SAFETY: `#[repr(C)]` of `Header`, a u64, two u32 and f32 samples; no implicit
+// padding (ring_and_goal_layout pins the offsets and the size).
+unsafe impl AnyBits for HomingGoal {
+    fn used_len(&self) -> usize {
+        std::mem::offset_of!(HomingGoal, snapshot) + 4 * (self.len as usize).min(MAX_RING)
     }
 }
 
@@ -1080,9 +1162,6 @@ macro_rules! any_bits {
 
 any_bits!(
     Header,
-    CameraFrame,
-    RingView,
-    HomingGoal,
     HomingVector,
     MotionCommand,
     SensorReading,

@@ -158,6 +158,20 @@ topic_table! { $
 
 /// Request-response control of the simulator: tools → sim.
 pub const SIM_CONTROL: &str = "sim/control";
+/// The processes that serve [`SIM_CONTROL`] (the simulators).
+pub const SIM_CONTROL_SERVERS: &[&str] = &["vg-driver-sim", "vg-khepera-emu"];
+/// The processes that ask on [`SIM_CONTROL`].
+pub const SIM_CONTROL_CLIENTS: &[&str] = &["vg run", "vg inject"];
+
+/// Whether `name` can name a host of a deployment (launch files' `host`, `vg-bridge
+/// --host`): letters, digits, `-` and `_`, at most 32.
+pub fn valid_host(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 32
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
 
 /// Every publish-subscribe topic name, in loop order.
 pub fn topic_names() -> impl Iterator<Item = &'static str> {

@@ -115,6 +115,69 @@ fn cause(e: impl std::error::Error + Send + Sync + 'static) -> Cause {
     std::sync::Arc::new(e)
 }
 
+/// The environment variable naming the bus space a process joins: a host of a
+/// deployment across hosts run on one machine (`vg run --launch launch/two-hosts.toml`,
+/// the two-host tests) gets a space of its own, so that nothing can pass between its
+/// processes and another host's through shared memory. Unset: the machine's own bus,
+/// the one `iox2 service list` shows.
+pub const SPACE_ENV: &str = "VG_BUS_SPACE";
+
+/// The bus space [`SPACE_ENV`] names, if set and not empty.
+pub fn space_from_env() -> Option<String> {
+    std::env::var(SPACE_ENV).ok().filter(|s| !s.is_empty())
+}
+
+/// Whether `space` is a valid bus-space name: letters, digits, `-` and `_`, at most
+/// 64 (it becomes a folder and a file-name prefix).
+pub fn valid_space(space: &str) -> bool {
+    !space.is_empty()
+        && space.len() <= 64
+        && space
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
+/// The iceoryx2 configuration of bus space `space`: the global one, or for a space its
+/// own root folder (`{root}/space-{space}/`) and its own prefix for the shared-memory
+/// files (`iox2_{space}_`), so that two spaces share no file and no segment. Made once
+/// per space a process uses.
+pub fn space_config(space: Option<&str>) -> Result<&'static iceoryx2::config::Config, Cause> {
+    use std::collections::BTreeMap;
+    use std::sync::{Mutex, PoisonError};
+    static SPACES: Mutex<BTreeMap<String, &'static iceoryx2::config::Config>> =
+        Mutex::new(BTreeMap::new());
+    let global = iceoryx2::config::Config::global_config();
+    let Some(space) = space else {
+        return Ok(global);
+    };
+    let invalid = |what: &str| -> Cause {
+        std::sync::Arc::new(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("bus space {space:?} ({SPACE_ENV}): {what}"),
+        ))
+    };
+    if !valid_space(space) {
+        return Err(invalid("use letters, digits, - and _ (at most 64)"));
+    }
+    let mut spaces = SPACES.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some(c) = spaces.get(space) {
+        return Ok(c);
+    }
+    let mut config = global.clone();
+    let mut root = global.global.root_path().to_string();
+    if !root.ends_with('/') {
+        root.push('/');
+    }
+    root.push_str(&format!("space-{space}/"));
+    let root = Path::new(root.as_bytes()).map_err(|_| invalid("not a valid folder name"))?;
+    config.global.set_root_path(&root);
+    config.global.prefix = FileName::new(format!("iox2_{space}_").as_bytes())
+        .map_err(|_| invalid("not a valid file-name prefix"))?;
+    let config: &'static iceoryx2::config::Config = Box::leak(Box::new(config));
+    spaces.insert(space.to_owned(), config);
+    Ok(config)
+}
+
 /// One process's attachment to a deployment: an iceoryx2 node and the service prefix.
 #[derive(Debug)]
 pub struct Bus {
@@ -124,8 +187,13 @@ pub struct Bus {
 
 impl Bus {
     /// Joins the deployment `prefix` as node `node_name`, first removing what dead
-    /// processes left behind.
+    /// processes left behind; in the bus space [`SPACE_ENV`] names, if it names one.
     pub fn open(prefix: &str, node_name: &str) -> Result<Bus, BusError> {
+        Bus::open_in(prefix, node_name, space_from_env().as_deref())
+    }
+
+    /// As [`Bus::open`], in bus space `space` (`None`: the machine's own).
+    pub fn open_in(prefix: &str, node_name: &str, space: Option<&str>) -> Result<Bus, BusError> {
         let node_err = |source: Cause| BusError::Node {
             name: node_name.to_owned(),
             source,
@@ -134,8 +202,10 @@ impl Bus {
         // run it; its errors still show (IOX2_LOG_LEVEL overrides).
         set_log_level_from_env_or(LogLevel::Error);
         let name = NodeName::new(node_name).map_err(|e| node_err(cause(e)))?;
+        let config = space_config(space).map_err(node_err)?;
         let node = NodeBuilder::new()
             .name(&name)
+            .config(config)
             .create::<Ipc>()
             .map_err(|e| node_err(cause(e)))?;
         node.try_cleanup_dead_nodes();
@@ -414,12 +484,17 @@ pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
 }
 
 /// The names of every iceoryx2 service of deployment `prefix` (`{prefix}/…`), each
-/// once (a topic's publish-subscribe and event services share a name), sorted.
+/// once (a topic's publish-subscribe and event services share a name), sorted; in the
+/// bus space [`SPACE_ENV`] names, if any.
 pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
     set_log_level_from_env_or(LogLevel::Error);
     let mut names = std::collections::BTreeSet::new();
     let start = format!("{prefix}/");
-    Ipc::list(iceoryx2::config::Config::global_config(), |details| {
+    let config = space_config(space_from_env().as_deref()).map_err(|e| BusError::Receive {
+        service: format!("{prefix}/*"),
+        source: e,
+    })?;
+    Ipc::list(config, |details| {
         let name = details.static_details.name().to_string();
         if name.starts_with(&start) {
             names.insert(name);
@@ -434,11 +509,16 @@ pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
 }
 
 /// The prefixes of every deployment whose services exist on this machine (a service
-/// named `{prefix}/{topic}` for one of our topics), sorted.
+/// named `{prefix}/{topic}` for one of our topics), sorted; in the bus space
+/// [`SPACE_ENV`] names, if any.
 pub fn prefixes() -> Result<Vec<String>, BusError> {
     set_log_level_from_env_or(LogLevel::Error);
     let mut found = std::collections::BTreeSet::new();
-    Ipc::list(iceoryx2::config::Config::global_config(), |details| {
+    let config = space_config(space_from_env().as_deref()).map_err(|e| BusError::Receive {
+        service: "*".into(),
+        source: e,
+    })?;
+    Ipc::list(config, |details| {
         let name = details.static_details.name().to_string();
         let ours = vg_interfaces::topics::topic_names()
             .chain([vg_interfaces::topics::SIM_CONTROL])
@@ -582,6 +662,50 @@ impl<T: AnyBits> Publisher<T> {
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| self.send_err(cause(e)))?;
         self.notify()
+    }
+}
+
+impl<T: AnyBits> Publisher<T> {
+    /// Sends a sample another host's bridge sent: its first bytes are `used` (at most
+    /// one `T`; the rest of the slot is zero), `edit` then amends the header in place,
+    /// and the sample goes out only if it passes [`Message::check`] — else it is
+    /// dropped unsent and the reason returned (`Ok(Err(why))`). Written in place in
+    /// shared memory, with no copy through the stack.
+    pub fn send_used(
+        &self,
+        used: &[u8],
+        edit: impl FnOnce(&mut Header),
+    ) -> Result<Result<(), &'static str>, BusError> {
+        if used.len() > std::mem::size_of::<T>() || used.len() < std::mem::size_of::<Header>() {
+            return Ok(Err("a sample of the wrong size"));
+        }
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| self.send_err(cause(e)))?;
+        let slot: &mut MaybeUninit<T> = sample.payload_mut();
+        let p = slot.as_mut_ptr().cast::<u8>();
+        let n = std::mem::size_of::<T>();
+        // SAFETY: `p` points to the `n` writable bytes of one `T` in the loaned slot (we
+        // hold the `&mut`); zeroing them all initialises them, so the slice covers
+        // initialised bytes only.
+        let bytes = unsafe {
+            std::ptr::write_bytes(p, 0, n);
+            std::slice::from_raw_parts_mut(p, n)
+        };
+        bytes[..used.len()].copy_from_slice(used);
+        let Some(value) = T::view_mut(bytes) else {
+            return Ok(Err("a slot not aligned for its type"));
+        };
+        edit(value.header_mut());
+        if let Err(why) = value.check() {
+            return Ok(Err(why));
+        }
+        // SAFETY: every byte was initialised above, and `T: AnyBits` makes them a
+        // valid `T`.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| self.send_err(cause(e)))?;
+        self.notify().map(Ok)
     }
 }
 

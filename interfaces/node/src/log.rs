@@ -68,9 +68,15 @@ pub fn init(process: &'static str) {
 /// As [`init`], in `format`.
 pub fn init_as(process: &'static str, format: LogFormat) {
     let format = *FORMAT.get_or_init(|| format);
-    let filter = tracing_subscriber::EnvFilter::builder()
+    let mut filter = tracing_subscriber::EnvFilter::builder()
         .with_default_directive(tracing::level_filters::LevelFilter::INFO.into())
         .from_env_lossy();
+    // Zenoh (vg-bridge) says at info what the bridge says better; its warnings stay.
+    if std::env::var_os("RUST_LOG").is_none()
+        && let Ok(quiet) = "zenoh=warn".parse()
+    {
+        filter = filter.add_directive(quiet);
+    }
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
