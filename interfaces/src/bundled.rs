@@ -25,6 +25,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../../launch/replay.toml"),
     ),
     ("launch/sim.toml", include_str!("../../launch/sim.toml")),
+    (
+        "launch/two-hosts.toml",
+        include_str!("../../launch/two-hosts.toml"),
+    ),
     ("worlds/empty.toml", include_str!("../../worlds/empty.toml")),
     (
         "worlds/fig7-2d.toml",

@@ -90,6 +90,12 @@ pub struct LaunchFile {
     /// The processes, in start order.
     #[serde(default)]
     pub process: Vec<ProcessSpec>,
+    /// Across hosts: the host the tools (`vg run`, `vg view`, …) run on; default the
+    /// host of the graph process, else the first host.
+    pub operator: Option<String>,
+    /// Across hosts: how each host's bridge reaches the others (`[host.NAME]`).
+    #[serde(default)]
+    pub host: std::collections::BTreeMap<String, crate::hosts::HostSpec>,
 }
 
 impl LaunchFile {
@@ -143,8 +149,109 @@ impl LaunchFile {
                 }
             }
         }
+        file.check_hosts().map_err(bad)?;
         Ok(file)
     }
+
+    /// The hosts the processes name, in order of first appearance (none: one host).
+    pub fn hosts(&self) -> Vec<String> {
+        let mut hosts: Vec<String> = Vec::new();
+        for p in &self.process {
+            if let Some(h) = &p.host
+                && !hosts.contains(h)
+            {
+                hosts.push(h.clone());
+            }
+        }
+        hosts
+    }
+
+    /// The host the tools run on (hosts named only).
+    pub fn operator(&self) -> Option<String> {
+        if let Some(o) = &self.operator {
+            return Some(o.clone());
+        }
+        let graph = self
+            .process
+            .iter()
+            .find(|p| exec_name(&p.exec) == "vg-graph")
+            .and_then(|p| p.host.clone());
+        graph.or_else(|| self.hosts().into_iter().next())
+    }
+
+    /// Which host runs which exec, and where the tools are (hosts named only).
+    pub fn placement(&self) -> Option<crate::hosts::Placement> {
+        Some(crate::hosts::Placement {
+            processes: self
+                .process
+                .iter()
+                .map(|p| {
+                    (
+                        exec_name(&p.exec).to_owned(),
+                        p.host.clone().unwrap_or_default(),
+                    )
+                })
+                .collect(),
+            operator: self.operator()?,
+        })
+    }
+
+    fn check_hosts(&self) -> Result<(), String> {
+        let named = self.process.iter().filter(|p| p.host.is_some()).count();
+        if named == 0 {
+            if self.operator.is_some() || !self.host.is_empty() {
+                return Err("`operator` and [host.*] need processes placed with `host = …`".into());
+            }
+            return Ok(());
+        }
+        if let Some(p) = self.process.iter().find(|p| p.host.is_none()) {
+            return Err(format!(
+                "process {} has no `host` while others have one: place every process or none",
+                p.name
+            ));
+        }
+        let hosts = self.hosts();
+        for h in &hosts {
+            if !vg_interfaces::topics::valid_host(h) {
+                return Err(format!(
+                    "host {h:?}: use letters, digits, - and _ (at most 32)"
+                ));
+            }
+        }
+        if let Some(o) = &self.operator
+            && !hosts.contains(o)
+        {
+            return Err(format!(
+                "operator = {o:?} runs no process (hosts: {})",
+                hosts.join(", ")
+            ));
+        }
+        for h in self.host.keys() {
+            if !hosts.contains(h) {
+                return Err(format!(
+                    "[host.{h}] is no process's host (hosts: {})",
+                    hosts.join(", ")
+                ));
+            }
+        }
+        for p in &self.process {
+            if exec_name(&p.exec) == BRIDGE {
+                return Err(format!(
+                    "process {}: the bridges are started for each host, not listed",
+                    p.name
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The bridge between hosts' buses.
+pub const BRIDGE: &str = "vg-bridge";
+
+/// The file name of an exec (`vg-graph` of `../target/debug/vg-graph`).
+fn exec_name(exec: &str) -> &str {
+    exec.rsplit('/').next().unwrap_or(exec)
 }
 
 /// One `[[process]]` of a launch file.
@@ -161,6 +268,8 @@ pub struct ProcessSpec {
     /// Restart policy.
     #[serde(default = "default_restart")]
     pub restart: Restart,
+    /// The host it runs on, across hosts (docs/launch.md, "Hosts").
+    pub host: Option<String>,
 }
 
 /// The placeholders a launch file may use in `args`.
@@ -237,6 +346,7 @@ impl Launch {
                 exec: exec.clone(),
                 args: p.args.iter().map(|a| values.fill(a)).collect(),
                 restart: p.restart,
+                space: None,
             })
             .collect()
     }
@@ -351,6 +461,9 @@ pub struct ProcessCommand {
     pub args: Vec<String>,
     /// Restart policy.
     pub restart: Restart,
+    /// The bus space it joins (`vg_node::bus::SPACE_ENV`): a host's own when several
+    /// hosts run on one machine; `None`: the supervisor's.
+    pub space: Option<String>,
 }
 
 pub use crate::relay::LogSink;
@@ -394,19 +507,37 @@ pub struct Supervisor {
     slots: Vec<Slot>,
     log: LogSink,
     relay: crate::relay::Relay,
-    bus: vg_node::bus::Bus,
+    /// One node in each bus space its processes join (to clean up after the dead).
+    buses: Vec<vg_node::bus::Bus>,
 }
 
 impl Supervisor {
     /// Starts every process of `commands`, in order, on the deployment `prefix`.
     pub fn start(commands: Vec<ProcessCommand>, prefix: &str, log: LogSink) -> Result<Supervisor> {
-        let bus = vg_node::bus::Bus::open(prefix, "launch").context("joining the bus")?;
+        let mut spaces: Vec<Option<&str>> = Vec::new();
+        for c in &commands {
+            let space = c.space.as_deref();
+            if !spaces.contains(&space) {
+                spaces.push(space);
+            }
+        }
+        if spaces.is_empty() {
+            spaces.push(None);
+        }
+        let mut buses = Vec::new();
+        for space in spaces {
+            let own = vg_node::bus::space_from_env();
+            let space = space.or(own.as_deref());
+            buses.push(
+                vg_node::bus::Bus::open_in(prefix, "launch", space).context("joining the bus")?,
+            );
+        }
         let relay = crate::relay::Relay::start(log.clone()).context("starting the output relay")?;
         let mut sup = Supervisor {
             slots: Vec::new(),
             log,
             relay,
-            bus,
+            buses,
         };
         for command in commands {
             let status = ProcessStatus {
@@ -442,6 +573,12 @@ impl Supervisor {
             .env("VG_PROCESS", &slot.command.name)
             .env("VG_RESTARTS", slot.status.restarts.to_string())
             .env(vg_node::log::FORMAT_ENV, vg_node::log::format().name())
+            .envs(
+                slot.command
+                    .space
+                    .as_ref()
+                    .map(|space| (vg_node::bus::SPACE_ENV, space)),
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -535,7 +672,9 @@ impl Supervisor {
             }
             if self.slots[i].restart_at.is_some_and(|t| now >= t) {
                 if !cleaned {
-                    self.bus.cleanup_dead_nodes();
+                    for bus in &self.buses {
+                        bus.cleanup_dead_nodes();
+                    }
                     cleaned = true;
                 }
                 self.slots[i].status.restarts += 1;
@@ -606,7 +745,9 @@ impl Supervisor {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        self.bus.cleanup_dead_nodes();
+        for bus in &self.buses {
+            bus.cleanup_dead_nodes();
+        }
     }
 }
 
@@ -678,6 +819,34 @@ mod tests {
                 "rate_hz",
             ),
             ("clock = \"lockstep\"\n", "no [[process]]"),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\nhost = \"r\"\n[[process]]\nname = \"b\"\nexec = \"sh\"\n",
+                "place every process or none",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\nhost = \"r b\"\n",
+                "host \"r b\"",
+            ),
+            (
+                "operator = \"base\"\n[[process]]\nname = \"a\"\nexec = \"sh\"\nhost = \"r\"\n",
+                "operator = \"base\" runs no process",
+            ),
+            (
+                "[host.base]\nlisten = []\n[[process]]\nname = \"a\"\nexec = \"sh\"\nhost = \"r\"\n",
+                "[host.base] is no process's host",
+            ),
+            (
+                "[host.r]\nlisen = []\n[[process]]\nname = \"a\"\nexec = \"sh\"\nhost = \"r\"\n",
+                "lisen",
+            ),
+            (
+                "operator = \"r\"\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "need processes placed",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"vg-bridge\"\nhost = \"r\"\n",
+                "the bridges are started for each host",
+            ),
         ] {
             let e = parse(text).expect_err(text);
             let line = format!("{e:#}");
@@ -685,6 +854,24 @@ mod tests {
             assert!(line.starts_with("t.toml"), "{line}");
             assert!(e.downcast_ref::<vg_node::process::InputError>().is_some());
         }
+    }
+
+    #[test]
+    fn hosts_and_the_operator_come_from_the_placement() {
+        // vg-graph need not exist for the file to parse: the file, not the execs.
+        let file = LaunchFile::parse(
+            "[[process]]\nname = \"s\"\nexec = \"sh\"\nhost = \"robot\"\n[[process]]\nname = \"g\"\nexec = \"/bin/vg-graph\"\nhost = \"base\"\n",
+            Path::new("t.toml"),
+        )
+        .expect("valid");
+        assert_eq!(file.hosts(), ["robot", "base"]);
+        // The graph's host runs the tools unless `operator` says otherwise.
+        assert_eq!(file.operator().as_deref(), Some("base"));
+        let p = file.placement().expect("hosts named");
+        assert_eq!(p.processes[1], ("vg-graph".to_owned(), "base".to_owned()));
+        let one = LaunchFile::parse("[[process]]\nname = \"s\"\nexec = \"sh\"\n", Path::new("t"))
+            .expect("valid");
+        assert!(one.hosts().is_empty() && one.placement().is_none());
     }
 
     #[test]

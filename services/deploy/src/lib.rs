@@ -22,6 +22,7 @@
 #![warn(missing_docs)]
 
 pub mod chaos;
+pub mod hosts;
 pub mod latency;
 pub mod launch;
 pub mod navigate;

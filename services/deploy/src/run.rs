@@ -61,6 +61,8 @@ pub struct DeployOptions {
     pub calibration: Option<PathBuf>,
     /// `{calibration_segments}`: segments of the calibration drive.
     pub calibration_segments: usize,
+    /// Across hosts: which hosts to start here, and the Zenoh endpoints given.
+    pub hosts: crate::hosts::HostStart,
 }
 
 /// A launch file checked and its placeholders' values worked out: everything that can
@@ -158,7 +160,8 @@ fn say(line: &str) {
 pub fn launch(opts: &DeployOptions) -> Result<()> {
     let (launch, values, _, _lock) = prepare(opts, topics::default_prefix())?;
     let log: LogSink = Arc::new(|line: &str| say(line));
-    let mut sup = Supervisor::start(launch.commands(&values), &values.prefix, log)?;
+    let commands = crate::hosts::commands(&launch, &values, &opts.hosts)?;
+    let mut sup = Supervisor::start(commands, &values.prefix, log)?;
     say(&format!(
         "[launch] {} processes from {} on prefix {} ({}); Ctrl-C stops them",
         launch.file.process.len(),
@@ -613,7 +616,22 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
                 .map_err(|e| input(format!("{}: cannot remove: {e}", p.display())))?;
         }
     }
-    let bus = Bus::open(&values.prefix, "run").context("joining the bus")?;
+    let operator = launch.file.operator();
+    if let (Some(only), Some(operator)) = (&d.hosts.only, &operator)
+        && only != operator
+    {
+        return Err(input(format!(
+            "--host {only}: vg run runs on the operator host ({operator}); start {only}'s share there with vg launch {} --host {only}",
+            launch.path.display()
+        )));
+    }
+    // Every host here: vg run joins the operator's bus space.
+    let space = match (&d.hosts.only, &operator) {
+        (None, Some(o)) => Some(crate::hosts::space_name(&values.prefix, o)),
+        _ => vg_node::bus::space_from_env(),
+    };
+    let to_start = crate::hosts::commands(&launch, &values, &d.hosts)?;
+    let bus = Bus::open_in(&values.prefix, "run", space.as_deref()).context("joining the bus")?;
     let poses = bus.subscriber(&topics::SIM_POSE)?;
     let events = bus.subscriber(&topics::GRAPH_EVENT)?;
     let reports = bus.subscriber(&topics::GRAPH_TRIAL)?;
@@ -647,7 +665,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
             l.push(line.to_owned());
         }
     });
-    let sup = Supervisor::start(launch.commands(&values), &values.prefix, log)?;
+    let sup = Supervisor::start(to_start, &values.prefix, log)?;
     let mut s = Session {
         sup,
         waitset: &waitset,

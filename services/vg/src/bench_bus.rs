@@ -641,6 +641,7 @@ pub fn bench_loop(
         duration_s: f64::INFINITY,
         calibration: Some(calibration_file),
         calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
+        hosts: vg_deploy::hosts::HostStart::default(),
     };
     let (launch, values, _, _lock) = vg_deploy::run::prepare(&opts, prefix.clone())?;
     progress(&format!("vg bench loop: the deployment, {seconds} s"));

@@ -40,6 +40,40 @@ pub struct RunArgs {
     /// Print the summary as one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Across hosts.
+    #[command(flatten)]
+    pub hosts: HostArgs,
+}
+
+/// The flags of a launch file across hosts (docs/launch.md, "Hosts").
+#[derive(Debug, clap::Args)]
+pub struct HostArgs {
+    /// Start only this host's share of the launch file, and its bridge (default: every
+    /// host, each in a bus space of its own on this machine).
+    #[arg(long)]
+    pub host: Option<String>,
+    /// A Zenoh endpoint the started host's bridge listens on (tcp/0.0.0.0:7447); repeatable.
+    #[arg(long)]
+    pub zenoh_listen: Vec<String>,
+    /// A Zenoh endpoint the started host's bridge connects to (tcp/192.168.1.10:7447);
+    /// repeatable.
+    #[arg(long)]
+    pub zenoh_connect: Vec<String>,
+    /// The prefix of the Zenoh keys, the same on every host (default: --prefix, which
+    /// must then be the same on every host).
+    #[arg(long)]
+    pub zenoh_prefix: Option<String>,
+}
+
+impl HostArgs {
+    fn start(self) -> vg_deploy::hosts::HostStart {
+        vg_deploy::hosts::HostStart {
+            only: self.host,
+            listen: self.zenoh_listen,
+            connect: self.zenoh_connect,
+            key_prefix: self.zenoh_prefix,
+        }
+    }
 }
 
 /// The flags of `vg chaos`.
@@ -95,6 +129,7 @@ pub fn chaos(a: ChaosArgs) -> Result<()> {
                 duration_s: a.duration,
                 calibration: a.calibration,
                 calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
+                hosts: vg_deploy::hosts::HostStart::default(),
             },
             trials: a.trials,
         },
@@ -155,6 +190,9 @@ pub struct LaunchArgs {
     /// Segments of the calibration drive (two training pairs each; {calibration_segments}).
     #[arg(long, default_value_t = vg_graph::drive::DEFAULT_SEGMENTS)]
     pub calibration_segments: usize,
+    /// Across hosts.
+    #[command(flatten)]
+    pub hosts: HostArgs,
 }
 
 /// The progress of `vg run` on stderr: a bar on a terminal; otherwise a line at each
@@ -215,6 +253,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             duration_s: a.duration,
             calibration: a.calibration,
             calibration_segments: a.calibration_segments,
+            hosts: a.hosts.start(),
         },
         trials: a.trials,
     };
@@ -271,6 +310,7 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
         duration_s: a.duration,
         calibration: a.calibration,
         calibration_segments: a.calibration_segments,
+        hosts: a.hosts.start(),
     })
 }
 

@@ -1,0 +1,429 @@
+//! Deployments across hosts (docs/launch.md, "Hosts"): which host runs which process,
+//! which topics cross between hosts — worked out from the topic table's publishers and
+//! subscribers and the launch file's placement, never kept by hand — and the bridge
+//! each host runs for them.
+//!
+//! The tools (`vg run`, `vg view`, `vg record`, `vg trace`, `vg topic`) run on the
+//! launch file's `operator` host. `vg replay`, which stands in for the robot's own
+//! publishers, feeds the host it runs on only: it moves no topic across.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+use vg_interfaces::topics;
+use vg_node::process::input;
+
+use crate::launch::{Launch, ProcessCommand, Restart, Values};
+
+/// A `[host.NAME]` table: how that host's bridge reaches the others.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostSpec {
+    /// Zenoh endpoints this host's bridge listens on.
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Zenoh endpoints this host's bridge connects to.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Zenoh mode: `peer` (default) or `client`.
+    pub zenoh_mode: Option<String>,
+    /// A Zenoh configuration file (JSON5) the bridge starts from.
+    pub zenoh_config: Option<String>,
+    /// Further Zenoh keys and their values (`"transport/link/tx/lease" = 2000`).
+    #[serde(default)]
+    pub zenoh: BTreeMap<String, toml::Value>,
+}
+
+/// The tool that moves no topic across (it feeds the host it runs on).
+const REPLAY: &str = "vg replay";
+
+/// The port the first host's bridge listens on by default (Zenoh's own).
+pub const DEFAULT_PORT: u16 = 7447;
+
+/// What one host's bridge carries.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Crossing {
+    /// Topics this host publishes and another host subscribes to.
+    pub send: Vec<&'static str>,
+    /// Topics another host publishes and this one subscribes to.
+    pub receive: Vec<&'static str>,
+    /// `serve`, `forward` or `none` (vg-bridge's `--control`).
+    pub control: &'static str,
+}
+
+/// Which host each process of the table runs on: its exec's name → the hosts that run
+/// a process of that exec. Tools are on the operator host.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Placement {
+    /// (exec file name, host) of every process.
+    pub processes: Vec<(String, String)>,
+    /// The host the tools run on.
+    pub operator: String,
+}
+
+impl Placement {
+    /// Whether `who` (a name of the topic table: an exec, or a tool `vg …`) runs on
+    /// `host`.
+    fn on(&self, who: &str, host: &str) -> bool {
+        if who == REPLAY {
+            return false;
+        }
+        if who.starts_with("vg ") {
+            return host == self.operator;
+        }
+        self.processes.iter().any(|(e, h)| e == who && h == host)
+    }
+
+    /// Whether `who` runs on a host other than `host`.
+    fn elsewhere(&self, who: &str, host: &str) -> bool {
+        if who == REPLAY {
+            return false;
+        }
+        if who.starts_with("vg ") {
+            return host != self.operator;
+        }
+        self.processes.iter().any(|(e, h)| e == who && h != host)
+    }
+
+    /// What `host`'s bridge sends and receives.
+    pub fn crossing(&self, host: &str) -> Crossing {
+        let mut c = Crossing {
+            control: "none",
+            ..Crossing::default()
+        };
+        for t in topics::TABLE {
+            let here_pub = t.publishers.iter().any(|p| self.on(p, host));
+            let here_sub = t.subscribers.iter().any(|s| self.on(s, host));
+            let there_pub = t.publishers.iter().any(|p| self.elsewhere(p, host));
+            let there_sub = t.subscribers.iter().any(|s| self.elsewhere(s, host));
+            // A topic may cross both ways (each host's own samples): a bridge never sends
+            // back what it republished.
+            if here_pub && there_sub {
+                c.send.push(t.name);
+            }
+            if there_pub && here_sub {
+                c.receive.push(t.name);
+            }
+        }
+        let serves = |h: &str| {
+            topics::SIM_CONTROL_SERVERS
+                .iter()
+                .any(|s| self.processes.iter().any(|(e, ph)| e == s && ph == h))
+        };
+        let asks_here = topics::SIM_CONTROL_CLIENTS.iter().any(|c| self.on(c, host));
+        let asks_elsewhere = topics::SIM_CONTROL_CLIENTS
+            .iter()
+            .any(|c| self.elsewhere(c, host));
+        let served_elsewhere = self.processes.iter().any(|(_, h)| h != host && serves(h));
+        c.control = if serves(host) && asks_elsewhere {
+            "serve"
+        } else if !serves(host) && asks_here && served_elsewhere {
+            "forward"
+        } else {
+            "none"
+        };
+        c
+    }
+}
+
+/// Which hosts one `vg launch` or `vg run` starts, and the Zenoh endpoints given on its
+/// command line.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct HostStart {
+    /// Only this host's share (`--host`); `None`: every host, each in a bus space of
+    /// its own on this machine.
+    pub only: Option<String>,
+    /// `--zenoh-listen`: the started host's (every host: the first's).
+    pub listen: Vec<String>,
+    /// `--zenoh-connect`: the started host's (every host: the others').
+    pub connect: Vec<String>,
+    /// `--zenoh-prefix`: the prefix of the Zenoh keys, the same on every host (default
+    /// the deployment's `--prefix`, which then must be the same on every host too).
+    pub key_prefix: Option<String>,
+}
+
+/// The processes to start for `start`, each host's bridge included: the launch file's
+/// commands of the hosts started, in their bus spaces when several run here, each
+/// host's bridge after its processes. A launch file without hosts gives its commands
+/// unchanged (and `--host` is an input error).
+pub fn commands(
+    launch: &Launch,
+    values: &Values,
+    start: &HostStart,
+) -> anyhow::Result<Vec<ProcessCommand>> {
+    let path = launch.path.display();
+    let hosts = launch.file.hosts();
+    let all = launch.commands(values);
+    let Some(placement) = launch.file.placement() else {
+        if let Some(h) = &start.only {
+            return Err(input(format!(
+                "--host {h}: {path} places no process on a host"
+            )));
+        }
+        if !start.listen.is_empty() || !start.connect.is_empty() {
+            return Err(input(format!(
+                "--zenoh-listen/--zenoh-connect: {path} places no process on a host (there is no bridge)"
+            )));
+        }
+        return Ok(all);
+    };
+    if let Some(h) = &start.only
+        && !hosts.contains(h)
+    {
+        return Err(input(format!(
+            "--host {h}: {path} names the hosts {}",
+            hosts.join(", ")
+        )));
+    }
+    let endpoints = endpoints(launch, start)?;
+    let bridge = crate::launch::find_exec(crate::launch::BRIDGE).ok_or_else(|| {
+        input(format!(
+            "{} not found next to vg or on PATH (a launch file across hosts needs it)",
+            crate::launch::BRIDGE
+        ))
+    })?;
+    let mut out = Vec::new();
+    for host in &hosts {
+        if start.only.as_ref().is_some_and(|h| h != host) {
+            continue;
+        }
+        let space = start
+            .only
+            .is_none()
+            .then(|| space_name(&values.prefix, host));
+        for (spec, command) in launch.file.process.iter().zip(&all) {
+            if spec.host.as_deref() == Some(host.as_str()) {
+                out.push(ProcessCommand {
+                    space: space.clone(),
+                    ..command.clone()
+                });
+            }
+        }
+        let c = placement.crossing(host);
+        if c.send.is_empty() && c.receive.is_empty() && c.control == "none" {
+            continue;
+        }
+        let spec = launch.file.host.get(host).cloned().unwrap_or_default();
+        let (listen, connect) = endpoints.get(host).cloned().unwrap_or_default();
+        let mut args = vec![
+            "--prefix".to_owned(),
+            values.prefix.clone(),
+            "--key-prefix".to_owned(),
+            start
+                .key_prefix
+                .clone()
+                .unwrap_or_else(|| values.prefix.clone()),
+            "--host".to_owned(),
+            host.clone(),
+            "--control".to_owned(),
+            c.control.to_owned(),
+        ];
+        if !c.send.is_empty() {
+            args.extend(["--send".to_owned(), c.send.join(",")]);
+        }
+        if !c.receive.is_empty() {
+            args.extend(["--receive".to_owned(), c.receive.join(",")]);
+        }
+        for e in listen {
+            args.extend(["--zenoh-listen".to_owned(), e]);
+        }
+        for e in connect {
+            args.extend(["--zenoh-connect".to_owned(), e]);
+        }
+        if let Some(m) = &spec.zenoh_mode {
+            args.extend(["--zenoh-mode".to_owned(), m.clone()]);
+        }
+        if let Some(f) = &spec.zenoh_config {
+            args.extend(["--zenoh-config".to_owned(), f.clone()]);
+        }
+        for (k, v) in &spec.zenoh {
+            let json = serde_json::to_string(v)
+                .map_err(|e| input(format!("{path}: [host.{host}.zenoh] {k}: {e}")))?;
+            args.extend(["--zenoh-set".to_owned(), format!("{k}={json}")]);
+        }
+        out.push(ProcessCommand {
+            name: format!("bridge-{host}"),
+            exec: bridge.clone(),
+            args,
+            restart: Restart::Always,
+            space: space.clone(),
+        });
+    }
+    Ok(out)
+}
+
+/// A host bridge's (listen, connect) endpoints.
+type Endpoints = (Vec<String>, Vec<String>);
+
+/// Each host's (listen, connect) endpoints: the command line's for the host started,
+/// else the launch file's; when no host names any, the first host listens on loopback
+/// and the others connect to it (a free port when every host runs here, else
+/// [`DEFAULT_PORT`]).
+fn endpoints(launch: &Launch, start: &HostStart) -> anyhow::Result<BTreeMap<String, Endpoints>> {
+    let hosts = launch.file.hosts();
+    let mut out: BTreeMap<String, Endpoints> = hosts
+        .iter()
+        .map(|h| {
+            let spec = launch.file.host.get(h).cloned().unwrap_or_default();
+            (h.clone(), (spec.listen, spec.connect))
+        })
+        .collect();
+    let given = !start.listen.is_empty() || !start.connect.is_empty();
+    match &start.only {
+        Some(h) if given => {
+            out.insert(h.clone(), (start.listen.clone(), start.connect.clone()));
+        }
+        None if given => {
+            for (i, h) in hosts.iter().enumerate() {
+                let e = out.entry(h.clone()).or_default();
+                if i == 0 && !start.listen.is_empty() {
+                    e.0 = start.listen.clone();
+                }
+                if i > 0 && !start.connect.is_empty() {
+                    e.1 = start.connect.clone();
+                }
+            }
+        }
+        _ => {}
+    }
+    if out.values().all(|(l, c)| l.is_empty() && c.is_empty()) {
+        let port = if start.only.is_none() {
+            free_port()?
+        } else {
+            DEFAULT_PORT
+        };
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        for (i, h) in hosts.iter().enumerate() {
+            let e = out.entry(h.clone()).or_default();
+            if i == 0 {
+                e.0 = vec![endpoint.clone()];
+            } else {
+                e.1 = vec![endpoint.clone()];
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A loopback TCP port free now.
+fn free_port() -> anyhow::Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")
+        .map_err(|e| anyhow::anyhow!("finding a free loopback port for the bridges: {e}"))?;
+    Ok(l.local_addr()?.port())
+}
+
+/// The name of a host's bus space when `vg run` or `vg launch` runs several hosts on one
+/// machine: the deployment's prefix and the host (see `vg_node::bus::SPACE_ENV`).
+pub fn space_name(prefix: &str, host: &str) -> String {
+    let clean: String = prefix
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let room = 63usize.saturating_sub(host.len() + 1);
+    let clean = if clean.len() > room {
+        format!(
+            "{}{:08x}",
+            &clean[..room.saturating_sub(8)],
+            vg_interfaces_hash(prefix)
+        )
+    } else {
+        clean
+    };
+    format!("{clean}-{host}")
+}
+
+fn vg_interfaces_hash(s: &str) -> u32 {
+    s.bytes().fold(0x811c_9dc5u32, |h, b| {
+        (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn two_hosts() -> Placement {
+        Placement {
+            processes: [
+                ("vg-driver-sim", "robot"),
+                ("vg-unwarp", "robot"),
+                ("vg-homing", "robot"),
+                ("vg-graph", "base"),
+            ]
+            .iter()
+            .map(|(e, h)| ((*e).to_owned(), (*h).to_owned()))
+            .collect(),
+            operator: "base".into(),
+        }
+    }
+
+    #[test]
+    fn what_crosses_follows_from_the_table_and_the_placement() {
+        let p = two_hosts();
+        let robot = p.crossing("robot");
+        // The graph and the tools on the base need what the robot's stages publish.
+        assert_eq!(
+            robot.send,
+            [
+                "camera/frame",
+                "vision/ring",
+                "homing/vector",
+                "robot/sensors",
+                "sim/pose",
+                "diagnostics"
+            ]
+        );
+        // Homing needs the graph's goals; the simulator its wheel commands.
+        assert_eq!(robot.receive, ["homing/goal", "robot/motion"]);
+        assert_eq!(robot.control, "serve");
+        let base = p.crossing("base");
+        assert_eq!(base.send, robot.receive);
+        assert_eq!(base.receive, robot.send);
+        assert_eq!(base.control, "forward");
+        // graph/event, graph/command and graph/trial stay on the base.
+        for t in ["graph/event", "graph/command", "graph/trial"] {
+            assert!(!base.send.contains(&t) && !base.receive.contains(&t), "{t}");
+        }
+    }
+
+    #[test]
+    fn one_host_needs_no_bridge() {
+        let mut p = two_hosts();
+        for (_, h) in &mut p.processes {
+            *h = "base".into();
+        }
+        let c = p.crossing("base");
+        assert!(c.send.is_empty() && c.receive.is_empty(), "{c:?}");
+        assert_eq!(c.control, "none");
+    }
+
+    #[test]
+    fn tools_on_the_robot_pull_the_graphs_topics_across() {
+        let mut p = two_hosts();
+        p.operator = "robot".into();
+        let robot = p.crossing("robot");
+        assert!(robot.receive.contains(&"graph/event"));
+        assert!(robot.send.contains(&"graph/command"));
+        assert_eq!(robot.control, "none");
+        assert_eq!(p.crossing("base").control, "none");
+    }
+
+    #[test]
+    fn space_names_are_valid_and_distinct() {
+        let a = space_name("vg-root-run42", "robot");
+        assert_eq!(a, "vg-root-run42-robot");
+        assert!(vg_node::bus::valid_space(&a));
+        let long = space_name(&"x/y.".repeat(30), "base");
+        assert!(vg_node::bus::valid_space(&long), "{long}");
+        assert_ne!(
+            space_name(&"a".repeat(80), "h"),
+            space_name(&"a".repeat(81), "h")
+        );
+    }
+}
