@@ -106,7 +106,19 @@ impl Proc {
 
     /// As [`Proc::start_env`], in folder `dir`.
     pub fn start_at(name: &str, args: &[&str], env: &[(&str, &str)], dir: &Path) -> Proc {
-        let mut child = Command::new(bin(name))
+        Proc::start_program(name, &bin(name), args, env, dir)
+    }
+
+    /// Starts `program` (a path, or a name on PATH such as `ip`) with `args` and `env`
+    /// in folder `dir`; `name` names it in messages.
+    pub fn start_program(
+        name: &str,
+        program: &Path,
+        args: &[&str],
+        env: &[(&str, &str)],
+        dir: &Path,
+    ) -> Proc {
+        let mut child = Command::new(program)
             .args(args)
             .envs(env.iter().copied())
             .current_dir(dir)

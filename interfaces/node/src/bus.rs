@@ -122,16 +122,20 @@ fn cause(e: impl std::error::Error + Send + Sync + 'static) -> Cause {
 /// the one `iox2 service list` shows.
 pub const SPACE_ENV: &str = "VG_BUS_SPACE";
 
+/// The longest bus-space name.
+pub const MAX_SPACE: usize = 16;
+
 /// The bus space [`SPACE_ENV`] names, if set and not empty.
 pub fn space_from_env() -> Option<String> {
     std::env::var(SPACE_ENV).ok().filter(|s| !s.is_empty())
 }
 
 /// Whether `space` is a valid bus-space name: letters, digits, `-` and `_`, at most
-/// 64 (it becomes a folder and a file-name prefix).
+/// [`MAX_SPACE`] (it becomes a folder and a file-name prefix, and iceoryx2's event
+/// sockets live under it: a socket's path has room for 107 bytes).
 pub fn valid_space(space: &str) -> bool {
     !space.is_empty()
-        && space.len() <= 64
+        && space.len() <= MAX_SPACE
         && space
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
@@ -157,7 +161,9 @@ pub fn space_config(space: Option<&str>) -> Result<&'static iceoryx2::config::Co
         ))
     };
     if !valid_space(space) {
-        return Err(invalid("use letters, digits, - and _ (at most 64)"));
+        return Err(invalid(&format!(
+            "use letters, digits, - and _ (at most {MAX_SPACE})"
+        )));
     }
     let mut spaces = SPACES.lock().unwrap_or_else(PoisonError::into_inner);
     if let Some(c) = spaces.get(space) {
@@ -487,10 +493,15 @@ pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
 /// once (a topic's publish-subscribe and event services share a name), sorted; in the
 /// bus space [`SPACE_ENV`] names, if any.
 pub fn services(prefix: &str) -> Result<Vec<String>, BusError> {
+    services_in(prefix, space_from_env().as_deref())
+}
+
+/// As [`services`], in bus space `space` (`None`: the machine's own).
+pub fn services_in(prefix: &str, space: Option<&str>) -> Result<Vec<String>, BusError> {
     set_log_level_from_env_or(LogLevel::Error);
     let mut names = std::collections::BTreeSet::new();
     let start = format!("{prefix}/");
-    let config = space_config(space_from_env().as_deref()).map_err(|e| BusError::Receive {
+    let config = space_config(space).map_err(|e| BusError::Receive {
         service: format!("{prefix}/*"),
         source: e,
     })?;

@@ -313,32 +313,18 @@ fn free_port() -> anyhow::Result<u16> {
 }
 
 /// The name of a host's bus space when `vg run` or `vg launch` runs several hosts on one
-/// machine: the deployment's prefix and the host (see `vg_node::bus::SPACE_ENV`).
+/// machine (see `vg_node::bus::SPACE_ENV`): the deployment prefix's fingerprint and the
+/// host (its fingerprint when longer than 7), at most 16 characters.
 pub fn space_name(prefix: &str, host: &str) -> String {
-    let clean: String = prefix
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    let room = 63usize.saturating_sub(host.len() + 1);
-    let clean = if clean.len() > room {
-        format!(
-            "{}{:08x}",
-            &clean[..room.saturating_sub(8)],
-            vg_interfaces_hash(prefix)
-        )
+    let host = if host.len() <= 7 {
+        host.to_owned()
     } else {
-        clean
+        format!("{:07x}", fnv(host) & 0x0fff_ffff)
     };
-    format!("{clean}-{host}")
+    format!("{:08x}-{host}", fnv(prefix))
 }
 
-fn vg_interfaces_hash(s: &str) -> u32 {
+fn fnv(s: &str) -> u32 {
     s.bytes().fold(0x811c_9dc5u32, |h, b| {
         (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
     })
@@ -417,13 +403,11 @@ mod tests {
     #[test]
     fn space_names_are_valid_and_distinct() {
         let a = space_name("vg-root-run42", "robot");
-        assert_eq!(a, "vg-root-run42-robot");
+        assert!(a.ends_with("-robot") && a.len() == 14, "{a}");
         assert!(vg_node::bus::valid_space(&a));
-        let long = space_name(&"x/y.".repeat(30), "base");
+        let long = space_name(&"x/y.".repeat(30), "a-long-host-name");
         assert!(vg_node::bus::valid_space(&long), "{long}");
-        assert_ne!(
-            space_name(&"a".repeat(80), "h"),
-            space_name(&"a".repeat(81), "h")
-        );
+        assert_ne!(space_name("p", "robot"), space_name("p", "base"));
+        assert_ne!(space_name("p1", "h"), space_name("p2", "h"));
     }
 }
