@@ -16,6 +16,10 @@ use vg_node::bus::{Bus, SPACE_ENV};
 use vg_tests::{Proc, bin, children_of, quick_calibration, run, unique_prefix, workspace};
 use zenoh::Wait;
 
+fn refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 fn temp(prefix: &str) -> PathBuf {
     let d = std::env::temp_dir().join(prefix);
     std::fs::create_dir_all(&d).expect("temp folder");
@@ -356,6 +360,123 @@ fn two_hosts_in_network_namespaces_cross_only_through_the_bridges() {
             .is_empty(),
         "the robot's services are left"
     );
+    drop(ns);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn realtime_across_hosts_the_wheels_stop_when_the_link_goes_down_and_the_run_goes_on() {
+    let tag = std::process::id() % 10_000 + 1;
+    let Some(ns) = namespaces_or_skip(tag) else {
+        // Without namespaces there is no link to take down; the lockstep test above ran
+        // on loopback instead.
+        return;
+    };
+    let prefix = unique_prefix("linkdown");
+    let dir = temp(&prefix);
+    let (robot_prefix, base_prefix) = (format!("{prefix}-r"), format!("{prefix}-b"));
+    let (robot_space, base_space) = (format!("vgt{tag}-robot"), format!("vgt{tag}-base"));
+    let endpoint = format!("tcp/{}:7447", ns.robot_ip);
+    let calibration = quick_calibration(&dir);
+    let share = |who: &str, local: &str, zenoh: [&str; 2]| -> Vec<String> {
+        [
+            "launch",
+            "launch/two-hosts.toml",
+            "--host",
+            who,
+            "--clock",
+            "realtime",
+            "--prefix",
+            local,
+            "--zenoh-prefix",
+            &prefix,
+            zenoh[0],
+            zenoh[1],
+            "--calibration",
+            s(&calibration),
+            "--out",
+            s(&dir.join(who)),
+        ]
+        .iter()
+        .map(|a| (*a).to_owned())
+        .collect()
+    };
+    let robot_args = share("robot", &robot_prefix, ["--zenoh-listen", &endpoint]);
+    let base_args = share("base", &base_prefix, ["--zenoh-connect", &endpoint]);
+    let robot = host("robot", Some(&ns.robot), &robot_space, &refs(&robot_args));
+    let base = host("base", Some(&ns.base), &base_space, &refs(&base_args));
+    let bus = Bus::open_in(&robot_prefix, "test-linkdown", Some(&robot_space)).expect("bus");
+    let poses = bus.subscriber(&topics::SIM_POSE).expect("pose subscriber");
+    let mut seen: Vec<(u64, [f64; 3])> = Vec::new();
+    let take = |until: Instant, seen: &mut Vec<(u64, [f64; 3])>| {
+        while Instant::now() < until {
+            if let Some(p) = poses
+                .receive_timeout(Duration::from_millis(20))
+                .expect("receive")
+            {
+                seen.push((p.header.capture_ns, [p.x_m, p.y_m, p.heading_rad]));
+            }
+        }
+    };
+    let moving = |from: u64, to: u64, seen: &[(u64, [f64; 3])]| {
+        let w: Vec<[f64; 3]> = seen
+            .iter()
+            .filter(|(t, _)| *t >= from && *t < to)
+            .map(|p| p.1)
+            .collect();
+        (w.len(), w.windows(2).any(|p| p[0] != p[1]))
+    };
+    // The robot under way: moving in the last second, commanded from the base.
+    let deadline = Instant::now() + Duration::from_secs(90);
+    loop {
+        take(Instant::now() + Duration::from_millis(500), &mut seen);
+        let now = vg_interfaces::monotonic_ns();
+        if moving(now - 1_000_000_000, now, &seen).1 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the robot never moved; robot:\n{}\nbase:\n{}",
+            robot.stderr_so_far(),
+            base.stderr_so_far()
+        );
+    }
+    take(Instant::now() + Duration::from_secs(2), &mut seen);
+    let down_ns = vg_interfaces::monotonic_ns();
+    ns.link(false);
+    take(Instant::now() + Duration::from_secs(2), &mut seen);
+    let up_ns = vg_interfaces::monotonic_ns();
+    ns.link(true);
+    // 250 ms after the last command, plus the frame in which the stop falls.
+    let stop_ns = down_ns + 250_000_000 + 40_000_000;
+    let (frames, moved) = moving(stop_ns, up_ns, &seen);
+    assert!(frames >= 30, "{frames} frames while the link was down");
+    assert!(
+        !moved,
+        "the robot moved more than 250 ms after the link went down"
+    );
+    // The bridges find each other again and the run goes on.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        take(Instant::now() + Duration::from_millis(500), &mut seen);
+        let now = vg_interfaces::monotonic_ns();
+        if moving(up_ns, now, &seen).1 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the robot did not move again after the link came back; robot:\n{}\nbase:\n{}",
+            robot.stderr_so_far(),
+            base.stderr_so_far()
+        );
+    }
+    drop(poses);
+    drop(bus);
+    for p in [base, robot] {
+        p.signal(Signal::SIGTERM);
+        let (status, _, err) = p.wait_output(Duration::from_secs(20));
+        assert!(status.success(), "{err}");
+    }
     drop(ns);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -348,7 +348,7 @@ fn echo_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<u64> {
     let sub = bus.subscriber(topic)?;
     let waitset = bus.waitset()?;
-    let _g = vg_node::bus::attach(&waitset, &sub)?;
+    let _g = sub.attach(&waitset)?;
     let began = Instant::now();
     let end = o.seconds.map(|s| began + Duration::from_secs_f64(s));
     let count = if o.png.is_some() { Some(1) } else { o.count };
@@ -577,7 +577,7 @@ fn hz_topic<T: Describe + std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<Rate> {
     let sub = bus.subscriber(topic)?;
     let waitset = bus.waitset()?;
-    let _g = vg_node::bus::attach(&waitset, &sub)?;
+    let _g = sub.attach(&waitset)?;
     let start = Instant::now();
     let end = start + Duration::from_secs_f64(seconds);
     let (mut n, mut gaps, mut last) = (0u64, 0u64, None::<u64>);
@@ -643,17 +643,51 @@ pub struct Traced {
     pub goals: vg_deploy::latency::GoalSplit,
 }
 
-/// Listens to the loop's last topic for `seconds`: see [`Traced`].
-pub fn trace(prefix: &str, seconds: f64, keep_frames: bool) -> Result<Traced> {
+/// The headers of one topic's samples, whatever its payload.
+trait Headers {
+    /// Hands the header of every waiting sample to `f`.
+    fn drain(&self, f: &mut dyn FnMut(&vg_interfaces::Header)) -> Result<()>;
+    /// The subscriber, to attach.
+    fn attach<'a>(
+        &'a self,
+        ws: &'a vg_node::bus::Waiter,
+    ) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service>>;
+}
+
+impl<T: vg_interfaces::messages::Message> Headers for vg_node::bus::Subscriber<T> {
+    fn drain(&self, f: &mut dyn FnMut(&vg_interfaces::Header)) -> Result<()> {
+        while let Some(s) = self.receive()? {
+            let m: &T = &s;
+            f(m.header());
+        }
+        Ok(())
+    }
+    fn attach<'a>(
+        &'a self,
+        ws: &'a vg_node::bus::Waiter,
+    ) -> Result<iceoryx2::waitset::WaitSetGuard<'a, 'a, iceoryx2::service::ipc::Service>> {
+        Ok(vg_node::bus::attach(ws, self)?)
+    }
+}
+
+fn headers<T: vg_interfaces::messages::Message>(
+    bus: &Bus,
+    topic: &Topic<T>,
+) -> Result<Box<dyn Headers>> {
+    Ok(Box::new(bus.subscriber(topic)?))
+}
+
+/// Listens to `topic` (robot/motion: the loop's last) for `seconds`: see [`Traced`].
+pub fn trace(prefix: &str, topic: &str, seconds: f64, keep_frames: bool) -> Result<Traced> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(input("--seconds must be a positive number"));
     }
     let bus = Bus::open(prefix, "vg-trace")?;
-    let sub = bus.subscriber(&topics::ROBOT_MOTION)?;
+    let sub = with_topic!(topic, |t| headers(&bus, t), Err(unknown_topic(topic)))?;
     let diagnostics = bus.subscriber(&topics::DIAGNOSTICS)?;
     let vectors = bus.subscriber(&topics::HOMING_VECTOR)?;
     let waitset = bus.waitset()?;
-    let _g = vg_node::bus::attach(&waitset, &sub)?;
+    let _g = sub.attach(&waitset)?;
     let _d = vg_node::bus::attach(&waitset, &diagnostics)?;
     let _v = vg_node::bus::attach(&waitset, &vectors)?;
     let end = Instant::now() + Duration::from_secs_f64(seconds);
@@ -669,13 +703,13 @@ pub fn trace(prefix: &str, seconds: f64, keep_frames: bool) -> Result<Traced> {
         while let Some(v) = vectors.receive()? {
             goals.vector(v.header.seq, v.active == 1, v.goal_id);
         }
-        while let Some(m) = sub.receive()? {
-            log.add(&m.header);
-            goals.frame(&m.header);
+        sub.drain(&mut |h| {
+            log.add(h);
+            goals.frame(h);
             if keep_frames && frames.len() < vg_deploy::latency::MAX_TRACE_FRAMES {
-                frames.push(m.header);
+                frames.push(*h);
             }
-        }
+        })?;
         while let Some(d) = diagnostics.receive()? {
             counters.add(&d);
         }

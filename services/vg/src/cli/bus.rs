@@ -27,6 +27,11 @@ pub struct TraceArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// The topic whose hop traces are read: robot/motion, the end of the loop, or any
+    /// other (vision/ring or camera/frame on the host they cross to: the bridge's hop
+    /// for a ring or a frame).
+    #[arg(long, default_value = "robot/motion")]
+    pub topic: String,
 }
 
 /// The flags of `vg record`.
@@ -234,19 +239,20 @@ pub fn trace(a: TraceArgs) -> Result<()> {
         png,
         perfetto,
         json,
+        topic,
     } = a;
     if let Some(p) = &png {
         crate::plot::check_png_path(p)?;
     }
     let prefix = prefix_or_default(prefix);
-    let motion = vg_interfaces::topics::ROBOT_MOTION.name;
+    let motion = topic.as_str();
     eprintln!("vg trace: listening to {prefix}/{motion} for {seconds} s");
     let crate::topic_cmd::Traced {
         log,
         counters,
         frames,
         goals,
-    } = crate::topic_cmd::trace(&prefix, seconds, perfetto.is_some())?;
+    } = crate::topic_cmd::trace(&prefix, motion, seconds, perfetto.is_some())?;
     let goal_change = goals.report();
     if log.frames() == 0 {
         return Err(input(format!(
