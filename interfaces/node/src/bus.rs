@@ -968,6 +968,16 @@ impl ControlServer {
         &self,
         mut answer: impl FnMut(&SimControlRequest) -> SimControlResponse,
     ) -> Result<usize, BusError> {
+        self.serve_or_drop(|r| Some(answer(r)))
+    }
+
+    /// As [`ControlServer::serve`], but a request `answer` has no answer for (`None`:
+    /// the simulator behind a bridge did not answer in time) is dropped unanswered, so
+    /// that its client times out and asks again rather than hear "not carried out".
+    pub fn serve_or_drop(
+        &self,
+        mut answer: impl FnMut(&SimControlRequest) -> Option<SimControlResponse>,
+    ) -> Result<usize, BusError> {
         let err = |r: Cause| BusError::Receive {
             service: self.service.clone(),
             source: r,
@@ -978,7 +988,10 @@ impl ControlServer {
             let resp = match req.payload().check() {
                 Ok(()) => {
                     n += 1;
-                    answer(req.payload())
+                    match answer(req.payload()) {
+                        Some(r) => r,
+                        None => continue,
+                    }
                 }
                 Err(why) => {
                     let count = self.malformed.get() + 1;

@@ -126,6 +126,7 @@ pub fn spawn(
     key_prefix: String,
     host: String,
     endpoints: String,
+    estimate: bool,
     clocks: Arc<Clocks>,
     stop: Arc<AtomicBool>,
 ) -> Result<std::thread::JoinHandle<()>> {
@@ -141,7 +142,8 @@ pub fn spawn(
         })
         .wait()
         .map_err(|e| anyhow!("declaring the Zenoh queryable {own}: {e}"))?;
-    let boot = boot_id();
+    // Estimating on one boot: compare with no boot id, so every peer is pinged.
+    let boot = if estimate { String::new() } else { boot_id() };
     Ok(std::thread::Builder::new()
         .name("bridge-clock".into())
         .spawn(move || {

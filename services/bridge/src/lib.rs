@@ -85,10 +85,20 @@ pub struct Options {
     pub control: ControlRole,
     /// Zenoh's settings.
     pub zenoh: ZenohOptions,
+    /// Estimate each peer's clock offset by pings even when it shares this machine's
+    /// boot (and so its clock): to see how good the estimate is where the truth is 0.
+    pub estimate_offset: bool,
 }
 
-/// How long a forwarded control request waits for the simulator's host.
-pub const CONTROL_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long the simulator's host's bridge waits for the simulator (within
+/// [`FORWARD_TIMEOUT`]: an answer it gives is one the asking bridge still waits for).
+pub const SERVE_TIMEOUT: Duration = Duration::from_millis(300);
+
+/// How long a forwarded control request waits for the simulator's host: less than the
+/// 500 ms `vg run` gives a request, so that a request the far side did not answer is
+/// dropped (and asked again by the client) before the client asks again — never
+/// carried out late, after a newer one.
+pub const FORWARD_TIMEOUT: Duration = Duration::from_millis(400);
 
 /// How long the bridge waits for a peer before it says it has none (and keeps trying).
 pub const PEER_WAIT: Duration = Duration::from_secs(4);
@@ -359,6 +369,7 @@ pub fn run(opts: &Options) -> Result<()> {
         opts.key_prefix.clone(),
         opts.host.clone(),
         describe_endpoints(&opts.zenoh),
+        opts.estimate_offset,
         clocks.clone(),
         stop.clone(),
     )?);
@@ -568,10 +579,14 @@ fn spawn_control_server(
                     .payload()
                     .and_then(|p| wire::decode_request(&p.to_bytes()));
                 let answer = match request {
-                    Some(r) => client.1.request(r, CONTROL_TIMEOUT).unwrap_or_else(|e| {
-                        tracing::warn!("sim/control: {e}");
-                        SimControlResponse::refused()
-                    }),
+                    Some(r) => match client.1.request(r, SERVE_TIMEOUT) {
+                        Ok(a) => a,
+                        Err(e) => {
+                            // No answer: the asking bridge's client will ask again.
+                            tracing::warn!("sim/control: {e}");
+                            continue;
+                        }
+                    },
                     None => SimControlResponse::refused(),
                 };
                 counters.requests.fetch_add(1, Ordering::Relaxed);
@@ -620,35 +635,40 @@ fn spawn_control_forward(
             let Ok(_guard) = vg_node::bus::attach(&waitset, &server) else {
                 return;
             };
-            let ask = |r: &vg_interfaces::messages::SimControlRequest| -> SimControlResponse {
+            let unanswered = std::cell::Cell::new(0u64);
+            // The answer from the simulator's host, or none (the request is dropped and
+            // its client asks again): no host to answer yet, or no answer in time.
+            let ask = |r: &vg_interfaces::messages::SimControlRequest| -> Option<SimControlResponse> {
                 counters.requests.fetch_add(1, Ordering::Relaxed);
-                let replies = match session
-                    .get(key.clone())
-                    .payload(wire::encode_request(r))
-                    .timeout(CONTROL_TIMEOUT)
-                    .wait()
-                {
-                    Ok(r) => r,
-                    Err(e) => {
-                        tracing::warn!("sim/control: cannot ask the simulator's host: {e}");
-                        return SimControlResponse::refused();
-                    }
-                };
-                let deadline = Instant::now() + CONTROL_TIMEOUT;
-                while let Ok(Some(reply)) =
-                    replies.recv_timeout(deadline.saturating_duration_since(Instant::now()))
-                {
-                    if let Ok(sample) = reply.result()
-                        && let Some(a) = wire::decode_response(&sample.payload().to_bytes())
+                let deadline = Instant::now() + FORWARD_TIMEOUT;
+                while Instant::now() < deadline {
+                    let replies = session
+                        .get(key.clone())
+                        .payload(wire::encode_request(r))
+                        .timeout(deadline.saturating_duration_since(Instant::now()))
+                        .wait()
+                        .ok()?;
+                    while let Ok(Some(reply)) =
+                        replies.recv_timeout(deadline.saturating_duration_since(Instant::now()))
                     {
-                        return a;
+                        if let Ok(sample) = reply.result()
+                            && let Some(a) = wire::decode_response(&sample.payload().to_bytes())
+                        {
+                            return Some(a);
+                        }
                     }
+                    // No queryable at all answers at once: the host is not there yet.
+                    std::thread::sleep(Duration::from_millis(20));
                 }
-                tracing::warn!(
-                    "sim/control: no answer from the simulator's host within {} s",
-                    CONTROL_TIMEOUT.as_secs()
-                );
-                SimControlResponse::refused()
+                let n = unanswered.get() + 1;
+                unanswered.set(n);
+                if n == 1 || n.is_power_of_two() {
+                    tracing::warn!(
+                        "sim/control: the simulator's host did not answer within {} ms ({n} so far); the request is left for its client to repeat",
+                        FORWARD_TIMEOUT.as_millis()
+                    );
+                }
+                None
             };
             while !stop.load(Ordering::Relaxed) {
                 match vg_node::bus::wait_timeout(&waitset, Duration::from_millis(100)) {
@@ -659,7 +679,7 @@ fn spawn_control_forward(
                         return;
                     }
                 }
-                if let Err(e) = server.serve(ask) {
+                if let Err(e) = server.serve_or_drop(ask) {
                     tracing::error!("sim/control: {e}");
                     return;
                 }

@@ -480,7 +480,22 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
                 )),
             }
         }
-        let left = vg_node::bus::services(&prefix).map_or(0, |s| s.len() as u64);
+        // Every host's bus space, when the launch file runs several here.
+        let mut spaces: Vec<Option<String>> = vec![vg_node::bus::space_from_env()];
+        if let Ok(file) = crate::launch::Launch::load(&opts.run.deploy.launch) {
+            spaces.extend(
+                file.file
+                    .hosts()
+                    .iter()
+                    .map(|h| Some(crate::hosts::space_name(&prefix, h))),
+            );
+        }
+        let left: u64 = spaces
+            .iter()
+            .map(|space| {
+                vg_node::bus::services_in(&prefix, space.as_deref()).map_or(0, |s| s.len() as u64)
+            })
+            .sum();
         if left > 0 {
             say(&format!(
                 "[chaos] run {k}: {left} services left on {prefix}"

@@ -49,6 +49,10 @@ struct Args {
     /// A Zenoh configuration key and its JSON5 value, KEY=VALUE; repeatable.
     #[arg(long)]
     zenoh_set: Vec<String>,
+    /// Estimate each peer's clock offset by pings even on this machine's boot (where
+    /// the clocks are one and the offset is 0: how good the estimate is).
+    #[arg(long)]
+    estimate_offset: bool,
 }
 
 fn main() -> ExitCode {
@@ -80,6 +84,7 @@ fn run(args: Args) -> Result<()> {
             connect: args.zenoh_connect,
             set,
         },
+        estimate_offset: args.estimate_offset,
     };
     vg_bridge::run(&opts)
 }
