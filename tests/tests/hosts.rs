@@ -496,7 +496,7 @@ fn a_bridge_refuses_another_builds_samples_and_says_when_it_has_no_peer() {
             "--host",
             "base",
             "--receive",
-            "vision/ring",
+            topics::VISION_RING.name,
             "--zenoh-listen",
             &endpoint,
         ],
@@ -524,10 +524,10 @@ fn a_bridge_refuses_another_builds_samples_and_says_when_it_has_no_peer() {
         config.insert_json5(k, &v).expect("config");
     }
     let session = zenoh::open(config).wait().expect("zenoh session");
-    let key = format!("{prefix}/vision/ring");
+    let key = format!("{prefix}/{}", topics::VISION_RING.name);
     let bus = Bus::open_in(&prefix, "test-refuse", Some(&space)).expect("bus");
     let rings = bus.subscriber(&topics::VISION_RING).expect("subscriber");
-    let row = topics::info("vision/ring").expect("row");
+    let row = topics::info(topics::VISION_RING.name).expect("row");
     let ours = vg_bridge::wire::fingerprint::<RingView>(row.name, row.payload);
     let mut h = Header::new(41, 1);
     h.push_hop(StageId::Sim, 1, 2);

@@ -40,7 +40,7 @@ use vg_interfaces::{StageId, monotonic_ns};
 use vg_node::bus::{Bus, Publisher, Subscriber, Waiter};
 use vg_node::process::input;
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 
 /// How the bridge takes part in `sim/control`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -421,11 +421,24 @@ fn send_loop(opts: &Options, session: &zenoh::Session, me: u64, counters: &Count
         } else {
             CongestionControl::Block
         };
+        // Camera frames (tens of kB) and diagnostics on a queue of their own, behind
+        // the loop's small samples: a frame never holds a ring or a wheel command up.
+        // The small ones share one queue, so their order is kept (a goal before the
+        // motion command of its step).
+        let priority = if r.name == topics::CAMERA_FRAME.name || r.name == topics::DIAGNOSTICS.name
+        {
+            Priority::DataLow
+        } else {
+            Priority::Data
+        };
         let key = format!("{}/{}", opts.key_prefix, r.name);
         publishers.push(
             session
                 .declare_publisher(key.clone())
                 .congestion_control(congestion)
+                .priority(priority)
+                // Sent at once, never held back to fill a batch.
+                .express(true)
                 .wait()
                 .map_err(|e| anyhow!("declaring the Zenoh publisher {key}: {e}"))?,
         );

@@ -186,15 +186,15 @@ pub fn decode_response(b: &[u8]) -> Option<SimControlResponse> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use vg_interfaces::StageId;
     use vg_interfaces::messages::{CameraFrame, MotionCommand, RingView, SimCommand};
+    use vg_interfaces::{StageId, topics};
 
     #[test]
     fn a_sample_crosses_as_its_used_bytes() {
         let mut h = Header::new(7, 1_000);
         h.push_hop(StageId::Sim, 1_000, 2_000);
         let ring = RingView::new(h, &[0.5; 72]).expect("ring");
-        let fp = fingerprint::<RingView>("vision/ring", "RingView");
+        let fp = fingerprint::<RingView>(topics::VISION_RING.name, "RingView");
         let bytes = encode(fp, host_id("robot"), 2_500, &ring);
         assert_eq!(bytes.len(), ENVELOPE_LEN + size_of::<Header>() + 8 + 4 * 72);
         let e = decode::<RingView>(&bytes, fp).expect("decodes");
@@ -218,11 +218,23 @@ mod tests {
 
     #[test]
     fn fingerprints_tell_layouts_apart() {
-        let a = fingerprint::<RingView>("vision/ring", "RingView");
-        assert_eq!(a, fingerprint::<RingView>("vision/ring", "RingView"));
-        assert_ne!(a, fingerprint::<MotionCommand>("vision/ring", "RingView"));
-        assert_ne!(a, fingerprint::<RingView>("homing/goal", "RingView"));
-        assert!(layout::<CameraFrame>("camera/frame", "CameraFrame").contains("307424 bytes"));
+        let a = fingerprint::<RingView>(topics::VISION_RING.name, "RingView");
+        assert_eq!(
+            a,
+            fingerprint::<RingView>(topics::VISION_RING.name, "RingView")
+        );
+        assert_ne!(
+            a,
+            fingerprint::<MotionCommand>(topics::VISION_RING.name, "RingView")
+        );
+        assert_ne!(
+            a,
+            fingerprint::<RingView>(topics::HOMING_GOAL.name, "RingView")
+        );
+        assert!(
+            layout::<CameraFrame>(topics::CAMERA_FRAME.name, "CameraFrame")
+                .contains("307424 bytes")
+        );
     }
 
     #[test]

@@ -357,23 +357,30 @@ mod tests {
         assert_eq!(
             robot.send,
             [
-                "camera/frame",
-                "vision/ring",
-                "homing/vector",
-                "robot/sensors",
-                "sim/pose",
-                "diagnostics"
+                topics::CAMERA_FRAME.name,
+                topics::VISION_RING.name,
+                topics::HOMING_VECTOR.name,
+                topics::ROBOT_SENSORS.name,
+                topics::SIM_POSE.name,
+                topics::DIAGNOSTICS.name
             ]
         );
         // Homing needs the graph's goals; the simulator its wheel commands.
-        assert_eq!(robot.receive, ["homing/goal", "robot/motion"]);
+        assert_eq!(
+            robot.receive,
+            [topics::HOMING_GOAL.name, topics::ROBOT_MOTION.name]
+        );
         assert_eq!(robot.control, "serve");
         let base = p.crossing("base");
         assert_eq!(base.send, robot.receive);
         assert_eq!(base.receive, robot.send);
         assert_eq!(base.control, "forward");
         // graph/event, graph/command and graph/trial stay on the base.
-        for t in ["graph/event", "graph/command", "graph/trial"] {
+        for t in [
+            topics::GRAPH_EVENT.name,
+            topics::GRAPH_COMMAND.name,
+            topics::GRAPH_TRIAL.name,
+        ] {
             assert!(!base.send.contains(&t) && !base.receive.contains(&t), "{t}");
         }
     }
@@ -394,8 +401,8 @@ mod tests {
         let mut p = two_hosts();
         p.operator = "robot".into();
         let robot = p.crossing("robot");
-        assert!(robot.receive.contains(&"graph/event"));
-        assert!(robot.send.contains(&"graph/command"));
+        assert!(robot.receive.contains(&topics::GRAPH_EVENT.name));
+        assert!(robot.send.contains(&topics::GRAPH_COMMAND.name));
         assert_eq!(robot.control, "none");
         assert_eq!(p.crossing("base").control, "none");
     }
