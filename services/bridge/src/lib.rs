@@ -90,6 +90,9 @@ pub struct Options {
     pub estimate_offset: bool,
 }
 
+/// The simulator's control service, as log lines name it.
+const SIM_CONTROL: &str = topics::SIM_CONTROL;
+
 /// How long the simulator's host's bridge waits for the simulator (within
 /// [`FORWARD_TIMEOUT`]: an answer it gives is one the asking bridge still waits for).
 pub const SERVE_TIMEOUT: Duration = Duration::from_millis(300);
@@ -382,7 +385,7 @@ pub fn run(opts: &Options) -> Result<()> {
         }
     }
     tracing::info!(
-        "host {} on prefix {}: sending [{}], receiving [{}], sim/control {:?}",
+        "host {} on prefix {}: sending [{}], receiving [{}], {SIM_CONTROL} {:?}",
         opts.host,
         opts.prefix,
         opts.send.join(" "),
@@ -580,7 +583,7 @@ fn spawn_control_server(
             {
                 Ok(x) => x,
                 Err(e) => {
-                    tracing::error!("sim/control: {e}");
+                    tracing::error!("{SIM_CONTROL}: {e}");
                     return;
                 }
             };
@@ -596,7 +599,7 @@ fn spawn_control_server(
                         Ok(a) => a,
                         Err(e) => {
                             // No answer: the asking bridge's client will ask again.
-                            tracing::warn!("sim/control: {e}");
+                            tracing::warn!("{SIM_CONTROL}: {e}");
                             continue;
                         }
                     },
@@ -607,7 +610,7 @@ fn spawn_control_server(
                     .reply(query.key_expr().clone(), wire::encode_response(&answer))
                     .wait()
                 {
-                    tracing::warn!("sim/control: cannot answer: {e}");
+                    tracing::warn!("{SIM_CONTROL}: cannot answer: {e}");
                 }
             }
         })?)
@@ -677,7 +680,7 @@ fn spawn_control_forward(
                 unanswered.set(n);
                 if n == 1 || n.is_power_of_two() {
                     tracing::warn!(
-                        "sim/control: the simulator's host did not answer within {} ms ({n} so far); the request is left for its client to repeat",
+                        "{SIM_CONTROL}: the simulator's host did not answer within {} ms ({n} so far); the request is left for its client to repeat",
                         FORWARD_TIMEOUT.as_millis()
                     );
                 }
@@ -688,12 +691,12 @@ fn spawn_control_forward(
                     Ok(true) => {}
                     Ok(false) => return,
                     Err(e) => {
-                        tracing::error!("sim/control: {e}");
+                        tracing::error!("{SIM_CONTROL}: {e}");
                         return;
                     }
                 }
                 if let Err(e) = server.serve_or_drop(ask) {
-                    tracing::error!("sim/control: {e}");
+                    tracing::error!("{SIM_CONTROL}: {e}");
                     return;
                 }
             }

@@ -95,7 +95,7 @@ pub struct LaunchFile {
     pub operator: Option<String>,
     /// Across hosts: how each host's bridge reaches the others (`[host.NAME]`).
     #[serde(default)]
-    pub host: std::collections::BTreeMap<String, crate::hosts::HostSpec>,
+    pub host: std::collections::BTreeMap<String, crate::placement::HostSpec>,
 }
 
 impl LaunchFile {
@@ -180,8 +180,8 @@ impl LaunchFile {
     }
 
     /// Which host runs which exec, and where the tools are (hosts named only).
-    pub fn placement(&self) -> Option<crate::hosts::Placement> {
-        Some(crate::hosts::Placement {
+    pub fn placement(&self) -> Option<crate::placement::Placement> {
+        Some(crate::placement::Placement {
             processes: self
                 .process
                 .iter()

@@ -26,6 +26,7 @@ pub mod hosts;
 pub mod latency;
 pub mod launch;
 pub mod navigate;
+pub mod placement;
 pub mod prefix;
 pub mod relay;
 pub mod run;

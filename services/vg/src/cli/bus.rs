@@ -30,7 +30,7 @@ pub struct TraceArgs {
     /// The topic whose hop traces are read: robot/motion, the end of the loop, or any
     /// other (vision/ring or camera/frame on the host they cross to: the bridge's hop
     /// for a ring or a frame).
-    #[arg(long, default_value = "robot/motion")]
+    #[arg(long, default_value = vg_interfaces::topics::ROBOT_MOTION.name)]
     pub topic: String,
 }
 
