@@ -653,30 +653,13 @@ impl<T: AnyBits> Publisher<T> {
     /// hostile-sample injector's port): the slot is zeroed, handed to `fill` as bytes,
     /// sent and notified.
     pub fn send_bytes(&self, fill: impl FnOnce(&mut [u8])) -> Result<(), BusError> {
-        let mut sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| self.send_err(cause(e)))?;
-        let slot: &mut MaybeUninit<T> = sample.payload_mut();
-        let p = slot.as_mut_ptr().cast::<u8>();
-        let n = std::mem::size_of::<T>();
-        // SAFETY: `p` points to the `n` writable bytes of one `T` in the loaned slot (we
-        // hold the `&mut`); zeroing them all initialises them, so the slice covers
-        // initialised bytes only.
-        let bytes = unsafe {
-            std::ptr::write_bytes(p, 0, n);
-            std::slice::from_raw_parts_mut(p, n)
-        };
-        fill(bytes);
-        // SAFETY: every byte was initialised above, and `T: AnyBits` makes whatever
-        // `fill` left there a valid `T`.
-        let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(|e| self.send_err(cause(e)))?;
-        self.notify()
+        self.send_filled(|bytes| {
+            fill(bytes);
+            Ok(())
+        })
+        .map(|_| ())
     }
-}
 
-impl<T: AnyBits> Publisher<T> {
     /// Sends a sample another host's bridge sent: its first bytes are `used` (at most
     /// one `T`; the rest of the slot is zero), `edit` then amends the header in place,
     /// and the sample goes out only if it passes [`Message::check`] — else it is
@@ -690,6 +673,20 @@ impl<T: AnyBits> Publisher<T> {
         if used.len() > std::mem::size_of::<T>() || used.len() < std::mem::size_of::<Header>() {
             return Ok(Err("a sample of the wrong size"));
         }
+        self.send_filled(|bytes| {
+            bytes[..used.len()].copy_from_slice(used);
+            let value = T::view_mut(bytes).ok_or("a slot not aligned for its type")?;
+            edit(value.header_mut());
+            value.check()
+        })
+    }
+
+    /// Loans a slot, zeroes it, lets `fill` write its bytes and sends it if `fill` says
+    /// so; a slot `fill` refuses is dropped unsent and the reason returned.
+    fn send_filled(
+        &self,
+        fill: impl FnOnce(&mut [u8]) -> Result<(), &'static str>,
+    ) -> Result<Result<(), &'static str>, BusError> {
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -704,16 +701,11 @@ impl<T: AnyBits> Publisher<T> {
             std::ptr::write_bytes(p, 0, n);
             std::slice::from_raw_parts_mut(p, n)
         };
-        bytes[..used.len()].copy_from_slice(used);
-        let Some(value) = T::view_mut(bytes) else {
-            return Ok(Err("a slot not aligned for its type"));
-        };
-        edit(value.header_mut());
-        if let Err(why) = value.check() {
+        if let Err(why) = fill(bytes) {
             return Ok(Err(why));
         }
-        // SAFETY: every byte was initialised above, and `T: AnyBits` makes them a
-        // valid `T`.
+        // SAFETY: every byte was initialised above, and `T: AnyBits` makes whatever
+        // `fill` left there a valid `T`.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| self.send_err(cause(e)))?;
         self.notify().map(Ok)

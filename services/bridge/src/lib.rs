@@ -392,7 +392,7 @@ pub fn run(opts: &Options) -> Result<()> {
         opts.receive.join(" "),
         opts.control
     );
-    let result = send_loop(opts, &session, me, &counters);
+    let result = send_loop(opts, &session, me, &counters, &stop);
     stop.store(true, Ordering::Relaxed);
     for t in threads {
         let _ = t.join();
@@ -408,7 +408,13 @@ pub fn run(opts: &Options) -> Result<()> {
 }
 
 /// The main thread: this bus → Zenoh, until a signal.
-fn send_loop(opts: &Options, session: &zenoh::Session, me: u64, counters: &Counters) -> Result<()> {
+fn send_loop(
+    opts: &Options,
+    session: &zenoh::Session,
+    me: u64,
+    counters: &Counters,
+    failed: &AtomicBool,
+) -> Result<()> {
     let bus = Bus::open(&opts.prefix, "bridge-out").context("joining the bus")?;
     let mut outs: Vec<Box<dyn Outbound>> = Vec::new();
     let mut publishers = Vec::new();
@@ -458,6 +464,10 @@ fn send_loop(opts: &Options, session: &zenoh::Session, me: u64, counters: &Count
     loop {
         if !vg_node::bus::wait_timeout(&waitset, Duration::from_millis(500))? {
             return Ok(());
+        }
+        // Another thread of the bridge failed (its line above): end, to be restarted.
+        if failed.load(Ordering::Relaxed) {
+            return Err(anyhow!("a thread of the bridge failed"));
         }
         // Until a pass finds nothing new: all that was published before it is taken.
         loop {
@@ -511,34 +521,24 @@ fn spawn_receiver(
     let clocks = clocks.clone();
     let stop = stop.clone();
     let counters = counters.clone();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
-    let handle = std::thread::Builder::new()
-        .name("bridge-in".into())
-        .spawn(move || {
+    let setup_names = names.clone();
+    spawn_set_up(
+        "bridge-in",
+        move || -> Result<(Bus, Vec<Republish>)> {
+            let bus = Bus::open(&prefix, "bridge-in").context("joining the bus")?;
+            let mut outlets = Vec::new();
+            for name in &setup_names {
+                let r = row(name)?;
+                outlets.push(vg_interfaces::with_topic!(
+                    r.name,
+                    |t| republisher(&bus, t, r),
+                    Err(anyhow!("unknown topic {name}"))
+                )?);
+            }
+            Ok((bus, outlets))
+        },
+        move |(_bus, outlets)| {
             let _subscribers = subscribers;
-            let setup = || -> Result<(Bus, Vec<Republish>)> {
-                let bus = Bus::open(&prefix, "bridge-in").context("joining the bus")?;
-                let mut outlets = Vec::new();
-                for name in &names {
-                    let r = row(name)?;
-                    outlets.push(vg_interfaces::with_topic!(
-                        r.name,
-                        |t| republisher(&bus, t, r),
-                        Err(anyhow!("unknown topic {name}"))
-                    )?);
-                }
-                Ok((bus, outlets))
-            };
-            let (_bus, outlets) = match setup() {
-                Ok(x) => {
-                    let _ = ready_tx.send(Ok(()));
-                    x
-                }
-                Err(e) => {
-                    let _ = ready_tx.send(Err(e));
-                    return;
-                }
-            };
             while !stop.load(Ordering::Relaxed) {
                 let Ok((i, bytes)) = rx.recv_timeout(Duration::from_millis(100)) else {
                     continue;
@@ -553,10 +553,33 @@ fn spawn_receiver(
                     }
                 };
             }
+        },
+    )
+}
+
+/// Starts thread `name`, which first runs `setup` (bus ports are not `Send`: they are
+/// made on the thread that uses them), then `body` with what it made; an error of
+/// `setup` is returned here, before the bridge goes on.
+fn spawn_set_up<S>(
+    name: &str,
+    setup: impl FnOnce() -> Result<S> + Send + 'static,
+    body: impl FnOnce(S) + Send + 'static,
+) -> Result<std::thread::JoinHandle<()>> {
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
+    let handle = std::thread::Builder::new()
+        .name(name.to_owned())
+        .spawn(move || match setup() {
+            Ok(made) => {
+                let _ = ready_tx.send(Ok(()));
+                body(made);
+            }
+            Err(e) => {
+                let _ = ready_tx.send(Err(e));
+            }
         })?;
     ready_rx
         .recv()
-        .map_err(|_| anyhow!("the receiving thread ended before it was ready"))??;
+        .map_err(|_| anyhow!("thread {name} ended before it was ready"))??;
     Ok(handle)
 }
 
@@ -584,6 +607,7 @@ fn spawn_control_server(
                 Ok(x) => x,
                 Err(e) => {
                     tracing::error!("{SIM_CONTROL}: {e}");
+                    stop.store(true, Ordering::Relaxed);
                     return;
                 }
             };
@@ -628,81 +652,70 @@ fn spawn_control_forward(
     let session = session.clone();
     let stop = stop.clone();
     let counters = counters.clone();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
-    let handle = std::thread::Builder::new()
-        .name("bridge-control".into())
-        .spawn(move || {
-            let setup = || -> Result<_> {
-                let bus = Bus::open(&prefix, "bridge-control").context("joining the bus")?;
-                let server = bus.control_server()?;
-                let waitset = bus.waitset()?;
-                Ok((bus, server, waitset))
-            };
-            let (_bus, server, waitset) = match setup() {
-                Ok(x) => {
-                    let _ = ready_tx.send(Ok(()));
-                    x
-                }
-                Err(e) => {
-                    let _ = ready_tx.send(Err(e));
-                    return;
-                }
-            };
+    spawn_set_up(
+        "bridge-control",
+        move || -> Result<_> {
+            let bus = Bus::open(&prefix, "bridge-control").context("joining the bus")?;
+            let server = bus.control_server()?;
+            let waitset = bus.waitset()?;
+            Ok((bus, server, waitset))
+        },
+        move |(_bus, server, waitset)| {
             let Ok(_guard) = vg_node::bus::attach(&waitset, &server) else {
                 return;
             };
             let unanswered = std::cell::Cell::new(0u64);
             // The answer from the simulator's host, or none (the request is dropped and
             // its client asks again): no host to answer yet, or no answer in time.
-            let ask = |r: &vg_interfaces::messages::SimControlRequest| -> Option<SimControlResponse> {
-                counters.requests.fetch_add(1, Ordering::Relaxed);
-                let deadline = Instant::now() + FORWARD_TIMEOUT;
-                while Instant::now() < deadline {
-                    let replies = session
-                        .get(key.clone())
-                        .payload(wire::encode_request(r))
-                        .timeout(deadline.saturating_duration_since(Instant::now()))
-                        .wait()
-                        .ok()?;
-                    while let Ok(Some(reply)) =
-                        replies.recv_timeout(deadline.saturating_duration_since(Instant::now()))
-                    {
-                        if let Ok(sample) = reply.result()
-                            && let Some(a) = wire::decode_response(&sample.payload().to_bytes())
+            let ask =
+                |r: &vg_interfaces::messages::SimControlRequest| -> Option<SimControlResponse> {
+                    counters.requests.fetch_add(1, Ordering::Relaxed);
+                    let deadline = Instant::now() + FORWARD_TIMEOUT;
+                    while Instant::now() < deadline {
+                        let replies = session
+                            .get(key.clone())
+                            .payload(wire::encode_request(r))
+                            .timeout(deadline.saturating_duration_since(Instant::now()))
+                            .wait()
+                            .ok()?;
+                        while let Ok(Some(reply)) =
+                            replies.recv_timeout(deadline.saturating_duration_since(Instant::now()))
                         {
-                            return Some(a);
+                            if let Ok(sample) = reply.result()
+                                && let Some(a) = wire::decode_response(&sample.payload().to_bytes())
+                            {
+                                return Some(a);
+                            }
                         }
+                        // No queryable at all answers at once: the host is not there yet.
+                        std::thread::sleep(Duration::from_millis(20));
                     }
-                    // No queryable at all answers at once: the host is not there yet.
-                    std::thread::sleep(Duration::from_millis(20));
-                }
-                let n = unanswered.get() + 1;
-                unanswered.set(n);
-                if n == 1 || n.is_power_of_two() {
-                    tracing::warn!(
-                        "{SIM_CONTROL}: the simulator's host did not answer within {} ms ({n} so far); the request is left for its client to repeat",
-                        FORWARD_TIMEOUT.as_millis()
-                    );
-                }
-                None
-            };
+                    let n = unanswered.get() + 1;
+                    unanswered.set(n);
+                    if n == 1 || n.is_power_of_two() {
+                        tracing::warn!(
+                            "{SIM_CONTROL}: the simulator's host did not answer within {} ms ({n} so far); the request is left for its client to repeat",
+                            FORWARD_TIMEOUT.as_millis()
+                        );
+                    }
+                    None
+                };
             while !stop.load(Ordering::Relaxed) {
                 match vg_node::bus::wait_timeout(&waitset, Duration::from_millis(100)) {
                     Ok(true) => {}
                     Ok(false) => return,
                     Err(e) => {
                         tracing::error!("{SIM_CONTROL}: {e}");
+                        stop.store(true, Ordering::Relaxed);
                         return;
                     }
                 }
                 if let Err(e) = server.serve_or_drop(ask) {
                     tracing::error!("{SIM_CONTROL}: {e}");
+                    stop.store(true, Ordering::Relaxed);
                     return;
                 }
             }
-        })?;
-    ready_rx
-        .recv()
-        .map_err(|_| anyhow!("the control thread ended before it was ready"))??;
-    Ok(handle)
+        },
+    )
 }

@@ -123,6 +123,20 @@ pub fn commands(
                 .map_err(|e| input(format!("{path}: [host.{host}.zenoh] {k}: {e}")))?;
             args.extend(["--zenoh-set".to_owned(), format!("{k}={json}")]);
         }
+        // The bridge checks its flags and Zenoh settings now, before anything starts
+        // (a bad Zenoh key is an input error here, with no earlier output removed).
+        let checked = std::process::Command::new(&bridge)
+            .args(&args)
+            .arg("--check")
+            .output()
+            .map_err(|e| input(format!("{}: cannot start: {e}", bridge.display())))?;
+        if !checked.status.success() {
+            let said = String::from_utf8_lossy(&checked.stderr);
+            return Err(input(format!(
+                "{path}: host {host}'s bridge: {}",
+                said.trim().trim_start_matches("vg-bridge: ")
+            )));
+        }
         out.push(ProcessCommand {
             name: format!("bridge-{host}"),
             exec: bridge.clone(),

@@ -161,10 +161,10 @@ pub fn launch(opts: &DeployOptions) -> Result<()> {
     let (launch, values, _, _lock) = prepare(opts, topics::default_prefix())?;
     let log: LogSink = Arc::new(|line: &str| say(line));
     let commands = crate::hosts::commands(&launch, &values, &opts.hosts)?;
+    let started = commands.len();
     let mut sup = Supervisor::start(commands, &values.prefix, log)?;
     say(&format!(
-        "[launch] {} processes from {} on prefix {} ({}); Ctrl-C stops them",
-        launch.file.process.len(),
+        "[launch] {started} processes from {} on prefix {} ({}); Ctrl-C stops them",
         launch.path.display(),
         values.prefix,
         values.clock.name()
@@ -595,6 +595,23 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
     }
     let own = format!("{}-run{}", topics::default_prefix(), std::process::id());
     let (launch, values, world, _lock) = prepare(d, own)?;
+    // Which hosts start here: every fault found before anything of an earlier run is
+    // removed.
+    let operator = launch.file.operator();
+    if let (Some(only), Some(operator)) = (&d.hosts.only, &operator)
+        && only != operator
+    {
+        return Err(input(format!(
+            "--host {only}: vg run runs on the operator host ({operator}); start {only}'s share there with vg launch {} --host {only}",
+            launch.path.display()
+        )));
+    }
+    // Every host here: vg run joins the operator's bus space.
+    let space = match (&d.hosts.only, &operator) {
+        (None, Some(o)) => Some(crate::hosts::space_name(&values.prefix, o)),
+        _ => vg_node::bus::space_from_env(),
+    };
+    let to_start = crate::hosts::commands(&launch, &values, &d.hosts)?;
     // A fresh run: no graph, journal, calibration or simulator state of an earlier one
     // is resumed.
     let mut stale = vec![
@@ -616,21 +633,6 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
                 .map_err(|e| input(format!("{}: cannot remove: {e}", p.display())))?;
         }
     }
-    let operator = launch.file.operator();
-    if let (Some(only), Some(operator)) = (&d.hosts.only, &operator)
-        && only != operator
-    {
-        return Err(input(format!(
-            "--host {only}: vg run runs on the operator host ({operator}); start {only}'s share there with vg launch {} --host {only}",
-            launch.path.display()
-        )));
-    }
-    // Every host here: vg run joins the operator's bus space.
-    let space = match (&d.hosts.only, &operator) {
-        (None, Some(o)) => Some(crate::hosts::space_name(&values.prefix, o)),
-        _ => vg_node::bus::space_from_env(),
-    };
-    let to_start = crate::hosts::commands(&launch, &values, &d.hosts)?;
     let bus = Bus::open_in(&values.prefix, "run", space.as_deref()).context("joining the bus")?;
     let poses = bus.subscriber(&topics::SIM_POSE)?;
     let events = bus.subscriber(&topics::GRAPH_EVENT)?;

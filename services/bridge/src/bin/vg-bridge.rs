@@ -53,6 +53,10 @@ struct Args {
     /// the clocks are one and the offset is 0: how good the estimate is).
     #[arg(long)]
     estimate_offset: bool,
+    /// Check the flags and the Zenoh configuration, then exit (0, or 2 with the fault)
+    /// without starting: what the supervisor does before anything starts.
+    #[arg(long)]
+    check: bool,
 }
 
 fn main() -> ExitCode {
@@ -62,6 +66,7 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    let check = args.check;
     let prefix = args.prefix.unwrap_or_else(topics::default_prefix);
     let mut set = Vec::new();
     for kv in &args.zenoh_set {
@@ -86,5 +91,8 @@ fn run(args: Args) -> Result<()> {
         },
         estimate_offset: args.estimate_offset,
     };
+    if check {
+        return vg_bridge::check(&opts);
+    }
     vg_bridge::run(&opts)
 }
