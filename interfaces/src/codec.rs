@@ -8,7 +8,7 @@
 
 use std::fs::File;
 use std::io::{self, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -232,23 +232,58 @@ pub fn write_file<T: Serialize>(kind: &FileKind, path: &Path, value: &T) -> Resu
     Ok(())
 }
 
-/// Encodes `value` and replaces `path` with it through a temporary file and a rename,
-/// without syncing: the file is always whole and survives the writer being killed, not
-/// the machine losing power. For state written every frame, where fsync would cost more
-/// than the frame.
+/// Encodes `value` and replaces `path` with it, without syncing: the file survives the
+/// writer being killed at any point (not the machine losing power), for state written
+/// every frame, where fsync would cost more than the frame. The new contents go to a
+/// file beside it ([`quick_pending`]), then the old file is removed and the new one
+/// renamed into its place: renaming over an existing file would make ext4 flush the new
+/// one's data first (`auto_da_alloc`), about 200 µs on the loop's critical path. Killed
+/// between the two steps, only the pending file is there, whole: [`quick_file`] finds
+/// whichever holds the last state written whole.
 pub fn write_file_quick<T: Serialize>(
     kind: &FileKind,
     path: &Path,
     value: &T,
 ) -> Result<(), CodecError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
+    let tmp = quick_pending(path);
     let bytes = encode_file(kind, value)?;
-    if let Err(e) = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path)) {
+    if let Err(e) = std::fs::write(&tmp, bytes) {
+        // Perhaps written in part (a full disk): never left where it could be read.
         let _ = std::fs::remove_file(&tmp);
         return Err(e.into());
     }
+    let replaced = match std::fs::remove_file(path) {
+        Err(e) if e.kind() != io::ErrorKind::NotFound => Err(e),
+        _ => std::fs::rename(&tmp, path),
+    };
+    if let Err(e) = replaced {
+        // The pending file is whole: kept only where it is the one copy left.
+        if path.exists() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        return Err(e.into());
+    }
     Ok(())
+}
+
+/// Where [`write_file_quick`] writes `path`'s next contents before they replace it.
+pub fn quick_pending(path: &Path) -> PathBuf {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    PathBuf::from(tmp)
+}
+
+/// The file holding the last state [`write_file_quick`] wrote whole to `path`: `path`
+/// itself, or — when the writer was killed after removing it and before renaming the
+/// new one into place — the pending file; `None` when there is neither. (When both
+/// exist, the writer was killed before it removed `path`, whose state is the last one
+/// the writer acted on.)
+pub fn quick_file(path: &Path) -> Option<PathBuf> {
+    if path.exists() {
+        return Some(path.to_owned());
+    }
+    let tmp = quick_pending(path);
+    tmp.exists().then_some(tmp)
 }
 
 /// Writes `bytes` to `path` atomically (see [`write_file`]).
@@ -437,6 +472,30 @@ mod tests {
         assert_eq!(back, thing());
         let leftovers = std::fs::read_dir(dir.path()).expect("list").count();
         assert_eq!(leftovers, 1);
+    }
+
+    #[test]
+    fn a_quick_write_leaves_one_whole_file_wherever_the_writer_is_killed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("state");
+        assert_eq!(quick_file(&path), None);
+        write_file_quick(&KIND, &path, &thing()).expect("write");
+        write_file_quick(&KIND, &path, &thing()).expect("write over");
+        assert_eq!(quick_file(&path), Some(path.clone()));
+        assert_eq!(std::fs::read_dir(dir.path()).expect("list").count(), 1);
+        // Killed after the pending file was written, before the old one was removed:
+        // the old one is the state acted on.
+        std::fs::write(quick_pending(&path), b"newer").expect("pending");
+        assert_eq!(quick_file(&path), Some(path.clone()));
+        // Killed after removing the old one, before the rename: the pending one, whole.
+        write_file_quick(&KIND, &path, &thing()).expect("write");
+        std::fs::rename(&path, quick_pending(&path)).expect("as if cut short");
+        let found = quick_file(&path).expect("the pending file");
+        assert_eq!(read_file::<Thing>(&KIND, &found).expect("read"), thing());
+        // The next write puts it back in place.
+        write_file_quick(&KIND, &path, &thing()).expect("write");
+        assert_eq!(quick_file(&path), Some(path.clone()));
+        assert_eq!(std::fs::read_dir(dir.path()).expect("list").count(), 1);
     }
 
     #[test]

@@ -86,8 +86,9 @@ pub struct Hop {
 }
 
 /// The version of the message formats: the header, the hop trace and every payload
-/// layout. Raise it with any change to a layout. 2: hops carry the CPU time spent.
-pub const HEADER_VERSION: u32 = 2;
+/// layout. Raise it with any change to a layout. 2: hops carry the CPU time spent; 3:
+/// diagnostics carry the process's CPU time and its time spinning.
+pub const HEADER_VERSION: u32 = 3;
 
 /// When a stage took its input in: the wall clock and its thread's CPU clock, so that
 /// the hop it adds says both how long the frame took there and how much CPU it cost.

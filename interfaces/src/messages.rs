@@ -651,6 +651,11 @@ pub struct Diagnostics {
     pub rejected: u64,
     /// Frames given up incomplete (a join that never completed).
     pub dropped: u64,
+    /// CPU time the process has used since it started, µs (`CLOCK_PROCESS_CPUTIME_ID`):
+    /// between two samples, the share of a core it took. Header version 3 on.
+    pub cpu_us: u64,
+    /// Of that, the time spent spinning for a sample before blocking (`--spin-us`), µs.
+    pub spin_us: u64,
 }
 
 /// What a [`SimControlRequest`] asks the simulator to do.
@@ -807,7 +812,7 @@ mod tests {
         assert_eq!(offset_of!(TrialReport, toward_node), H + 40);
         assert_eq!(size_of::<TrialReport>(), H + 48);
         assert_eq!(offset_of!(Diagnostics, frames), H + 8);
-        assert_eq!(size_of::<Diagnostics>(), H + 40);
+        assert_eq!(size_of::<Diagnostics>(), H + 56);
         assert_eq!(size_of::<SimControlRequest>(), 32);
         assert_eq!(offset_of!(SimControlResponse, next_seq), 8);
         assert_eq!(size_of::<SimControlResponse>(), 48);
@@ -1046,7 +1051,7 @@ message! {
     };
     Diagnostics => |m| {
         known(crate::StageId::from_u32(m.stage), "counters of an unknown stage")?;
-        if [m.frames, m.repeats, m.rejected, m.dropped]
+        if [m.frames, m.repeats, m.rejected, m.dropped, m.cpu_us, m.spin_us]
             .iter()
             .any(|&c| c > MAX_COUNTER)
         {

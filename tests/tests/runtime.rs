@@ -842,6 +842,14 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     }
     let share = tr["transport_share"].as_f64().expect("transport_share");
     assert!((0.0..=1.0).contains(&share) && share > 0.0, "{share}");
+    // launch/sim.toml spins in realtime (spin_us): what it costs is reported per stage,
+    // and never more than a quarter of a core (the window's bound), a part of the CPU
+    // time the process used.
+    for c in tr["counters"].as_array().expect("counters") {
+        let cpu = c["cpu_share"].as_f64().expect("cpu_share");
+        let spin = c["spin_share"].as_f64().expect("spin_share");
+        assert!((0.0..=0.25).contains(&spin) && spin <= cpu + 0.01, "{c}");
+    }
     // Frames homing to a new goal and to a held one: classes of the frames heard.
     let classed: u64 = ["new_goal", "held_goal"]
         .iter()

@@ -130,6 +130,8 @@ example!(Diagnostics, |h| Diagnostics {
     repeats: 1,
     rejected: 0,
     dropped: 0,
+    cpu_us: 2_000,
+    spin_us: 100,
 });
 example!(TrialReport, |h| TrialReport {
     header: h,

@@ -7,7 +7,7 @@
 //! Realtime clock: frames at `--rate-hz` against the wall clock; the wheels stop when no
 //! motion command has arrived for 250 ms.
 
-use std::cell::{Cell, RefCell};
+use std::cell::RefCell;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -19,7 +19,7 @@ use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{SimDriver, WheelTimeline};
 use vg_interfaces::messages::{Diagnostics, MotionCommand};
 use vg_interfaces::{StageId, monotonic_ns, topics};
-use vg_node::bus::{Bus, ControlServer, Publisher, Subscriber, stopping, wait_timeout};
+use vg_node::bus::{Bus, ControlServer, Publisher, Subscriber, wait_timeout};
 use vg_node::process::{Counters, MotionGate, exit_with, input, parse_args};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -61,10 +61,10 @@ fn build_driver(args: &Args) -> Result<SimDriver> {
     let restarted = vg_node::process::restarts() > 0;
     if let Some(path) = &args.state
         && restarted
-        && path.exists()
+        && let Some(file) = vg_interfaces::codec::quick_file(path)
     {
         let state =
-            SimDriver::load_state(path).map_err(|e| input(format!("{}: {e}", path.display())))?;
+            SimDriver::load_state(&file).map_err(|e| input(format!("{}: {e}", file.display())))?;
         driver
             .restore(&state)
             .map_err(|e| input(format!("{}: {e}", path.display())))?;
@@ -187,6 +187,10 @@ fn lockstep(
     }
 }
 
+/// How close to a frame's time the simulator stops waiting for samples and sleeps to
+/// it: two of epoll's milliseconds.
+const PRECISE_SLEEP: Duration = Duration::from_millis(2);
+
 fn realtime(
     ports: &Ports,
     waitset: &WaitSet<ipc::Service>,
@@ -194,23 +198,34 @@ fn realtime(
     args: &Args,
 ) -> Result<()> {
     let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
-    let tick = vg_node::bus::attach_interval(waitset, period)?;
     let epoch = Instant::now();
     let secs = |t: Instant| t.duration_since(epoch).as_secs_f64();
     let mut wheels = WheelTimeline::new(0.0);
     let mut gate = MotionGate::new();
+    // Frames on the camera's own clock, k periods after the first: the WaitSet's
+    // timeouts are epoll's, rounded up to whole milliseconds, so the wait for motion
+    // commands ends a millisecond or more before the frame is due and a precise sleep
+    // does the rest (a frame a millisecond late half the time would be no camera's).
+    let mut due = epoch + period;
+    // The precise sleep ends when asked, not up to 50 µs later (the default slack).
+    vg_node::spin::precise_timers();
     ports.publish(driver, monotonic_ns())?;
     loop {
-        let ticked = Cell::new(false);
-        let result = waitset
-            .wait_and_process_once(|id| {
-                if id.has_event_from(&tick) {
-                    ticked.set(true);
-                }
-                CallbackProgression::Continue
-            })
-            .map_err(|e| anyhow::anyhow!("waiting: {e:?}"))?;
-        if stopping(result) {
+        let left = due.saturating_duration_since(Instant::now());
+        let ticked = left < PRECISE_SLEEP;
+        if ticked {
+            std::thread::sleep(left);
+            // Late by more than the sleep's own jitter (the process was descheduled or
+            // stopped): the clock goes on from now, so that no frame follows its
+            // predecessor sooner than a period (a recorder placing a frame by its
+            // predecessor's interval would put it after the next one).
+            let now = Instant::now();
+            due = if now > due + PRECISE_SLEEP {
+                now + period
+            } else {
+                due + period
+            };
+        } else if !wait_timeout(waitset, Duration::from_millis(left.as_millis() as u64 - 1))? {
             return Ok(());
         }
         ports.serve(driver)?;
@@ -226,7 +241,7 @@ fn realtime(
                 f64::from(sample.right_mps),
             );
         }
-        if !ticked.get() {
+        if !ticked {
             continue;
         }
         // Simulated time follows the wall clock, stalls included, as a real robot's would.

@@ -903,6 +903,13 @@ impl<T: Message> Subscriber<T> {
         take()
     }
 
+    /// Whether a sample is waiting, without taking it or any wake-up (what a spinning
+    /// process polls, [`crate::spin::ArrivalSpin`]). An error counts as ready: the
+    /// receive that follows reports it.
+    pub fn has_samples(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(true)
+    }
+
     /// Waits up to `timeout` for the next sample (for tools and tests; processes use a
     /// WaitSet).
     pub fn receive_timeout(&self, timeout: Duration) -> Result<Option<Received<T>>, BusError> {
@@ -1167,6 +1174,50 @@ mod tests {
             .expect("receive")
             .expect("a command");
         assert_eq!((got.header.seq, got.left_mps), (4, 0.1));
+    }
+
+    /// The spinning wait loses nothing: samples every 5 ms, then one after a pause (late:
+    /// the plain wait takes it), each received once and in order, with at most one
+    /// window per sample. (What spinning buys in latency is measured by `vg trace`.)
+    #[test]
+    fn a_spinning_wait_takes_every_sample_with_one_window_each_at_most() {
+        let bus = Bus::open(&prefix("spin"), "unit").expect("bus");
+        let motion = bus.subscriber(&topics::ROBOT_MOTION).expect("subscriber");
+        let ws = bus.waitset().expect("waitset");
+        let _g = attach(&ws, &motion).expect("attach");
+        // Ports stay on the thread that made them: the sender opens its own node.
+        let sender = std::thread::spawn(move || {
+            let bus = Bus::open(&prefix("spin"), "unit-sender").expect("bus");
+            let publisher = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");
+            for seq in 0..30u64 {
+                let gap = if seq == 25 { 60 } else { 5 };
+                std::thread::sleep(Duration::from_millis(gap));
+                publisher
+                    .send(MotionCommand::new(Header::new(seq, 0), 0.0, 0.0))
+                    .expect("send");
+            }
+        });
+        let mut spin = crate::spin::ArrivalSpin::new(1_000);
+        let mut got = Vec::new();
+        while got.len() < 30 {
+            assert!(spin.wait(&ws, || motion.has_samples()).expect("wait"));
+            while let Some(m) = motion.receive().expect("receive") {
+                spin.arrived(Instant::now());
+                got.push(m.header.seq);
+            }
+        }
+        sender.join().expect("sender");
+        assert_eq!(got, (0..30).collect::<Vec<_>>());
+        let (caught, missed) = spin.outcomes();
+        // At most one window per sample, and the period is the senders' (≥ 5 ms; the
+        // pause does not count).
+        assert!(caught + missed <= 30, "{caught} + {missed}");
+        assert!(
+            spin.period()
+                .is_some_and(|p| p >= Duration::from_millis(5) && p < Duration::from_millis(60)),
+            "{:?}",
+            spin.period()
+        );
     }
 
     #[test]

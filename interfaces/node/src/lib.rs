@@ -21,3 +21,4 @@
 pub mod bus;
 pub mod log;
 pub mod process;
+pub mod spin;

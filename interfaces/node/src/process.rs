@@ -464,6 +464,8 @@ impl Counters {
                 repeats: 0,
                 rejected: 0,
                 dropped: 0,
+                cpu_us: 0,
+                spin_us: 0,
             },
             refused: 0,
             last_sent_ns: None,
@@ -490,6 +492,7 @@ impl Counters {
         }
         self.last_sent_ns = Some(t);
         self.now.header = vg_interfaces::Header::new(seq, t);
+        self.now.cpu_us = vg_interfaces::time::process_cpu_ns() / 1000;
         let mut d = self.now;
         d.rejected += self.refused;
         Some(d)

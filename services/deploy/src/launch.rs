@@ -87,6 +87,10 @@ pub struct LaunchFile {
     /// Frames per simulated second in lockstep mode.
     #[serde(default = "default_lockstep_rate")]
     pub lockstep_rate_hz: f64,
+    /// In realtime: µs each loop stage spins for its next sample around the time it
+    /// is due (`{spin_us}`; 0 in lockstep; docs/launch.md "Spinning").
+    #[serde(default)]
+    pub spin_us: u32,
     /// The processes, in start order.
     #[serde(default)]
     pub process: Vec<ProcessSpec>,
@@ -121,6 +125,13 @@ impl LaunchFile {
             if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
                 return Err(bad(format!("{key} = {v}: must be in (0, 10000]")));
             }
+        }
+        if file.spin_us > vg_node::spin::MAX_SPIN_US {
+            return Err(bad(format!(
+                "spin_us = {}: must be at most {}",
+                file.spin_us,
+                vg_node::spin::MAX_SPIN_US
+            )));
         }
         let mut names = BTreeSet::new();
         for p in &file.process {
@@ -273,7 +284,7 @@ pub struct ProcessSpec {
 }
 
 /// The placeholders a launch file may use in `args`.
-pub const PLACEHOLDERS: [&str; 10] = [
+pub const PLACEHOLDERS: [&str; 11] = [
     "world",
     "seed",
     "out",
@@ -284,6 +295,7 @@ pub const PLACEHOLDERS: [&str; 10] = [
     "duration",
     "clock",
     "rate_hz",
+    "spin_us",
 ];
 
 /// A launch file checked: every exec found, every placeholder known.
@@ -425,6 +437,9 @@ pub struct Values {
     /// `{rate_hz}`: the camera rate in realtime mode, frames per simulated second in
     /// lockstep.
     pub rate_hz: f64,
+    /// `{spin_us}`: the launch file's `spin_us` (or `--spin-us`) in realtime, 0 in
+    /// lockstep.
+    pub spin_us: u32,
 }
 
 impl Values {
@@ -447,6 +462,7 @@ impl Values {
             .replace("{duration}", &duration)
             .replace("{clock}", self.clock.name())
             .replace("{rate_hz}", &self.rate_hz.to_string())
+            .replace("{spin_us}", &self.spin_us.to_string())
     }
 }
 
@@ -818,6 +834,10 @@ mod tests {
                 "rate_hz = 0\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
                 "rate_hz",
             ),
+            (
+                "spin_us = 20000\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "spin_us = 20000: must be at most 10000",
+            ),
             ("clock = \"lockstep\"\n", "no [[process]]"),
             (
                 "[[process]]\nname = \"a\"\nexec = \"sh\"\nhost = \"r\"\n[[process]]\nname = \"b\"\nexec = \"sh\"\n",
@@ -877,7 +897,7 @@ mod tests {
     #[test]
     fn placeholders_are_filled() {
         let l = parse(
-            "[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"--w={world}\", \"{seed}{clock}\", \"{duration}\"]\n",
+            "[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"--w={world}\", \"{seed}{clock}\", \"{duration}\", \"{spin_us}\"]\n",
         )
         .expect("valid");
         assert!(l.uses("world") && !l.uses("calibration"));
@@ -892,8 +912,9 @@ mod tests {
             duration_s: f64::INFINITY,
             clock: Clock::Realtime,
             rate_hz: 30.0,
+            spin_us: 300,
         };
         let c = &l.commands(&v)[0];
-        assert_eq!(c.args, ["--w=w.toml", "7realtime", "inf"]);
+        assert_eq!(c.args, ["--w=w.toml", "7realtime", "inf", "300"]);
     }
 }

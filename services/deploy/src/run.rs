@@ -54,6 +54,8 @@ pub struct DeployOptions {
     pub prefix: Option<String>,
     /// Overrides the launch file's clock.
     pub clock: Option<Clock>,
+    /// Overrides the launch file's `spin_us` (`{spin_us}` in realtime).
+    pub spin_us: Option<u32>,
     /// `{duration}`, simulated seconds of exploration.
     pub duration_s: f64,
     /// A calibration to reuse; `None`: the robot drives the calibration first (unless
@@ -119,6 +121,12 @@ pub fn prepare(
         duration_s: opts.duration_s,
         clock,
         rate_hz,
+        // Spinning only pays in realtime: in lockstep a stage spinning for its input
+        // takes the core the stage before it needs.
+        spin_us: match clock {
+            Clock::Lockstep => 0,
+            Clock::Realtime => opts.spin_us.unwrap_or(launch.file.spin_us),
+        },
     };
     Ok((launch, values, world, lock))
 }

@@ -638,6 +638,7 @@ pub fn bench_loop(
         out: out.clone(),
         prefix: Some(prefix.clone()),
         clock: Some(vg_deploy::launch::Clock::Lockstep),
+        spin_us: None,
         duration_s: f64::INFINITY,
         calibration: Some(calibration_file),
         calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,

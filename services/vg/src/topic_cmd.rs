@@ -237,8 +237,14 @@ impl Describe for Diagnostics {
         let stage = vg_interfaces::StageId::from_u32(self.stage)
             .map_or_else(|| format!("stage {}", self.stage), |s| s.name().to_owned());
         format!(
-            "{stage}: {} frames, {} repeats, {} rejected, {} dropped, {} restarts",
-            self.frames, self.repeats, self.rejected, self.dropped, self.restarts
+            "{stage}: {} frames, {} repeats, {} rejected, {} dropped, {} restarts, {:.3} s CPU ({:.3} s spinning)",
+            self.frames,
+            self.repeats,
+            self.rejected,
+            self.dropped,
+            self.restarts,
+            self.cpu_us as f64 / 1e6,
+            self.spin_us as f64 / 1e6
         )
     }
 }
@@ -740,11 +746,18 @@ pub struct StageCounters {
     pub dropped: u64,
     /// Times the supervisor restarted it.
     pub restarts: u32,
+    /// The share of a core the process used while the trace listened (CPU time over
+    /// wall time between its first and last diagnostics sample; 0 before two).
+    pub cpu_share: f64,
+    /// Of that, the share spent spinning for samples (`--spin-us`).
+    pub spin_share: f64,
 }
 
 #[derive(Debug, Default)]
 struct CountersLog {
     rows: Vec<StageCounters>,
+    /// Per row: (time, CPU µs, spin µs) of the current process's first sample.
+    first: Vec<(u64, u64, u64)>,
     /// Per row: the rejected count the current process started the trace with.
     base: Vec<u64>,
     /// Per row: what earlier processes of the stage refused during the trace.
@@ -761,6 +774,7 @@ impl CountersLog {
             None => {
                 self.base.push(d.rejected);
                 self.carried.push(0);
+                self.first.push((d.header.capture_ns, d.cpu_us, d.spin_us));
                 self.rows.push(StageCounters {
                     stage: stage.name().to_owned(),
                     frames: 0,
@@ -769,6 +783,8 @@ impl CountersLog {
                     rejected_during: 0,
                     dropped: 0,
                     restarts: d.restarts,
+                    cpu_share: 0.0,
+                    spin_share: 0.0,
                 });
                 self.rows.len() - 1
             }
@@ -780,7 +796,19 @@ impl CountersLog {
             self.carried[i] += row.rejected.saturating_sub(self.base[i]);
             self.base[i] = 0;
         }
+        if d.restarts != row.restarts || d.cpu_us < self.first[i].1 {
+            self.first[i] = (d.header.capture_ns, d.cpu_us, d.spin_us);
+        }
         let during = self.carried[i] + d.rejected.saturating_sub(self.base[i]);
+        let (t0, cpu0, spin0) = self.first[i];
+        let wall_us = d.header.capture_ns.saturating_sub(t0) as f64 / 1000.0;
+        let share = |now: u64, then: u64| {
+            if wall_us > 0.0 {
+                now.saturating_sub(then) as f64 / wall_us
+            } else {
+                0.0
+            }
+        };
         self.rows[i] = StageCounters {
             stage: stage.name().to_owned(),
             frames: d.frames,
@@ -789,6 +817,8 @@ impl CountersLog {
             rejected_during: during,
             dropped: d.dropped,
             restarts: d.restarts,
+            cpu_share: share(d.cpu_us, cpu0),
+            spin_share: share(d.spin_us, spin0),
         };
     }
 }
@@ -796,13 +826,20 @@ impl CountersLog {
 /// The text table of the stages' counters.
 pub fn counters_table(rows: &[StageCounters]) -> String {
     let mut out = format!(
-        "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
-        "stage", "frames", "repeats", "rejected", "dropped", "restarts"
+        "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7} {:>7}\n",
+        "stage", "frames", "repeats", "rejected", "dropped", "restarts", "cpu %", "spin %"
     );
     for r in rows {
         out.push_str(&format!(
-            "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
-            r.stage, r.frames, r.repeats, r.rejected, r.dropped, r.restarts
+            "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7.1} {:>7.1}\n",
+            r.stage,
+            r.frames,
+            r.repeats,
+            r.rejected,
+            r.dropped,
+            r.restarts,
+            100.0 * r.cpu_share,
+            100.0 * r.spin_share
         ));
     }
     out
@@ -871,6 +908,8 @@ mod tests {
             repeats: 0,
             rejected,
             dropped: 0,
+            cpu_us: 0,
+            spin_us: 0,
         }
     }
 
@@ -888,5 +927,34 @@ mod tests {
         // A restart that refused nothing yet is seen by its restart count.
         log.add(&sample(30, 2));
         assert_eq!(log.rows[0].rejected_during, 40 + 25 + 30);
+    }
+
+    #[test]
+    fn cpu_and_spin_shares_are_over_the_samples_heard_and_restart_with_the_process() {
+        let mut log = CountersLog::default();
+        let at = |s: u64, cpu_us: u64, spin_us: u64, restarts: u32| Diagnostics {
+            header: Header::new(0, s * 1_000_000_000),
+            cpu_us,
+            spin_us,
+            ..sample(0, restarts)
+        };
+        // 2 s of wall time, 0.5 s of CPU of which 0.1 s spinning: 25 % and 5 %.
+        for d in [
+            at(10, 7_000_000, 1_000, 0),
+            at(11, 7_300_000, 51_000, 0),
+            at(12, 7_500_000, 101_000, 0),
+        ] {
+            log.add(&d);
+        }
+        let r = &log.rows[0];
+        assert!(
+            (r.cpu_share - 0.25).abs() < 1e-9 && (r.spin_share - 0.05).abs() < 1e-9,
+            "{r:?}"
+        );
+        // Restarted: its clock starts again, and the shares are its own.
+        log.add(&at(13, 10_000, 0, 1));
+        assert_eq!((log.rows[0].cpu_share, log.rows[0].spin_share), (0.0, 0.0));
+        log.add(&at(14, 110_000, 0, 1));
+        assert!((log.rows[0].cpu_share - 0.1).abs() < 1e-9);
     }
 }

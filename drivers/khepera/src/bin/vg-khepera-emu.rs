@@ -284,10 +284,10 @@ fn run(args: &Args) -> Result<()> {
     let state = args.state.as_deref();
     if let Some(path) = state
         && vg_node::process::restarts() > 0
-        && path.exists()
+        && let Some(file) = vg_interfaces::codec::quick_file(path)
     {
         let saved: EmuState =
-            read_file(&STATE_FILE, path).map_err(|e| input(format!("{}: {e}", path.display())))?;
+            read_file(&STATE_FILE, &file).map_err(|e| input(format!("{}: {e}", file.display())))?;
         driver
             .restore(&saved.driver)
             .map_err(|e| input(format!("{}: {e}", path.display())))?;

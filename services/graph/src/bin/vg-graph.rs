@@ -33,7 +33,7 @@ use vg_interfaces::messages::{
     GraphEvent, GraphEventKind, HomingGoal, MotionCommand, NO_NODE, TrialReport,
 };
 use vg_interfaces::{Header, StageId, monotonic_ns, topics};
-use vg_node::bus::{Bus, Publisher, wait};
+use vg_node::bus::{Bus, Publisher};
 use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 
 /// Graph learning on the bus.
@@ -94,6 +94,8 @@ struct Args {
     /// committed node and link but explores on afresh.
     #[arg(long)]
     state: Option<PathBuf>,
+    #[command(flatten)]
+    spin: vg_node::spin::SpinArgs,
 }
 
 fn main() -> ExitCode {
@@ -162,10 +164,11 @@ impl SavedState {
 /// state that does not fit (the process died between journaling a frame's changes and
 /// saving) is said and set aside.
 fn saved_state(args: &Args, graph: &ViewGraph, explore_from: u64) -> Option<SavedState> {
-    let path = args.state.as_ref()?;
-    if vg_node::process::restarts() == 0 || !path.exists() {
+    if vg_node::process::restarts() == 0 {
         return None;
     }
+    let path = vg_interfaces::codec::quick_file(args.state.as_ref()?)?;
+    let path = &path;
     let verdict = read_file::<SavedState>(&STATE_FILE, path)
         .map_err(|e| e.to_string())
         .and_then(|s| s.fits(graph, explore_from).map(|()| s));
@@ -381,7 +384,27 @@ fn run(args: &Args) -> Result<()> {
         answered = s.answered;
     }
     let mut progress: Option<(u64, Option<u64>, Option<u64>)> = None;
-    while wait(&waitset)? {
+    // The home vector closes a frame's join: its arrivals set the window. Within it,
+    // any input ends the spin, so that the frame's other parts are taken as they come
+    // and only the vector is left to take when it lands.
+    let mut spin = vg_node::spin::ArrivalSpin::new(args.spin.spin_us);
+    let any = || {
+        vectors.has_samples()
+            || rings.has_samples()
+            || sensors.has_samples()
+            || poses.has_samples()
+            || commands.has_samples()
+    };
+    while spin.wait(&waitset, any)? {
+        // The home vector first, stamped as it is taken: it closes its frame's join, so
+        // its receipt is when the frame reached this stage (draining the other inputs
+        // is this stage's work, not the bus's).
+        let mut vector_received = None;
+        while let Some(v) = vectors.receive()? {
+            vector_received = Some((v.header.seq, vg_interfaces::Receipt::now()));
+            spin.arrived(std::time::Instant::now());
+            join.vector(&v);
+        }
         while let Some(c) = commands.receive()? {
             let header = Header::new(c.start_seq, monotonic_ns());
             let reply = match TrialRequest::from_message(&c) {
@@ -406,11 +429,11 @@ fn run(args: &Args) -> Result<()> {
         while let Some(r) = rings.receive()? {
             join.ring(r.header.seq, r.samples());
         }
-        while let Some(v) = vectors.receive()? {
-            join.vector(&v);
-        }
         for frame in join.take_ready() {
-            let received = vg_interfaces::Receipt::now();
+            let received = match vector_received {
+                Some((seq, at)) if seq == frame.seq => at,
+                _ => vg_interfaces::Receipt::now(),
+            };
             let resend = |a: &Answer| {
                 if let Some(g) = a.goal {
                     ports.goals.send(g)?;
@@ -513,6 +536,7 @@ fn run(args: &Args) -> Result<()> {
                     + poses.refused()
                     + commands.refused(),
             );
+            counters.now.spin_us = spin.spun().as_micros() as u64;
             if let Some(d) = counters.due(frame.seq) {
                 diagnostics.send(d)?;
             }

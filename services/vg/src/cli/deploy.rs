@@ -126,6 +126,7 @@ pub fn chaos(a: ChaosArgs) -> Result<()> {
                 out: a.out,
                 prefix: None,
                 clock: a.clock,
+                spin_us: None,
                 duration_s: a.duration,
                 calibration: a.calibration,
                 calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
@@ -168,6 +169,10 @@ pub struct LaunchArgs {
     /// Overrides the launch file's clock.
     #[arg(long, value_enum)]
     pub clock: Option<vg_deploy::launch::Clock>,
+    /// Overrides the launch file's spin_us: each loop stage spins for its next sample
+    /// for up to this many µs around the time it is due (realtime only; 0: block).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(0..=i64::from(vg_node::spin::MAX_SPIN_US)))]
+    pub spin_us: Option<u32>,
     /// World file ({world}).
     #[arg(long, default_value = DEFAULT_WORLD)]
     pub world: PathBuf,
@@ -250,6 +255,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             out: a.out,
             prefix: a.prefix,
             clock: None,
+            spin_us: None,
             duration_s: a.duration,
             calibration: a.calibration,
             calibration_segments: a.calibration_segments,
@@ -307,6 +313,7 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
         out: a.out,
         prefix: a.prefix,
         clock: a.clock,
+        spin_us: a.spin_us,
         duration_s: a.duration,
         calibration: a.calibration,
         calibration_segments: a.calibration_segments,

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use vg_interfaces::messages::{GoalCommand, HomingGoal, HomingVector};
 use vg_interfaces::{Header, StageId, topics};
-use vg_node::bus::{Bus, Subscriber, wait};
+use vg_node::bus::{Bus, Subscriber};
 use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_vision::homer::{ArrivalConfig, Homer};
 use vg_vision::homing::{HomingGrid, WarpModel};
@@ -37,6 +37,8 @@ struct Args {
     /// Largest ρ = d/R searched.
     #[arg(long, default_value_t = 0.95)]
     rho_max: f64,
+    #[command(flatten)]
+    spin: vg_node::spin::SpinArgs,
 }
 
 fn main() -> ExitCode {
@@ -93,12 +95,14 @@ fn run(args: &Args) -> Result<()> {
     let _rings = vg_node::bus::attach(&waitset, &rings)?;
     let _goals = vg_node::bus::attach(&waitset, &goals)?;
     let mut once = OnePerSeq::<HomingVector>::new();
+    let mut spin = vg_node::spin::ArrivalSpin::new(args.spin.spin_us);
     loop {
-        if !wait(&waitset)? {
+        if !spin.wait(&waitset, || rings.has_samples() || goals.has_samples())? {
             return Ok(());
         }
         while let Some(ring) = rings.receive()? {
             let received = vg_interfaces::Receipt::now();
+            spin.arrived(std::time::Instant::now());
             // Goals after each ring is received: a goal sent in answer to frame k goes out
             // before the motion command that leads to ring k + 1, so it is queued by the
             // time that ring is, and applies from it on, however the processes are
@@ -128,6 +132,7 @@ fn run(args: &Args) -> Result<()> {
             once.done(seq, msg);
             counters.now.frames += 1;
             counters.refused(rings.refused() + goals.refused());
+            counters.now.spin_us = spin.spun().as_micros() as u64;
             if let Some(d) = counters.due(seq) {
                 diagnostics.send(d)?;
             }

@@ -15,7 +15,7 @@ use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
 use vg_interfaces::messages::RingView;
 use vg_interfaces::{Header, StageId, topics};
-use vg_node::bus::{Bus, wait};
+use vg_node::bus::Bus;
 use vg_node::process::{Counters, OnePerSeq, exit_with, input, parse_args};
 use vg_vision::unwarp::{UnwarpConfig, Unwarper, load_mirror};
 
@@ -40,6 +40,8 @@ struct Args {
     /// Keep the temporal filter in this file; a restarted unwarper goes on from it.
     #[arg(long)]
     state: Option<PathBuf>,
+    #[command(flatten)]
+    spin: vg_node::spin::SpinArgs,
 }
 
 /// The state file.
@@ -94,9 +96,14 @@ fn run(args: &Args) -> Result<()> {
     let mut size = (0, 0);
     let mut counters = Counters::new(StageId::Unwarp);
     let mut once = OnePerSeq::<RingView>::new();
+    let mut spin = vg_node::spin::ArrivalSpin::new(args.spin.spin_us);
     // Restarted: the state the killed process saved, taken up with the first frame.
-    let mut restored: Option<UnwarpState> = match &args.state {
-        Some(path) if vg_node::process::restarts() > 0 && path.exists() => {
+    let saved = match &args.state {
+        Some(path) if vg_node::process::restarts() > 0 => vg_interfaces::codec::quick_file(path),
+        _ => None,
+    };
+    let mut restored: Option<UnwarpState> = match &saved {
+        Some(path) => {
             let s: UnwarpState = read_file(&STATE_FILE, path)
                 .map_err(|e| input(format!("{}: {e}", path.display())))?;
             tracing::info!(
@@ -106,14 +113,15 @@ fn run(args: &Args) -> Result<()> {
             );
             Some(s)
         }
-        _ => None,
+        None => None,
     };
     loop {
-        if !wait(&waitset)? {
+        if !spin.wait(&waitset, || frames.has_samples())? {
             return Ok(());
         }
         while let Some(frame) = frames.receive()? {
             let received = vg_interfaces::Receipt::now();
+            spin.arrived(std::time::Instant::now());
             let seq = frame.header.seq;
             if !once.is_new(seq, |out| rings.send(*out))? {
                 counters.now.repeats += 1;
@@ -173,6 +181,7 @@ fn run(args: &Args) -> Result<()> {
             once.done(seq, msg);
             counters.now.frames += 1;
             counters.refused(frames.refused());
+            counters.now.spin_us = spin.spun().as_micros() as u64;
             if let Some(d) = counters.due(seq) {
                 diagnostics.send(d)?;
             }

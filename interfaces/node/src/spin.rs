@@ -1,0 +1,236 @@
+//! A bounded spin before blocking, started from the time the next sample is expected.
+//!
+//! Waking a blocked process costs tens of microseconds on an idle machine (the event's
+//! socket, the scheduler, a halted core coming back); a process already running when
+//! the sample lands sees it within a microsecond. Spinning from the moment a process
+//! blocks would expire long before the next 30 Hz frame, so [`ArrivalSpin`] learns the
+//! interval between its main input's samples, blocks until just before the next one
+//! is due, and only then spins, for at most `--spin-us` (and never for more than an
+//! eighth of the interval on each side of the expected time, so that spinning costs at
+//! most a quarter of a core). While it spins it yields the core to any other runnable
+//! thread on each turn, so that it never starves the stage that produces its input. A
+//! sample that is late, or a loop whose samples come at no regular interval, falls back
+//! to the plain blocking wait.
+//!
+//! ```
+//! use std::time::{Duration, Instant};
+//! use vg_node::spin::ArrivalSpin;
+//!
+//! let mut spin = ArrivalSpin::new(400);
+//! let t0 = Instant::now();
+//! for k in 0..8u32 {
+//!     spin.arrived(t0 + Duration::from_millis(33) * k);
+//! }
+//! // The next sample is expected one interval after the last.
+//! assert_eq!(spin.expected(), Some(t0 + Duration::from_millis(33) * 8));
+//! ```
+
+use std::time::{Duration, Instant};
+
+use crate::bus::{BusError, Waiter, wait, wait_timeout};
+
+/// Intervals remembered to estimate the period (their median).
+const HISTORY: usize = 16;
+
+/// Intervals needed before the period is trusted.
+const MIN_INTERVALS: usize = 4;
+
+/// Intervals longer than this are pauses, not the period, µs.
+const MAX_INTERVAL_US: u64 = 1_000_000;
+
+/// A timed wait that returns this much before its timeout was woken by a sample.
+const EARLY: Duration = Duration::from_micros(200);
+
+/// The longest spin window a flag may ask for, µs.
+pub const MAX_SPIN_US: u32 = 10_000;
+
+/// The `--spin-us` flag of the loop's stages (`vg-unwarp`, `vg-homing`, `vg-graph`).
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct SpinArgs {
+    /// Spin for the next input sample for up to this many µs around the time it is due
+    /// (0: block; realtime loops only, docs/launch.md "Spinning").
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=i64::from(MAX_SPIN_US)))]
+    pub spin_us: u32,
+}
+
+/// Sets the calling thread's timer slack to 1 ns, so that its timed sleeps end when
+/// asked rather than up to 50 µs later (Linux's default slack). Soft: where it cannot,
+/// sleeps only end later.
+pub fn precise_timers() {
+    let _ = nix::sys::prctl::set_timerslack(1);
+}
+
+/// Spinning for one input: learns its arrival period and spins around the expected
+/// arrival of the next sample (see the module's documentation).
+#[derive(Debug, Clone)]
+pub struct ArrivalSpin {
+    window: Duration,
+    last: Option<Instant>,
+    intervals: [u64; HISTORY],
+    filled: usize,
+    next: usize,
+    spun: Duration,
+    caught: u64,
+    missed: u64,
+}
+
+impl ArrivalSpin {
+    /// A spinner whose window is `spin_us` wide around each expected arrival (0: never
+    /// spins, every wait blocks). With a window, the calling thread's timer slack is set
+    /// to 1 ns, so that the timed wait before the window ends when asked (the default
+    /// slack of 50 µs would eat a small window).
+    pub fn new(spin_us: u32) -> ArrivalSpin {
+        let spin_us = spin_us.min(MAX_SPIN_US);
+        if spin_us > 0 {
+            precise_timers();
+        }
+        ArrivalSpin {
+            window: Duration::from_micros(u64::from(spin_us)),
+            last: None,
+            intervals: [0; HISTORY],
+            filled: 0,
+            next: 0,
+            spun: Duration::ZERO,
+            caught: 0,
+            missed: 0,
+        }
+    }
+
+    /// Records that a sample of the main input arrived at `at`.
+    pub fn arrived(&mut self, at: Instant) {
+        if let Some(last) = self.last {
+            let us = at.saturating_duration_since(last).as_micros() as u64;
+            if us > 0 && us <= MAX_INTERVAL_US {
+                self.intervals[self.next] = us;
+                self.next = (self.next + 1) % HISTORY;
+                self.filled = (self.filled + 1).min(HISTORY);
+            }
+        }
+        self.last = Some(at);
+    }
+
+    /// The median of the intervals seen, once there are enough of them.
+    pub fn period(&self) -> Option<Duration> {
+        if self.filled < MIN_INTERVALS {
+            return None;
+        }
+        let mut seen = self.intervals[..self.filled].to_vec();
+        seen.sort_unstable();
+        Some(Duration::from_micros(seen[self.filled / 2]))
+    }
+
+    /// When the next sample is expected: one period after the last.
+    pub fn expected(&self) -> Option<Instant> {
+        Some(self.last? + self.period()?)
+    }
+
+    /// The window around `expected` this spinner would spin in.
+    fn window(&self) -> Option<(Instant, Instant)> {
+        if self.window.is_zero() {
+            return None;
+        }
+        let expected = self.expected()?;
+        let half = (self.window / 2).min(self.period()? / 8);
+        Some((expected.checked_sub(half)?, expected + half))
+    }
+
+    /// Waits until something attached to `waitset` may be ready, as
+    /// [`wait`] does (`Ok(false)`: asked to stop), spinning on
+    /// `ready` inside the window around the main input's expected arrival. `ready`
+    /// says whether an input has a sample
+    /// ([`Subscriber::has_samples`](crate::bus::Subscriber::has_samples)): the main one,
+    /// or any the caller wants taken as it comes (a frame's other parts). The caller
+    /// receives from every input after it returns, as after a plain wait, and
+    /// [`ArrivalSpin::arrived`] says when the main input's sample came.
+    pub fn wait(&mut self, waitset: &Waiter, ready: impl Fn() -> bool) -> Result<bool, BusError> {
+        let Some((start, end)) = self.window() else {
+            return wait(waitset);
+        };
+        let now = Instant::now();
+        if now >= end {
+            // Late, or the loop has paused: nothing to spin for.
+            return wait(waitset);
+        }
+        if now < start {
+            // The WaitSet's timeout is epoll's, which rounds up to the next millisecond:
+            // wait on it for the whole milliseconds that end before the window, then
+            // sleep the rest precisely.
+            let coarse =
+                Duration::from_millis(((start - now).as_millis() as u64).saturating_sub(1));
+            if !coarse.is_zero() {
+                if !wait_timeout(waitset, coarse)? {
+                    return Ok(false);
+                }
+                if ready() || Instant::now() + EARLY < now + coarse {
+                    // Woken before its time: this input early, or another one.
+                    return Ok(true);
+                }
+            }
+            std::thread::sleep(start.saturating_duration_since(Instant::now()));
+        }
+        let began = Instant::now();
+        while Instant::now() < end {
+            if ready() {
+                self.spun += began.elapsed();
+                self.caught += 1;
+                return Ok(true);
+            }
+            // Give the core to whatever else is runnable on it — on 2 cores, the stage
+            // that is about to send the sample: a spinner that held the core would
+            // delay the very sample it waits for.
+            let _ = nix::sched::sched_yield();
+        }
+        self.spun += began.elapsed();
+        self.missed += 1;
+        wait(waitset)
+    }
+
+    /// Time spent spinning so far.
+    pub fn spun(&self) -> Duration {
+        self.spun
+    }
+
+    /// Samples found while spinning, and windows that ended without one.
+    pub fn outcomes(&self) -> (u64, u64) {
+        (self.caught, self.missed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(t0: Instant, us: u64) -> Instant {
+        t0 + Duration::from_micros(us)
+    }
+
+    #[test]
+    fn the_period_is_the_median_interval_and_ignores_pauses() {
+        let mut s = ArrivalSpin::new(200);
+        let t0 = Instant::now();
+        assert_eq!(s.period(), None);
+        // 33 ms frames, one late by 5 ms, one pause of 3 s.
+        let mut t = 0;
+        for gap in [33_000, 33_000, 38_000, 33_000, 3_000_000, 33_000, 28_000] {
+            t += gap;
+            s.arrived(at(t0, t));
+        }
+        assert_eq!(s.period(), Some(Duration::from_micros(33_000)));
+        assert_eq!(s.expected(), Some(at(t0, t + 33_000)));
+    }
+
+    #[test]
+    fn the_window_is_centred_and_at_most_a_quarter_of_the_period() {
+        let t0 = Instant::now();
+        let mut wide = ArrivalSpin::new(MAX_SPIN_US);
+        let mut none = ArrivalSpin::new(0);
+        for k in 0..6 {
+            wide.arrived(at(t0, 1_000 * k));
+            none.arrived(at(t0, 1_000 * k));
+        }
+        // 1 ms period: ±125 µs however wide the flag asked.
+        let (a, b) = wide.window().unwrap_or((t0, t0));
+        assert_eq!((a, b), (at(t0, 5_875), at(t0, 6_125)));
+        assert_eq!(none.window(), None);
+    }
+}
