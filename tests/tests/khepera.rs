@@ -1,8 +1,9 @@
 //! The Khepera driver against the emulator over a pseudo-terminal, with the real
 //! binaries: the loop runs through the serial line, the odometry follows the true
 //! motion, each injected fault (garbled bytes, dropped replies, latency, a hang-up) is
-//! survived, the deadman stops the wheels, a missing port exits 2, and `vg run` through
-//! the serial driver tests links as well as through the simulation driver.
+//! survived, the deadman stops the wheels, a missing port (or a pty link the emulator
+//! cannot make) exits 2, and `vg run` through the serial driver tests links as well as
+//! through the simulation driver.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -276,6 +277,22 @@ fn a_missing_port_exits_2_naming_it() {
     );
     assert_eq!(status.code(), Some(2), "{err}");
     assert!(err.contains("9600 or 38400"), "{err}");
+    // The emulator links its pty only once it answers on it: a link it could not make
+    // is still said before anything starts.
+    let (status, out, err) = run(
+        "vg-khepera-emu",
+        &[
+            "--link",
+            "/no/such/folder/khepera.tty",
+            "--prefix",
+            "vgt-none",
+        ],
+        Duration::from_secs(30),
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(out.is_empty());
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("/no/such/folder"), "{err}");
 }
 
 fn link_rate(launch: &str, dir: &Path, prefix: &str) -> (f64, f64) {

@@ -217,12 +217,22 @@ fn run(args: &Args) -> Result<()> {
         commanded: (0.0, 0.0),
         next_reconnect: Instant::now(),
     };
-    // Wheels stopped before anything else; a robot that does not answer yet is
-    // reported and tried again, like one that stops answering later.
-    if let Some(link) = &mut robot.link
-        && let Err(e) = link.set_speed(&units, 0.0, 0.0)
-    {
-        robot.fault("stopping the wheels at start", &e);
+    // Wheels stopped before anything else. A robot that does not answer yet is asked
+    // again quietly while the start's wait lasts (a port can appear before the robot
+    // behind it answers), then reported and tried again, like one that stops answering
+    // later.
+    if let Some(link) = &mut robot.link {
+        let mut stopped = link.set_speed(&units, 0.0, 0.0);
+        while let Err(e) = &stopped
+            && Instant::now() < until
+        {
+            tracing::debug!("stopping the wheels at start: {e}; asking again");
+            std::thread::sleep(Duration::from_millis(20));
+            stopped = link.set_speed(&units, 0.0, 0.0);
+        }
+        if let Err(e) = stopped {
+            robot.fault("stopping the wheels at start", &e);
+        }
     }
 
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);

@@ -273,6 +273,19 @@ fn run(args: &Args) -> Result<()> {
             return Err(input(format!("{name} {p}: a probability in [0, 1]")));
         }
     }
+    // The link is made once the robot answers (below); a place it cannot go is bad
+    // input, said before anything starts.
+    let folder = match args.link.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !folder.is_dir() {
+        return Err(input(format!(
+            "{}: cannot link the pty there: no folder {}",
+            args.link.display(),
+            folder.display()
+        )));
+    }
     let mut driver = args.sim.driver().map_err(input)?;
     let mut robot = Robot {
         physics: Physics::of(args.model),
@@ -299,7 +312,6 @@ fn run(args: &Args) -> Result<()> {
             path.display()
         );
     }
-    let mut line = Some(Pty::open(&args.link)?);
     let prefix = args
         .prefix
         .clone()
@@ -318,6 +330,10 @@ fn run(args: &Args) -> Result<()> {
     let mut last_tick = Instant::now();
     robot.save(&driver, state)?;
     ports.publish(&mut driver, control.malformed())?;
+    // The port appears only once the robot is ready to answer on it: a driver waiting
+    // for the link would otherwise find it while the bus and the first frame are still
+    // being set up (over 120 ms on a loaded machine) and hear nothing.
+    let mut line = Some(Pty::open(&args.link)?);
     let mut published = Instant::now();
     let mut moved = false;
     let mut hung_up_until: Option<Instant> = None;
