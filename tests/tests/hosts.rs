@@ -552,11 +552,19 @@ fn a_bridge_refuses_another_builds_samples_and_says_when_it_has_no_peer() {
     let hops = got.header.hops();
     assert_eq!(hops.len(), 2);
     assert_eq!(hops[1].stage, StageId::Bridge as u32);
+    // The refusal reaches the test through a pipe and a reader thread, and the first
+    // puts may have gone before the peers were linked: the other build's sample is sent
+    // again until its line comes.
+    let refused =
+        |err: &str| err.contains("another build") && err.contains(&format!("{ours:#018x}"));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !refused(&bridge.stderr_so_far()) && Instant::now() < deadline {
+        let msg = vg_bridge::wire::encode(ours ^ 0xff, 7, 3, &ring);
+        session.put(&key, msg).wait().expect("put");
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let err = bridge.stderr_so_far();
-    assert!(
-        err.contains("another build") && err.contains(&format!("{ours:#018x}")),
-        "{err}"
-    );
+    assert!(refused(&err), "{err}");
     bridge.signal(Signal::SIGTERM);
     let (status, _, err) = bridge.wait_output(Duration::from_secs(10));
     assert!(status.success(), "{err}");
