@@ -188,6 +188,78 @@ fn launch_stops_everything_on_ctrl_c_and_leaves_nothing_behind() {
     assert!(out.join("graph.bin").exists());
 }
 
+/// Two deployments never write one output folder: a second `vg launch` (or `vg run`)
+/// into the folder of a running one is refused with one line naming its holder, before
+/// it starts anything or touches a file there.
+#[test]
+fn a_second_deployment_into_a_folder_in_use_is_refused() {
+    let user = unique_prefix("outuser");
+    let out = temp(&user).join("shared");
+    let first = format!("vg-{user}");
+    let mut a = Proc::start_env(
+        "vg",
+        &["launch", "launch/sim.toml", "--out", s(&out)],
+        &[("USER", user.as_str())],
+    );
+    wait_for_frame(&first, 20, Duration::from_secs(60));
+    let listing = |dir: &Path| {
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .expect("out folder")
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    let before = listing(&out);
+    for cmd in [&["launch"][..], &["run", "--launch"]] {
+        let other = format!("{user}-{}", cmd[0]);
+        let mut args = cmd.to_vec();
+        args.extend(["launch/sim.toml", "--out", s(&out), "--prefix", &other]);
+        let (status, _, stderr) = run("vg", &args, Duration::from_secs(30));
+        let cmd = cmd[0];
+        assert_eq!(status.code(), Some(2), "vg {cmd}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "vg {cmd}: {stderr}");
+        assert!(
+            stderr.contains(&format!(
+                "a running deployment writes there (pid {})",
+                a.pid()
+            )),
+            "vg {cmd}: {stderr}"
+        );
+        assert!(
+            services(&other).expect("list").is_empty(),
+            "{other} started"
+        );
+    }
+    assert!(a.running(), "{}", a.stderr_so_far());
+    assert_eq!(
+        listing(&out),
+        before,
+        "files of the running deployment touched"
+    );
+    a.signal(Signal::SIGINT);
+    let (status, _, stderr) = a.wait_output(Duration::from_secs(30));
+    assert!(status.success(), "{stderr}");
+    // Let go with the deployment: the folder takes the next one.
+    let after = format!("{user}-after");
+    let b = Proc::start(
+        "vg",
+        &[
+            "launch",
+            "launch/sim.toml",
+            "--out",
+            s(&out),
+            "--prefix",
+            &after,
+        ],
+    );
+    wait_for_frame(&after, 20, Duration::from_secs(60));
+    b.signal(Signal::SIGINT);
+    let (status, _, stderr) = b.wait_output(Duration::from_secs(30));
+    assert!(status.success(), "{stderr}");
+}
+
 /// Without --prefix, a second `vg launch` finds the default prefix taken and takes the
 /// next free one, saying which; the two deployments never share a topic, and `vg ps`
 /// lists both. (The default

@@ -1,6 +1,7 @@
 //! Which deployments run on this machine: each holds its prefix with an exclusive lock
 //! on a file of [`lock_dir`] (the kernel lets go when the holder dies, however it dies),
-//! so two deployments never share a prefix, and `vg ps` lists the live ones.
+//! so two deployments never share a prefix, and `vg ps` lists the live ones; its output
+//! folder is held the same way, so two never write one folder.
 
 use std::path::PathBuf;
 
@@ -23,29 +24,63 @@ pub struct PrefixLock {
 impl PrefixLock {
     /// Takes the lock on `prefix`, or says who holds it (`Ok(Err(pid))`).
     pub fn take(prefix: &str) -> Result<std::result::Result<PrefixLock, String>> {
-        use std::io::{Read, Seek, Write};
-        let dir = lock_dir();
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join(format!("{}.lock", prefix.replace('/', "%")));
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        match nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock) {
-            Ok(mut lock) => {
-                lock.set_len(0)?;
-                lock.rewind()?;
-                write!(lock, "{}", std::process::id())?;
-                Ok(Ok(PrefixLock { _lock: lock }))
-            }
-            Err((mut file, _)) => {
-                let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
-                Ok(Err(holder.trim().to_owned()))
-            }
+        let name = format!("{}.lock", prefix.replace('/', "%"));
+        Ok(take_lock(&name)?.map(|lock| PrefixLock { _lock: lock }))
+    }
+}
+
+/// A deployment's hold on its output folder, as [`PrefixLock`] on its prefix: two runs
+/// writing one folder (`vg run` twice with the default `--out`) would mix their graph,
+/// journal and state files. The lock file is named after the folder's canonical path.
+#[derive(Debug)]
+pub struct OutLock {
+    _lock: nix::fcntl::Flock<std::fs::File>,
+}
+
+impl OutLock {
+    /// Takes the lock on the folder `out` (which exists), or says who holds it
+    /// (`Ok(Err(pid))`).
+    pub fn take(out: &std::path::Path) -> Result<std::result::Result<OutLock, String>> {
+        let canonical = out
+            .canonicalize()
+            .with_context(|| format!("{}: cannot resolve", out.display()))?;
+        // Not `.lock`: `vg ps` lists those as prefixes.
+        let name = format!(
+            "{}.out",
+            canonical
+                .to_string_lossy()
+                .replace('%', "%25")
+                .replace('/', "%")
+        );
+        Ok(take_lock(&name)?.map(|lock| OutLock { _lock: lock }))
+    }
+}
+
+/// An exclusive `flock` on the file `name` of [`lock_dir`], with this process's pid
+/// written into it; `Ok(Err(pid))` when a live process holds it.
+fn take_lock(name: &str) -> Result<std::result::Result<nix::fcntl::Flock<std::fs::File>, String>> {
+    use std::io::{Read, Seek, Write};
+    let dir = lock_dir();
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(name);
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    match nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock) {
+        Ok(mut lock) => {
+            lock.set_len(0)?;
+            lock.rewind()?;
+            write!(lock, "{}", std::process::id())?;
+            Ok(Ok(lock))
+        }
+        Err((mut file, _)) => {
+            let mut holder = String::new();
+            let _ = file.read_to_string(&mut holder);
+            Ok(Err(holder.trim().to_owned()))
         }
     }
 }

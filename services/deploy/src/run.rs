@@ -29,7 +29,7 @@ use vg_sim::{Pose, World};
 
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
-use crate::prefix::PrefixLock;
+use crate::prefix::{OutLock, PrefixLock};
 use vg_eval::harness::{Growth, LOOP_T_D, RING, off_by};
 use vg_eval::link_test::{self, LinkTest, TryOutcome};
 use vg_eval::navigation::{NavigationResult, Outcome, trial_pairs};
@@ -67,13 +67,21 @@ pub struct DeployOptions {
     pub hosts: crate::hosts::HostStart,
 }
 
+/// What a deployment holds while it runs: its prefix and its output folder (dropped,
+/// both are let go).
+#[derive(Debug)]
+pub struct Held {
+    _prefix: PrefixLock,
+    _out: OutLock,
+}
+
 /// A launch file checked and its placeholders' values worked out: everything that can
-/// be wrong with the input is found here, before any process starts. The prefix is
-/// held (the lock) until the caller drops it.
+/// be wrong with the input is found here, before any process starts. The prefix and the
+/// output folder are held ([`Held`]) until the caller drops it.
 pub fn prepare(
     opts: &DeployOptions,
     default_prefix: String,
-) -> Result<(Launch, Values, World, PrefixLock)> {
+) -> Result<(Launch, Values, World, Held)> {
     let launch = Launch::load(&opts.launch)?;
     let world = vg_eval::world::load_world(&opts.world)?;
     if opts.duration_s.is_nan() || opts.duration_s <= 0.0 {
@@ -89,8 +97,22 @@ pub fn prepare(
             "--prefix {prefix:?}: use letters, digits and - _ / ."
         )));
     }
-    let (prefix, lock) = free_prefix(prefix, opts.prefix.is_some())?;
+    let (prefix, prefix_lock) = free_prefix(prefix, opts.prefix.is_some())?;
     vg_node::process::prepare_out(&opts.out)?;
+    // Before anything in the folder is read, written or removed.
+    let out_lock = match OutLock::take(&opts.out)? {
+        Ok(lock) => lock,
+        Err(holder) => {
+            return Err(input(format!(
+                "--out {}: a running deployment writes there (pid {holder}); stop it or give another --out",
+                opts.out.display()
+            )));
+        }
+    };
+    let lock = Held {
+        _prefix: prefix_lock,
+        _out: out_lock,
+    };
     let clock = opts.clock.unwrap_or(launch.file.clock);
     let rate_hz = match clock {
         Clock::Lockstep => launch.file.lockstep_rate_hz,
