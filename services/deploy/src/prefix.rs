@@ -44,16 +44,30 @@ impl OutLock {
         let canonical = out
             .canonicalize()
             .with_context(|| format!("{}: cannot resolve", out.display()))?;
-        // Not `.lock`: `vg ps` lists those as prefixes.
-        let name = format!(
-            "{}.out",
-            canonical
-                .to_string_lossy()
-                .replace('%', "%25")
-                .replace('/', "%")
-        );
-        Ok(take_lock(&name)?.map(|lock| OutLock { _lock: lock }))
+        Ok(take_lock(&out_lock_name(&canonical))?.map(|lock| OutLock { _lock: lock }))
     }
+}
+
+/// The lock file's name for the folder at `canonical`: the path with its slashes
+/// escaped, ending `.out` (not `.lock`: `vg ps` lists those as prefixes); a path too long
+/// for a file name keeps its last 150 bytes' worth of characters after a hash of the
+/// whole (FNV-1a), so that no two folders share a name and none is refused for length.
+fn out_lock_name(canonical: &std::path::Path) -> String {
+    let escaped = canonical
+        .to_string_lossy()
+        .replace('%', "%25")
+        .replace('/', "%");
+    if escaped.len() <= 200 {
+        return format!("{escaped}.out");
+    }
+    let hash = escaped.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    let mut tail = escaped.len() - 150;
+    while !escaped.is_char_boundary(tail) {
+        tail += 1;
+    }
+    format!("{hash:016x}-{}.out", &escaped[tail..])
 }
 
 /// An exclusive `flock` on the file `name` of [`lock_dir`], with this process's pid
@@ -186,4 +200,30 @@ fn children(pid: u32) -> Vec<Member> {
         .collect();
     out.sort_by_key(|m| m.pid);
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A folder's lock name is a file name for any path: short paths read as the path,
+    /// long ones are cut to a length every file system takes, and stay apart.
+    #[test]
+    fn out_lock_names_fit_a_file_name_and_stay_apart() {
+        let short = out_lock_name(std::path::Path::new("/tmp/out/run"));
+        assert_eq!(short, "%tmp%out%run.out");
+        let deep = |leaf: &str| {
+            let mut p = std::path::PathBuf::from("/");
+            for k in 0..60 {
+                p.push(format!("folder-{k}-é"));
+            }
+            p.push(leaf);
+            out_lock_name(&p)
+        };
+        let (a, b) = (deep("a"), deep("b"));
+        assert!(a.len() <= 255 && b.len() <= 255, "{a}");
+        assert_ne!(a, b);
+        assert!(a.ends_with("%a.out"), "{a}");
+        assert!(!a.ends_with(".lock") && !short.ends_with(".lock"));
+    }
 }
