@@ -196,8 +196,8 @@ impl SpectrumPlan {
             .map(|(f, w)| {
                 let c = &self.cos[f * n..(f + 1) * n];
                 let s = &self.sin[f * n..(f + 1) * n];
-                let re: f32 = v.iter().zip(c).map(|(x, c)| x * c).sum();
-                let im: f32 = v.iter().zip(s).map(|(x, s)| x * s).sum();
+                // Sums in eight lanes: a spectrum only ever bounds, its rounding allowed for.
+                let (re, im) = (dot(v, c), dot(v, s));
                 ((re * re + im * im) * w).sqrt()
             })
             .collect()
@@ -218,8 +218,12 @@ pub fn lower_bound(spec_a: &[f32], spec_b: &[f32]) -> f32 {
 /// the full band's bound, shift by shift).
 const KEY_BAND: usize = 2;
 
-/// Views of [`ViewIndex::nearest_k`]'s order sorted before the search starts.
+/// Views [`ViewIndex::nearest_k`] searches first, those of the lowest rotation-invariant
+/// bound: the k-th distance they give passes most other views over.
 const FRONT: usize = 64;
+
+/// Harmonics of the bound tried before the whole band's.
+const MID_BAND: usize = 4;
 
 /// Harmonics of the band-limited bound of [`ViewIndex::nearest_k`].
 const BAND: usize = 8;
@@ -272,8 +276,8 @@ impl Band {
             // cos/sin of 2π(h+1)j/N, the same table indexed by j.
             let c = &self.cos[h * n..(h + 1) * n];
             let s = &self.sin[h * n..(h + 1) * n];
-            out.re[h] = v.iter().zip(c).map(|(x, c)| x * c).sum();
-            out.im[h] = -v.iter().zip(s).map(|(x, s)| x * s).sum::<f32>();
+            out.re[h] = dot(v, c);
+            out.im[h] = -dot(v, s);
         }
         out
     }
@@ -293,24 +297,55 @@ impl Band {
         harmonics: usize,
         bounds: &mut [f32],
     ) {
-        let n = self.n as f32;
-        let k = harmonics.min(self.k);
-        bounds.fill(0.0);
-        for h in 0..k {
+        let mut acc = vec![0.0f32; self.n];
+        self.accumulate(a, b, 0, harmonics, &mut acc);
+        self.finish(a, b, spec_a, spec_b, harmonics, &acc, bounds);
+    }
+
+    /// Adds harmonics `from…to` (0-based, below K) of the shift-dependent sum
+    /// `Σ_h Re(conj(A_h) B_h e^{2πi hs/N})` to `acc`, shift by shift.
+    #[inline(always)]
+    fn accumulate(&self, a: &BandView, b: &BandView, from: usize, to: usize, acc: &mut [f32]) {
+        for h in from..to.min(self.k) {
             // conj(A_h) B_h
             let x = a.re[h] * b.re[h] + a.im[h] * b.im[h];
             let y = a.re[h] * b.im[h] - a.im[h] * b.re[h];
             let c = &self.cos[h * self.n..(h + 1) * self.n];
             let s = &self.sin[h * self.n..(h + 1) * self.n];
-            for ((d, c), s) in bounds.iter_mut().zip(c).zip(s) {
-                *d += x * c - y * s;
+            if h == 0 {
+                // The first harmonic starts the sums (no clearing pass).
+                for ((d, c), s) in acc.iter_mut().zip(c).zip(s) {
+                    *d = x * c - y * s;
+                }
+            } else {
+                for ((d, c), s) in acc.iter_mut().zip(c).zip(s) {
+                    *d += x * c - y * s;
+                }
             }
         }
+    }
+
+    /// The bounds from `acc`, the sum of harmonics 1…`harmonics` ([`Band::accumulate`]),
+    /// into `out`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn finish(
+        &self,
+        a: &BandView,
+        b: &BandView,
+        spec_a: &[f32],
+        spec_b: &[f32],
+        harmonics: usize,
+        acc: &[f32],
+        out: &mut [f32],
+    ) {
+        let n = self.n as f32;
+        let k = harmonics.min(self.k);
         // Harmonic h above K adds at most (w_h/N)|A_h||B_h| = spec_a[h]·spec_b[h].
         let high = dot(&spec_a[k + 1..], &spec_b[k + 1..]);
         let base = a.energy + b.energy - 2.0 * (a.dc * b.dc / n) - 2.0 * high;
-        for d in bounds.iter_mut() {
-            *d = base - 4.0 * *d / n;
+        for (d, &sum) in out.iter_mut().zip(acc) {
+            *d = base - 4.0 * sum / n;
         }
     }
 }
@@ -346,10 +381,29 @@ impl Band {
         let scale = 4.0 / nf;
         let (c1, s1) = (&self.cos[..n], &self.sin[..n]);
         let (c2, s2) = (&self.cos[n..2 * n], &self.sin[n..2 * n]);
-        for ((((d, c1), s1), c2), s2) in row.iter_mut().zip(c1).zip(s1).zip(c2).zip(s2) {
-            *d = base - scale * (x1 * c1 - y1 * s1 + x2 * c2 - y2 * s2);
+        // The bound falls as the shift's sum g(s) rises, rounding included (each step
+        // is monotone): the lowest bound is the one of the highest g, found in eight
+        // lanes without storing the row.
+        let mut lanes = [f32::NEG_INFINITY; 8];
+        let (q1, r1) = (c1.chunks_exact(8), s1.chunks_exact(8));
+        let (q2, r2) = (c2.chunks_exact(8), s2.chunks_exact(8));
+        let tail = q1
+            .remainder()
+            .iter()
+            .zip(r1.remainder())
+            .zip(q2.remainder())
+            .zip(r2.remainder())
+            .fold(f32::NEG_INFINITY, |m, (((c1, s1), c2), s2)| {
+                m.max(x1 * c1 - y1 * s1 + x2 * c2 - y2 * s2)
+            });
+        for (((c1, s1), c2), s2) in q1.zip(r1).zip(q2).zip(r2) {
+            for l in 0..8 {
+                let v = x1 * c1[l] - y1 * s1[l] + x2 * c2[l] - y2 * s2[l];
+                lanes[l] = if v > lanes[l] { v } else { lanes[l] };
+            }
         }
-        lowest(row)
+        let top = lanes.iter().fold(tail, |m, &v| m.max(v));
+        base - scale * top
     }
 }
 
@@ -367,6 +421,26 @@ fn dot(x: &[f32], y: &[f32]) -> f32 {
     for (a, b) in xc.zip(yc) {
         for l in 0..8 {
             lanes[l] += a[l] * b[l];
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
+/// Σ (x − y)² in eight lanes: the squared rotation-invariant bound (its rounding is
+/// allowed for where it is used).
+#[inline(always)]
+fn sq_diff(x: &[f32], y: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let tail: f32 = xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum();
+    for (a, b) in xc.zip(yc) {
+        for l in 0..8 {
+            lanes[l] += (a[l] - b[l]) * (a[l] - b[l]);
         }
     }
     lanes.iter().sum::<f32>() + tail
@@ -404,14 +478,12 @@ fn best_shift_banded(
 ) -> Option<(f32, usize)> {
     let slack = 1e-4 * (energy + 1.0);
     let clears = |bound: f32, limit: f32| bound - slack > limit;
-    let (first, lowest) =
-        bounds.iter().enumerate().fold(
-            (0, f32::INFINITY),
-            |acc, (s, &d)| if d < acc.1 { (s, d) } else { acc },
-        );
-    if clears(lowest, limit) {
+    // The lowest bound, and the first shift that has it.
+    let lowest_bound = lowest(bounds);
+    if clears(lowest_bound, limit) {
         return None;
     }
+    let first = bounds.iter().position(|&d| d == lowest_bound).unwrap_or(0);
     let mut best = (sq_distance_at(a, b, first), first);
     for (s, &bound) in bounds.iter().enumerate() {
         if s == first || clears(bound, best.0.min(limit)) {
@@ -543,79 +615,101 @@ impl ViewIndex {
         // rotation-invariant spectral bound).
         let n = self.n;
         let banded = self.band.k > 0;
-        let mut row = vec![0.0f32; n];
-        let mut order: Vec<(f32, usize)> = self
-            .spectra
-            .chunks_exact(self.bins)
-            .enumerate()
-            .map(|(i, spec)| {
-                if !banded {
-                    let lb = lower_bound(&q, spec);
-                    return (lb * lb, i);
-                }
-                (
-                    self.band.key(&q_band, &self.banded[i], &q, spec, &mut row),
-                    i,
-                )
-            })
-            .collect();
-        // Usually a few dozen views are tried: sort only the front, the rest if needed.
-        let by_key = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        let front = FRONT.min(order.len());
-        if front < order.len() {
-            order.select_nth_unstable_by(front, by_key);
-        }
-        order[..front].sort_unstable_by(by_key);
-        let mut rest_sorted = front == order.len();
+        let (mut row, mut acc) = (vec![0.0f32; n], vec![0.0f32; n]);
         let ranks = |a: &Match, b: &Match| {
             a.distance
                 .total_cmp(&b.distance)
                 .then(a.index.cmp(&b.index))
         };
-        let mut best: Vec<Match> = Vec::with_capacity(k + 1);
+        let energy = |i: usize| self.banded.get(i).map_or(0.0, |b| b.energy) + q_band.energy;
         // The bounds are rounded in f32: a view is passed over only when its bound clears
         // the k-th distance by more than that.
-        let energy = |i: usize| self.banded.get(i).map_or(0.0, |b| b.energy) + q_band.energy;
-        for at in 0..order.len() {
-            if at == front && !rest_sorted {
-                order[front..].sort_unstable_by(by_key);
-                rest_sorted = true;
-            }
-            let (key, i) = order[at];
-            if best.len() == k {
+        let clears = |bound: f32, i: usize, best: &[Match]| {
+            best.len() == k && {
                 let worst = best[k - 1].distance;
-                if key - 1e-4 * (energy(i) + 1.0) > worst * worst * (1.0 + 1e-4) + 1e-4 {
+                bound - 1e-4 * (energy(i) + 1.0) > worst * worst * (1.0 + 1e-4) + 1e-4
+            }
+        };
+        // First the cheapest bound of all, rotation-invariant (the spectra's
+        // magnitudes): the views it ranks first are searched, and the k-th distance
+        // they give passes over every view whose cheap bound clears it, before the
+        // dearer key is computed for it.
+        let mut cheap: Vec<(f32, usize)> = self
+            .spectra
+            .chunks_exact(self.bins)
+            .enumerate()
+            .map(|(i, spec)| (sq_diff(&q, spec), i))
+            .collect();
+        let by_key = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let seed = FRONT.min(cheap.len());
+        if seed < cheap.len() {
+            cheap.select_nth_unstable_by(seed, by_key);
+        }
+        let mut best: Vec<Match> = Vec::with_capacity(k + 1);
+        let mut keyed: Vec<(f32, usize)> = Vec::with_capacity(seed);
+        for stage in 0..2 {
+            keyed.clear();
+            let views = if stage == 0 {
+                &cheap[..seed]
+            } else {
+                &cheap[seed..]
+            };
+            for &(lb2, i) in views {
+                if clears(lb2, i, &best) {
+                    continue;
+                }
+                let key = if banded {
+                    let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
+                    self.band.key(&q_band, &self.banded[i], &q, spec, &mut row)
+                } else {
+                    lb2
+                };
+                if !clears(key, i, &best) {
+                    keyed.push((key, i));
+                }
+            }
+            keyed.sort_unstable_by(by_key);
+            for &(key, i) in &keyed {
+                if clears(key, i, &best) {
                     break;
                 }
-            }
-            // Only a view that could rank among the k best is summed to the end.
-            let limit = match best.get(k - 1) {
-                Some(worst) if best.len() == k => {
-                    worst.distance * worst.distance * (1.0 + 1e-5) + 1e-12
+                // Only a view that could rank among the k best is summed to the end.
+                let limit = match best.get(k - 1) {
+                    Some(worst) if best.len() == k => {
+                        worst.distance * worst.distance * (1.0 + 1e-5) + 1e-12
+                    }
+                    _ => f32::INFINITY,
+                };
+                let found = if banded {
+                    let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
+                    // Half the band first: most views it passes over. Then the rest of
+                    // the band, added to the same sums.
+                    let b = &self.banded[i];
+                    self.band.accumulate(&q_band, b, 0, MID_BAND, &mut acc);
+                    self.band
+                        .finish(&q_band, b, &q, spec, MID_BAND, &acc, &mut row);
+                    if limit.is_finite() && lowest(&row) - 1e-4 * (energy(i) + 1.0) > limit {
+                        continue;
+                    }
+                    self.band.accumulate(&q_band, b, MID_BAND, BAND, &mut acc);
+                    self.band.finish(&q_band, b, &q, spec, BAND, &acc, &mut row);
+                    best_shift_banded(query, &self.views[i], &row, energy(i), limit)
+                } else {
+                    best_shift_below(query, &self.views[i], limit)
+                };
+                let Some((d2, shift)) = found else {
+                    continue;
+                };
+                let m = Match {
+                    index: i,
+                    distance: d2.max(0.0).sqrt(),
+                    shift,
+                };
+                if best.len() < k || ranks(&m, &best[k - 1]).is_lt() {
+                    let at = best.partition_point(|b| ranks(b, &m).is_lt());
+                    best.insert(at, m);
+                    best.truncate(k);
                 }
-                _ => f32::INFINITY,
-            };
-            let found = if banded {
-                let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
-                self.band
-                    .bounds(&q_band, &self.banded[i], &q, spec, BAND, &mut row);
-                best_shift_banded(query, &self.views[i], &row, energy(i), limit)
-            } else {
-                best_shift_below(query, &self.views[i], limit)
-            };
-            let Some((d2, shift)) = found else {
-                continue;
-            };
-            let distance = d2.max(0.0).sqrt();
-            let m = Match {
-                index: i,
-                distance,
-                shift,
-            };
-            if best.len() < k || ranks(&m, &best[k - 1]).is_lt() {
-                let at = best.partition_point(|b| ranks(b, &m).is_lt());
-                best.insert(at, m);
-                best.truncate(k);
             }
         }
         Ok(best)
@@ -878,7 +972,8 @@ mod tests {
         #[test]
         fn the_k_nearest_are_brute_force_s_bit_for_bit(
             n in prop::sample::select(vec![3usize, 5, 8, 12, 36, 72, 90]),
-            count in 1usize..60,
+            // Beyond FRONT, so that both stages of the search run.
+            count in 1usize..(3 * FRONT),
             k in 1usize..8,
             seed in 0u64..1000,
         ) {
