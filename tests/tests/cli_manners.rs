@@ -269,6 +269,41 @@ fn completions_load_in_each_shell() {
     assert_eq!(status.code(), Some(2), "{err}");
 }
 
+/// A real-time priority in a deployment that spins is refused before anything starts
+/// (a real-time stage spinning for its input can keep the stage before it off the
+/// core); without spinning the same file starts.
+#[test]
+fn a_priority_and_spinning_are_refused_together() {
+    let dir = temp(&unique_prefix("vg-test-prio"));
+    let sim = std::fs::read_to_string(vg_tests::workspace().join("launch/sim.toml"))
+        .expect("launch/sim.toml");
+    let file = dir.join("prio.toml");
+    std::fs::write(&file, format!("{sim}priority = 5\n")).expect("launch file");
+    let prefix = unique_prefix("vg-test-prio");
+    let out = dir.join("out");
+    let (status, _, err) = run(
+        "vg",
+        &[
+            "launch",
+            s(&file),
+            "--clock",
+            "realtime",
+            "--prefix",
+            &prefix,
+            "--out",
+            s(&out),
+        ],
+        Duration::from_secs(30),
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("process graph has a priority and the deployment spins (spin_us 600)"),
+        "{err}"
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(!out.join("graph.bin").exists());
+}
+
 /// The shipped worlds and launch files are found from any directory, and a missing one
 /// is named with where vg looked.
 #[test]

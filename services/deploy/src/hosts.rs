@@ -143,6 +143,8 @@ pub fn commands(
             args,
             restart: Restart::Always,
             space: space.clone(),
+            cpus: Vec::new(),
+            priority: None,
         });
     }
     Ok(out)

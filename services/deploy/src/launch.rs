@@ -148,6 +148,26 @@ impl LaunchFile {
             if !names.insert(p.name.as_str()) {
                 return Err(bad(format!("two processes are named {:?}", p.name)));
             }
+            if let Some(cpus) = &p.cpu {
+                let list = cpus.list();
+                if list.is_empty() {
+                    return Err(bad(format!("process {}: cpu = []: name a CPU", p.name)));
+                }
+                if let Some(c) = list.iter().find(|&&c| c > MAX_CPU) {
+                    return Err(bad(format!(
+                        "process {}: cpu {c}: must be at most {MAX_CPU}",
+                        p.name
+                    )));
+                }
+            }
+            if let Some(prio) = p.priority
+                && !(1..=99).contains(&prio)
+            {
+                return Err(bad(format!(
+                    "process {}: priority = {prio}: SCHED_FIFO priorities are 1 to 99",
+                    p.name
+                )));
+            }
             for a in &p.args {
                 for name in placeholders(a).map_err(|e| bad(format!("process {}: {e}", p.name)))? {
                     if !PLACEHOLDERS.contains(&name) {
@@ -281,7 +301,37 @@ pub struct ProcessSpec {
     pub restart: Restart,
     /// The host it runs on, across hosts (docs/launch.md, "Hosts").
     pub host: Option<String>,
+    /// The CPUs it may run on (`cpu = 1` or `cpu = [0, 1]`); any, by default. Where
+    /// the machine refuses (no such CPU online), one line says so and it runs anywhere.
+    pub cpu: Option<Cpus>,
+    /// Real-time priority, `SCHED_FIFO` 1–99; normal scheduling by default. Where it is
+    /// not permitted (no `CAP_SYS_NICE`, no rtprio limit), one line says so and it runs
+    /// at normal priority.
+    pub priority: Option<u8>,
 }
+
+/// A launch file's `cpu`: one CPU or several.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(untagged)]
+pub enum Cpus {
+    /// `cpu = 1`.
+    One(usize),
+    /// `cpu = [0, 1]`.
+    Many(Vec<usize>),
+}
+
+impl Cpus {
+    /// The CPUs, in the order written.
+    pub fn list(&self) -> Vec<usize> {
+        match self {
+            Cpus::One(c) => vec![*c],
+            Cpus::Many(v) => v.clone(),
+        }
+    }
+}
+
+/// The highest CPU number a `cpu` key may name (the kernel's `CPU_SETSIZE` − 1).
+pub const MAX_CPU: usize = 1023;
 
 /// The placeholders a launch file may use in `args`.
 pub const PLACEHOLDERS: [&str; 11] = [
@@ -359,6 +409,8 @@ impl Launch {
                 args: p.args.iter().map(|a| values.fill(a)).collect(),
                 restart: p.restart,
                 space: None,
+                cpus: p.cpu.as_ref().map(Cpus::list).unwrap_or_default(),
+                priority: p.priority,
             })
             .collect()
     }
@@ -480,6 +532,10 @@ pub struct ProcessCommand {
     /// The bus space it joins (`vg_node::bus::SPACE_ENV`): a host's own when several
     /// hosts run on one machine; `None`: the supervisor's.
     pub space: Option<String>,
+    /// The CPUs it may run on; empty: any.
+    pub cpus: Vec<usize>,
+    /// Its `SCHED_FIFO` priority, if it has one.
+    pub priority: Option<u8>,
 }
 
 pub use crate::relay::LogSink;
@@ -507,6 +563,97 @@ struct Slot {
     backoff: Duration,
     restart_at: Option<Instant>,
     ever_up: bool,
+}
+
+/// Where and how a process is to run (its `cpu` and `priority` keys), prepared before
+/// the fork so that the child only makes the system calls.
+#[derive(Clone, Copy)]
+struct Placing {
+    cpus: Option<libc::cpu_set_t>,
+    priority: Option<libc::c_int>,
+}
+
+impl Placing {
+    fn new(command: &ProcessCommand) -> Placing {
+        let cpus = (!command.cpus.is_empty()).then(|| {
+            // SAFETY: cpu_set_t is plain bits; all zeroes is the empty set.
+            let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+            for &c in &command.cpus {
+                // SAFETY: CPU_SET writes one bit of `set`, and ignores CPUs beyond the
+                // set's size (the launch file's check keeps them within it).
+                unsafe { libc::CPU_SET(c, &mut set) };
+            }
+            set
+        });
+        Placing {
+            cpus,
+            priority: command.priority.map(libc::c_int::from),
+        }
+    }
+
+    /// In the child, before exec: asks for the CPUs and the priority, ignoring a
+    /// refusal ([`Placing::check`] reports it from the parent). Both survive exec, and
+    /// every thread the process starts inherits them.
+    fn apply(&self) {
+        if let Some(set) = &self.cpus {
+            // SAFETY: a system call on this process, reading `set` (valid, sized).
+            unsafe {
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set);
+            }
+        }
+        if let Some(p) = self.priority {
+            let param = libc::sched_param { sched_priority: p };
+            // SAFETY: a system call on this process, reading `param`.
+            unsafe {
+                libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
+            }
+        }
+    }
+
+    /// What did not take in process `pid` (named `name`), one line each.
+    fn check(&self, pid: u32, name: &str) -> Vec<String> {
+        let mut lines = Vec::new();
+        let pid = pid as libc::pid_t;
+        if let Some(want) = &self.cpus {
+            // SAFETY: cpu_set_t is plain bits; all zeroes is the empty set.
+            let mut got: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+            // SAFETY: a system call writing `got` (valid, sized).
+            let ok = unsafe {
+                libc::sched_getaffinity(pid, std::mem::size_of::<libc::cpu_set_t>(), &mut got)
+            } == 0;
+            if ok && cpus_of(want) != cpus_of(&got) {
+                lines.push(format!(
+                    "[launch] {name}: cpu {} asked, not all online (the machine has {} CPUs online): it runs on {}",
+                    list_cpus(want),
+                    std::thread::available_parallelism().map_or(1, |n| n.get()),
+                    list_cpus(&got)
+                ));
+            }
+        }
+        if let Some(p) = self.priority {
+            // SAFETY: a system call reading nothing of ours.
+            let policy = unsafe { libc::sched_getscheduler(pid) };
+            if policy >= 0 && policy != libc::SCHED_FIFO {
+                lines.push(format!(
+                    "[launch] {name}: priority {p} not permitted (SCHED_FIFO needs CAP_SYS_NICE or an rtprio limit); it runs at normal priority"
+                ));
+            }
+        }
+        lines
+    }
+}
+
+/// The CPUs of `set`.
+fn cpus_of(set: &libc::cpu_set_t) -> Vec<usize> {
+    (0..=MAX_CPU)
+        // SAFETY: CPU_ISSET reads one bit of `set`, within its size.
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, set) })
+        .collect()
+}
+
+fn list_cpus(set: &libc::cpu_set_t) -> String {
+    let v: Vec<String> = cpus_of(set).iter().map(|c| c.to_string()).collect();
+    v.join(",")
 }
 
 /// Backoff before the first restart.
@@ -599,11 +746,17 @@ impl Supervisor {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .process_group(0);
-        // SAFETY: `set_pdeathsig` is a single prctl call, async-signal-safe, and touches
-        // no memory of the parent.
+        let placing = Placing::new(&slot.command);
+        // SAFETY: `set_pdeathsig` is a single prctl call; `Placing::apply` makes two
+        // system calls on memory prepared before the fork (a CPU set and a scheduling
+        // parameter, copied into the closure). All are async-signal-safe, none
+        // allocates or takes a lock.
         unsafe {
-            cmd.pre_exec(|| {
-                nix::sys::prctl::set_pdeathsig(Some(Signal::SIGTERM)).map_err(std::io::Error::from)
+            cmd.pre_exec(move || {
+                nix::sys::prctl::set_pdeathsig(Some(Signal::SIGTERM))
+                    .map_err(std::io::Error::from)?;
+                placing.apply();
+                Ok(())
             });
         }
         let mut child = cmd.spawn().map_err(|e| {
@@ -613,6 +766,11 @@ impl Supervisor {
                 slot.command.exec.display()
             ))
         })?;
+        if slot.status.restarts == 0 {
+            for line in placing.check(child.id(), &slot.command.name) {
+                (self.log)(&line);
+            }
+        }
         if let Some(out) = child.stdout.take() {
             self.relay.add(&slot.command.name, out.into());
         }
@@ -867,6 +1025,22 @@ mod tests {
                 "[[process]]\nname = \"a\"\nexec = \"vg-bridge\"\nhost = \"r\"\n",
                 "the bridges are started for each host",
             ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\npriority = 0\n",
+                "process a: priority = 0: SCHED_FIFO priorities are 1 to 99",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\npriority = 100\n",
+                "priority = 100",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\ncpu = []\n",
+                "process a: cpu = []: name a CPU",
+            ),
+            (
+                "[[process]]\nname = \"a\"\nexec = \"sh\"\ncpu = [0, 5000]\n",
+                "process a: cpu 5000: must be at most 1023",
+            ),
         ] {
             let e = parse(text).expect_err(text);
             let line = format!("{e:#}");
@@ -874,6 +1048,78 @@ mod tests {
             assert!(line.starts_with("t.toml"), "{line}");
             assert!(e.downcast_ref::<vg_node::process::InputError>().is_some());
         }
+    }
+
+    /// A process `sh` sleeping, placed as asked; the supervisor's lines collected.
+    fn placed(cpus: Vec<usize>, priority: Option<u8>) -> (Supervisor, u32, Vec<String>) {
+        let lines = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = lines.clone();
+        let log: LogSink = std::sync::Arc::new(move |l: &str| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(l.to_owned());
+            }
+        });
+        let command = ProcessCommand {
+            name: "napper".into(),
+            exec: "sh".into(),
+            args: vec!["-c".into(), "sleep 30".into()],
+            restart: Restart::Never,
+            space: None,
+            cpus,
+            priority,
+        };
+        let prefix = format!("vg-test-placing-{}", std::process::id());
+        let sup = Supervisor::start(vec![command], &prefix, log).expect("start");
+        let pid = sup.slots[0].status.pid;
+        let said = lines.lock().map(|v| v.clone()).unwrap_or_default();
+        (sup, pid, said)
+    }
+
+    fn allowed_cpus(pid: u32) -> String {
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("status");
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .map(|v| v.trim().to_owned())
+            .expect("Cpus_allowed_list")
+    }
+
+    #[test]
+    fn a_process_runs_on_the_cpus_and_at_the_priority_asked_or_says_why_not() {
+        // CPU 0 is always online: the process runs there, and nothing is said.
+        let (mut sup, pid, said) = placed(vec![0], None);
+        assert_eq!(allowed_cpus(pid), "0");
+        assert!(said.is_empty(), "{said:?}");
+        sup.shutdown();
+        // A CPU that is not online: one line, and the process runs on the others asked.
+        let (mut sup, pid, said) = placed(vec![0, MAX_CPU], None);
+        assert_eq!(allowed_cpus(pid), "0");
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(
+            said[0].starts_with("[launch] napper: cpu 0,1023 asked, not all online")
+                && said[0].ends_with("it runs on 0"),
+            "{}",
+            said[0]
+        );
+        sup.shutdown();
+        // A priority: SCHED_FIFO where this test may set it, else one line and normal
+        // scheduling — either way the process runs.
+        let (mut sup, pid, said) = placed(Vec::new(), Some(1));
+        // SAFETY: a system call reading nothing of ours.
+        let policy = unsafe { libc::sched_getscheduler(pid as libc::pid_t) };
+        if policy == libc::SCHED_FIFO {
+            assert!(said.is_empty(), "{said:?}");
+        } else {
+            assert_eq!(policy, libc::SCHED_OTHER);
+            assert_eq!(
+                said,
+                [
+                    "[launch] napper: priority 1 not permitted (SCHED_FIFO needs CAP_SYS_NICE or an rtprio limit); it runs at normal priority"
+                ]
+            );
+        }
+        assert!(sup.status().iter().all(|s| s.running));
+        sup.shutdown();
     }
 
     #[test]

@@ -150,6 +150,16 @@ pub fn prepare(
             Clock::Realtime => opts.spin_us.unwrap_or(launch.file.spin_us),
         },
     };
+    if values.spin_us > 0
+        && let Some(p) = launch.file.process.iter().find(|p| p.priority.is_some())
+    {
+        return Err(input(format!(
+            "{}: process {} has a priority and the deployment spins (spin_us {}): a real-time stage spinning for its input can keep the stage before it off the core; set one or the other (docs/launch.md)",
+            launch.path.display(),
+            p.name,
+            values.spin_us
+        )));
+    }
     Ok((launch, values, world, lock))
 }
 
