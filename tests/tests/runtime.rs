@@ -188,9 +188,9 @@ fn launch_stops_everything_on_ctrl_c_and_leaves_nothing_behind() {
     assert!(out.join("graph.bin").exists());
 }
 
-/// Two deployments never write one output folder: a second `vg launch` (or `vg run`)
-/// into the folder of a running one is refused with one line naming its holder, before
-/// it starts anything or touches a file there.
+/// Two deployments never write one output folder: a second `vg launch` (or `vg run`,
+/// or `vg explore`) into the folder of a running one is refused with one line naming
+/// its holder, before it starts anything or touches a file there.
 #[test]
 fn a_second_deployment_into_a_folder_in_use_is_refused() {
     let user = unique_prefix("outuser");
@@ -239,6 +239,21 @@ fn a_second_deployment_into_a_folder_in_use_is_refused() {
             "{other} started"
         );
     }
+    // The harness holds its folder too: `vg explore` into it is refused the same way.
+    let (status, _, stderr) = run(
+        "vg",
+        &["explore", "--duration", "5", "--out", s(&out)],
+        Duration::from_secs(30),
+    );
+    assert_eq!(status.code(), Some(2), "vg explore: {stderr}");
+    assert_eq!(stderr.lines().count(), 1, "vg explore: {stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "a running deployment writes there (pid {})",
+            a.pid()
+        )),
+        "vg explore: {stderr}"
+    );
     assert!(a.running(), "{}", a.stderr_so_far());
     let after = listing(&out);
     assert!(

@@ -153,6 +153,14 @@ pub fn check_writable(dir: &std::path::Path) -> anyhow::Result<()> {
 /// ([`check_writable`]). A path that cannot be a folder is an input error (status 2); a
 /// disk that refuses the write is not (status 1).
 pub fn prepare_out(dir: &std::path::Path) -> anyhow::Result<()> {
+    create_out(dir)?;
+    check_writable(dir)
+}
+
+/// Creates the output folder `dir` if need be, writing nothing in it (the first half of
+/// [`prepare_out`], for a caller that must take the folder's lock before it writes
+/// there). A path that cannot be a folder is an input error (status 2).
+pub fn create_out(dir: &std::path::Path) -> anyhow::Result<()> {
     if let Err(e) = std::fs::create_dir_all(dir) {
         let e = anyhow::Error::new(e).context(format!("{}: cannot create", dir.display()));
         return Err(if cannot_write(&e) {
@@ -161,7 +169,7 @@ pub fn prepare_out(dir: &std::path::Path) -> anyhow::Result<()> {
             input(one_line(&e))
         });
     }
-    check_writable(dir)
+    Ok(())
 }
 
 /// Runs a service's `main` and turns its error into one line on stderr and the exit

@@ -46,6 +46,25 @@ impl OutLock {
             .with_context(|| format!("{}: cannot resolve", out.display()))?;
         Ok(take_lock(&out_lock_name(&canonical))?.map(|lock| OutLock { _lock: lock }))
     }
+
+    /// Creates the folder `out` if need be, takes its lock — refused with one line
+    /// naming the holder's pid (an input error) while a running deployment or `vg
+    /// explore` writes there — and only then checks it can be written: nothing in a
+    /// folder someone else holds is touched.
+    pub fn hold(out: &std::path::Path) -> Result<OutLock> {
+        vg_node::process::create_out(out)?;
+        let lock = match OutLock::take(out)? {
+            Ok(lock) => lock,
+            Err(holder) => {
+                return Err(vg_node::process::input(format!(
+                    "--out {}: a running deployment writes there (pid {holder}); stop it or give another --out",
+                    out.display()
+                )));
+            }
+        };
+        vg_node::process::check_writable(out)?;
+        Ok(lock)
+    }
 }
 
 /// The lock file's name for the folder at `canonical`: the path with its slashes

@@ -98,17 +98,8 @@ pub fn prepare(
         )));
     }
     let (prefix, prefix_lock) = free_prefix(prefix, opts.prefix.is_some())?;
-    vg_node::process::prepare_out(&opts.out)?;
     // Before anything in the folder is read, written or removed.
-    let out_lock = match OutLock::take(&opts.out)? {
-        Ok(lock) => lock,
-        Err(holder) => {
-            return Err(input(format!(
-                "--out {}: a running deployment writes there (pid {holder}); stop it or give another --out",
-                opts.out.display()
-            )));
-        }
-    };
+    let out_lock = OutLock::hold(&opts.out)?;
     let lock = Held {
         _prefix: prefix_lock,
         _out: out_lock,

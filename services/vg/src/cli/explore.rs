@@ -80,7 +80,9 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
             Some(vg_graph::calibration::Calibration::load(file).map_err(|e| input(e.to_string()))?);
     }
     let duration = config.duration_s;
-    vg_node::process::prepare_out(out)?;
+    // Held until the outputs are written: a deployment or another `vg explore` into
+    // the same folder is refused, and this one touches nothing of theirs.
+    let _out_lock = vg_deploy::prefix::OutLock::hold(out)?;
     let started = std::time::Instant::now();
     let mut last = -1i64;
     let (result, graph) = vg_eval::explore::explore(&w, &config, &mut |stage| match stage {
