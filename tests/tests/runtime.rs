@@ -954,6 +954,13 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
         })
         .sum();
     assert!(classed <= tr["frames"].as_u64().expect("frames"), "{out}");
+    // The same classes in the flat form, frame for frame.
+    for (flat, class) in [("new_goal", "new_goal"), ("goal_active", "held_goal")] {
+        assert_eq!(
+            tr["homing"][flat]["frames"], tr["goal_change"][class]["frames"],
+            "{out}"
+        );
+    }
     assert!(png.exists());
     // The Chrome trace: each frame's slices run from the sim's compute to the graph's,
     // back to back, one frame per motion sample the trace heard.

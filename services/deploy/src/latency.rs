@@ -301,6 +301,60 @@ pub struct GoalChange {
     pub held_goal: GoalClass,
 }
 
+/// One class of a [`GoalChange`] in the flat form of `vg trace --json`'s `homing`
+/// (`new_goal`, `goal_active`); `null`s without frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GoalFigures {
+    /// Frames of the class.
+    pub frames: usize,
+    /// Homing's compute, median.
+    pub compute_p50_us: Option<f64>,
+    /// Capture to the last stage's send, median.
+    pub end_to_end_p50_us: Option<f64>,
+    /// The same, 99th percentile.
+    pub end_to_end_p99_us: Option<f64>,
+}
+
+/// A new goal's frames against the frames homing to a goal already held, with the two
+/// ratios (new / active) the goal change's cost is judged by.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HomingGoals {
+    /// The first frame homing to each goal.
+    pub new_goal: GoalFigures,
+    /// The frames after it homing to the same goal.
+    pub goal_active: GoalFigures,
+    /// Homing's compute median, new goal / goal active.
+    pub compute_ratio: Option<f64>,
+    /// End-to-end median, new goal / goal active.
+    pub end_to_end_ratio: Option<f64>,
+}
+
+impl GoalChange {
+    /// The flat form (`vg trace --json`'s `homing`).
+    pub fn homing(&self) -> HomingGoals {
+        let figures = |c: &GoalClass| {
+            let any = c.frames > 0;
+            GoalFigures {
+                frames: c.frames,
+                compute_p50_us: c.homing.as_ref().map(|h| h.compute.p50_us),
+                end_to_end_p50_us: any.then_some(c.end_to_end.p50_us),
+                end_to_end_p99_us: any.then_some(c.end_to_end.p99_us),
+            }
+        };
+        let (new_goal, goal_active) = (figures(&self.new_goal), figures(&self.held_goal));
+        let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+            _ => None,
+        };
+        HomingGoals {
+            compute_ratio: ratio(new_goal.compute_p50_us, goal_active.compute_p50_us),
+            end_to_end_ratio: ratio(new_goal.end_to_end_p50_us, goal_active.end_to_end_p50_us),
+            new_goal,
+            goal_active,
+        }
+    }
+}
+
 /// Sorts frames into a [`GoalChange`] by the homing vectors (active, goal id) of their
 /// sequence numbers: a frame whose vector is active for another goal than the vector
 /// before it is a new goal's first. Frames without homing are in neither class; the
@@ -481,6 +535,17 @@ mod tests {
         assert_eq!(compute(&r.new_goal), Some(300.0));
         assert_eq!(compute(&r.held_goal), Some(100.0));
         assert_eq!(r.new_goal.end_to_end.p50_us, 410.0);
+        // The flat form: the same figures, and the ratios of new to active.
+        let h = r.homing();
+        assert_eq!((h.new_goal.frames, h.goal_active.frames), (3, 3));
+        assert_eq!(h.new_goal.compute_p50_us, Some(300.0));
+        assert_eq!(h.goal_active.end_to_end_p50_us, Some(210.0));
+        assert_eq!(h.compute_ratio, Some(3.0));
+        assert_eq!(h.end_to_end_ratio, Some(410.0 / 210.0));
+        // No frames: nothing to say, no ratio.
+        let none = GoalSplit::default().report().homing();
+        assert_eq!(none.new_goal.end_to_end_p50_us, None);
+        assert_eq!(none.end_to_end_ratio, None);
     }
 
     #[test]

@@ -285,6 +285,10 @@ pub fn trace(a: TraceArgs) -> Result<()> {
                 "goal_change".to_owned(),
                 serde_json::to_value(&goal_change)?,
             );
+            o.insert(
+                "homing".to_owned(),
+                serde_json::to_value(goal_change.homing())?,
+            );
         }
         println!("{v}");
     } else {
