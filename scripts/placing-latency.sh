@@ -11,14 +11,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 rounds="${1:-3}"
 vg="target/${2:-release}/vg"
-work="$(mktemp -d)"
-pid=""
-cleanup() {
-  [ -n "$pid" ] && kill -INT "$pid" 2>/dev/null && wait "$pid" 2>/dev/null
-  rm -rf "$work"
-}
-trap cleanup EXIT
-"$vg" explore --calibration-segments 50 --duration 10 --out "$work/cal" --json >/dev/null 2>&1
+source scripts/loop-trace-setup.sh
 # Each [[process]] of the shipped file, given one more key.
 python3 - launch/sim.toml "$work" <<'PY'
 import sys

@@ -11,15 +11,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 spin="${1:-600}"
 rounds="${2:-3}"
 vg="target/${3:-release}/vg"
-work="$(mktemp -d)"
-pid=""
-cleanup() {
-  [ -n "$pid" ] && kill -INT "$pid" 2>/dev/null && wait "$pid" 2>/dev/null
-  rm -rf "$work"
-}
-trap cleanup EXIT
-# A short calibration, so that the deployment explores from its first frame.
-"$vg" explore --calibration-segments 50 --duration 10 --out "$work/cal" --json >/dev/null 2>&1
+source scripts/loop-trace-setup.sh
 one() {
   local s="$1" prefix="vg-spin-$$-$1-$2"
   "$vg" launch launch/sim.toml --clock realtime --spin-us "$s" --prefix "$prefix" \

@@ -407,43 +407,36 @@ impl Band {
     }
 }
 
-/// Σ x·y in eight lanes (a bound's sum: its rounding is allowed for where it is used).
+/// Σ term(x_i, y_i) in eight lanes (a bound's sum: its rounding is allowed for where it
+/// is used).
 #[inline(always)]
-fn dot(x: &[f32], y: &[f32]) -> f32 {
+fn lane_sum(x: &[f32], y: &[f32], term: impl Fn(f32, f32) -> f32) -> f32 {
     let mut lanes = [0.0f32; 8];
     let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
     let tail: f32 = xc
         .remainder()
         .iter()
         .zip(yc.remainder())
-        .map(|(a, b)| a * b)
+        .map(|(&a, &b)| term(a, b))
         .sum();
     for (a, b) in xc.zip(yc) {
         for l in 0..8 {
-            lanes[l] += a[l] * b[l];
+            lanes[l] += term(a[l], b[l]);
         }
     }
     lanes.iter().sum::<f32>() + tail
 }
 
-/// Σ (x − y)² in eight lanes: the squared rotation-invariant bound (its rounding is
-/// allowed for where it is used).
+/// Σ x·y in eight lanes.
+#[inline(always)]
+fn dot(x: &[f32], y: &[f32]) -> f32 {
+    lane_sum(x, y, |a, b| a * b)
+}
+
+/// Σ (x − y)² in eight lanes: the squared rotation-invariant bound.
 #[inline(always)]
 fn sq_diff(x: &[f32], y: &[f32]) -> f32 {
-    let mut lanes = [0.0f32; 8];
-    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
-    let tail: f32 = xc
-        .remainder()
-        .iter()
-        .zip(yc.remainder())
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum();
-    for (a, b) in xc.zip(yc) {
-        for l in 0..8 {
-            lanes[l] += (a[l] - b[l]) * (a[l] - b[l]);
-        }
-    }
-    lanes.iter().sum::<f32>() + tail
+    lane_sum(x, y, |a, b| (a - b) * (a - b))
 }
 
 /// The smallest of `v`, in eight lanes.
