@@ -112,6 +112,21 @@ pub fn prepare(
     if opts.calibration_segments < 2 {
         return Err(invalid("calibration_segments", "be at least 2"));
     }
+    // Spinning only pays in realtime: in lockstep a stage spinning for its input takes
+    // the core the stage before it needs.
+    let spin_us = match clock {
+        Clock::Lockstep => 0,
+        Clock::Realtime => opts.spin_us.unwrap_or(launch.file.spin_us),
+    };
+    if spin_us > 0
+        && let Some(p) = launch.file.process.iter().find(|p| p.priority.is_some())
+    {
+        return Err(input(format!(
+            "{}: process {} has a priority and the deployment spins (spin_us {spin_us}): a real-time stage spinning for its input can keep the stage before it off the core; set one or the other (docs/launch.md)",
+            launch.path.display(),
+            p.name,
+        )));
+    }
     // The graph process reads {out}/calibration.json, or drives the calibration and
     // writes it there: a given calibration is copied in.
     let calibration_file = opts.out.join("calibration.json");
@@ -134,23 +149,8 @@ pub fn prepare(
         duration_s: opts.duration_s,
         clock,
         rate_hz,
-        // Spinning only pays in realtime: in lockstep a stage spinning for its input
-        // takes the core the stage before it needs.
-        spin_us: match clock {
-            Clock::Lockstep => 0,
-            Clock::Realtime => opts.spin_us.unwrap_or(launch.file.spin_us),
-        },
+        spin_us,
     };
-    if values.spin_us > 0
-        && let Some(p) = launch.file.process.iter().find(|p| p.priority.is_some())
-    {
-        return Err(input(format!(
-            "{}: process {} has a priority and the deployment spins (spin_us {}): a real-time stage spinning for its input can keep the stage before it off the core; set one or the other (docs/launch.md)",
-            launch.path.display(),
-            p.name,
-            values.spin_us
-        )));
-    }
     Ok((launch, values, world, lock))
 }
 
