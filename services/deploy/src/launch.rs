@@ -302,7 +302,8 @@ pub struct ProcessSpec {
     /// The host it runs on, across hosts (docs/launch.md, "Hosts").
     pub host: Option<String>,
     /// The CPUs it may run on (`cpu = 1` or `cpu = [0, 1]`); any, by default. Where
-    /// the machine refuses (no such CPU online), one line says so and it runs anywhere.
+    /// some are not online, one line says so and it runs on those that are (on any, if
+    /// none is).
     pub cpu: Option<Cpus>,
     /// Real-time priority, `SCHED_FIFO` 1–99; normal scheduling by default. Where it is
     /// not permitted (no `CAP_SYS_NICE`, no rtprio limit), one line says so and it runs
