@@ -219,10 +219,16 @@ fn a_second_deployment_into_a_folder_in_use_is_refused() {
         names
     };
     let before = listing(&out);
-    for cmd in [&["launch"][..], &["run", "--launch"]] {
+    // The deployments, and the harness, which holds its folder too; each on a prefix
+    // of its own, so that what it might start is seen.
+    for cmd in [&["launch"][..], &["run", "--launch"], &["explore"]] {
         let other = format!("{user}-{}", cmd[0]);
         let mut args = cmd.to_vec();
-        args.extend(["launch/sim.toml", "--out", s(&out), "--prefix", &other]);
+        if cmd[0] == "explore" {
+            args.extend(["--duration", "5", "--out", s(&out)]);
+        } else {
+            args.extend(["launch/sim.toml", "--out", s(&out), "--prefix", &other]);
+        }
         let (status, _, stderr) = run("vg", &args, Duration::from_secs(30));
         let cmd = cmd[0];
         assert_eq!(status.code(), Some(2), "vg {cmd}: {stderr}");
@@ -239,21 +245,6 @@ fn a_second_deployment_into_a_folder_in_use_is_refused() {
             "{other} started"
         );
     }
-    // The harness holds its folder too: `vg explore` into it is refused the same way.
-    let (status, _, stderr) = run(
-        "vg",
-        &["explore", "--duration", "5", "--out", s(&out)],
-        Duration::from_secs(30),
-    );
-    assert_eq!(status.code(), Some(2), "vg explore: {stderr}");
-    assert_eq!(stderr.lines().count(), 1, "vg explore: {stderr}");
-    assert!(
-        stderr.contains(&format!(
-            "a running deployment writes there (pid {})",
-            a.pid()
-        )),
-        "vg explore: {stderr}"
-    );
     assert!(a.running(), "{}", a.stderr_so_far());
     let after = listing(&out);
     assert!(
