@@ -18,7 +18,7 @@ use vg_tests::{run, unique_prefix, world};
 
 /// `vg eval navigation --trials 30 --json` on the triangles seed-1 folder: the trials
 /// drive the same machine, so they are pinned too.
-const GOLDEN_NAVIGATION: &str = "a3e2d6a8f90a4427ada3594c52a4cb2dbb4cfacd6e6836b1dbe13525d3a5c956";
+const GOLDEN_NAVIGATION: &str = "02ecd93204f1ee585f526039e3b92b14bb9b6273881ecdf94cbbe0f8d19e8860";
 
 /// (world, seed, sha256 of graph.bin, sha256 of the `--json` output).
 const GOLDEN: &[(&str, u64, &str, &str)] = &[
@@ -26,31 +26,31 @@ const GOLDEN: &[(&str, u64, &str, &str)] = &[
         "triangles",
         1,
         "2873b75bdab5503b9053d8bef1c1cdbac97ff9f0eb821f7de4768c0c5bdfcb66",
-        "da2098f4a9c5aa250eb81c0c9b9a85fd83443d778178b914c7e6385dea880f97",
+        "92201852cdd83334de3ba61e93a06f95448294e7c6e216e54c3275400199360d",
     ),
     (
         "triangles",
         2,
         "640883b85953210cf7613ad14481ed57e620b2bfa3dc99ba7815d17de9e8e5d0",
-        "242b2ed061b4c2ce05c3b212810b8f0a4bbacd183a9cd01345c28b6c1f7557ad",
+        "f85a8574d950b10187460f08a95ae86611f6c25d34d6b517e499a2960e3ff3ff",
     ),
     (
         "hall",
         1,
         "0a58b079203cfa63d8021ea9a297451930c957a6eebfaec3220fcae012ef8c2c",
-        "18d0685537a4248cd101bd8938290078b32a7aa32f230a5b0d4951435e58486d",
+        "65aa536a2be13d38e568b41ba8360dba3a66b7e4a40dc8bdf6d14d744883b382",
     ),
     (
         "hall",
         2,
         "9f4b964b18f573a59174aaea38b18cdfe0c20fd7b8b28b222dc48811b113fef4",
-        "7e6e9973a4d57ada6870fc521104f3960304918bff4649e5f030568501be61dc",
+        "f816f7833c08bad48d0664f83c16370d8a733fea0452eded065e1d0edc9e220b",
     ),
     (
         "open",
         1,
         "f26aca6aad2b6e4da5f99473565defa3aa4af58c903cf188355751c1213e42b2",
-        "b69f0d7a88b973b9f8e58d71b9aed5ccef36fc0067294ec4abc2936f9851e15e",
+        "48f5532e8f62c1da6ce66e020b8625acfe742eaa00b49542ee36cde33388ca6d",
     ),
     (
         "open",

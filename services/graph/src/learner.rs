@@ -28,6 +28,7 @@ use vg_vision::view::aligned_distance;
 
 use crate::calibration::Calibration;
 
+use crate::follow::Follow;
 use crate::graph::{EdgeKind, GraphError, ViewGraph};
 use crate::strategy::Strategy;
 
@@ -927,7 +928,7 @@ fn escape_turn(input: &Input<'_>, ir_escape: u16) -> f64 {
 
 /// The bearing (robot frame) of what the IR sensors see, weighted by their readings;
 /// straight ahead when only the bumpers know.
-fn obstacle_bearing(input: &Input<'_>) -> f64 {
+pub(crate) fn obstacle_bearing(input: &Input<'_>) -> f64 {
     let (mut x, mut y) = (0.0, 0.0);
     for (v, deg) in input.ir.iter().zip(IR_BEARINGS_DEG) {
         let w = f64::from(*v);
@@ -951,8 +952,11 @@ fn obstacle_bearing(input: &Input<'_>) -> f64 {
 }
 
 /// Homing to one node as a step function, with the engineering the plain loop lacks:
-/// escape from obstacles on the way, and arrival judged by both the homing process's
-/// flag and the view distance to the target. Used by the link test and navigation.
+/// going round obstacles on the way ([`Follow`]: back off, put the obstacle abeam,
+/// follow its edge until the way to the goal is open), and arrival judged by both the
+/// homing process's flag and the view distance to the target. Used by the link test
+/// and navigation. Exploration's own homing runs (verification, travel) back off and
+/// turn to free space instead: following there made the graphs worse (README).
 #[derive(Debug, Clone)]
 pub struct HomeRun {
     target: u64,
@@ -960,6 +964,10 @@ pub struct HomeRun {
     config: LearnerConfig,
     backup_until: Option<f64>,
     turn_left: f64,
+    /// Following an obstacle's edge once the turn after a contact is done.
+    follow: Option<Follow>,
+    /// The following that starts when the turn after a contact ends.
+    after_turn: Option<Follow>,
     prev_t: Option<f64>,
     nav: Navigator,
 }
@@ -983,6 +991,8 @@ impl HomeRun {
             config,
             backup_until: None,
             turn_left: 0.0,
+            follow: None,
+            after_turn: None,
             prev_t: None,
         }
     }
@@ -1012,10 +1022,24 @@ impl HomeRun {
             let half = 0.5 * self.config.wheel_base_m * w;
             return Ok(HomeState::Driving(-half, half));
         }
+        let vector = input.vector.filter(|v| v.goal_id == self.target);
+        let goal_rad = vector.map(|v| v.direction_rad);
+        if let Some(follow) = self.after_turn.take() {
+            self.follow = Some(follow);
+        }
+        if let Some(follow) = &mut self.follow {
+            if let Some((l, r)) = follow.step(input, goal_rad, &self.config) {
+                return Ok(HomeState::Driving(l, r));
+            }
+            self.follow = None;
+            self.nav.reset();
+        }
         if blocked_ahead(input, self.config.ir_escape) {
-            // Back off if the way back is clear, turn towards free space, and home on
-            // from there.
-            self.turn_left = escape_turn(input, self.config.ir_escape);
+            // Back off if the way back is clear, turn to put the obstacle abeam, follow
+            // its edge until the way to the goal is open, and home on from there.
+            let (turn, follow) = Follow::at_contact(input, goal_rad);
+            self.turn_left = turn;
+            self.after_turn = Some(follow);
             if rear_clear(input, self.config.ir_escape) {
                 self.backup_until = Some(input.t_s + self.config.backup_s);
                 return Ok(HomeState::Driving(
@@ -1025,7 +1049,6 @@ impl HomeRun {
             }
             return Ok(HomeState::Driving(0.0, 0.0));
         }
-        let vector = input.vector.filter(|v| v.goal_id == self.target);
         if arrived(input.ring, &self.target_ring, vector, self.config.arrive)? {
             return Ok(HomeState::Arrived);
         }
@@ -1339,6 +1362,67 @@ mod tests {
             })
             .expect("step");
         assert_eq!(run.learner.mode_name(), "turn");
+    }
+
+    #[test]
+    fn homing_that_meets_an_obstacle_goes_round_it_and_homes_on_when_the_way_is_open() {
+        let config = LearnerConfig::new(CLOSE, 0.07, Strategy::parse("brownian").expect("s"), 1);
+        let target = ring(1.0);
+        let here = near(&target, 2.0 * f64::from(CLOSE));
+        let mut home = HomeRun::new(3, &target, config.clone());
+        let frame = |t: f64, ir: [u16; IR_SENSORS], goal: f64| Input {
+            ir,
+            vector: Some(VectorIn {
+                goal_id: 3,
+                direction_rad: goal,
+                arrived: false,
+            }),
+            ..input(t, &here)
+        };
+        let dt = 0.1;
+        let turn_rate = |(l, r): (f64, f64)| (r - l) / config.wheel_base_m;
+        let driving = |s: HomeState| match s {
+            HomeState::Driving(l, r) => (l, r),
+            HomeState::Arrived => panic!("arrived"),
+        };
+        // Contact straight ahead, the goal a little to the left beyond it: back off.
+        let mut t = 0.0;
+        let wall = [0, 0, 600, 600, 0, 0, 0, 0];
+        let w = driving(home.step(&frame(t, wall, 0.2)).expect("step"));
+        assert!(w.0 < 0.0 && w.1 < 0.0, "{w:?}");
+        // Backing off, then a quarter turn to the left (the obstacle to the right).
+        let mut turned = 0.0;
+        let mut following = None;
+        for _ in 0..100 {
+            t += dt;
+            let w = driving(home.step(&frame(t, [0; IR_SENSORS], -1.4)).expect("step"));
+            if w.0 + w.1 == 0.0 {
+                turned += turn_rate(w) * dt;
+            } else if w.0 > 0.0 && turned > 0.0 {
+                following = Some(w);
+                break;
+            }
+        }
+        assert!(
+            (turned - std::f64::consts::FRAC_PI_2).abs() < 0.2,
+            "turned {turned}"
+        );
+        // The edge lost on the right (nothing seen): following curves back towards it,
+        // where a plain homing run would turn on the spot to the goal behind it.
+        let w = following.expect("following after the turn");
+        assert!(turn_rate(w) < 0.0, "{w:?}");
+        // The edge in its band and the goal now ahead, its way clear: homing drives
+        // straight at the goal again.
+        t += 1.0;
+        let w = driving(
+            home.step(&frame(t, [0, 0, 0, 0, 0, 100, 0, 0], 0.0))
+                .expect("step"),
+        );
+        assert!(turn_rate(w).abs() < 1e-9 && w.0 > 0.0, "{w:?}");
+        assert!(
+            (w.0 - config.cruise_mps).abs() < 1e-9,
+            "homing's speed, not following's"
+        );
     }
 
     #[test]

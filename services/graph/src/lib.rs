@@ -3,7 +3,8 @@
 //!
 //! - [`graph`]: the view graph (nodes with snapshots, links, non-links), saved and
 //!   journaled.
-//! - [`learner`]: the learner's step function; [`route`]: homing along planned links.
+//! - [`learner`]: the learner's step function; [`route`]: homing along planned links;
+//!   [`follow`]: going round an obstacle met on the way home.
 //! - [`place`]: place recognition from the view alone, and the Bayes filter that
 //!   settles an ambiguous view.
 //! - [`drive`]: the calibration phase, the classifier's protocol driven by the robot.
@@ -26,6 +27,7 @@
 
 pub mod calibration;
 pub mod drive;
+pub mod follow;
 pub mod graph;
 
 pub use graph::{EdgeKind, GraphError, Node, ViewGraph};
