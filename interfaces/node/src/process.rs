@@ -488,6 +488,11 @@ impl Counters {
         self.refused = dropped;
     }
 
+    /// The time `spin` has spun so far, for the next sample (`spin_us`).
+    pub fn spun(&mut self, spin: &crate::spin::ArrivalSpin) {
+        self.now.spin_us = spin.spun().as_micros() as u64;
+    }
+
     /// The sample to publish after answering frame `seq`, if a second has passed since
     /// the last one (or none was sent yet).
     pub fn due(&mut self, seq: u64) -> Option<vg_interfaces::messages::Diagnostics> {

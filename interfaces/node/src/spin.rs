@@ -96,6 +96,14 @@ impl ArrivalSpin {
         }
     }
 
+    /// The main input's sample is in: its receipt (the wall and CPU clocks a stage's
+    /// hop starts from) and its arrival recorded, as every stage of the loop takes it.
+    pub fn received(&mut self) -> vg_interfaces::Receipt {
+        let receipt = vg_interfaces::Receipt::now();
+        self.arrived(Instant::now());
+        receipt
+    }
+
     /// Records that a sample of the main input arrived at `at`.
     pub fn arrived(&mut self, at: Instant) {
         if let Some(last) = self.last {

@@ -401,8 +401,7 @@ fn run(args: &Args) -> Result<()> {
         // is this stage's work, not the bus's).
         let mut vector_received = None;
         while let Some(v) = vectors.receive()? {
-            vector_received = Some((v.header.seq, vg_interfaces::Receipt::now()));
-            spin.arrived(std::time::Instant::now());
+            vector_received = Some((v.header.seq, spin.received()));
             join.vector(&v);
         }
         while let Some(c) = commands.receive()? {
@@ -536,7 +535,7 @@ fn run(args: &Args) -> Result<()> {
                     + poses.refused()
                     + commands.refused(),
             );
-            counters.now.spin_us = spin.spun().as_micros() as u64;
+            counters.spun(&spin);
             if let Some(d) = counters.due(frame.seq) {
                 diagnostics.send(d)?;
             }

@@ -101,8 +101,7 @@ fn run(args: &Args) -> Result<()> {
             return Ok(());
         }
         while let Some(ring) = rings.receive()? {
-            let received = vg_interfaces::Receipt::now();
-            spin.arrived(std::time::Instant::now());
+            let received = spin.received();
             // Goals after each ring is received: a goal sent in answer to frame k goes out
             // before the motion command that leads to ring k + 1, so it is queued by the
             // time that ring is, and applies from it on, however the processes are
@@ -132,7 +131,7 @@ fn run(args: &Args) -> Result<()> {
             once.done(seq, msg);
             counters.now.frames += 1;
             counters.refused(rings.refused() + goals.refused());
-            counters.now.spin_us = spin.spun().as_micros() as u64;
+            counters.spun(&spin);
             if let Some(d) = counters.due(seq) {
                 diagnostics.send(d)?;
             }

@@ -120,8 +120,7 @@ fn run(args: &Args) -> Result<()> {
             return Ok(());
         }
         while let Some(frame) = frames.receive()? {
-            let received = vg_interfaces::Receipt::now();
-            spin.arrived(std::time::Instant::now());
+            let received = spin.received();
             let seq = frame.header.seq;
             if !once.is_new(seq, |out| rings.send(*out))? {
                 counters.now.repeats += 1;
@@ -181,7 +180,7 @@ fn run(args: &Args) -> Result<()> {
             once.done(seq, msg);
             counters.now.frames += 1;
             counters.refused(frames.refused());
-            counters.now.spin_us = spin.spun().as_micros() as u64;
+            counters.spun(&spin);
             if let Some(d) = counters.due(seq) {
                 diagnostics.send(d)?;
             }
