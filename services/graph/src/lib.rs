@@ -3,8 +3,8 @@
 //!
 //! - [`graph`]: the view graph (nodes with snapshots, links, non-links), saved and
 //!   journaled.
-//! - [`learner`]: the learner's step function; [`route`]: homing along planned links;
-//!   [`follow`]: going round an obstacle met on the way home.
+//! - [`learner`]: the learner's step function and homing runs (going round an obstacle
+//!   met on the way home); [`route`]: homing along planned links.
 //! - [`place`]: place recognition from the view alone, and the Bayes filter that
 //!   settles an ambiguous view.
 //! - [`drive`]: the calibration phase, the classifier's protocol driven by the robot.
@@ -27,7 +27,6 @@
 
 pub mod calibration;
 pub mod drive;
-pub mod follow;
 pub mod graph;
 
 pub use graph::{EdgeKind, GraphError, Node, ViewGraph};
