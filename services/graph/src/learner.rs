@@ -979,13 +979,15 @@ const FOLLOW_EDGE_TURN: f64 = 0.6;
 /// Sensors within this of the home direction must see nothing near for the way to be
 /// open, rad (across the front the IR sensors are at most 45° apart: at least one
 /// always looks that way).
-const FOLLOW_OPEN_CONE_RAD: f64 = 50.0 * std::f64::consts::PI / 180.0;
+const FOLLOW_OPEN_CONE_RAD: f64 = 50.0 * PI / 180.0;
 /// A side reading above this is too close to the edge (≈ 1.7 cm in the simulator's IR
 /// model): steer away. Below `ir_near` (≈ 2.8 cm) the edge is lost: steer back towards
 /// it (round a corner).
 const FOLLOW_EDGE_HIGH: u16 = 180;
 
-/// Following an obstacle's edge (see the module documentation).
+/// Going round an obstacle met on the way home: after a contact, the obstacle's edge
+/// followed by the IR sensors until the way to the goal is open (the comment before
+/// the `FOLLOW_` constants says why).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Follow {
     /// +1: the obstacle on the left; −1: on the right.
