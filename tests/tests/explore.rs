@@ -163,8 +163,9 @@ fn three_sigma_below(target: f64, n: f64) -> f64 {
 /// most trials must succeed. The same for navigation from random poses (the start
 /// recognised from the view, against a random guess of it) and for kidnapping (noticed,
 /// against a route that never re-localises); their targets (recognition ≥ 95 %,
-/// navigation ≥ 85 %, re-localised within 30 frames in ≥ 90 %) are not met (the README
-/// says by how much) and are printed.
+/// navigation ≥ 85 %, re-localised within 30 frames in ≥ 90 %) are measured on 3000 s
+/// graphs, 100 and 50 trials each, not met on every one (the README says where and by
+/// how much), and printed.
 #[test]
 fn the_link_test_and_navigation_reach_their_targets_with_the_camera() {
     let (mut tried, mut succeeded) = (0.0, 0.0);

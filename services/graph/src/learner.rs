@@ -900,7 +900,7 @@ pub fn blocked_ahead(input: &Input<'_>, ir_escape: u16) -> bool {
 }
 
 /// Whether nothing is close behind (the two rear IR sensors and the rear bumpers).
-fn rear_clear(input: &Input<'_>, ir_escape: u16) -> bool {
+pub(crate) fn rear_clear(input: &Input<'_>, ir_escape: u16) -> bool {
     input.ir[6] < ir_escape / 2 && input.ir[7] < ir_escape / 2 && input.bumpers & REAR_BUMPERS == 0
 }
 

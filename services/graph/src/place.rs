@@ -10,14 +10,18 @@
 //! graph (more than [`NEIGHBOURHOOD_HOPS`] links), one view cannot tell which: the
 //! answer is *ambiguous*.
 //!
-//! [`Localizer`] settles an ambiguous start the standard way of topological
-//! localisation: a discrete Bayes filter over the nodes. Each view weighs every node by
-//! how well its snapshot matches; between views the robot makes a straight move of
-//! t_d / 2, straight ahead unless something is in the way (turning on the spot tells
-//! nothing: the distances are rotation-aligned), and
-//! the belief spreads along the graph's links, as a move of that length can carry the
-//! robot to a neighbouring node. It decides once one node holds
-//! [`DECIDE_BELIEF`] of the belief, or after [`MAX_MOVES`] moves.
+//! [`Localizer`] finds the place from the views of a few moves: one view settles it
+//! only when it is within the arrival distance of a snapshot, where views are
+//! unmistakable (a few centimetres off, a snapshot nearby and one across the room look
+//! alike). Otherwise the robot makes up to [`MAX_MOVES`] straight moves of at most
+//! t_d / 2, each towards the close snapshot the belief favours, in the direction
+//! warping homes to it (turning on the spot first tells nothing: the distances are
+//! rotation-aligned), and ends a move as soon as a view on the way reaches a snapshot.
+//! The belief is the standard one of topological localisation, a discrete Bayes filter
+//! over the nodes: each view weighs every node by how well its snapshot matches, and
+//! after a move it spreads along the graph's links, as a move of that length can carry
+//! the robot to a neighbouring node. After a move the filter decides once one node
+//! holds [`DECIDE_BELIEF`] of the belief, or after the last move.
 //!
 //! ```
 //! use vg_graph::place::{Place, recognise};
@@ -42,7 +46,7 @@ use rand_chacha::ChaCha8Rng;
 use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, WarpTables};
 
 use crate::graph::{GraphError, ViewGraph};
-use crate::learner::{Input, LearnerConfig, blocked_ahead, learned_close};
+use crate::learner::{Input, LearnerConfig, blocked_ahead, learned_close, rear_clear};
 
 /// Snapshots ranked for each view.
 pub const CANDIDATES: usize = 5;
@@ -207,11 +211,32 @@ enum Leg {
     /// Weigh this frame's view.
     Look,
     /// Turning on the spot to an odometric heading, then a straight move.
-    Turn { heading_rad: f64 },
+    Turn { heading_rad: f64, toward: Toward },
     /// A straight move from odometry `from_m`, given up at `until_s`.
-    Straight { from_m: f64, until_s: f64 },
+    Straight {
+        from_m: f64,
+        until_s: f64,
+        toward: Toward,
+    },
     /// Backing off an obstacle until `until_s`, then a turn away from it.
     Backup { until_s: f64 },
+}
+
+/// Where a straight move goes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Toward {
+    /// The node homed to: the move ends early once the view is within the arrival
+    /// distance of its snapshot. None: a move anywhere.
+    node: Option<u64>,
+    /// Driven backwards (the home direction behind, the rear clear): half the turn.
+    backward: bool,
+}
+
+impl Toward {
+    const AHEAD: Toward = Toward {
+        node: None,
+        backward: false,
+    };
 }
 
 /// The discrete Bayes filter over the graph's nodes, as a step function that also drives
@@ -265,55 +290,86 @@ impl Localizer {
         let (step, leg) = match self.leg {
             Leg::Look => {
                 let recognition = recognise(graph, input.ring, &self.config)?;
-                if !self.looked {
-                    self.looked = true;
-                    if matches!(recognition.place, Place::At(_) | Place::Near(_)) {
-                        // One view settles it.
-                        return Ok(LocalizeStep::Decided(recognition.place));
-                    }
-                } else {
+                if let Place::At(_) = recognition.place {
+                    // A view within the arrival distance of a snapshot settles it.
+                    return Ok(LocalizeStep::Decided(recognition.place));
+                }
+                if self.looked {
                     self.spread(graph);
                 }
+                self.looked = true;
                 self.weigh(graph, input.ring)?;
-                if let Some(place) = self.decision(graph, input.ring, &recognition)? {
+                if self.moves > 0
+                    && let Some(place) = self.decision(graph, input.ring, &recognition)?
+                {
                     return Ok(LocalizeStep::Decided(place));
                 }
                 self.moves += 1;
-                // Straight ahead (the heading is as good as any, and turning costs
-                // time), unless something is in the way: then a turn away first.
-                if blocked_ahead(input, self.config.ir_escape) {
-                    let by = self.rng.random_range(0.5 * PI..1.5 * PI);
-                    let leg = Leg::Turn {
-                        heading_rad: vg_vision::wrap_pi(input.odometry_heading_rad + by),
-                    };
-                    (LocalizeStep::Drive(0.0, 0.0), leg)
-                } else {
-                    (LocalizeStep::Drive(cruise, cruise), self.straight(input))
+                match self.approach(graph, input, &recognition)? {
+                    Some(leg) => (LocalizeStep::Drive(0.0, 0.0), leg),
+                    // Nothing close: straight ahead (the heading is as good as any,
+                    // and turning costs time), unless something is in the way: then
+                    // a turn away first.
+                    None if blocked_ahead(input, self.config.ir_escape) => {
+                        let by = self.rng.random_range(0.5 * PI..1.5 * PI);
+                        let leg = Leg::Turn {
+                            heading_rad: vg_vision::wrap_pi(input.odometry_heading_rad + by),
+                            toward: Toward::AHEAD,
+                        };
+                        (LocalizeStep::Drive(0.0, 0.0), leg)
+                    }
+                    None => (
+                        LocalizeStep::Drive(cruise, cruise),
+                        self.straight(input, Toward::AHEAD),
+                    ),
                 }
             }
-            Leg::Turn { heading_rad } => {
+            Leg::Turn {
+                heading_rad,
+                toward,
+            } => {
                 let remaining = vg_vision::wrap_pi(heading_rad - input.odometry_heading_rad);
-                let turn = self.config.turn_rad_s;
+                // On the spot with the wheels at the cruise speed, as the moves drive:
+                // the turn is dead time in which no view is weighed.
+                let turn = 2.0 * cruise / self.config.wheel_base_m;
                 if remaining.abs() <= 0.5 * turn * dt.max(1e-3) {
-                    (LocalizeStep::Drive(cruise, cruise), self.straight(input))
+                    let v = if toward.backward { -cruise } else { cruise };
+                    (LocalizeStep::Drive(v, v), self.straight(input, toward))
                 } else {
                     let half = 0.5 * self.config.wheel_base_m * turn * remaining.signum();
                     (LocalizeStep::Drive(-half, half), self.leg)
                 }
             }
-            Leg::Straight { from_m, until_s } => {
-                let blocked = blocked_ahead(input, self.config.ir_escape);
-                if blocked {
+            Leg::Straight {
+                from_m,
+                until_s,
+                toward,
+            } => {
+                let blocked = if toward.backward {
+                    !rear_clear(input, self.config.ir_escape)
+                } else {
+                    blocked_ahead(input, self.config.ir_escape)
+                };
+                // A view within the arrival distance of a snapshot settles it on any
+                // frame of a move, not only at its end.
+                if toward.node.is_some()
+                    && let place @ Place::At(_) = recognise(graph, input.ring, &self.config)?.place
+                {
+                    return Ok(LocalizeStep::Decided(place));
+                }
+                if blocked && !toward.backward {
                     let leg = Leg::Backup {
                         until_s: input.t_s + self.config.backup_s,
                     };
                     (LocalizeStep::Drive(-cruise, -cruise), leg)
-                } else if input.odometry_m - from_m >= 0.5 * self.config.t_d_m
+                } else if blocked
+                    || (input.odometry_m - from_m).abs() >= 0.5 * self.config.t_d_m
                     || input.t_s >= until_s
                 {
                     (LocalizeStep::Drive(0.0, 0.0), Leg::Look)
                 } else {
-                    (LocalizeStep::Drive(cruise, cruise), self.leg)
+                    let v = if toward.backward { -cruise } else { cruise };
+                    (LocalizeStep::Drive(v, v), self.leg)
                 }
             }
             Leg::Backup { until_s } => {
@@ -330,12 +386,61 @@ impl Localizer {
     }
 
     /// A straight move of t_d / 2 starting on this frame.
-    fn straight(&self, input: &Input<'_>) -> Leg {
+    fn straight(&self, input: &Input<'_>, toward: Toward) -> Leg {
         let length = 0.5 * self.config.t_d_m;
         Leg::Straight {
             from_m: input.odometry_m,
             until_s: input.t_s + 3.0 * length / self.config.cruise_mps + 5.0,
+            toward,
         }
+    }
+
+    /// The next move's leg when this view has close snapshots: towards the one the
+    /// belief favours, in the direction warping homes to it (backwards when that is
+    /// behind and the rear is clear, which halves the turn). If the guess is right the
+    /// view reaches its snapshot within the move and settles the place; if not, the
+    /// view after the move weighs against it.
+    fn approach(
+        &self,
+        graph: &ViewGraph,
+        input: &Input<'_>,
+        recognition: &Recognition,
+    ) -> Result<Option<Leg>, GraphError> {
+        let Some(target) = recognition
+            .candidates
+            .iter()
+            .filter(|c| c.close)
+            .max_by(|a, b| {
+                let belief = |c: &Candidate| self.belief.get(c.node as usize).copied();
+                belief(a)
+                    .partial_cmp(&belief(b))
+                    .unwrap_or(std::cmp::Ordering::Equal)
+                    .then(b.distance.total_cmp(&a.distance))
+            })
+        else {
+            return Ok(None);
+        };
+        if target.distance < self.config.arrive {
+            // Already there by the view, yet a far place looks as alike (ambiguous):
+            // homing to it would not move; a move anywhere tells more.
+            return Ok(None);
+        }
+        let target = target.node;
+        let node = graph.node(target).ok_or(GraphError::NoNode(target))?;
+        let grid = HomingGrid::for_ring(graph.ring_len());
+        let home = PreparedSnapshot::new(&node.ring, &grid, WarpModel::Exact)
+            .and_then(|p| p.search(input.ring))
+            .map_err(|e| GraphError::Inconsistent(e.to_string()))?
+            .home_direction_rad();
+        let backward = home.abs() > 0.5 * PI && rear_clear(input, self.config.ir_escape);
+        let by = if backward { home + PI } else { home };
+        Ok(Some(Leg::Turn {
+            heading_rad: vg_vision::wrap_pi(input.odometry_heading_rad + by),
+            toward: Toward {
+                node: Some(target),
+                backward,
+            },
+        }))
     }
 
     /// The motion update: a move of t_d / 2 keeps the robot at its node or carries it
@@ -530,13 +635,18 @@ mod tests {
         ));
     }
 
-    /// Steps `filter` on an ideal body: the view is `view(odometry)` (the distance
-    /// driven straight so far); returns the decision and the straight moves made.
-    fn localise(g: &ViewGraph, c: &LearnerConfig, view: impl Fn(f64) -> Vec<f32>) -> (Place, u32) {
+    /// Steps `filter` on an ideal body: the view is `view(driven)` (the distance driven
+    /// straight so far, forwards or backwards); returns the decision, the straight moves
+    /// made and the distance driven.
+    fn localise(
+        g: &ViewGraph,
+        c: &LearnerConfig,
+        view: impl Fn(f64) -> Vec<f32>,
+    ) -> (Place, u32, f64) {
         let mut filter = Localizer::new(g, c.clone());
-        let (mut odometry, mut heading, mut ahead) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut odometry, mut heading, mut driven) = (0.0f64, 0.0f64, 0.0f64);
         for k in 0..100_000 {
-            let ring = view(ahead);
+            let ring = view(driven);
             let input = Input {
                 t_s: k as f64 * 0.1,
                 ring: &ring,
@@ -547,10 +657,10 @@ mod tests {
                 odometry_heading_rad: heading,
             };
             match filter.step(g, &input).expect("step") {
-                LocalizeStep::Decided(p) => return (p, filter.moves()),
+                LocalizeStep::Decided(p) => return (p, filter.moves(), driven),
                 LocalizeStep::Drive(l, r) => {
                     odometry += 0.05 * (l + r);
-                    ahead += 0.05 * (l + r).max(0.0);
+                    driven += 0.05 * (l + r).abs();
                     heading += 0.1 * (r - l) / c.wheel_base_m;
                 }
             }
@@ -567,8 +677,8 @@ mod tests {
         let g = chain(&snaps);
         let c = config(0.3);
         let half = 0.5 * c.t_d_m;
-        let (place, moves) = localise(&g, &c, |ahead| {
-            if ahead >= half - 1e-9 {
+        let (place, moves, _) = localise(&g, &c, |driven| {
+            if driven >= half - 1e-9 {
                 snaps[1].clone()
             } else {
                 snaps[0].clone()
@@ -577,8 +687,8 @@ mod tests {
         assert_eq!(place, Place::At(1));
         assert_eq!(moves, 1);
         // Seeing node 6's snapshot instead, the start was node 7.
-        let (place, _) = localise(&g, &c, |ahead| {
-            if ahead >= half - 1e-9 {
+        let (place, _, _) = localise(&g, &c, |driven| {
+            if driven >= half - 1e-9 {
                 snaps[6].clone()
             } else {
                 snaps[0].clone()
@@ -588,13 +698,51 @@ mod tests {
     }
 
     #[test]
+    fn a_start_near_a_node_homes_to_it_and_decides_once_the_view_is_there() {
+        let snaps: Vec<Vec<f32>> = (0..6).map(ring).collect();
+        let g = chain(&snaps);
+        let min = (0..6)
+            .flat_map(|a| ((a + 1)..6).map(move |b| (a, b)))
+            .map(|(a, b)| distance(&snaps[a], &snaps[b]))
+            .fold(f32::INFINITY, f32::min);
+        let c = config(0.5 * min);
+        // Part of the way from snapshot 3 towards 4: near 3, not at it.
+        let step: Vec<f32> = snaps[3].iter().zip(&snaps[4]).map(|(a, b)| b - a).collect();
+        let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
+        let between: Vec<f32> = snaps[3]
+            .iter()
+            .zip(&step)
+            .map(|(a, e)| a + 0.7 * c.close * e / norm)
+            .collect();
+        assert_eq!(
+            recognise(&g, &between, &c).expect("view").place,
+            Place::Near(3)
+        );
+        // One view no longer settles a place it is only near: the robot homes to it,
+        // and the move ends as soon as the view is within arrival of its snapshot.
+        let reach = 0.2 * c.t_d_m;
+        let (place, moves, driven) = localise(&g, &c, |driven| {
+            if driven >= reach {
+                vg_vision::view::rotate(&snaps[3], 3)
+            } else {
+                between.clone()
+            }
+        });
+        assert_eq!((place, moves), (Place::At(3), 1));
+        assert!(driven < 0.5 * c.t_d_m, "drove {driven} m");
+        // A view that stays near, after a move as before: the belief holds on node 3.
+        let (place, moves, _) = localise(&g, &c, |_| between.clone());
+        assert_eq!((place, moves), (Place::Near(3), 1));
+    }
+
+    #[test]
     fn views_that_never_settle_end_as_not_recognised_after_three_moves() {
         let mut snaps: Vec<Vec<f32>> = (0..8).map(ring).collect();
         snaps[7] = snaps[0].clone();
         let g = chain(&snaps);
         let c = config(0.3);
         // The view never changes: the belief stays split between both ends.
-        let (place, moves) = localise(&g, &c, |_| snaps[0].clone());
+        let (place, moves, _) = localise(&g, &c, |_| snaps[0].clone());
         assert_eq!(moves, MAX_MOVES);
         assert!(
             matches!(place, Place::At(0 | 7) | Place::NotRecognised),
@@ -603,7 +751,7 @@ mod tests {
         // A view like no snapshot: nothing to settle on.
         let far = vec![0.0f32; 16];
         assert!(snaps.iter().all(|s| distance(&far, s) >= c.close));
-        let (place, moves) = localise(&g, &c, |_| far.clone());
+        let (place, moves, _) = localise(&g, &c, |_| far.clone());
         assert_eq!((place, moves), (Place::NotRecognised, MAX_MOVES));
     }
 }
