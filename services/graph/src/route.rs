@@ -9,7 +9,9 @@
 //!
 //! A route can also start from wherever the robot stands ([`Route::goto`]): the
 //! [`crate::place::Localizer`] finds the start node from the view (homing to it first
-//! when the view is only near it), then the route plans. While a hop is under way, a
+//! when the view is only near it), then the route plans; a localisation that
+//! recognises nothing starts again from where its moves ended, up to
+//! [`LOCALIZE_TRIES`] in a row. While a hop is under way, a
 //! view that fits neither end of the hop's link — at once after a jump of the view from
 //! one frame to the next, or for [`MISFIT_FRAMES`] frames in a row — means the robot is
 //! no longer where the route thinks (it was carried off, or slid): the route
@@ -69,6 +71,9 @@ const FIT_RATIO: f32 = 1.5;
 const JUMP_RATIO: f32 = 1.0;
 /// Re-localisations a route makes at most.
 const MAX_RELOCALISATIONS: u32 = 3;
+/// Localisations in a row that recognise nothing before the route gives up: each starts
+/// afresh from where the last one's moves ended, with other views.
+pub const LOCALIZE_TRIES: u32 = 3;
 
 #[derive(Debug, Clone)]
 struct Leg {
@@ -122,6 +127,8 @@ pub struct Route {
     start: Option<u64>,
     located: Option<u64>,
     misfits: u32,
+    /// Localisations in a row that recognised nothing.
+    unrecognised: u32,
     last_ring: Option<Vec<f32>>,
     relocalised: u32,
     localize_frames: u32,
@@ -192,6 +199,7 @@ impl Route {
             start: Some(at),
             located: Some(at),
             misfits: 0,
+            unrecognised: 0,
             last_ring: None,
             relocalised: 0,
             localize_frames: 0,
@@ -357,6 +365,13 @@ impl Route {
                     LocalizeStep::Decided(place) => {
                         self.localize_frames = frames;
                         self.misfits = 0;
+                        // The views of the localisation's moves were not compared: the
+                        // next hop's first view must not count as a jump from the last
+                        // one before it.
+                        self.last_ring = None;
+                        if matches!(place, Place::At(_) | Place::Near(_)) {
+                            self.unrecognised = 0;
+                        }
                         match place {
                             Place::At(k) => {
                                 self.at = k;
@@ -368,6 +383,18 @@ impl Route {
                                 self.located = Some(k);
                                 self.start.get_or_insert(k);
                                 self.try_candidate(graph, vec![k], 0)?
+                            }
+                            Place::Ambiguous | Place::NotRecognised
+                                if self.unrecognised + 1 < LOCALIZE_TRIES =>
+                            {
+                                self.unrecognised += 1;
+                                let filter = Box::new(Localizer::new(graph, self.config.clone()));
+                                let next = State::Localize {
+                                    filter,
+                                    started_s: f64::NAN,
+                                    frames,
+                                };
+                                (next, still(None, None))
                             }
                             Place::Ambiguous | Place::NotRecognised => {
                                 self.finish(RouteEnd::NotRecognised)
@@ -742,18 +769,30 @@ mod tests {
         let step = route.step(&g, &input(0, &here)).expect("step");
         assert_eq!(route.start(), Some(2));
         assert_eq!(home_goal(&step), Some(3));
-        // A view like no snapshot: not recognised, after the filter's moves.
-        let mut route = Route::goto(&g, 5, config).expect("route");
+        // A view like no snapshot: not recognised, after the moves of LOCALIZE_TRIES
+        // localisations, each as long as one on its own.
         let far = vec![0.0f32; 16];
+        let mut filter = Localizer::new(&g, config.clone());
+        let one = (0..20_000)
+            .position(|k| {
+                let step = filter.step(&g, &input(k, &far)).expect("step");
+                step == LocalizeStep::Decided(Place::NotRecognised)
+            })
+            .expect("decided")
+            + 1;
+        let mut route = Route::goto(&g, 5, config.clone()).expect("route");
         let mut end = None;
         for k in 0..20_000 {
             let step = route.step(&g, &input(k, &far)).expect("step");
             if let Some(e) = step.end {
-                end = Some(e);
+                end = Some((e, k + 1));
                 break;
             }
         }
-        assert_eq!(end, Some(RouteEnd::NotRecognised));
+        assert_eq!(
+            end,
+            Some((RouteEnd::NotRecognised, LOCALIZE_TRIES as usize * one))
+        );
         assert_eq!(route.start(), None);
         assert!(
             Route::goto(
