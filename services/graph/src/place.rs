@@ -573,23 +573,17 @@ mod tests {
         vg_vision::view::aligned_distance(a, b).expect("pair").0
     }
 
-    #[test]
-    fn at_near_and_not_recognised_follow_the_arrival_and_close_distances() {
+    /// Six snapshots in a chain, with close at half the smallest distance between two
+    /// of them (a view can be close to one snapshot at most), and a view moved from
+    /// snapshot 3 towards 4 by 0.7 × close: beyond arrival, still close.
+    fn six_and_a_view_near_3() -> (Vec<Vec<f32>>, ViewGraph, LearnerConfig, Vec<f32>) {
         let snaps: Vec<Vec<f32>> = (0..6).map(ring).collect();
         let g = chain(&snaps);
-        // Close is half the smallest distance between two snapshots: a view can be close
-        // to one snapshot at most.
         let min = (0..6)
             .flat_map(|a| ((a + 1)..6).map(move |b| (a, b)))
             .map(|(a, b)| distance(&snaps[a], &snaps[b]))
             .fold(f32::INFINITY, f32::min);
         let c = config(0.5 * min);
-        let turned = vg_vision::view::rotate(&snaps[3], 5);
-        assert_eq!(
-            recognise(&g, &turned, &c).expect("view").place,
-            Place::At(3)
-        );
-        // Moved part of the way from snapshot 3 towards 4: beyond arrival, still close.
         let step: Vec<f32> = snaps[3].iter().zip(&snaps[4]).map(|(a, b)| b - a).collect();
         let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
         let between: Vec<f32> = snaps[3]
@@ -597,6 +591,18 @@ mod tests {
             .zip(&step)
             .map(|(a, e)| a + 0.7 * c.close * e / norm)
             .collect();
+        (snaps, g, c, between)
+    }
+
+    #[test]
+    fn at_near_and_not_recognised_follow_the_arrival_and_close_distances() {
+        let (snaps, g, c, between) = six_and_a_view_near_3();
+        let turned = vg_vision::view::rotate(&snaps[3], 5);
+        assert_eq!(
+            recognise(&g, &turned, &c).expect("view").place,
+            Place::At(3)
+        );
+        // Moved part of the way from snapshot 3 towards 4: beyond arrival, still close.
         let d = distance(&between, &snaps[3]);
         assert!(
             d > c.arrive && d < c.close,
@@ -699,21 +705,8 @@ mod tests {
 
     #[test]
     fn a_start_near_a_node_homes_to_it_and_decides_once_the_view_is_there() {
-        let snaps: Vec<Vec<f32>> = (0..6).map(ring).collect();
-        let g = chain(&snaps);
-        let min = (0..6)
-            .flat_map(|a| ((a + 1)..6).map(move |b| (a, b)))
-            .map(|(a, b)| distance(&snaps[a], &snaps[b]))
-            .fold(f32::INFINITY, f32::min);
-        let c = config(0.5 * min);
         // Part of the way from snapshot 3 towards 4: near 3, not at it.
-        let step: Vec<f32> = snaps[3].iter().zip(&snaps[4]).map(|(a, b)| b - a).collect();
-        let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
-        let between: Vec<f32> = snaps[3]
-            .iter()
-            .zip(&step)
-            .map(|(a, e)| a + 0.7 * c.close * e / norm)
-            .collect();
+        let (snaps, g, c, between) = six_and_a_view_near_3();
         assert_eq!(
             recognise(&g, &between, &c).expect("view").place,
             Place::Near(3)
