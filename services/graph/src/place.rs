@@ -237,6 +237,15 @@ impl Toward {
         node: None,
         backward: false,
     };
+
+    /// Both wheels' speed on the move: the cruise speed, backwards or forwards.
+    fn speed(self, cruise_mps: f64) -> f64 {
+        if self.backward {
+            -cruise_mps
+        } else {
+            cruise_mps
+        }
+    }
 }
 
 /// The discrete Bayes filter over the graph's nodes, as a step function that also drives
@@ -333,7 +342,7 @@ impl Localizer {
                 // the turn is dead time in which no view is weighed.
                 let turn = 2.0 * cruise / self.config.wheel_base_m;
                 if remaining.abs() <= 0.5 * turn * dt.max(1e-3) {
-                    let v = if toward.backward { -cruise } else { cruise };
+                    let v = toward.speed(cruise);
                     (LocalizeStep::Drive(v, v), self.straight(input, toward))
                 } else {
                     let half = 0.5 * self.config.wheel_base_m * turn * remaining.signum();
@@ -368,7 +377,7 @@ impl Localizer {
                 {
                     (LocalizeStep::Drive(0.0, 0.0), Leg::Look)
                 } else {
-                    let v = if toward.backward { -cruise } else { cruise };
+                    let v = toward.speed(cruise);
                     (LocalizeStep::Drive(v, v), self.leg)
                 }
             }
