@@ -54,6 +54,22 @@ pub struct KidnapResult {
     /// was at before the teleport would have counted as a correct re-localisation
     /// (a route that never re-localises scores this).
     pub unmoved_rate: f64,
+    /// The teleports that did not re-localise in time, by cause.
+    pub failures: KidnapFailures,
+}
+
+/// Why a teleport did not count as re-localised: each failed teleport counts once, under
+/// the first of these that applies.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct KidnapFailures {
+    /// The route never noticed it had been carried off.
+    pub unnoticed: usize,
+    /// It noticed, but no localisation settled on a node.
+    pub unsettled: usize,
+    /// It settled on a node that is not a correct one.
+    pub wrong: usize,
+    /// It settled on a correct node, after more than [`RELOCALISE_WITHIN_FRAMES`] frames.
+    pub late: usize,
 }
 
 /// Runs `trials` kidnappings on the graph in `dir`.
@@ -76,6 +92,7 @@ pub fn run_on(
     let (t_d_m, mut robot, mut machine) = trial_rig(info, world, graph, seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6b1d_0a90);
     let (mut relocalised, mut noticed, mut arrived, mut unmoved) = (0, 0, 0, 0);
+    let mut failures = KidnapFailures::default();
     let mut frames_taken = Vec::new();
     let pairs = trial_pairs(graph, trials, seed)?;
     for (id, (a, b)) in pairs.into_iter().enumerate() {
@@ -119,13 +136,18 @@ pub fn run_on(
         if report.relocalised > 0 {
             noticed += 1;
         }
-        if let Some((k, frames, at)) = decided
-            && recognised_correctly(graph, k, at, t_d_m)
-        {
-            frames_taken.push(frames as f64);
-            if frames <= RELOCALISE_WITHIN_FRAMES {
-                relocalised += 1;
+        match decided {
+            Some((k, frames, at)) if recognised_correctly(graph, k, at, t_d_m) => {
+                frames_taken.push(frames as f64);
+                if frames <= RELOCALISE_WITHIN_FRAMES {
+                    relocalised += 1;
+                } else {
+                    failures.late += 1;
+                }
             }
+            Some(_) => failures.wrong += 1,
+            None if report.relocalised > 0 => failures.unsettled += 1,
+            None => failures.unnoticed += 1,
         }
         let end = RouteEnd::from_state(report.state);
         if end == Some(RouteEnd::Arrived)
@@ -151,6 +173,7 @@ pub fn run_on(
         noticed_rate: share(noticed),
         arrived_rate: share(arrived),
         unmoved_rate: share(unmoved),
+        failures,
     })
 }
 

@@ -148,7 +148,7 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
             let r = vg_eval::kidnap::run(&dir, trials, seed)?;
             report(json, &r, |r| {
                 format!(
-                    "kidnapping: re-localised within {} frames {:.1}% of {} teleports (median {} frames), noticed {:.1}%, goal still reached {:.1}%; a route that never re-localises: {:.1}%",
+                    "kidnapping: re-localised within {} frames {:.1}% of {} teleports (median {} frames), noticed {:.1}%, goal still reached {:.1}%; a route that never re-localises: {:.1}%; failed: {} unnoticed, {} unsettled, {} wrong, {} late",
                     vg_eval::kidnap::RELOCALISE_WITHIN_FRAMES,
                     100.0 * r.relocalised_rate,
                     r.trials,
@@ -156,7 +156,11 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
                         .map_or("–".to_string(), |m| format!("{m:.0}")),
                     100.0 * r.noticed_rate,
                     100.0 * r.arrived_rate,
-                    100.0 * r.unmoved_rate
+                    100.0 * r.unmoved_rate,
+                    r.failures.unnoticed,
+                    r.failures.unsettled,
+                    r.failures.wrong,
+                    r.failures.late
                 )
             })?;
             Ok(())
