@@ -54,6 +54,10 @@ pub struct LearnerConfig {
     pub wheel_base_m: f64,
     /// Turning rate on the spot, rad/s.
     pub turn_rad_s: f64,
+    /// Wheel speed of place recognition's moves and turns, m/s: faster than cruising,
+    /// as a turn weighs no view and a move only watches for a snapshot's arrival
+    /// distance (at 10 Hz, a view every centimetre).
+    pub localise_mps: f64,
     /// No snapshots while any IR reading is at or above this.
     pub ir_near: u16,
     /// Back off and turn away at or above this (or on any bumper).
@@ -84,6 +88,7 @@ impl LearnerConfig {
             cruise_mps: 0.05,
             wheel_base_m: WHEEL_BASE_M,
             turn_rad_s: 1.2,
+            localise_mps: 0.1,
             ir_near: 60,
             ir_escape: 250,
             backup_s: 0.6,

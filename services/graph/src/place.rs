@@ -17,6 +17,8 @@
 //! t_d / 2, each towards the close snapshot the belief favours, in the direction
 //! warping homes to it (turning on the spot first tells nothing: the distances are
 //! rotation-aligned), and ends a move as soon as a view on the way reaches a snapshot.
+//! Turns and moves run at the configuration's `localise_mps` (twice the cruise speed by
+//! default): a turn weighs no view, and a move only watches for an arrival.
 //! The belief is the standard one of topological localisation, a discrete Bayes filter
 //! over the nodes: each view weighs every node by how well its snapshot matches, and
 //! after a move it spreads along the graph's links, as a move of that length can carry
@@ -62,6 +64,8 @@ const RHO_STEPS: usize = 41;
 const RHO_MAX: f64 = 0.4;
 /// Straight moves the filter makes at most before it decides.
 pub const MAX_MOVES: u32 = 3;
+/// A turn before a move ends within this of its heading, rad (3°).
+const TURN_DONE_RAD: f64 = 0.05;
 
 /// Where the robot is, as far as its view says.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -238,13 +242,9 @@ impl Toward {
         backward: false,
     };
 
-    /// Both wheels' speed on the move: the cruise speed, backwards or forwards.
-    fn speed(self, cruise_mps: f64) -> f64 {
-        if self.backward {
-            -cruise_mps
-        } else {
-            cruise_mps
-        }
+    /// Both wheels' speed on the move: `mps`, backwards or forwards.
+    fn speed(self, mps: f64) -> f64 {
+        if self.backward { -mps } else { mps }
     }
 }
 
@@ -296,6 +296,7 @@ impl Localizer {
         let dt = self.prev_t.map_or(0.0, |p| (input.t_s - p).max(0.0));
         self.prev_t = Some(input.t_s);
         let cruise = self.config.cruise_mps;
+        let fast = self.config.localise_mps;
         let (step, leg) = match self.leg {
             Leg::Look => {
                 let recognition = recognise(graph, input.ring, &self.config)?;
@@ -328,7 +329,7 @@ impl Localizer {
                         (LocalizeStep::Drive(0.0, 0.0), leg)
                     }
                     None => (
-                        LocalizeStep::Drive(cruise, cruise),
+                        LocalizeStep::Drive(fast, fast),
                         self.straight(input, Toward::AHEAD),
                     ),
                 }
@@ -338,13 +339,15 @@ impl Localizer {
                 toward,
             } => {
                 let remaining = vg_vision::wrap_pi(heading_rad - input.odometry_heading_rad);
-                // On the spot with the wheels at the cruise speed, as the moves drive:
-                // the turn is dead time in which no view is weighed.
-                let turn = 2.0 * cruise / self.config.wheel_base_m;
-                if remaining.abs() <= 0.5 * turn * dt.max(1e-3) {
-                    let v = toward.speed(cruise);
+                // On the spot with the wheels at the moves' speed: the turn is dead
+                // time in which no view is weighed. The last frame turns only what is
+                // left, assuming the next frame comes as long after this one.
+                if remaining.abs() <= TURN_DONE_RAD {
+                    let v = toward.speed(fast);
                     (LocalizeStep::Drive(v, v), self.straight(input, toward))
                 } else {
+                    let turn =
+                        (2.0 * fast / self.config.wheel_base_m).min(remaining.abs() / dt.max(1e-3));
                     let half = 0.5 * self.config.wheel_base_m * turn * remaining.signum();
                     (LocalizeStep::Drive(-half, half), self.leg)
                 }
@@ -377,7 +380,7 @@ impl Localizer {
                 {
                     (LocalizeStep::Drive(0.0, 0.0), Leg::Look)
                 } else {
-                    let v = toward.speed(cruise);
+                    let v = toward.speed(fast);
                     (LocalizeStep::Drive(v, v), self.leg)
                 }
             }
@@ -399,7 +402,7 @@ impl Localizer {
         let length = 0.5 * self.config.t_d_m;
         Leg::Straight {
             from_m: input.odometry_m,
-            until_s: input.t_s + 3.0 * length / self.config.cruise_mps + 5.0,
+            until_s: input.t_s + 3.0 * length / self.config.localise_mps.max(1e-3) + 5.0,
             toward,
         }
     }

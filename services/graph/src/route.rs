@@ -789,9 +789,14 @@ mod tests {
                 break;
             }
         }
-        assert_eq!(
-            end,
-            Some((RouteEnd::NotRecognised, LOCALIZE_TRIES as usize * one))
+        // Each try ends its moves by time (the odometry here never moves), and 1/30 s
+        // steps are not exact in binary: a try started later may end a frame apart.
+        let (end, frames) = end.expect("ended");
+        assert_eq!(end, RouteEnd::NotRecognised);
+        let tries = LOCALIZE_TRIES as usize;
+        assert!(
+            frames.abs_diff(tries * one) <= tries,
+            "{frames} frames, one localisation {one}"
         );
         assert_eq!(route.start(), None);
         assert!(
