@@ -12,10 +12,11 @@
 //! when the view is only near it), then the route plans; a localisation that
 //! recognises nothing starts again from where its moves ended, up to
 //! [`LOCALIZE_TRIES`] in a row. While a hop is under way, a
-//! view that fits neither end of the hop's link — at once after a jump of the view from
-//! one frame to the next, or for [`MISFIT_FRAMES`] frames in a row — means the robot is
-//! no longer where the route thinks (it was carried off, or slid): the route
-//! re-localises and plans again from the place it finds.
+//! jump of the view from one frame to the next (whatever it jumps to: a place carried
+//! to can look like an end of the hop), or a view that fits neither end of the hop's
+//! link for [`MISFIT_FRAMES`] frames in a row, means the robot is no longer where the
+//! route thinks (it was carried off, or slid): the route re-localises and plans again
+//! from the place it finds.
 
 use std::collections::BTreeSet;
 
@@ -472,9 +473,10 @@ impl Route {
         Ok(out)
     }
 
-    /// Whether this frame's view fits neither end of the hop from `path[index − 1]` to
-    /// `path[index]`: right after a jump of the view, or for the [`MISFIT_FRAMES`]-th
-    /// frame in a row.
+    /// Whether the robot is no longer on the hop from `path[index − 1]` to
+    /// `path[index]`: the view jumped from the last frame's (even to one that fits an
+    /// end: carried to a place that looks like it), or fits neither end for the
+    /// [`MISFIT_FRAMES`]-th frame in a row.
     fn misfit(
         &mut self,
         graph: &ViewGraph,
@@ -491,16 +493,14 @@ impl Route {
             Some(last) => distance(&last, input.ring)? > JUMP_RATIO * self.config.close,
             None => false,
         };
-        // After a jump the view must fit an end as the classifier judges it; drifting
-        // off, it has a margin and some frames.
-        let limit = if jumped { 1.0 } else { FIT_RATIO } * self.config.close;
+        let limit = FIT_RATIO * self.config.close;
         let mut fits = false;
         for id in [path[index.saturating_sub(1)], path[index]] {
             let node = graph.node(id).ok_or(GraphError::NoNode(id))?;
             fits |= distance(&node.ring, input.ring)? < limit;
         }
         self.misfits = if fits { 0 } else { self.misfits + 1 };
-        Ok(self.misfits >= MISFIT_FRAMES || (jumped && !fits))
+        Ok(self.misfits >= MISFIT_FRAMES || jumped)
     }
 
     /// Steps the leg's homing run; `None` once its time (the configuration's homing
@@ -705,6 +705,25 @@ mod tests {
         );
         assert_eq!(home_goal(&step), Some(4));
         assert_eq!(route.start(), Some(0), "the start stays the start");
+    }
+
+    #[test]
+    fn a_jump_to_a_view_that_fits_the_hop_still_relocalises() {
+        let (g, config) = chain();
+        let mut route = Route::navigate(&g, 0, 5, config).expect("route");
+        let start = ring(0);
+        for k in 0..5 {
+            route.step(&g, &input(k, &start)).expect("step");
+        }
+        // Carried to a place that looks like the hop's end, node 1: the view fits it,
+        // but no frame of driving changes the view that much.
+        let look_alike = vg_vision::view::rotate(&ring(1), 3);
+        let step = route.step(&g, &input(5, &look_alike)).expect("step");
+        assert_eq!(step.goal, Some(GoalOut::Cancel));
+        assert_eq!((route.relocalised(), route.located()), (1, None));
+        let step = route.step(&g, &input(6, &look_alike)).expect("step");
+        assert_eq!(route.located(), Some(1));
+        assert_eq!(home_goal(&step), Some(2));
     }
 
     #[test]
