@@ -176,10 +176,15 @@ impl ArrivalSpin {
             }
             std::thread::sleep(start.saturating_duration_since(Instant::now()));
         }
-        let began = Instant::now();
+        // The spin's cost is the CPU time it takes, by the thread's own clock: a turn
+        // that yields the core, or a spinner preempted on a loaded machine, costs
+        // nothing, and wall time would count it.
+        let began = vg_interfaces::time::thread_cpu_ns();
+        let spent =
+            || Duration::from_nanos(vg_interfaces::time::thread_cpu_ns().saturating_sub(began));
         while Instant::now() < end {
             if ready() {
-                self.spun += began.elapsed();
+                self.spun += spent();
                 self.caught += 1;
                 return Ok(true);
             }
@@ -188,12 +193,12 @@ impl ArrivalSpin {
             // delay the very sample it waits for.
             let _ = nix::sched::sched_yield();
         }
-        self.spun += began.elapsed();
+        self.spun += spent();
         self.missed += 1;
         wait(waitset)
     }
 
-    /// Time spent spinning so far.
+    /// CPU time spent spinning so far (the thread's CPU clock).
     pub fn spun(&self) -> Duration {
         self.spun
     }
