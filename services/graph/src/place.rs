@@ -23,7 +23,9 @@
 //! over the nodes: each view weighs every node by how well its snapshot matches, and
 //! after a move it spreads along the graph's links, as a move of that length can carry
 //! the robot to a neighbouring node. After a move the filter decides once one node
-//! holds [`DECIDE_BELIEF`] of the belief, or after the last move.
+//! holds [`DECIDE_BELIEF`] of the belief; after the last move without that, the place
+//! is not recognised (a caller may start again from where the moves ended). A move that
+//! ends at an obstacle makes the next move anywhere turn away from it first.
 //!
 //! ```
 //! use vg_graph::place::{Place, recognise};
@@ -259,6 +261,8 @@ pub struct Localizer {
     rng: ChaCha8Rng,
     prev_t: Option<f64>,
     looked: bool,
+    /// The last move ended at an obstacle: the next move anywhere turns away first.
+    bumped: bool,
 }
 
 impl Localizer {
@@ -274,6 +278,7 @@ impl Localizer {
             leg: Leg::Look,
             prev_t: None,
             looked: false,
+            bumped: false,
         }
     }
 
@@ -315,12 +320,14 @@ impl Localizer {
                     return Ok(LocalizeStep::Decided(place));
                 }
                 self.moves += 1;
+                let bumped = std::mem::take(&mut self.bumped);
                 match self.approach(graph, input, &recognition)? {
                     Some(leg) => (LocalizeStep::Drive(0.0, 0.0), leg),
                     // Nothing close: straight ahead (the heading is as good as any,
-                    // and turning costs time), unless something is in the way: then
-                    // a turn away first.
-                    None if blocked_ahead(input, self.config.ir_escape) => {
+                    // and turning costs time), unless something is in the way or the
+                    // last move ended at it (straight ahead would drive back into it):
+                    // then a turn away first.
+                    None if bumped || blocked_ahead(input, self.config.ir_escape) => {
                         let by = self.rng.random_range(0.5 * PI..1.5 * PI);
                         let leg = Leg::Turn {
                             heading_rad: vg_vision::wrap_pi(input.odometry_heading_rad + by),
@@ -386,6 +393,7 @@ impl Localizer {
             }
             Leg::Backup { until_s } => {
                 if input.t_s >= until_s {
+                    self.bumped = true;
                     // Stopped short by an obstacle: look here, having moved less.
                     (LocalizeStep::Drive(0.0, 0.0), Leg::Look)
                 } else {
@@ -509,10 +517,10 @@ impl Localizer {
         Ok(())
     }
 
-    /// The decision after a look, once one node holds [`DECIDE_BELIEF`] of the belief
-    /// (or the moves are used up): the filter has found the region; of this view's
-    /// close snapshots within [`NEIGHBOURHOOD_HOPS`] links of the believed node, the
-    /// one the warping search puts nearest is the place. None close there: look again
+    /// The decision after a look, once one node holds [`DECIDE_BELIEF`] of the belief:
+    /// the filter has found the region; of this view's close snapshots within
+    /// [`NEIGHBOURHOOD_HOPS`] links of the believed node, the one the warping search
+    /// puts nearest is the place. None close there, or no node that sure: look again
     /// after another move, or, with the moves used up, not recognised.
     fn decision(
         &self,
@@ -529,8 +537,11 @@ impl Localizer {
             return Ok(Some(Place::NotRecognised));
         };
         let last = self.moves >= MAX_MOVES;
-        if b < DECIDE_BELIEF && !last {
-            return Ok(None);
+        if b < DECIDE_BELIEF && (!last || recognition.place == Place::Ambiguous) {
+            // After the last move, with no node that sure, the view's close snapshots
+            // name the place unless they are of places far apart: then a guess would
+            // name a wrong node more often than a right one, so none.
+            return Ok(last.then_some(Place::NotRecognised));
         }
         let hops = graph.hops_from(best as u64);
         let region: Vec<u64> = recognition
@@ -746,17 +757,49 @@ mod tests {
         snaps[7] = snaps[0].clone();
         let g = chain(&snaps);
         let c = config(0.3);
-        // The view never changes: the belief stays split between both ends.
+        // The view never changes: the belief stays split between both ends, and a
+        // split belief names neither.
         let (place, moves, _) = localise(&g, &c, |_| snaps[0].clone());
-        assert_eq!(moves, MAX_MOVES);
-        assert!(
-            matches!(place, Place::At(0 | 7) | Place::NotRecognised),
-            "{place:?}"
-        );
+        assert_eq!((place, moves), (Place::NotRecognised, MAX_MOVES));
         // A view like no snapshot: nothing to settle on.
         let far = vec![0.0f32; 16];
         assert!(snaps.iter().all(|s| distance(&far, s) >= c.close));
         let (place, moves, _) = localise(&g, &c, |_| far.clone());
         assert_eq!((place, moves), (Place::NotRecognised, MAX_MOVES));
+    }
+
+    #[test]
+    fn a_move_stopped_by_an_obstacle_turns_away_before_the_next() {
+        let g = chain(&(0..4).map(ring).collect::<Vec<_>>());
+        let c = config(0.3);
+        let far = vec![0.0f32; 16];
+        let mut filter = Localizer::new(&g, c.clone());
+        let mut commands = Vec::new();
+        for k in 0..40 {
+            // The front bumper touches on the move's first frame of driving.
+            let bumpers = if k == 1 { 0b0000_0001 } else { 0 };
+            let input = Input {
+                t_s: k as f64 * 0.1,
+                ring: &far,
+                vector: None,
+                bumpers,
+                ir: [0; 8],
+                odometry_m: 0.0,
+                odometry_heading_rad: 0.0,
+            };
+            match filter.step(&g, &input).expect("step") {
+                LocalizeStep::Drive(l, r) => commands.push((l, r)),
+                LocalizeStep::Decided(p) => panic!("decided {p:?} at frame {k}"),
+            }
+        }
+        assert!(commands[0].0 > 0.0, "the first move goes straight ahead");
+        assert!(commands[1].0 < 0.0 && commands[1].1 < 0.0, "then backs off");
+        // After the backing off and a look, the next motion is a turn on the spot.
+        let next = commands[2..]
+            .iter()
+            .skip_while(|&&(l, r)| l < 0.0 && r < 0.0)
+            .find(|&&(l, r)| l != 0.0 || r != 0.0)
+            .expect("moves again");
+        assert!(next.0 == -next.1 && next.0 != 0.0, "{next:?}: {commands:?}");
     }
 }

@@ -389,7 +389,15 @@ impl Route {
                                 if self.unrecognised + 1 < LOCALIZE_TRIES =>
                             {
                                 self.unrecognised += 1;
-                                let filter = Box::new(Localizer::new(graph, self.config.clone()));
+                                // Other random turns than the last try's.
+                                let config = LearnerConfig {
+                                    seed: self
+                                        .config
+                                        .seed
+                                        .wrapping_add(u64::from(self.unrecognised)),
+                                    ..self.config.clone()
+                                };
+                                let filter = Box::new(Localizer::new(graph, config));
                                 let next = State::Localize {
                                     filter,
                                     started_s: f64::NAN,
