@@ -23,9 +23,10 @@
 //! over the nodes: each view weighs every node by how well its snapshot matches, and
 //! after a move it spreads along the graph's links, as a move of that length can carry
 //! the robot to a neighbouring node. After a move the filter decides once one node
-//! holds [`DECIDE_BELIEF`] of the belief; after the last move without that, the place
-//! is not recognised (a caller may start again from where the moves ended). A move that
-//! ends at an obstacle makes the next move anywhere turn away from it first.
+//! holds [`DECIDE_BELIEF`] of the belief, or after the last move — then, should the
+//! view still be ambiguous, the place is not recognised rather than guessed (a caller
+//! may start again from where the moves ended). A move that ends at an obstacle makes
+//! the next move anywhere turn away from it first.
 //!
 //! ```
 //! use vg_graph::place::{Place, recognise};
@@ -517,11 +518,12 @@ impl Localizer {
         Ok(())
     }
 
-    /// The decision after a look, once one node holds [`DECIDE_BELIEF`] of the belief:
-    /// the filter has found the region; of this view's close snapshots within
-    /// [`NEIGHBOURHOOD_HOPS`] links of the believed node, the one the warping search
-    /// puts nearest is the place. None close there, or no node that sure: look again
-    /// after another move, or, with the moves used up, not recognised.
+    /// The decision after a look, once one node holds [`DECIDE_BELIEF`] of the belief
+    /// (or the moves are used up and the view is not ambiguous): the filter has found
+    /// the region; of this view's close snapshots within [`NEIGHBOURHOOD_HOPS`] links of
+    /// the believed node, the one the warping search puts nearest is the place. None
+    /// close there, or no decision yet: look again after another move, or, with the
+    /// moves used up, not recognised.
     fn decision(
         &self,
         graph: &ViewGraph,
