@@ -103,13 +103,22 @@ enum State {
     Single {
         leg: Leg,
     },
-    /// Finding the node the robot is at from its views.
+    /// Finding the node the robot is at from its views; `frames` so far.
     Localize {
         filter: Box<Localizer>,
-        started_s: f64,
         frames: u32,
     },
     Done(RouteEnd),
+}
+
+impl State {
+    /// A fresh localisation over `graph`, `frames` already counted towards it.
+    fn localize(graph: &ViewGraph, config: LearnerConfig, frames: u32) -> State {
+        State::Localize {
+            filter: Box::new(Localizer::new(graph, config)),
+            frames,
+        }
+    }
 }
 
 /// A trial under way: see the module documentation.
@@ -173,13 +182,9 @@ impl Route {
         config: LearnerConfig,
     ) -> Result<Route, GraphError> {
         graph.node(target).ok_or(GraphError::NoNode(target))?;
-        let filter = Box::new(Localizer::new(graph, config.clone()));
+        let localize = State::localize(graph, config.clone(), 0);
         let mut route = Route::new(target, target, config, State::Plan);
-        route.state = State::Localize {
-            filter,
-            started_s: f64::NAN,
-            frames: 0,
-        };
+        route.state = localize;
         route.start = None;
         route.located = None;
         Ok(route)
@@ -333,36 +338,15 @@ impl Route {
                     self.finish(RouteEnd::Lost)
                 } else {
                     self.relocalised += 1;
-                    let filter = Box::new(Localizer::new(graph, self.config.clone()));
                     // The frames of misfit so far count towards the localisation's.
-                    let next = State::Localize {
-                        filter,
-                        started_s: f64::NAN,
-                        frames: self.misfits,
-                    };
+                    let next = State::localize(graph, self.config.clone(), self.misfits);
                     (next, still(Some(GoalOut::Cancel), None))
                 }
             }
-            State::Localize {
-                mut filter,
-                started_s,
-                frames,
-            } => {
-                let started_s = if started_s.is_nan() {
-                    input.t_s
-                } else {
-                    started_s
-                };
+            State::Localize { mut filter, frames } => {
                 let frames = frames + 1;
                 match filter.step(graph, input)? {
-                    LocalizeStep::Drive(l, r) => (
-                        State::Localize {
-                            filter,
-                            started_s,
-                            frames,
-                        },
-                        drive(l, r),
-                    ),
+                    LocalizeStep::Drive(l, r) => (State::Localize { filter, frames }, drive(l, r)),
                     LocalizeStep::Decided(place) => {
                         self.localize_frames = frames;
                         self.misfits = 0;
@@ -397,13 +381,7 @@ impl Route {
                                         .wrapping_add(u64::from(self.unrecognised)),
                                     ..self.config.clone()
                                 };
-                                let filter = Box::new(Localizer::new(graph, config));
-                                let next = State::Localize {
-                                    filter,
-                                    started_s: f64::NAN,
-                                    frames,
-                                };
-                                (next, still(None, None))
+                                (State::localize(graph, config, frames), still(None, None))
                             }
                             Place::Ambiguous | Place::NotRecognised => {
                                 self.finish(RouteEnd::NotRecognised)
