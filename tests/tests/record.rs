@@ -58,7 +58,8 @@ fn rings(r: &Recording) -> BTreeMap<u64, Vec<u32>> {
         .collect()
 }
 
-/// Seconds recorded: 6 by default; `VG_RECORD_SECONDS=60` runs the full minute.
+/// Seconds the replay check records: 6 by default; `VG_RECORD_SECONDS=60` runs the
+/// issue's full minute (as `.ci/run` does).
 fn record_seconds() -> u64 {
     std::env::var("VG_RECORD_SECONDS")
         .ok()
@@ -361,7 +362,9 @@ for (topic, schema), n in sorted(counts.items()):
 
 #[test]
 fn every_topic_recorded_as_mcap_reads_in_the_python_reader_at_half_the_raw_size() {
-    let seconds = record_seconds();
+    // Ten seconds hold every topic's samples many times over (a chunk each second):
+    // the full minute is the replay check's, whose divergence once came at frame 1516.
+    let seconds = 10;
     let prefix = unique_prefix("rec-all");
     let dir = temp(&prefix);
     let file = dir.join("all.mcap");
