@@ -26,7 +26,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vg_interfaces::messages::{IR_BEARINGS_DEG, IR_SENSORS, WHEEL_BASE_M};
 use vg_vision::classifier::{Learned, features};
-use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, WarpTables};
+use vg_vision::homing::{HomingGrid, WarpModel};
 use vg_vision::view::aligned_distance;
 
 use crate::calibration::Calibration;
@@ -393,8 +393,6 @@ pub struct Learner {
     rng: ChaCha8Rng,
     walk: Walk,
     grid: HomingGrid,
-    /// The grid's warp geometry, shared by every snapshot the learner homes to.
-    tables: Option<std::sync::Arc<WarpTables>>,
     nav: Navigator,
 }
 
@@ -402,9 +400,6 @@ impl Learner {
     /// A learner starting from `graph` (empty, or resumed).
     pub fn new(config: LearnerConfig, graph: ViewGraph) -> Learner {
         let grid = HomingGrid::for_ring(graph.ring_len());
-        let tables = WarpTables::new(&grid, WarpModel::Exact, graph.ring_len())
-            .ok()
-            .map(std::sync::Arc::new);
         let nav = Navigator::new(config.cruise_mps, config.wheel_base_m, config.turn_rad_s);
         Learner {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
@@ -424,7 +419,6 @@ impl Learner {
                 travels_in_row: 0,
             },
             grid,
-            tables,
             nav,
         }
     }
@@ -721,13 +715,7 @@ impl Learner {
         let Some(node) = self.graph.node(id) else {
             return Ok(None);
         };
-        let prepared = match &self.tables {
-            Some(t) => PreparedSnapshot::with_tables(&node.ring, t),
-            None => PreparedSnapshot::new(&node.ring, &self.grid, WarpModel::Exact),
-        }
-        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
-        let est = prepared
-            .search(ring)
+        let est = vg_vision::homing::search_kept(&self.grid, WarpModel::Exact, &node.ring, ring)
             .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
         Ok(Some(est.home_direction_rad()))
     }

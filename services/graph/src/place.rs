@@ -48,7 +48,7 @@ use std::f64::consts::PI;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vg_vision::homing::{HomingGrid, PreparedSnapshot, WarpModel, WarpTables};
+use vg_vision::homing::{Estimate, HomingGrid, WarpModel};
 
 use crate::graph::{GraphError, ViewGraph};
 use crate::learner::{Input, LearnerConfig, blocked_ahead, learned_close, rear_clear};
@@ -65,6 +65,17 @@ pub const DECIDE_BELIEF: f64 = 0.9;
 /// The ρ grid of [`nearest_by_warping`]: steps from 0 to the largest ρ.
 const RHO_STEPS: usize = 41;
 const RHO_MAX: f64 = 0.4;
+/// The exact warping search from `current` to `snapshot` on `grid`, in buffers this
+/// thread keeps ([`vg_vision::homing::search_kept`]).
+fn warp_search(
+    grid: &HomingGrid,
+    snapshot: &[f32],
+    current: &[f32],
+) -> Result<Estimate, GraphError> {
+    vg_vision::homing::search_kept(grid, WarpModel::Exact, snapshot, current)
+        .map_err(|e| GraphError::Inconsistent(e.to_string()))
+}
+
 /// Straight moves the filter makes at most before it decides.
 pub const MAX_MOVES: u32 = 3;
 /// A turn before a move ends within this of its heading, rad (3°).
@@ -187,16 +198,10 @@ pub fn nearest_by_warping(
     }
     // Finer in ρ than homing's grid (0.05): neighbouring candidates differ by less.
     let grid = HomingGrid::with_rho(graph.ring_len(), RHO_STEPS, RHO_MAX);
-    let tables = WarpTables::new(&grid, WarpModel::Exact, graph.ring_len())
-        .map(std::sync::Arc::new)
-        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
     let mut best: Option<(f64, u64)> = None;
     for &id in close {
         let node = graph.node(id).ok_or(GraphError::NoNode(id))?;
-        let rho = PreparedSnapshot::with_tables(&node.ring, &tables)
-            .and_then(|p| p.search(ring))
-            .map_err(|e| GraphError::Inconsistent(e.to_string()))?
-            .rho;
+        let rho = warp_search(&grid, &node.ring, ring)?.rho;
         if best.is_none_or(|(r, _)| rho < r) {
             best = Some((rho, id));
         }
@@ -449,10 +454,7 @@ impl Localizer {
         let target = target.node;
         let node = graph.node(target).ok_or(GraphError::NoNode(target))?;
         let grid = HomingGrid::for_ring(graph.ring_len());
-        let home = PreparedSnapshot::new(&node.ring, &grid, WarpModel::Exact)
-            .and_then(|p| p.search(input.ring))
-            .map_err(|e| GraphError::Inconsistent(e.to_string()))?
-            .home_direction_rad();
+        let home = warp_search(&grid, &node.ring, input.ring)?.home_direction_rad();
         let backward = home.abs() > 0.5 * PI && rear_clear(input, self.config.ir_escape);
         let by = if backward { home + PI } else { home };
         Ok(Some(Leg::Turn {

@@ -781,6 +781,89 @@ impl PreparedSnapshot {
     }
 }
 
+/// Warping searches to one snapshot after another, in buffers kept from call to call:
+/// the tables of one grid, one snapshot's warped table prepared again in place for
+/// each snapshot, and the search's scratch. Each of the two tables is 0.4–0.9 MB on
+/// the grids in use; made afresh for every search, they are mapped and unmapped each
+/// time and a process's resident memory rises and falls with its searches. The same
+/// numbers as [`PreparedSnapshot::new`] and [`PreparedSnapshot::search`] give.
+#[derive(Debug, Clone)]
+pub struct WarpSearch {
+    tables: std::sync::Arc<WarpTables>,
+    prepared: Option<PreparedSnapshot>,
+    scratch: SearchScratch,
+}
+
+impl WarpSearch {
+    /// Searches on `grid` and `model` for rings of `n` samples.
+    pub fn new(grid: &HomingGrid, model: WarpModel, n: usize) -> Result<WarpSearch, HomingError> {
+        Ok(WarpSearch::with_tables(std::sync::Arc::new(
+            WarpTables::new(grid, model, n)?,
+        )))
+    }
+
+    /// Searches on tables computed before.
+    pub fn with_tables(tables: std::sync::Arc<WarpTables>) -> WarpSearch {
+        WarpSearch {
+            tables,
+            prepared: None,
+            scratch: SearchScratch::default(),
+        }
+    }
+
+    /// The tables searched on.
+    pub fn tables(&self) -> &std::sync::Arc<WarpTables> {
+        &self.tables
+    }
+
+    /// The exhaustive search from view `current` to `snapshot`.
+    pub fn search(&mut self, snapshot: &[f32], current: &[f32]) -> Result<Estimate, HomingError> {
+        let prepared = match &mut self.prepared {
+            Some(p) => {
+                p.prepare(snapshot)?;
+                p
+            }
+            None => self
+                .prepared
+                .insert(PreparedSnapshot::with_tables(snapshot, &self.tables)?),
+        };
+        prepared.search_with(current, &mut self.scratch)
+    }
+}
+
+thread_local! {
+    /// The warping searches this thread made through [`search_kept`], with their
+    /// buffers: one per grid, model and ring length.
+    static KEPT: std::cell::RefCell<Vec<WarpSearch>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The exhaustive search from view `current` to `snapshot` on `grid` and `model`, in a
+/// [`WarpSearch`] this thread keeps for them: for code that searches now and then, to
+/// one snapshot after another, and has nowhere to keep a search of its own.
+pub fn search_kept(
+    grid: &HomingGrid,
+    model: WarpModel,
+    snapshot: &[f32],
+    current: &[f32],
+) -> Result<Estimate, HomingError> {
+    let n = snapshot.len();
+    KEPT.with_borrow_mut(|kept| {
+        let found = kept.iter().position(|s| {
+            let t = s.tables();
+            t.grid() == grid && t.ring_len() == n && t.model() == model
+        });
+        let i = match found {
+            Some(i) => i,
+            None => {
+                kept.push(WarpSearch::new(grid, model, n)?);
+                kept.len() - 1
+            }
+        };
+        kept[i].search(snapshot, current)
+    })
+}
+
 /// err = t1 − 2·cross, lane by lane; returns the smallest. Eight independent minima so
 /// that the compiler can keep them in one vector register.
 fn row_errors(t1: &[f32], cross: &[f32], err: &mut [f32]) -> f32 {
@@ -1114,6 +1197,24 @@ mod tests {
         assert!(reused.prepare(&vec![f32::NAN; n]).is_err());
         assert!(reused.prepare(&vec![0.5; n - 1]).is_err());
         assert_eq!(reused.snapshot(), &before[..]);
+    }
+
+    #[test]
+    fn a_kept_warp_search_finds_what_a_fresh_snapshot_finds() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let n = 72;
+        let grid = HomingGrid::with_rho(n, 41, 0.9);
+        let mut kept = WarpSearch::new(&grid, WarpModel::Exact, n).expect("tables");
+        for _ in 0..4 {
+            let (s, c) = (random_view(&mut rng, n), random_view(&mut rng, n));
+            let fresh = PreparedSnapshot::new(&s, &grid, WarpModel::Exact).expect("prepare");
+            assert_eq!(kept.search(&s, &c), fresh.search(&c));
+        }
+        // A view of the wrong length is refused, and the next search is as fresh.
+        assert!(kept.search(&vec![0.5; n - 1], &vec![0.5; n]).is_err());
+        let (s, c) = (random_view(&mut rng, n), random_view(&mut rng, n));
+        let fresh = PreparedSnapshot::new(&s, &grid, WarpModel::Exact).expect("prepare");
+        assert_eq!(kept.search(&s, &c), fresh.search(&c));
     }
 
     #[test]
