@@ -43,10 +43,20 @@ fn chaos_kills_processes_and_every_run_completes_with_nothing_lost() {
         "a signal every 3 s for 40 s: {signals}; {err}"
     );
     assert!(r["runs"].as_u64().expect("runs") >= 2, "{err}");
+    // Each run is a vg run process: its supervisor's restarts come through, in its
+    // summary and on stderr (a kill while a run shuts down is not restarted, so only
+    // three kills or more must have made one).
+    let restarts = r["restarts"].as_u64().expect("restarts");
+    if r["kills"].as_u64().expect("kills") >= 3 {
+        assert!(restarts > 0, "{err}");
+    }
+    if restarts > 0 {
+        assert!(err.contains("[launch] restarting"), "{err}");
+    }
     assert!(r["rss_growth_max"].as_f64().expect("rss") >= 1.0);
     assert!(r["rss_growth_run_max"].as_f64().expect("rss over runs") >= 1.0);
-    // The supervisor's heap in use, one figure per run that ended (glibc).
-    let heap = r["supervisor_heap_kib"].as_array().expect("heap");
+    // vg chaos's own heap in use, one figure per run that ended (glibc).
+    let heap = r["chaos_heap_kib"].as_array().expect("heap");
     assert!(
         heap.len() as u64 <= r["runs"].as_u64().expect("runs"),
         "{out}"

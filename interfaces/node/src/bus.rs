@@ -574,12 +574,7 @@ pub fn wait_timeout_or_stop(
 ) -> Result<Option<crate::process::Interrupted>, BusError> {
     use crate::process::Interrupted;
     use iceoryx2::waitset::WaitSetRunResult;
-    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
-    let caught = || match SignalHandler::last_signal() {
-        Some(NonFatalFetchableSignal::Terminate) => Some(Interrupted::Sigterm),
-        Some(NonFatalFetchableSignal::Interrupt) => Some(Interrupted::Sigint),
-        _ => None,
-    };
+    let caught = stop_signal;
     // A signal that came while the process was not waiting.
     if let Some(signal) = caught() {
         return Ok(Some(signal));
@@ -593,6 +588,19 @@ pub fn wait_timeout_or_stop(
         WaitSetRunResult::Interrupt => caught(),
         _ => None,
     })
+}
+
+/// The request to stop (SIGINT, SIGTERM) caught since the last call, if any; other
+/// signals are not one. The first call installs iceoryx2's handler for both, so a
+/// process that waits on no WaitSet calls it once before it starts anything.
+pub fn stop_signal() -> Option<crate::process::Interrupted> {
+    use crate::process::Interrupted;
+    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
+    match SignalHandler::last_signal() {
+        Some(NonFatalFetchableSignal::Terminate) => Some(Interrupted::Sigterm),
+        Some(NonFatalFetchableSignal::Interrupt) => Some(Interrupted::Sigint),
+        _ => None,
+    }
 }
 
 /// The WaitSet type of every process's event loop.

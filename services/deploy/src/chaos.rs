@@ -1,26 +1,30 @@
-//! `vg chaos`: the main job ([`crate::run::run`]) again and again until the time is
-//! spent, with a process of the deployment killed at random moments — `SIGKILL`, or one
-//! time in five `SIGSTOP` for 2 s then `SIGCONT` — and what a user must be able to
-//! trust checked after every run:
+//! `vg chaos`: the main job — `vg run`, started as a child process as a user starts it —
+//! again and again until the time is spent, with a process of the run's deployment
+//! killed at random moments — `SIGKILL`, or one time in five `SIGSTOP` for 2 s then
+//! `SIGCONT` — and what a user must be able to trust checked after every run:
 //!
 //! - **completed**: every run finished (the restarts survived, no wait left hanging);
 //! - **lost**: before each kill, the nodes and links committed so far (graph.bin plus
 //!   the journal, read from a copy of the bytes, never touching the files) must all be
 //!   in that run's final graph, with the same views;
 //! - **services left**: no iceoryx2 service of the run's prefix after it ended;
-//! - **memory**: `RssAnon` of every process that was not killed, sampled every 10 s
-//!   from 10 s into a run, and of this one, which supervises, after each run
-//!   (shared-memory pages are not anonymous and do not count). A process's working set
-//!   grows the first time it meets each phase (the graph process's at the start of the
-//!   trials, homing's with its first goal), so a leak is judged on the samples taken
-//!   once every phase has begun — from 10 s into the trial phase on: their largest
+//! - **memory**: `RssAnon` of every process that was not killed — `vg run`, which
+//!   supervises, and its children — sampled every 10 s from 10 s into a run, and of
+//!   this one after each run (shared-memory pages are not anonymous and do not count).
+//!   A process's working set grows the first time it meets each phase (the graph
+//!   process's at the start of the trials, homing's with its first goal), so a leak is
+//!   judged on the samples taken once every phase has begun — from 10 s into the trial
+//!   phase on, and 10 s into the life of a process restarted there: their largest
 //!   last/first ratio is `rss_growth_max`; the ratio over all samples is
 //!   `rss_growth_run_max`.
 //!
 //! With `kill_every_s` 0 nothing is killed: a soak.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
+use std::ffi::OsString;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -34,12 +38,14 @@ use serde::Serialize;
 use vg_eval::harness::RING;
 use vg_graph::{EdgeKind, ViewGraph};
 
-use crate::run::{Progress, RunOptions, run};
+use crate::run::RunOptions;
 
 /// What `vg chaos` runs.
 #[derive(Debug, Clone)]
 pub struct ChaosOptions {
-    /// Each run, as `vg run` would do it (its prefix is chosen per run).
+    /// The `vg` binary each run is started with (`vg run`).
+    pub vg: PathBuf,
+    /// Each run, as `vg run` is told to do it (its prefix is chosen per run).
     pub run: RunOptions,
     /// Runs start until this many wall-clock seconds are spent.
     pub seconds: f64,
@@ -53,7 +59,8 @@ pub struct ChaosOptions {
 /// One process's anonymous memory over a run (`vg chaos --json`, `rss`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RssSeries {
-    /// The process (a launch-file name, or `vg` for the supervisor).
+    /// The process: its command name (`vg-graph`, …), `vg run` for a run's supervisor,
+    /// `vg chaos` for this one.
     pub name: String,
     /// Its pid.
     pub pid: u32,
@@ -64,7 +71,7 @@ pub struct RssSeries {
     /// Samples taken.
     pub samples: u32,
     /// RssAnon at the first sample once every phase of the run had begun (10 s into
-    /// the trial phase; the supervisor: as `first_kib`), KiB; 0 without one.
+    /// the trial phase; `vg chaos`: as `first_kib`), KiB; 0 without one.
     pub steady_first_kib: u64,
     /// RssAnon at the last of those samples, KiB.
     pub steady_last_kib: u64,
@@ -125,10 +132,9 @@ pub struct ChaosReport {
     pub rss_growth_run_max: f64,
     /// The memory series, of processes never killed.
     pub rss: Vec<RssSeries>,
-    /// The supervisor's heap in use after each run, KiB (glibc's count of allocated
-    /// bytes: a leak of the supervisor grows it; empty where the C library is not
-    /// glibc).
-    pub supervisor_heap_kib: Vec<u64>,
+    /// This process's heap in use after each run, KiB (glibc's count of allocated
+    /// bytes: a leak of `vg chaos` grows it; empty where the C library is not glibc).
+    pub chaos_heap_kib: Vec<u64>,
     /// How the runs that did not finish failed.
     pub failures: Vec<String>,
     /// Wall-clock seconds spent.
@@ -137,19 +143,22 @@ pub struct ChaosReport {
 
 /// Seconds of a run before its processes' memory is first sampled.
 const WARM_UP: Duration = Duration::from_secs(10);
-/// Wall-clock seconds of chaos before the supervisor's memory is first sampled: glibc
+/// Wall-clock seconds of chaos before this process's own memory is first sampled: glibc
 /// hands each new thread an arena, and the first runs' threads grow the heap to where it
-/// stays (measured: 2.6 → 4.2 MiB over three runs, flat for the next seven).
-const SUPERVISOR_WARM_UP: Duration = Duration::from_secs(30);
+/// stays.
+const OWN_WARM_UP: Duration = Duration::from_secs(30);
 /// Between two memory samples.
 const SAMPLE_EVERY: Duration = Duration::from_secs(10);
 /// How long a SIGSTOP lasts.
 const STOP_FOR: Duration = Duration::from_secs(2);
+/// How long a run may take to stop once this process has passed it a SIGINT or
+/// SIGTERM (it ends its deployment and writes its summary) before it is killed.
+const STOP_DEADLINE: Duration = Duration::from_secs(60);
 
-/// The direct children of this process: (pid, command name).
-fn children() -> Vec<(u32, String)> {
+/// The direct children of process `pid`: (pid, command name).
+fn children(pid: u32) -> Vec<(u32, String)> {
     let mut out = Vec::new();
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
         return out;
     };
     for t in tasks.flatten() {
@@ -169,7 +178,7 @@ fn children() -> Vec<(u32, String)> {
     out
 }
 
-/// The supervisor between runs: hands the heap the run freed back to the system and
+/// This process between runs: hands the heap the run freed back to the system and
 /// returns the heap still in use, KiB. glibc keeps freed memory for reuse, so without
 /// the trim RssAnon reads the heap's high-water mark (measured: 2.6–2.9 MiB resident
 /// with 0.4–0.6 MiB in use; 6.3–6.7 MiB resident in other runs), which says nothing
@@ -188,6 +197,22 @@ fn settle_heap() -> Option<u64> {
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     {
         None
+    }
+}
+
+/// Puts every thread of this process on glibc's main malloc arena. `vg chaos` starts a
+/// few threads per run (the killer, the memory sampler, the readers of the run's
+/// output); each would take an arena of its own, whose top `malloc_trim` never hands
+/// back, and this process's own memory would grow by a few pages a run although
+/// nothing it holds does (measured: 1 120 → 1 196 KiB over three 8-s runs, flat from
+/// the fourth run on with one arena). None of them allocates enough for a shared arena
+/// to cost anything.
+fn one_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt takes no pointers; it sets one of glibc's allocator parameters
+    // under the allocator's own lock and only bounds the arenas created after it.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
     }
 }
 
@@ -253,8 +278,16 @@ struct Shared {
     killed: Mutex<Vec<u32>>,
 }
 
-/// Kills a random child now and then until told to stop.
-fn killer(shared: &Shared, out: &Path, every_s: f64, seed: u64, say: &(dyn Fn(&str) + Sync)) {
+/// Kills a random child of the run's supervisor (`run`, the `vg run` process) now and
+/// then until told to stop.
+fn killer(
+    shared: &Shared,
+    run: u32,
+    out: &Path,
+    every_s: f64,
+    seed: u64,
+    say: &(dyn Fn(&str) + Sync),
+) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut next = Instant::now() + Duration::from_secs_f64(every_s * rng.random_range(0.5..1.5));
     while !shared.stop.load(Ordering::Relaxed) {
@@ -263,7 +296,7 @@ fn killer(shared: &Shared, out: &Path, every_s: f64, seed: u64, say: &(dyn Fn(&s
             continue;
         }
         next = Instant::now() + Duration::from_secs_f64(every_s * rng.random_range(0.5..1.5));
-        let live = children();
+        let live = children(run);
         if live.is_empty() {
             continue;
         }
@@ -300,31 +333,42 @@ fn in_trials(out: &Path) -> bool {
         .is_some_and(|v| v["explored"] == true)
 }
 
-/// Samples the memory of this process's children every [`SAMPLE_EVERY`] after
-/// [`WARM_UP`], until told to stop; a sample is steady once the run's trial phase has
-/// gone on for [`WARM_UP`].
-fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>, out: &Path) {
+/// Samples the memory of the run's supervisor (`run`, the `vg run` process) and its
+/// children every [`SAMPLE_EVERY`] after [`WARM_UP`], until told to stop. A sample is
+/// steady once the run's trial phase has gone on for [`WARM_UP`] and its process has
+/// run for as long: a process restarted in the trial phase meets its phases afresh
+/// (a restarted homing process gains its search buffers, 0.9 MiB, at its first goal).
+fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>, run: u32, out: &Path) {
     let began = Instant::now();
     let mut next = began + WARM_UP;
     let mut trials_since: Option<Instant> = None;
+    // When each process was first seen (looked for every 100 ms).
+    let mut seen: BTreeMap<u32, Instant> = BTreeMap::from([(run, began)]);
     while !shared.stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(100));
-        if trials_since.is_none() && in_trials(out) {
-            trials_since = Some(Instant::now());
+        let now = Instant::now();
+        for (pid, _) in children(run) {
+            seen.entry(pid).or_insert(now);
         }
-        if Instant::now() < next {
+        if trials_since.is_none() && in_trials(out) {
+            trials_since = Some(now);
+        }
+        if now < next {
             continue;
         }
         next += SAMPLE_EVERY;
-        let steady = trials_since.is_some_and(|t| t.elapsed() >= WARM_UP);
-        let now: Vec<(u32, String, u64)> = children()
-            .into_iter()
-            .filter_map(|(pid, name)| rss_anon_kib(&pid.to_string()).map(|r| (pid, name, r)))
+        let trials = trials_since.is_some_and(|t| t.elapsed() >= WARM_UP);
+        let now: Vec<(u32, String, u64, bool)> = std::iter::once((run, "vg run".to_owned()))
+            .chain(children(run))
+            .filter_map(|(pid, name)| {
+                let old = seen.get(&pid).is_some_and(|t| t.elapsed() >= WARM_UP);
+                rss_anon_kib(&pid.to_string()).map(|r| (pid, name, r, trials && old))
+            })
             .collect();
         let Ok(mut series) = series.lock() else {
             return;
         };
-        for (pid, name, kib) in now {
+        for (pid, name, kib, steady) in now {
             match series.iter_mut().find(|s| s.pid == pid && s.name == name) {
                 Some(s) => s.add(kib, steady),
                 None => series.push(RssSeries::new(name, pid, kib, steady)),
@@ -333,16 +377,114 @@ fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>, out: &Path) {
     }
 }
 
-/// Forwards the supervisor's restart lines and the run's own, drops the rest.
-struct Quiet<'a>(&'a (dyn Fn(&str) + Sync));
+/// Whether `vg chaos` passes on a line of a run's stderr: the supervisor's restarts and
+/// the trials' retries, in either log format (the rest is the run's progress).
+fn passed_on(line: &str) -> bool {
+    line.contains("[launch]") || line.contains("[run] trial")
+}
 
-impl Progress for Quiet<'_> {
-    fn phase(&self, _: &str, _: u64) {}
-    fn set(&self, _: u64) {}
-    fn line(&self, line: &str) {
-        if line.starts_with("[launch]") || line.starts_with("[run] trial") {
-            (self.0)(line);
+/// `vg run`'s command line for one run of `opts`.
+fn run_command(vg: &Path, opts: &RunOptions) -> Result<Command> {
+    let d = &opts.deploy;
+    if d.spin_us.is_some() {
+        return Err(vg_node::process::invalid(
+            "spin_us",
+            "be left to the launch file (vg run has no --spin-us)",
+        ));
+    }
+    let mut args: Vec<OsString> = vec!["run".into(), "--launch".into(), d.launch.clone().into()];
+    let mut flag = |name: &str, value: OsString| {
+        args.push(format!("--{name}").into());
+        args.push(value);
+    };
+    flag("world", d.world.clone().into());
+    flag("duration", d.duration_s.to_string().into());
+    flag("seed", d.seed.to_string().into());
+    flag("out", d.out.clone().into());
+    flag("trials", opts.trials.to_string().into());
+    flag(
+        "calibration-segments",
+        d.calibration_segments.to_string().into(),
+    );
+    if let Some(prefix) = &d.prefix {
+        flag("prefix", prefix.into());
+    }
+    if let Some(c) = &d.calibration {
+        flag("calibration", c.clone().into());
+    }
+    if let Some(clock) = d.clock {
+        flag("clock", clock.name().into());
+    }
+    if let Some(host) = &d.hosts.only {
+        flag("host", host.into());
+    }
+    for l in &d.hosts.listen {
+        flag("zenoh-listen", l.into());
+    }
+    for c in &d.hosts.connect {
+        flag("zenoh-connect", c.into());
+    }
+    if let Some(k) = &d.hosts.key_prefix {
+        flag("zenoh-prefix", k.into());
+    }
+    args.push("--json".into());
+    let mut cmd = Command::new(vg);
+    cmd.args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    Ok(cmd)
+}
+
+/// How a run ended.
+enum Ended {
+    /// It finished: its summary (`vg run --json`, docs/json.md).
+    Finished(serde_json::Value),
+    /// It stopped on a SIGINT or SIGTERM (this process's, passed on, or its own).
+    Stopped(vg_node::process::Interrupted),
+    /// It failed: why, in one line.
+    Failed(String),
+}
+
+/// Waits for the run `child` to end, passing on a SIGINT or SIGTERM this process gets;
+/// a run that has not stopped [`STOP_DEADLINE`] after one is killed. The status, and
+/// the signal passed on.
+fn wait_run(
+    child: &mut std::process::Child,
+    say: &(dyn Fn(&str) + Sync),
+) -> std::io::Result<(
+    std::process::ExitStatus,
+    Option<vg_node::process::Interrupted>,
+)> {
+    use vg_node::process::Interrupted;
+    let mut stop: Option<(Interrupted, Instant)> = None;
+    loop {
+        if let Some(status) = child.try_wait()? {
+            return Ok((status, stop.map(|(s, _)| s)));
         }
+        match stop {
+            None => {
+                if let Some(signal) = vg_node::bus::stop_signal() {
+                    let passed = match signal {
+                        Interrupted::Sigint => Signal::SIGINT,
+                        Interrupted::Sigterm => Signal::SIGTERM,
+                    };
+                    let _ = kill(Pid::from_raw(child.id() as i32), passed);
+                    stop = Some((signal, Instant::now()));
+                }
+            }
+            Some((_, since)) if since.elapsed() > STOP_DEADLINE => {
+                say(&format!(
+                    "[chaos] vg run (pid {}) has not stopped {} s after the signal: SIGKILL",
+                    child.id(),
+                    STOP_DEADLINE.as_secs()
+                ));
+                let _ = child.kill();
+                stop = stop.map(|(s, _)| (s, Instant::now()));
+            }
+            Some(_) => {}
+        }
+        std::thread::sleep(Duration::from_millis(100));
     }
 }
 
@@ -357,6 +499,11 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             "be 0 (no kills) or a positive number of seconds",
         ));
     }
+    // Ctrl-C from here on is caught (and passed on to the run under way).
+    if let Some(signal) = vg_node::bus::stop_signal() {
+        return Err(signal.into());
+    }
+    one_arena();
     let began = Instant::now();
     let series = Mutex::new(Vec::<RssSeries>::new());
     let mut report = ChaosReport {
@@ -371,13 +518,11 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         rss_steady_series: 0,
         rss_growth_run_max: 1.0,
         rss: Vec::new(),
-        supervisor_heap_kib: Vec::new(),
+        chaos_heap_kib: Vec::new(),
         failures: Vec::new(),
         seconds: 0.0,
     };
     let mut killed_all = Vec::new();
-    // Shared by the runs: the supervisor's own memory (this process) is one series
-    // over all of them.
     while began.elapsed().as_secs_f64() < opts.seconds {
         report.runs += 1;
         let k = report.runs;
@@ -396,88 +541,102 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             killed: Mutex::new(Vec::new()),
         });
         let out = run_opts.deploy.out.clone();
-        let result = std::thread::scope(|scope| {
-            if opts.kill_every_s > 0.0 {
-                let shared = &shared;
-                let out = &out;
-                let seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(k);
-                scope.spawn(move || killer(shared, out, opts.kill_every_s, seed, say));
-            }
+        let mut child = run_command(&opts.vg, &run_opts)?.spawn().map_err(|e| {
+            vg_node::process::input(format!("{}: cannot start: {e}", opts.vg.display()))
+        })?;
+        let pid = child.id();
+        let (stdout, stderr) = (child.stdout.take(), child.stderr.take());
+        let ended = std::thread::scope(|scope| {
             let shared_s = &shared;
-            let series_s = &series;
             let out_s = &out;
-            scope.spawn(move || sampler(shared_s, series_s, out_s));
-            let r = run(&run_opts, &Quiet(say));
+            if opts.kill_every_s > 0.0 {
+                let seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(k);
+                scope.spawn(move || killer(shared_s, pid, out_s, opts.kill_every_s, seed, say));
+            }
+            let series_s = &series;
+            scope.spawn(move || sampler(shared_s, series_s, pid, out_s));
+            let summary = scope.spawn(move || {
+                let mut text = String::new();
+                if let Some(mut o) = stdout {
+                    let _ = o.read_to_string(&mut text);
+                }
+                text
+            });
+            let last_line = scope.spawn(move || {
+                let mut last = String::new();
+                if let Some(e) = stderr {
+                    for line in BufReader::new(e).lines().map_while(|l| l.ok()) {
+                        if passed_on(&line) {
+                            say(&line);
+                        }
+                        if !line.trim().is_empty() {
+                            last = line;
+                        }
+                    }
+                }
+                last
+            });
+            let waited = wait_run(&mut child, say);
             shared.stop.store(true, Ordering::Relaxed);
-            r
+            let summary = summary.join().unwrap_or_default();
+            let last_line = last_line.join().unwrap_or_default();
+            match waited {
+                Err(e) => Ended::Failed(format!("waiting for vg run (pid {pid}): {e}")),
+                Ok((status, _)) if status.success() => {
+                    match serde_json::from_str::<serde_json::Value>(&summary) {
+                        Ok(v) => Ended::Finished(v),
+                        Err(e) => Ended::Failed(format!("vg run's summary is not JSON: {e}")),
+                    }
+                }
+                Ok((_, Some(signal))) => Ended::Stopped(signal),
+                Ok((status, None)) => match status.code() {
+                    Some(130) => Ended::Stopped(vg_node::process::Interrupted::Sigint),
+                    Some(143) => Ended::Stopped(vg_node::process::Interrupted::Sigterm),
+                    _ => Ended::Failed(format!("vg run {status}: {last_line}")),
+                },
+            }
         });
         report.kills += shared.kills.load(Ordering::Relaxed);
         report.stops += shared.stops.load(Ordering::Relaxed);
         if let Ok(k) = shared.killed.lock() {
             killed_all.extend(k.iter().copied());
         }
-        match result {
-            Ok(finished) => {
-                report.restarts += finished
-                    .summary
-                    .processes
-                    .iter()
-                    .map(|p| u64::from(p.restarts))
-                    .sum::<u64>();
+        let ended = match ended {
+            Ended::Finished(summary) => match committed(&out) {
+                Some(graph) => Ok((summary, graph)),
+                None => Err(format!(
+                    "{}: the run's graph cannot be read",
+                    out.join("graph.bin").display()
+                )),
+            },
+            Ended::Stopped(signal) => {
+                // Ctrl-C or SIGTERM: the user stops the whole of chaos, not one run.
+                return Err(signal.into());
+            }
+            Ended::Failed(why) => Err(why),
+        };
+        match ended {
+            Ok((summary, graph)) => {
+                let restarts: u64 = summary["processes"]
+                    .as_array()
+                    .map(|ps| ps.iter().filter_map(|p| p["restarts"].as_u64()).sum())
+                    .unwrap_or(0);
+                report.restarts += restarts;
                 let lost: u64 = shared
                     .committed
                     .lock()
-                    .map(|c| c.missing(&finished.graph))
+                    .map(|c| c.missing(&graph))
                     .unwrap_or(0);
                 report.lost += lost;
                 say(&format!(
-                    "[chaos] run {k}: {} nodes, {} links, {} restarts, lost {lost}",
-                    finished.summary.nodes,
-                    finished.summary.links,
-                    finished
-                        .summary
-                        .processes
-                        .iter()
-                        .map(|p| p.restarts)
-                        .sum::<u32>()
+                    "[chaos] run {k}: {} nodes, {} links, {restarts} restarts, lost {lost}",
+                    summary["nodes"], summary["links"],
                 ));
             }
-            Err(e) if e.downcast_ref::<vg_node::process::Interrupted>().is_some() => {
-                // Ctrl-C or SIGTERM: the user stops the whole of chaos, not one run.
-                return Err(e);
-            }
-            Err(e) => {
+            Err(why) => {
                 report.completed = false;
-                let why = vg_node::process::one_line(&e);
                 say(&format!("[chaos] run {k} failed: {why}"));
                 report.failures.push(format!("run {k}: {why}"));
-            }
-        }
-        // The supervisor (this process) between runs, everything of the last one
-        // dropped: what it holds for a run (the latency histograms, the event list, what
-        // was committed before the kills) is gone, a leak stays. Its allocator settles
-        // over the first runs (thread arenas): sampled after SUPERVISOR_WARM_UP.
-        drop(shared);
-        let heap = settle_heap();
-        report.supervisor_heap_kib.extend(heap);
-        let own = rss_anon_kib("self");
-        if let Some(kib) = own {
-            say(&format!(
-                "[chaos] run {k}: the supervisor's RssAnon {kib} KiB{}",
-                heap.map_or(String::new(), |h| format!(", heap in use {h} KiB"))
-            ));
-        }
-        if began.elapsed() < SUPERVISOR_WARM_UP {
-            // Not yet.
-        } else if let (Some(kib), Ok(mut series)) = (own, series.lock()) {
-            match series.iter_mut().find(|s| s.name == "vg") {
-                Some(s) => s.add(kib, true),
-                None => series.push(RssSeries::new(
-                    "vg".to_owned(),
-                    std::process::id(),
-                    kib,
-                    true,
-                )),
             }
         }
         // Every host's bus space, when the launch file runs several here.
@@ -502,6 +661,33 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             ));
         }
         report.services_left += left;
+        // This process between runs, after everything it does for one (the services
+        // listed last: iceoryx2 sets up its own state the first time), everything of the
+        // run dropped: what it holds for a run (what was committed before the kills, the
+        // run's summary) is gone, a leak stays. Sampled after OWN_WARM_UP.
+        drop(shared);
+        let heap = settle_heap();
+        report.chaos_heap_kib.extend(heap);
+        let own = rss_anon_kib("self");
+        if let Some(kib) = own {
+            say(&format!(
+                "[chaos] run {k}: vg chaos's RssAnon {kib} KiB{}",
+                heap.map_or(String::new(), |h| format!(", heap in use {h} KiB"))
+            ));
+        }
+        if began.elapsed() < OWN_WARM_UP {
+            // Not yet.
+        } else if let (Some(kib), Ok(mut series)) = (own, series.lock()) {
+            match series.iter_mut().find(|s| s.name == "vg chaos") {
+                Some(s) => s.add(kib, true),
+                None => series.push(RssSeries::new(
+                    "vg chaos".to_owned(),
+                    std::process::id(),
+                    kib,
+                    true,
+                )),
+            }
+        }
     }
     let rss: Vec<RssSeries> = series
         .into_inner()
@@ -553,6 +739,49 @@ mod tests {
         (0..RING)
             .map(|j| 0.5 + 0.4 * ((j as f32) * 0.2 + k as f32).sin())
             .collect()
+    }
+
+    /// A run is `vg run` told everything the run's options say, its summary as JSON.
+    #[test]
+    fn a_run_is_vg_run_with_the_options_on_its_command_line() {
+        let opts = RunOptions {
+            deploy: crate::run::DeployOptions {
+                launch: "launch/khepera-emu.toml".into(),
+                world: "worlds/hall.toml".into(),
+                seed: 7,
+                out: "/tmp/o".into(),
+                prefix: Some("p-1".into()),
+                clock: Some(crate::launch::Clock::Realtime),
+                spin_us: None,
+                duration_s: 150.0,
+                calibration: Some("c.json".into()),
+                calibration_segments: 40,
+                hosts: crate::hosts::HostStart::default(),
+            },
+            trials: 3,
+        };
+        let cmd = run_command(Path::new("/bin/vg"), &opts).expect("command");
+        assert_eq!(cmd.get_program(), "/bin/vg");
+        let args: Vec<String> = cmd
+            .get_args()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect();
+        let joined = args.join(" ");
+        assert_eq!(
+            joined,
+            "run --launch launch/khepera-emu.toml --world worlds/hall.toml --duration 150 \
+             --seed 7 --out /tmp/o --trials 3 --calibration-segments 40 --prefix p-1 \
+             --calibration c.json --clock realtime --json"
+        );
+        // What vg run cannot be told is refused, not dropped.
+        let mut spin = opts.clone();
+        spin.deploy.spin_us = Some(50);
+        assert!(run_command(Path::new("/bin/vg"), &spin).is_err());
+        assert!(passed_on("[launch] restarting graph in 0.5 s"));
+        assert!(passed_on(
+            r#"{"level":"info","msg":"[run] trial 4: a process restarted during it"}"#
+        ));
+        assert!(!passed_on("vg run: exploring 40% (1200 of 3000)"));
     }
 
     /// Growth in a phase met for the first time is not judged; growth after it is.

@@ -37,6 +37,9 @@ pub struct RunArgs {
     /// Service-name prefix (default: one of this run's own).
     #[arg(long)]
     pub prefix: Option<String>,
+    /// Overrides the launch file's clock.
+    #[arg(long, value_enum)]
+    pub clock: Option<vg_deploy::launch::Clock>,
     /// Print the summary as one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -118,6 +121,8 @@ pub struct ChaosArgs {
 /// otherwise.
 pub fn chaos(a: ChaosArgs) -> Result<()> {
     let opts = vg_deploy::chaos::ChaosOptions {
+        vg: std::env::current_exe()
+            .map_err(|e| anyhow::anyhow!("cannot find the vg binary to start runs with: {e}"))?,
         run: vg_deploy::run::RunOptions {
             deploy: vg_deploy::run::DeployOptions {
                 launch: a.launch,
@@ -254,7 +259,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             seed: a.seed,
             out: a.out,
             prefix: a.prefix,
-            clock: None,
+            clock: a.clock,
             spin_us: None,
             duration_s: a.duration,
             calibration: a.calibration,
