@@ -13,8 +13,8 @@
 //!   this one after each run (shared-memory pages are not anonymous and do not count).
 //!   A process's working set grows the first time it meets each phase (the graph
 //!   process's at the start of the trials, homing's with its first goal), so a leak is
-//!   judged on the samples taken once every phase has begun — from 10 s into the trial
-//!   phase on, and 10 s into the life of a process restarted there: their largest
+//!   judged on the samples taken once every phase has begun — from 10 s into the
+//!   navigation trials on, and 10 s into the life of a process restarted there: their largest
 //!   last/first ratio is `rss_growth_max`; the ratio over all samples is
 //!   `rss_growth_run_max`.
 //!
@@ -71,7 +71,7 @@ pub struct RssSeries {
     /// Samples taken.
     pub samples: u32,
     /// RssAnon at the first sample once every phase of the run had begun (10 s into
-    /// the trial phase; `vg chaos`: as `first_kib`), KiB; 0 without one.
+    /// the navigation trials; `vg chaos`: as `first_kib`), KiB; 0 without one.
     pub steady_first_kib: u64,
     /// RssAnon at the last of those samples, KiB.
     pub steady_last_kib: u64,
@@ -276,6 +276,8 @@ struct Shared {
     committed: Mutex<Committed>,
     /// Pids killed (their memory series are left out).
     killed: Mutex<Vec<u32>>,
+    /// The run's navigation trials have begun.
+    navigating: AtomicBool,
 }
 
 /// Kills a random child of the run's supervisor (`run`, the `vg run` process) now and
@@ -324,21 +326,21 @@ fn killer(
     }
 }
 
-/// Whether the run writing into `out` has ended its exploration (its `exploring.json`
-/// says so): the trial phase, the last, has begun.
-fn in_trials(out: &Path) -> bool {
-    std::fs::read_to_string(out.join("exploring.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .is_some_and(|v| v["explored"] == true)
+/// Whether a line of `vg run`'s stderr says its navigation trials, its last phase,
+/// have begun (it prints each phase as a line when stderr is no terminal).
+fn navigation_began(line: &str) -> bool {
+    line.contains("vg run: navigation")
 }
 
 /// Samples the memory of the run's supervisor (`run`, the `vg run` process) and its
 /// children every [`SAMPLE_EVERY`] after [`WARM_UP`], until told to stop. A sample is
-/// steady once the run's trial phase has gone on for [`WARM_UP`] and its process has
-/// run for as long: a process restarted in the trial phase meets its phases afresh
-/// (a restarted homing process gains its search buffers, 0.9 MiB, at its first goal).
-fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>, run: u32, out: &Path) {
+/// steady once the run's navigation trials, its last phase, have gone on for
+/// [`WARM_UP`] and its process has run for as long: a process restarted then meets its
+/// phases afresh (a restarted homing process gains its search buffers, 0.9 MiB, at its
+/// first goal). The link test before them is a phase of its own: `vg run` gains
+/// ~0.5 MiB when the trials begin (measured in realtime, where the link test lasts
+/// minutes), and judged from the link test on, that step read as growth.
+fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>, run: u32) {
     let began = Instant::now();
     let mut next = began + WARM_UP;
     let mut trials_since: Option<Instant> = None;
@@ -350,7 +352,7 @@ fn sampler(shared: &Shared, series: &Mutex<Vec<RssSeries>>, run: u32, out: &Path
         for (pid, _) in children(run) {
             seen.entry(pid).or_insert(now);
         }
-        if trials_since.is_none() && in_trials(out) {
+        if trials_since.is_none() && shared.navigating.load(Ordering::Relaxed) {
             trials_since = Some(now);
         }
         if now < next {
@@ -539,6 +541,7 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             stops: AtomicU64::new(0),
             committed: Mutex::new(Committed::default()),
             killed: Mutex::new(Vec::new()),
+            navigating: AtomicBool::new(false),
         });
         let out = run_opts.deploy.out.clone();
         let mut child = run_command(&opts.vg, &run_opts)?.spawn().map_err(|e| {
@@ -554,7 +557,7 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
                 scope.spawn(move || killer(shared_s, pid, out_s, opts.kill_every_s, seed, say));
             }
             let series_s = &series;
-            scope.spawn(move || sampler(shared_s, series_s, pid, out_s));
+            scope.spawn(move || sampler(shared_s, series_s, pid));
             let summary = scope.spawn(move || {
                 let mut text = String::new();
                 if let Some(mut o) = stdout {
@@ -566,6 +569,9 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
                 let mut last = String::new();
                 if let Some(e) = stderr {
                     for line in BufReader::new(e).lines().map_while(|l| l.ok()) {
+                        if navigation_began(&line) {
+                            shared_s.navigating.store(true, Ordering::Relaxed);
+                        }
                         if passed_on(&line) {
                             say(&line);
                         }
@@ -782,6 +788,8 @@ mod tests {
             r#"{"level":"info","msg":"[run] trial 4: a process restarted during it"}"#
         ));
         assert!(!passed_on("vg run: exploring 40% (1200 of 3000)"));
+        assert!(navigation_began("vg run: navigation"));
+        assert!(!navigation_began("vg run: link test 10% (4 of 40)"));
     }
 
     /// Growth in a phase met for the first time is not judged; growth after it is.
