@@ -526,6 +526,10 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
     };
     let mut killed_all = Vec::new();
     while began.elapsed().as_secs_f64() < opts.seconds {
+        // Ctrl-C between two runs: no run is started to be stopped at once.
+        if let Some(signal) = vg_node::bus::stop_signal() {
+            return Err(signal.into());
+        }
         report.runs += 1;
         let k = report.runs;
         let mut run_opts = opts.run.clone();
