@@ -232,58 +232,205 @@ pub fn write_file<T: Serialize>(kind: &FileKind, path: &Path, value: &T) -> Resu
     Ok(())
 }
 
-/// Encodes `value` and replaces `path` with it, without syncing: the file survives the
-/// writer being killed at any point (not the machine losing power), for state written
-/// every frame, where fsync would cost more than the frame. The new contents go to a
-/// file beside it ([`quick_pending`]), then the old file is removed and the new one
-/// renamed into its place: renaming over an existing file would make ext4 flush the new
-/// one's data first (`auto_da_alloc`), about 200 µs on the loop's critical path. Killed
-/// between the two steps, only the pending file is there, whole: [`quick_file`] finds
-/// whichever holds the last state written whole.
-pub fn write_file_quick<T: Serialize>(
+/// The first eight bytes of a [`StateFile`].
+const STATE_MAGIC: [u8; 8] = *b"vgSTATE\0";
+/// Bytes before a state file's first slot: the magic and the slot length (u64 LE).
+const STATE_HEADER_LEN: u64 = 16;
+/// Bytes before a slot's file: generation (u64 LE), file length (u64 LE), CRC-32 of the
+/// three (u32 LE).
+const SLOT_HEADER_LEN: usize = 8 + 8 + 4;
+/// The smallest slot, and the largest a reader believes (a state is a few KiB).
+const MIN_SLOT_LEN: u64 = 4096;
+const MAX_SLOT_LEN: u64 = 1 << 30;
+
+/// State rewritten every frame (a restarted process goes on from it), in place, without
+/// syncing: it survives the writer being killed at any point, not the machine losing
+/// power.
+///
+/// The file is a header and two slots, written in turn, each holding a whole file of
+/// its kind (as [`encode_file`]) under a generation number and a CRC of both. A save is
+/// one `pwrite` into the slot not holding the newest state, so a writer killed in the
+/// middle of one leaves the other slot, the state before, readable; [`read_state`]
+/// takes the newest slot that checks. Replacing a file instead (a temporary file,
+/// unlink, rename) cost ≈ 54 µs of metadata operations per save on ext4 here, against
+/// ≈ 1 µs, and every stage saves before it answers a frame. A state outgrowing its slot
+/// is written once as a new file of larger slots, renamed over the old.
+#[derive(Debug)]
+pub struct StateFile {
+    kind: FileKind,
+    path: PathBuf,
+    file: File,
+    slot_len: u64,
+    /// The generation of the newest state in the file (0: none).
+    generation: u64,
+    /// The slot the next save goes to.
+    next: u64,
+}
+
+impl StateFile {
+    /// Opens the state file at `path` for saving, creating it when missing (or not a
+    /// state file). A state already there stays readable until the first save replaces
+    /// it, and saves go on from its generation, so a writer restarted and killed again
+    /// before it saves leaves that state to the next restart.
+    pub fn open(kind: &FileKind, path: &Path) -> Result<StateFile, CodecError> {
+        let found = match std::fs::read(path) {
+            Ok(bytes) => state_slots(&bytes).ok().map(|(slot_len, slots)| {
+                let newest = slots
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, s)| s.map(|(g, _)| (g, i as u64)))
+                    .max();
+                (slot_len, newest)
+            }),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => None,
+            Err(e) => return Err(e.into()),
+        };
+        let (slot_len, newest) = match found {
+            Some(f) => f,
+            None => {
+                replace_quietly(path, &state_header(MIN_SLOT_LEN))?;
+                (MIN_SLOT_LEN, None)
+            }
+        };
+        let file = std::fs::OpenOptions::new().write(true).open(path)?;
+        let (generation, next) = newest.map_or((0, 0), |(g, i)| (g, 1 - i));
+        Ok(StateFile {
+            kind: *kind,
+            path: path.to_owned(),
+            file,
+            slot_len,
+            generation,
+            next,
+        })
+    }
+
+    /// Saves `value` as the newest state.
+    pub fn save<T: Serialize>(&mut self, value: &T) -> Result<(), CodecError> {
+        use std::os::unix::fs::FileExt;
+        let generation = self.generation + 1;
+        let blob = encode_file(&self.kind, value)?;
+        let slot = encode_slot(generation, &blob);
+        if slot.len() as u64 > self.slot_len {
+            // Outgrown: a file of larger slots, this state in the first, renamed over.
+            let slot_len = (2 * slot.len() as u64)
+                .next_power_of_two()
+                .max(MIN_SLOT_LEN);
+            let mut bytes = state_header(slot_len);
+            bytes.extend_from_slice(&slot);
+            replace_quietly(&self.path, &bytes)?;
+            self.file = std::fs::OpenOptions::new().write(true).open(&self.path)?;
+            self.slot_len = slot_len;
+            self.next = 1;
+        } else {
+            let at = STATE_HEADER_LEN + self.next * self.slot_len;
+            self.file.write_all_at(&slot, at)?;
+            self.next = 1 - self.next;
+        }
+        self.generation = generation;
+        Ok(())
+    }
+}
+
+/// Reads the newest state a [`StateFile`] saved at `path`; `None` when there is no
+/// file there or it was never saved to.
+pub fn read_state<T: DeserializeOwned>(
     kind: &FileKind,
     path: &Path,
-    value: &T,
-) -> Result<(), CodecError> {
-    let tmp = quick_pending(path);
-    let bytes = encode_file(kind, value)?;
-    if let Err(e) = std::fs::write(&tmp, bytes) {
-        // Perhaps written in part (a full disk): never left where it could be read.
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e.into());
-    }
-    let replaced = match std::fs::remove_file(path) {
-        Err(e) if e.kind() != io::ErrorKind::NotFound => Err(e),
-        _ => std::fs::rename(&tmp, path),
+) -> Result<Option<T>, CodecError> {
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e.into()),
     };
-    if let Err(e) = replaced {
-        // The pending file is whole: kept only where it is the one copy left.
-        if path.exists() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        return Err(e.into());
+    let (_, slots) = state_slots(&bytes).map_err(|e| match e {
+        CodecError::WrongMagic { .. } => CodecError::WrongMagic { what: kind.what },
+        e => e,
+    })?;
+    let newest = slots.iter().flatten().max_by_key(|(g, _)| *g);
+    match newest {
+        Some((_, blob)) => decode_file(kind, blob).map(Some),
+        // Opened, never saved: no state.
+        None if bytes[STATE_HEADER_LEN as usize..].iter().all(|&b| b == 0) => Ok(None),
+        None => Err(CodecError::Checksum),
     }
-    Ok(())
 }
 
-/// Where [`write_file_quick`] writes `path`'s next contents before they replace it.
-pub fn quick_pending(path: &Path) -> PathBuf {
+fn state_header(slot_len: u64) -> Vec<u8> {
+    let mut out = Vec::with_capacity(STATE_HEADER_LEN as usize);
+    out.extend_from_slice(&STATE_MAGIC);
+    out.extend_from_slice(&slot_len.to_le_bytes());
+    out
+}
+
+fn slot_crc(generation: u64, blob: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&generation.to_le_bytes());
+    h.update(&(blob.len() as u64).to_le_bytes());
+    h.update(blob);
+    h.finalize()
+}
+
+fn encode_slot(generation: u64, blob: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(SLOT_HEADER_LEN + blob.len());
+    out.extend_from_slice(&generation.to_le_bytes());
+    out.extend_from_slice(&(blob.len() as u64).to_le_bytes());
+    out.extend_from_slice(&slot_crc(generation, blob).to_le_bytes());
+    out.extend_from_slice(blob);
+    out
+}
+
+/// A slot's generation and file, if it holds one whole (never saved, cut short or torn:
+/// `None`).
+fn decode_slot(slot: &[u8]) -> Option<(u64, &[u8])> {
+    let word = |at: usize| -> Option<u64> {
+        Some(u64::from_le_bytes(slot.get(at..at + 8)?.try_into().ok()?))
+    };
+    let generation = word(0)?;
+    let len = usize::try_from(word(8)?).ok()?;
+    let crc = u32::from_le_bytes(slot.get(16..20)?.try_into().ok()?);
+    let blob = slot.get(SLOT_HEADER_LEN..SLOT_HEADER_LEN.checked_add(len)?)?;
+    (generation > 0 && slot_crc(generation, blob) == crc).then_some((generation, blob))
+}
+
+/// A state file's slot length and its two slots' contents.
+type Slots<'a> = (u64, [Option<(u64, &'a [u8])>; 2]);
+
+fn state_slots(bytes: &[u8]) -> Result<Slots<'_>, CodecError> {
+    if bytes.len() < 8 || bytes[..8] != STATE_MAGIC {
+        return Err(CodecError::WrongMagic { what: "state" });
+    }
+    let header = STATE_HEADER_LEN as usize;
+    let slot_len = bytes
+        .get(8..header)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .ok_or(CodecError::Truncated {
+            needed: header,
+            available: bytes.len(),
+        })?;
+    if !(MIN_SLOT_LEN..=MAX_SLOT_LEN).contains(&slot_len) {
+        return Err(CodecError::Decode(format!(
+            "a slot length of {slot_len} bytes"
+        )));
+    }
+    let slot = |i: usize| {
+        let from = header + i * slot_len as usize;
+        let to = (from + slot_len as usize).min(bytes.len());
+        bytes.get(from..to).and_then(decode_slot)
+    };
+    Ok((slot_len, [slot(0), slot(1)]))
+}
+
+/// Replaces `path` with `bytes` (a file beside it, renamed over), without syncing.
+fn replace_quietly(path: &Path, bytes: &[u8]) -> io::Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
-    PathBuf::from(tmp)
-}
-
-/// The file holding the last state [`write_file_quick`] wrote whole to `path`: `path`
-/// itself, or — when the writer was killed after removing it and before renaming the
-/// new one into place — the pending file; `None` when there is neither. (When both
-/// exist, the writer was killed before it removed `path`, whose state is the last one
-/// the writer acted on.)
-pub fn quick_file(path: &Path) -> Option<PathBuf> {
-    if path.exists() {
-        return Some(path.to_owned());
+    let tmp = PathBuf::from(tmp);
+    if let Err(e) = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path)) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
     }
-    let tmp = quick_pending(path);
-    tmp.exists().then_some(tmp)
+    Ok(())
 }
 
 /// Writes `bytes` to `path` atomically (see [`write_file`]).
@@ -475,27 +622,89 @@ mod tests {
     }
 
     #[test]
-    fn a_quick_write_leaves_one_whole_file_wherever_the_writer_is_killed() {
+    fn a_state_file_gives_the_newest_whole_state_wherever_the_writer_was_killed() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("state");
-        assert_eq!(quick_file(&path), None);
-        write_file_quick(&KIND, &path, &thing()).expect("write");
-        write_file_quick(&KIND, &path, &thing()).expect("write over");
-        assert_eq!(quick_file(&path), Some(path.clone()));
+        assert_eq!(
+            read_state::<(u32, String)>(&KIND, &path).expect("none"),
+            None
+        );
+        let mut w = StateFile::open(&KIND, &path).expect("open");
+        for i in 0..5u32 {
+            w.save(&(i, format!("state {i}"))).expect("save");
+            let back: (u32, String) = read_state(&KIND, &path).expect("read").expect("some");
+            assert_eq!(back, (i, format!("state {i}")));
+        }
         assert_eq!(std::fs::read_dir(dir.path()).expect("list").count(), 1);
-        // Killed after the pending file was written, before the old one was removed:
-        // the old one is the state acted on.
-        std::fs::write(quick_pending(&path), b"newer").expect("pending");
-        assert_eq!(quick_file(&path), Some(path.clone()));
-        // Killed after removing the old one, before the rename: the pending one, whole.
-        write_file_quick(&KIND, &path, &thing()).expect("write");
-        std::fs::rename(&path, quick_pending(&path)).expect("as if cut short");
-        let found = quick_file(&path).expect("the pending file");
-        assert_eq!(read_file::<Thing>(&KIND, &found).expect("read"), thing());
-        // The next write puts it back in place.
-        write_file_quick(&KIND, &path, &thing()).expect("write");
-        assert_eq!(quick_file(&path), Some(path.clone()));
+        // Killed in the middle of the next save: the slot it was writing is torn, and
+        // the state before it is read.
+        let newest = 1 - w.next;
+        let at = (STATE_HEADER_LEN + newest * w.slot_len) as usize;
+        let mut bytes = std::fs::read(&path).expect("bytes");
+        bytes[at + SLOT_HEADER_LEN + 3] ^= 0x10;
+        std::fs::write(&path, &bytes).expect("tear");
+        let back: (u32, String) = read_state(&KIND, &path).expect("read").expect("some");
+        assert_eq!(back, (3, "state 3".to_owned()));
+        // A restarted writer keeps that state until it saves, and saves over the torn
+        // slot, not over it.
+        let mut w = StateFile::open(&KIND, &path).expect("reopen");
+        let back: (u32, String) = read_state(&KIND, &path).expect("read").expect("some");
+        assert_eq!(back, (3, "state 3".to_owned()));
+        w.save(&(9u32, "after".to_owned())).expect("save");
+        let back: (u32, String) = read_state(&KIND, &path).expect("read").expect("some");
+        assert_eq!(back, (9, "after".to_owned()));
+        // A state outgrowing its slot moves to a file of larger slots, and goes on.
+        let big = (10u32, "x".repeat(10_000));
+        w.save(&big).expect("save big");
+        assert_eq!(
+            read_state::<(u32, String)>(&KIND, &path).expect("read"),
+            Some(big)
+        );
+        w.save(&(11u32, "small".to_owned())).expect("save");
+        let back: (u32, String) = read_state(&KIND, &path).expect("read").expect("some");
+        assert_eq!(back, (11, "small".to_owned()));
         assert_eq!(std::fs::read_dir(dir.path()).expect("list").count(), 1);
+    }
+
+    #[test]
+    fn a_damaged_state_file_is_refused_not_believed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("state");
+        std::fs::write(&path, b"not a state file at all").expect("write");
+        assert!(matches!(
+            read_state::<Thing>(&KIND, &path),
+            Err(CodecError::WrongMagic { what: "test" })
+        ));
+        // Opening it for saving starts afresh.
+        let mut w = StateFile::open(&KIND, &path).expect("open");
+        assert!(matches!(read_state::<Thing>(&KIND, &path), Ok(None)));
+        w.save(&thing()).expect("save");
+        assert_eq!(
+            read_state::<Thing>(&KIND, &path).expect("read"),
+            Some(thing())
+        );
+        // Every cut and every single flipped bit: an error, no state or the whole state,
+        // never a panic, and never a state that was not saved.
+        let bytes = std::fs::read(&path).expect("bytes");
+        for cut in (0..bytes.len()).step_by(7) {
+            std::fs::write(&path, &bytes[..cut]).expect("cut");
+            let r = read_state::<Thing>(&KIND, &path);
+            assert!(!matches!(r, Ok(Some(_))), "cut at {cut}: {r:?}");
+        }
+        for at in 0..(STATE_HEADER_LEN as usize + 200).min(bytes.len()) {
+            let mut b = bytes.clone();
+            b[at] ^= 0x04;
+            std::fs::write(&path, &b).expect("flip");
+            if let Ok(Some(t)) = read_state::<Thing>(&KIND, &path) {
+                assert_eq!(t, thing(), "flip at {at}");
+            }
+        }
+        let other = FileKind { version: 4, ..KIND };
+        std::fs::write(&path, &bytes).expect("restore");
+        assert!(matches!(
+            read_state::<Thing>(&other, &path),
+            Err(CodecError::UnsupportedVersion { found: 3, .. })
+        ));
     }
 
     #[test]

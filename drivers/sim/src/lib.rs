@@ -26,7 +26,7 @@
 
 pub mod bus;
 
-use vg_interfaces::codec::{CodecError, FileKind, read_file, write_file_quick};
+use vg_interfaces::codec::{CodecError, FileKind, StateFile, read_state};
 use vg_interfaces::messages::{SimCommand, SimControlRequest, SimControlResponse, SimPose};
 use vg_interfaces::{Header, messages::SensorReading};
 use vg_sim::{Pose, SensorState, SimError, SimState, Simulation};
@@ -147,14 +147,14 @@ impl SimDriver {
         Ok(())
     }
 
-    /// Writes the state to `path` (whole or not at all; survives this process dying).
-    pub fn save_state(&self, path: &std::path::Path) -> Result<(), CodecError> {
-        write_file_quick(&STATE_FILE, path, &self.state())
+    /// Saves the state in `file` (whole or not at all; survives this process dying).
+    pub fn save_state(&self, file: &mut StateFile) -> Result<(), CodecError> {
+        file.save(&self.state())
     }
 
-    /// Reads a state written by [`SimDriver::save_state`].
-    pub fn load_state(path: &std::path::Path) -> Result<DriverState, CodecError> {
-        read_file(&STATE_FILE, path)
+    /// Reads the last state [`SimDriver::save_state`] saved at `path`, if any.
+    pub fn load_state(path: &std::path::Path) -> Result<Option<DriverState>, CodecError> {
+        read_state(&STATE_FILE, path)
     }
 
     /// Sequence number of the current frame.

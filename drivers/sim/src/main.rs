@@ -17,6 +17,7 @@ use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
 use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{SimDriver, WheelTimeline};
+use vg_interfaces::codec::StateFile;
 use vg_interfaces::messages::{Diagnostics, MotionCommand};
 use vg_interfaces::{StageId, monotonic_ns, topics};
 use vg_node::bus::{Bus, ControlServer, Publisher, Subscriber, wait_timeout};
@@ -61,10 +62,9 @@ fn build_driver(args: &Args) -> Result<SimDriver> {
     let restarted = vg_node::process::restarts() > 0;
     if let Some(path) = &args.state
         && restarted
-        && let Some(file) = vg_interfaces::codec::quick_file(path)
+        && let Some(state) =
+            SimDriver::load_state(path).map_err(|e| input(format!("{}: {e}", path.display())))?
     {
-        let state =
-            SimDriver::load_state(&file).map_err(|e| input(format!("{}: {e}", file.display())))?;
         driver
             .restore(&state)
             .map_err(|e| input(format!("{}: {e}", path.display())))?;
@@ -78,7 +78,7 @@ fn build_driver(args: &Args) -> Result<SimDriver> {
 }
 
 struct Ports {
-    state: Option<PathBuf>,
+    state: Option<(PathBuf, RefCell<StateFile>)>,
     out: SimPorts,
     motion: Subscriber<MotionCommand>,
     control: ControlServer,
@@ -88,6 +88,8 @@ struct Ports {
 
 impl Ports {
     fn open(bus: &Bus, state: Option<PathBuf>) -> Result<Ports> {
+        let state = vg_node::process::state_file(&vg_driver_sim::STATE_FILE, state.as_deref())?
+            .map(|(path, file)| (path.to_owned(), RefCell::new(file)));
         Ok(Ports {
             state,
             out: SimPorts::open(bus, true, StageId::Sim)?,
@@ -121,9 +123,9 @@ impl Ports {
 
     /// Writes the state file, if there is one.
     fn save(&self, driver: &SimDriver) -> Result<()> {
-        if let Some(path) = &self.state {
+        if let Some((path, file)) = &self.state {
             driver
-                .save_state(path)
+                .save_state(&mut file.borrow_mut())
                 .with_context(|| format!("saving the state to {}", path.display()))?;
         }
         Ok(())

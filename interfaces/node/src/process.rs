@@ -22,6 +22,20 @@ pub fn input(message: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(InputError(message.into()))
 }
 
+/// The `--state` file `path`, if given, opened for saving (see
+/// [`vg_interfaces::codec::StateFile`]); one that cannot be is an input error naming it.
+pub fn state_file<'a>(
+    kind: &vg_interfaces::codec::FileKind,
+    path: Option<&'a std::path::Path>,
+) -> anyhow::Result<Option<(&'a std::path::Path, vg_interfaces::codec::StateFile)>> {
+    let Some(path) = path else {
+        return Ok(None);
+    };
+    let file = vg_interfaces::codec::StateFile::open(kind, path)
+        .map_err(|e| input(format!("{}: {e}", path.display())))?;
+    Ok(Some((path, file)))
+}
+
 /// A parameter a library cannot work with: an input error naming the parameter as the
 /// library knows it (a field of its settings, `duration_s`), so that a front end can
 /// name it as its user wrote it (`vg` prints the flag, `--duration`).

@@ -329,7 +329,7 @@ fn killer(
 /// Whether a line of `vg run`'s stderr says its navigation trials, its last phase,
 /// have begun (it prints each phase as a line when stderr is no terminal).
 fn navigation_began(line: &str) -> bool {
-    line.contains("vg run: navigation")
+    line.contains(&format!("vg run: {}", crate::run::NAVIGATION_PHASE))
 }
 
 /// Samples the memory of the run's supervisor (`run`, the `vg run` process) and its

@@ -36,6 +36,10 @@ use vg_eval::navigation::{NavigationResult, Outcome, trial_pairs};
 use vg_eval::run_info::RunInfo;
 use vg_node::process::{input, invalid};
 
+/// The name of `vg run`'s last phase, the navigation trials, as its progress reports it
+/// (`vg run: navigation` on a stderr that is no terminal; `vg chaos` watches for it).
+pub const NAVIGATION_PHASE: &str = "navigation";
+
 /// The default deployment.
 pub const DEFAULT_LAUNCH: &str = "launch/sim.toml";
 
@@ -840,7 +844,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
                 Vec::new()
             }
         };
-        progress.phase("navigation", pairs.len() as u64);
+        progress.phase(NAVIGATION_PHASE, pairs.len() as u64);
         let mut outcomes = Vec::new();
         for (k, &(a, b)) in pairs.iter().enumerate() {
             id += 1;

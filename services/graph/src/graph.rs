@@ -97,6 +97,9 @@ pub enum GraphError {
     /// A ring is unusable.
     #[error(transparent)]
     View(#[from] ViewError),
+    /// Homing between two views failed (rings of another size than its grid's).
+    #[error(transparent)]
+    Homing(#[from] vg_vision::homing::HomingError),
 }
 
 /// The view graph.
@@ -322,6 +325,21 @@ impl ViewGraph {
     /// Shortest path of links from `from` to `to` (node ids, both ends included), each
     /// link costing one; `avoid` links are left out.
     pub fn path(&self, from: u64, to: u64, avoid: &BTreeSet<(u64, u64)>) -> Option<Vec<u64>> {
+        self.path_costed(from, to, avoid, |_, _| 1)
+    }
+
+    /// Cheapest path of links from `from` to `to` (node ids, both ends included), link
+    /// `a`–`b` costing `cost(a, b)` (at least one; called with `a < b`); `avoid` links
+    /// are left out. Among paths of equal cost the walk takes the lowest id first.
+    pub fn path_costed(
+        &self,
+        from: u64,
+        to: u64,
+        avoid: &BTreeSet<(u64, u64)>,
+        cost: impl Fn(u64, u64) -> u32,
+    ) -> Option<Vec<u64>> {
+        // Summed in u64: no path of u32 costs overflows it.
+        let cost = |a: u64, b: u64| u64::from(cost(a.min(b), a.max(b)).max(1));
         let n = self.graph.node_count() as u64;
         if from >= n || to >= n {
             return None;
@@ -334,7 +352,9 @@ impl ViewGraph {
                 *e.weight() == EdgeKind::Link
                     && usable(e.source().index() as u64, e.target().index() as u64)
             });
-            dijkstra(&g, NodeIndex::new(to as usize), None, |_| 1u32)
+            dijkstra(&g, NodeIndex::new(to as usize), None, |e| {
+                cost(e.source().index() as u64, e.target().index() as u64)
+            })
         };
         // Walk downhill from `from` towards `to`, lowest id first among equals.
         let mut path = vec![from];
@@ -347,7 +367,7 @@ impl ViewGraph {
                 .filter(|&b| usable(at, b))
                 .find(|&b| {
                     dist.get(&NodeIndex::new(b as usize))
-                        .is_some_and(|&db| db + 1 == d)
+                        .is_some_and(|&db| db + cost(at, b) == d)
                 })?;
             path.push(next);
             at = next;
@@ -573,6 +593,27 @@ mod tests {
         g.add_edge(3, 4, EdgeKind::Link).expect("edge");
         g.add_edge(2, 3, EdgeKind::NonLink).expect("edge");
         g
+    }
+
+    #[test]
+    fn a_costed_path_goes_round_a_dear_link_while_round_is_cheaper() {
+        let mut g = sample();
+        g.add_edge(0, 2, EdgeKind::Link).expect("edge");
+        let none = BTreeSet::new();
+        assert_eq!(g.path(0, 2, &none), Some(vec![0, 2]));
+        let dear = |a, b| if (a, b) == (0, 2) { 5 } else { 1 };
+        assert_eq!(g.path_costed(0, 2, &none, dear), Some(vec![0, 1, 2]));
+        assert_eq!(g.path_costed(2, 0, &none, dear), Some(vec![2, 1, 0]));
+        let fair = |a, b| if (a, b) == (0, 2) { 3 } else { 1 };
+        assert_eq!(g.path_costed(0, 2, &none, fair), Some(vec![0, 1, 2]));
+        let cheap = |a, b| if (a, b) == (0, 2) { 1 } else { 2 };
+        assert_eq!(g.path_costed(0, 2, &none, cheap), Some(vec![0, 2]));
+        let zero = |_, _| 0;
+        assert_eq!(
+            g.path_costed(0, 2, &none, zero),
+            Some(vec![0, 2]),
+            "a link costs ≥ 1"
+        );
     }
 
     #[test]

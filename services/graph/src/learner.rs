@@ -284,7 +284,7 @@ pub fn learned_close(
     ring: &[f32],
     grid: &HomingGrid,
 ) -> Result<bool, GraphError> {
-    let f = features(node_ring, ring, grid).map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+    let f = features(node_ring, ring, grid)?;
     Ok(model.close(&f))
 }
 
@@ -715,8 +715,7 @@ impl Learner {
         let Some(node) = self.graph.node(id) else {
             return Ok(None);
         };
-        let est = vg_vision::homing::search_kept(&self.grid, WarpModel::Exact, &node.ring, ring)
-            .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+        let est = vg_vision::homing::search_kept(&self.grid, WarpModel::Exact, &node.ring, ring)?;
         Ok(Some(est.home_direction_rad()))
     }
 

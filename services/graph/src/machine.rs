@@ -42,7 +42,7 @@ use crate::graph::{GraphError, ViewGraph};
 use crate::learner::{
     Event, GoalOut, Input, Learner, LearnerConfig, LearnerState, VectorIn, exploration_frames,
 };
-use crate::route::{Route, RouteEnd};
+use crate::route::{GivenUp, Route, RouteEnd};
 
 /// How the machine runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -377,6 +377,8 @@ pub struct Machine {
     explore_from: Option<u64>,
     /// Whether `explore_from` was said.
     announced: bool,
+    /// Links the trials' routes gave up, planned round by the routes after them.
+    given_up: GivenUp,
 }
 
 impl Machine {
@@ -398,6 +400,7 @@ impl Machine {
             last_report: None,
             explore_from: None,
             announced: false,
+            given_up: GivenUp::default(),
         }
     }
 
@@ -566,6 +569,7 @@ impl Machine {
                 let step = route.step(self.learner.graph(), &input)?;
                 let report = step.end.map(|end| Report::of(*id, end.into(), route));
                 if report.is_some() {
+                    self.given_up.record(route);
                     self.last_report = report;
                     self.mode = Mode::Holding;
                 }
@@ -619,8 +623,10 @@ impl Machine {
             Trial::Navigate { from, .. } if graph.node(from).is_none() => {
                 return refuse(format!("the graph has no node {from}"));
             }
-            Trial::Navigate { from, target } => Route::navigate(graph, from, target, config),
-            Trial::Goto { target } => Route::goto(graph, target, config),
+            Trial::Navigate { from, target } => {
+                Route::navigate(graph, from, target, config, &self.given_up)
+            }
+            Trial::Goto { target } => Route::goto(graph, target, config, &self.given_up),
         };
         let route = match route {
             Ok(r) => r,

@@ -72,8 +72,12 @@ fn warp_search(
     snapshot: &[f32],
     current: &[f32],
 ) -> Result<Estimate, GraphError> {
-    vg_vision::homing::search_kept(grid, WarpModel::Exact, snapshot, current)
-        .map_err(|e| GraphError::Inconsistent(e.to_string()))
+    Ok(vg_vision::homing::search_kept(
+        grid,
+        WarpModel::Exact,
+        snapshot,
+        current,
+    )?)
 }
 
 /// Straight moves the filter makes at most before it decides.
@@ -123,10 +127,7 @@ pub fn candidates(
     k: usize,
 ) -> Result<Vec<Candidate>, GraphError> {
     let grid = HomingGrid::for_ring(graph.ring_len());
-    let found = graph
-        .index()
-        .nearest_k(ring, k)
-        .map_err(|e| GraphError::Inconsistent(e.to_string()))?;
+    let found = graph.index().nearest_k(ring, k)?;
     found
         .into_iter()
         .map(|m| {

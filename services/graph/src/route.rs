@@ -5,7 +5,11 @@
 //! Navigation plans the shortest path of links, then homes node to node. A hop gets one
 //! retry; then its link is given up, the robot finds the node whose snapshot is nearest
 //! its view (place recognition), homes to it and plans again from there, six plans at
-//! most.
+//! most. Links given up are remembered beyond the route ([`GivenUp`]): later routes
+//! plan round them unless the detour costs more than [`GIVEN_UP_COST`] links a time
+//! given up — a map that learns where its links fail, from the robot's own homing
+//! (never the true pose). With no way left but through links given up on this route,
+//! they are tried again.
 //!
 //! A route can also start from wherever the robot stands ([`Route::goto`]): the
 //! [`crate::place::Localizer`] finds the start node from the view (homing to it first
@@ -76,6 +80,56 @@ const MAX_RELOCALISATIONS: u32 = 3;
 /// afresh from where the last one's moves ended, with other views.
 pub const LOCALIZE_TRIES: u32 = 3;
 
+/// What a link costs a plan, in links, for each time a route gave it up (on top of its
+/// own one): a link given up once is still taken when going round it costs more than
+/// this many links.
+pub const GIVEN_UP_COST: u32 = 4;
+
+/// Links routes gave up (their hop failed twice), and how many times: the navigation
+/// experience a graph process keeps between trials, so that a link that fails is
+/// planned round next time.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GivenUp {
+    count: std::collections::BTreeMap<(u64, u64), u32>,
+}
+
+impl GivenUp {
+    /// Takes in the links `route` gave up.
+    pub fn record(&mut self, route: &Route) {
+        for &(a, b) in &route.avoid_all {
+            self.give_up(a, b);
+        }
+    }
+
+    /// Counts link `a`–`b` given up once more.
+    pub fn give_up(&mut self, a: u64, b: u64) {
+        let times = self.count.entry((a.min(b), a.max(b))).or_default();
+        *times = times.saturating_add(1);
+    }
+
+    /// Times link `a`–`b` was given up.
+    pub fn times(&self, a: u64, b: u64) -> u32 {
+        self.count.get(&(a.min(b), a.max(b))).copied().unwrap_or(0)
+    }
+
+    /// Links given up at least once.
+    pub fn len(&self) -> usize {
+        self.count.len()
+    }
+
+    /// Whether no link was ever given up.
+    pub fn is_empty(&self) -> bool {
+        self.count.is_empty()
+    }
+
+    /// What link `a`–`b` costs a plan.
+    fn cost(&self, a: u64, b: u64) -> u32 {
+        GIVEN_UP_COST
+            .saturating_mul(self.times(a, b))
+            .saturating_add(1)
+    }
+}
+
 #[derive(Debug, Clone)]
 struct Leg {
     run: HomeRun,
@@ -128,6 +182,10 @@ pub struct Route {
     target: u64,
     at: u64,
     avoid: BTreeSet<(u64, u64)>,
+    /// Every link this route gave up (`avoid` is forgiven when it cuts the way).
+    avoid_all: BTreeSet<(u64, u64)>,
+    /// Links earlier routes gave up.
+    given_up: GivenUp,
     plans: u32,
     replans: u32,
     driven_m: f64,
@@ -146,14 +204,16 @@ pub struct Route {
 
 impl Route {
     /// Navigation on `graph` from node `from` (where the robot stands) to node
-    /// `target`, planned at once.
+    /// `target`, planned at once, round the links earlier routes gave up.
     pub fn navigate(
         graph: &ViewGraph,
         from: u64,
         target: u64,
         config: LearnerConfig,
+        given_up: &GivenUp,
     ) -> Result<Route, GraphError> {
         let mut route = Route::new(from, target, config, State::Plan);
+        route.given_up = given_up.clone();
         route.state = route.plan(graph)?.0;
         // The cancel `plan` may have issued is the first step's to send.
         route.cancelled = false;
@@ -175,15 +235,18 @@ impl Route {
     }
 
     /// Navigation to node `target` of `graph` from wherever the robot stands: the start
-    /// node is found from the view first (place recognition), then the route plans.
+    /// node is found from the view first (place recognition), then the route plans
+    /// (round the links earlier routes gave up).
     pub fn goto(
         graph: &ViewGraph,
         target: u64,
         config: LearnerConfig,
+        given_up: &GivenUp,
     ) -> Result<Route, GraphError> {
         graph.node(target).ok_or(GraphError::NoNode(target))?;
         let localize = State::localize(graph, config.clone(), 0);
         let mut route = Route::new(target, target, config, State::Plan);
+        route.given_up = given_up.clone();
         route.state = localize;
         route.start = None;
         route.located = None;
@@ -196,6 +259,8 @@ impl Route {
             target,
             at,
             avoid: BTreeSet::new(),
+            avoid_all: BTreeSet::new(),
+            given_up: GivenUp::default(),
             plans: 0,
             replans: 0,
             driven_m: 0.0,
@@ -431,6 +496,7 @@ impl Route {
                 None => {
                     let (from, to) = (path[index - 1], path[index]);
                     self.avoid.insert((from.min(to), from.max(to)));
+                    self.avoid_all.insert((from.min(to), from.max(to)));
                     self.replans += 1;
                     self.recover(graph, input)?
                 }
@@ -471,9 +537,7 @@ impl Route {
         input: &Input<'_>,
     ) -> Result<bool, GraphError> {
         let distance = |a: &[f32], b: &[f32]| {
-            vg_vision::view::aligned_distance(a, b)
-                .map(|d| d.0)
-                .map_err(|e| GraphError::Inconsistent(e.to_string()))
+            Ok::<f32, GraphError>(vg_vision::view::aligned_distance(a, b)?.0)
         };
         let jumped = match self.last_ring.replace(input.ring.to_vec()) {
             Some(last) => distance(&last, input.ring)? > JUMP_RATIO * self.config.close,
@@ -519,7 +583,18 @@ impl Route {
             return Ok(self.finish(RouteEnd::Lost));
         }
         self.plans += 1;
-        let Some(path) = graph.path(self.at, self.target, &self.avoid) else {
+        // Links given up cut the graph: with no other way left, they are tried again
+        // (a hop that failed once — started off its node, or pushed off by a wall — may
+        // well succeed from the node recovery found).
+        let cost = |a, b| self.given_up.cost(a, b);
+        let mut path = graph.path_costed(self.at, self.target, &self.avoid, cost);
+        if path.is_none() && !self.avoid.is_empty() {
+            path = graph.path_costed(self.at, self.target, &BTreeSet::new(), cost);
+            if path.is_some() {
+                self.avoid.clear();
+            }
+        }
+        let Some(path) = path else {
             return Ok(self.finish(RouteEnd::NoPath));
         };
         if path.len() < 2 {
@@ -660,9 +735,75 @@ mod tests {
     }
 
     #[test]
+    fn a_link_given_up_before_is_planned_round_while_going_round_is_cheaper() {
+        let (mut g, config) = chain();
+        g.add_edge(0, 3, EdgeKind::Link).expect("shortcut");
+        let first = |given_up: &GivenUp, target: u64| {
+            let route = Route::navigate(&g, 0, target, config.clone(), given_up).expect("route");
+            match route.first_goal(&g) {
+                Some(GoalOut::Home { id, .. }) => id,
+                other => panic!("no first hop: {other:?}"),
+            }
+        };
+        let mut given_up = GivenUp::default();
+        assert_eq!(first(&given_up, 3), 3, "fewest links: the shortcut");
+        given_up.give_up(3, 0);
+        assert_eq!(given_up.times(0, 3), 1);
+        // 0 – 3 now costs 1 + GIVEN_UP_COST links; the way round costs 3.
+        assert_eq!(first(&given_up, 3), 1, "round the link given up");
+        // To node 5 the way round costs 5 links, the shortcut 1 + 4 + 2.
+        assert_eq!(first(&given_up, 5), 1);
+        let mut once_more = given_up.clone();
+        once_more.give_up(0, 3);
+        assert_eq!(once_more.times(3, 0), 2);
+        assert_eq!(first(&once_more, 5), 1);
+    }
+
+    #[test]
+    fn a_hop_that_fails_twice_is_given_up_tried_again_when_it_is_the_only_way_and_remembered() {
+        let (g, config) = chain();
+        let budget = config.home_budget_s();
+        let mut route = Route::navigate(&g, 0, 5, config, &GivenUp::default()).expect("route");
+        // The robot stays at node 0: homing to node 1 never arrives.
+        let here = ring(0);
+        let mut goals: Vec<u64> = route
+            .first_goal(&g)
+            .into_iter()
+            .filter_map(|g| match g {
+                GoalOut::Home { id, .. } => Some(id),
+                GoalOut::Cancel => None,
+            })
+            .collect();
+        let mut k = 0;
+        while route.replans() == 0 || goals.len() < 4 {
+            let t = k as f64 * 0.5;
+            let step = route
+                .step(
+                    &g,
+                    &Input {
+                        t_s: t,
+                        ..input(0, &here)
+                    },
+                )
+                .expect("step");
+            assert_eq!(step.end, None, "the route goes on at {t} s");
+            goals.extend(home_goal(&step));
+            k += 1;
+            assert!(t < 10.0 * budget, "no replan after {t} s: goals {goals:?}");
+        }
+        // Node 1 twice (a retry), then recovery homes to node 0 (the view's own node),
+        // and with no way to 5 but through 0 – 1, the plan takes it again.
+        assert_eq!(goals, vec![1, 1, 0, 1]);
+        assert_eq!(route.replans(), 1);
+        let mut given_up = GivenUp::default();
+        given_up.record(&route);
+        assert_eq!((given_up.times(0, 1), given_up.len()), (1, 1));
+    }
+
+    #[test]
     fn a_jump_of_the_view_mid_hop_relocalises_and_plans_from_the_place_found() {
         let (g, config) = chain();
-        let mut route = Route::navigate(&g, 0, 5, config).expect("route");
+        let mut route = Route::navigate(&g, 0, 5, config, &GivenUp::default()).expect("route");
         assert_eq!(
             route.first_goal(&g).and_then(|g| match g {
                 GoalOut::Home { id, .. } => Some(id),
@@ -696,7 +837,7 @@ mod tests {
     #[test]
     fn a_jump_to_a_view_that_fits_the_hop_still_relocalises() {
         let (g, config) = chain();
-        let mut route = Route::navigate(&g, 0, 5, config).expect("route");
+        let mut route = Route::navigate(&g, 0, 5, config, &GivenUp::default()).expect("route");
         let start = ring(0);
         for k in 0..5 {
             route.step(&g, &input(k, &start)).expect("step");
@@ -728,7 +869,7 @@ mod tests {
             close: norm,
             ..config.clone()
         };
-        let mut route = Route::navigate(&g, 0, 5, linked).expect("route");
+        let mut route = Route::navigate(&g, 0, 5, linked, &GivenUp::default()).expect("route");
         // Forty frames sliding from snapshot 0 to snapshot 1.
         for k in 0..40 {
             let f = k as f32 / 39.0;
@@ -739,7 +880,8 @@ mod tests {
         // Drifting off (no jump: each frame changes the view by a twentieth of the way)
         // to a view far from both ends: the route re-localises on the MISFIT_FRAMES-th
         // frame in a row that fits neither end by the margin, not before.
-        let mut route = Route::navigate(&g, 0, 5, config.clone()).expect("route");
+        let mut route =
+            Route::navigate(&g, 0, 5, config.clone(), &GivenUp::default()).expect("route");
         let far = vec![0.0f32; 16];
         let limit = 1.5 * config.close;
         let fits = |v: &[f32]| {
@@ -768,7 +910,7 @@ mod tests {
     #[test]
     fn goto_recognises_the_start_from_the_view_and_plans_from_there() {
         let (g, config) = chain();
-        let mut route = Route::goto(&g, 5, config.clone()).expect("route");
+        let mut route = Route::goto(&g, 5, config.clone(), &GivenUp::default()).expect("route");
         assert_eq!((route.start(), route.first_goal(&g)), (None, None));
         let here = vg_vision::view::rotate(&ring(2), 7);
         let step = route.step(&g, &input(0, &here)).expect("step");
@@ -785,7 +927,7 @@ mod tests {
             })
             .expect("decided")
             + 1;
-        let mut route = Route::goto(&g, 5, config.clone()).expect("route");
+        let mut route = Route::goto(&g, 5, config.clone(), &GivenUp::default()).expect("route");
         let mut end = None;
         for k in 0..20_000 {
             let step = route.step(&g, &input(k, &far)).expect("step");
@@ -808,7 +950,8 @@ mod tests {
             Route::goto(
                 &g,
                 99,
-                LearnerConfig::uncalibrated(0.1, Strategy::parse("default").expect("s"), 1)
+                LearnerConfig::uncalibrated(0.1, Strategy::parse("default").expect("s"), 1),
+                &GivenUp::default()
             )
             .is_err()
         );

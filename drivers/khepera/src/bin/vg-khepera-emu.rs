@@ -35,7 +35,7 @@ use rand_chacha::ChaCha8Rng;
 use vg_driver_khepera::protocol::{Command, Line, LineReader, Reply};
 use vg_driver_sim::bus::{SimOptions, SimPorts};
 use vg_driver_sim::{DriverState, SimDriver};
-use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
+use vg_interfaces::codec::{FileKind, StateFile, read_state};
 use vg_interfaces::messages::{Diagnostics, SimCommand, SimControlRequest};
 use vg_interfaces::{StageId, monotonic_ns, topics};
 use vg_node::bus::{Bus, ControlServer, Publisher};
@@ -246,14 +246,14 @@ impl Robot {
     }
 
     /// Writes the state file, if there is one.
-    fn save(&self, driver: &SimDriver, path: Option<&Path>) -> Result<()> {
-        if let Some(path) = path {
+    fn save(&self, driver: &SimDriver, file: Option<&mut (&Path, StateFile)>) -> Result<()> {
+        if let Some((path, file)) = file {
             let state = EmuState {
                 driver: driver.state(),
                 speed: self.speed,
                 offset: self.offset,
             };
-            write_file_quick(&STATE_FILE, path, &state)
+            file.save(&state)
                 .with_context(|| format!("saving the state to {}", path.display()))?;
         }
         Ok(())
@@ -294,13 +294,11 @@ fn run(args: &Args) -> Result<()> {
         faults: ChaCha8Rng::seed_from_u64(args.fault_seed),
         commands: 0,
     };
-    let state = args.state.as_deref();
-    if let Some(path) = state
+    if let Some(path) = args.state.as_deref()
         && vg_node::process::restarts() > 0
-        && let Some(file) = vg_interfaces::codec::quick_file(path)
+        && let Some(saved) = read_state::<EmuState>(&STATE_FILE, path)
+            .map_err(|e| input(format!("{}: {e}", path.display())))?
     {
-        let saved: EmuState =
-            read_file(&STATE_FILE, &file).map_err(|e| input(format!("{}: {e}", file.display())))?;
         driver
             .restore(&saved.driver)
             .map_err(|e| input(format!("{}: {e}", path.display())))?;
@@ -312,6 +310,7 @@ fn run(args: &Args) -> Result<()> {
             path.display()
         );
     }
+    let mut state = vg_node::process::state_file(&STATE_FILE, args.state.as_deref())?;
     let prefix = args
         .prefix
         .clone()
@@ -328,7 +327,7 @@ fn run(args: &Args) -> Result<()> {
     let resend = Duration::from_millis(args.resend_ms.max(1));
     let period = Duration::from_secs_f64(1.0 / args.sim.rate_hz);
     let mut last_tick = Instant::now();
-    robot.save(&driver, state)?;
+    robot.save(&driver, state.as_mut())?;
     ports.publish(&mut driver, control.malformed())?;
     // The port appears only once the robot is ready to answer on it: a driver waiting
     // for the link would otherwise find it while the bus and the first frame are still
@@ -350,7 +349,7 @@ fn run(args: &Args) -> Result<()> {
             driver.control(req)
         })?;
         if served > 0 {
-            robot.save(&driver, state)?;
+            robot.save(&driver, state.as_mut())?;
         }
         if let Some(t) = hung_up_until {
             if Instant::now() < t {
@@ -401,7 +400,7 @@ fn run(args: &Args) -> Result<()> {
                 robot.commands += 1;
                 let (reply, motion) = robot.answer(command, &driver);
                 if matches!(command, Command::SetPosition(..)) {
-                    robot.save(&driver, state)?;
+                    robot.save(&driver, state.as_mut())?;
                 }
                 if robot.faults.random::<f64>() >= args.drop {
                     let mut bytes = reply.encode(&command);
@@ -436,7 +435,7 @@ fn run(args: &Args) -> Result<()> {
                     moved = false;
                     let (l, r) = robot.mps();
                     driver.advance(l, r);
-                    robot.save(&driver, state)?;
+                    robot.save(&driver, state.as_mut())?;
                     ports.publish(&mut driver, control.malformed())?;
                     published = Instant::now();
                 } else if published.elapsed() >= resend {
@@ -450,7 +449,7 @@ fn run(args: &Args) -> Result<()> {
                     last_tick = Instant::now();
                     let (l, r) = robot.mps();
                     driver.advance_by(l, r, dt);
-                    robot.save(&driver, state)?;
+                    robot.save(&driver, state.as_mut())?;
                     ports.publish(&mut driver, control.malformed())?;
                 }
             }

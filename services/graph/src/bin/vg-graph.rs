@@ -28,7 +28,7 @@ use vg_graph::machine::{
     Calibrate, CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest,
 };
 use vg_graph::{Strategy, ViewGraph};
-use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
+use vg_interfaces::codec::{FileKind, read_state};
 use vg_interfaces::messages::{
     GraphEvent, GraphEventKind, HomingGoal, MotionCommand, NO_NODE, TrialReport,
 };
@@ -167,11 +167,12 @@ fn saved_state(args: &Args, graph: &ViewGraph, explore_from: u64) -> Option<Save
     if vg_node::process::restarts() == 0 {
         return None;
     }
-    let path = vg_interfaces::codec::quick_file(args.state.as_ref()?)?;
-    let path = &path;
-    let verdict = read_file::<SavedState>(&STATE_FILE, path)
-        .map_err(|e| e.to_string())
-        .and_then(|s| s.fits(graph, explore_from).map(|()| s));
+    let path = args.state.as_ref()?;
+    let verdict = match read_state::<SavedState>(&STATE_FILE, path) {
+        Ok(None) => return None,
+        Ok(Some(s)) => s.fits(graph, explore_from).map(|()| s),
+        Err(e) => Err(e.to_string()),
+    };
     match verdict {
         Ok(s) => {
             tracing::info!(
@@ -343,6 +344,7 @@ fn run(args: &Args) -> Result<()> {
         None => Machine::new(config, graph),
     };
     let mut exploring = explore_from;
+    let mut state_file = vg_node::process::state_file(&STATE_FILE, args.state.as_deref())?;
 
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
     let bus = Bus::open(&prefix, "graph").context("joining the bus")?;
@@ -504,8 +506,8 @@ fn run(args: &Args) -> Result<()> {
             // The state after this frame, its changes already journaled, before its
             // answer goes out: a process killed after the answer comes back at this
             // frame, never one behind it.
-            if let (Some(path), Some(learner), Some(e)) =
-                (&args.state, machine.exploring_state(), exploring)
+            if let (Some((path, file)), Some(learner), Some(e)) =
+                (&mut state_file, machine.exploring_state(), exploring)
                 && !e.explored
             {
                 let g = machine.graph();
@@ -520,7 +522,7 @@ fn run(args: &Args) -> Result<()> {
                     motion: m,
                     goal: reply.goal.clone().map(|g| (header, g)),
                 };
-                write_file_quick(&STATE_FILE, path, &saved)
+                file.save(&saved)
                     .with_context(|| format!("saving the state to {}", path.display()))?;
             }
             ports.motion.send(m)?;

@@ -12,7 +12,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::Parser;
 use vg_interfaces::camera::MirrorCalibration;
-use vg_interfaces::codec::{FileKind, read_file, write_file_quick};
+use vg_interfaces::codec::{FileKind, read_state};
 use vg_interfaces::messages::RingView;
 use vg_interfaces::{Header, StageId, topics};
 use vg_node::bus::Bus;
@@ -98,23 +98,22 @@ fn run(args: &Args) -> Result<()> {
     let mut once = OnePerSeq::<RingView>::new();
     let mut spin = vg_node::spin::ArrivalSpin::new(args.spin.spin_us);
     // Restarted: the state the killed process saved, taken up with the first frame.
-    let saved = match &args.state {
-        Some(path) if vg_node::process::restarts() > 0 => vg_interfaces::codec::quick_file(path),
+    let mut restored: Option<UnwarpState> = match &args.state {
+        Some(path) if vg_node::process::restarts() > 0 => {
+            let s: Option<UnwarpState> = read_state(&STATE_FILE, path)
+                .map_err(|e| input(format!("{}: {e}", path.display())))?;
+            if let Some(s) = &s {
+                tracing::info!(
+                    "restarted: going on from frame {} ({})",
+                    s.seq,
+                    path.display()
+                );
+            }
+            s
+        }
         _ => None,
     };
-    let mut restored: Option<UnwarpState> = match &saved {
-        Some(path) => {
-            let s: UnwarpState = read_file(&STATE_FILE, path)
-                .map_err(|e| input(format!("{}: {e}", path.display())))?;
-            tracing::info!(
-                "restarted: going on from frame {} ({})",
-                s.seq,
-                path.display()
-            );
-            Some(s)
-        }
-        None => None,
-    };
+    let mut state_file = vg_node::process::state_file(&STATE_FILE, args.state.as_deref())?;
     loop {
         if !spin.wait(&waitset, || frames.has_samples())? {
             return Ok(());
@@ -163,13 +162,13 @@ fn run(args: &Args) -> Result<()> {
                 }
                 None => u.step(pixels, w, h)?,
             };
-            if let Some(path) = &args.state {
+            if let Some((path, file)) = &mut state_file {
                 let state = UnwarpState {
                     seq,
                     filter: u.filter_state().map(<[f32]>::to_vec),
                     ring: ring.clone(),
                 };
-                write_file_quick(&STATE_FILE, path, &state)
+                file.save(&state)
                     .with_context(|| format!("saving the state to {}", path.display()))?;
             }
             let msg = RingView::new(
