@@ -15,11 +15,11 @@ fn chaos_kills_processes_and_every_run_completes_with_nothing_lost() {
         &[
             "chaos",
             "--seconds",
-            "40",
+            "60",
             "--kill-every",
             "3",
             "--duration",
-            "150",
+            "100",
             "--trials",
             "3",
             "--seed",
@@ -40,8 +40,11 @@ fn chaos_kills_processes_and_every_run_completes_with_nothing_lost() {
     let signals = r["kills"].as_u64().expect("kills") + r["stops"].as_u64().expect("stops");
     assert!(
         signals >= 3,
-        "a signal every 3 s for 40 s: {signals}; {err}"
+        "a signal every 3 s for 60 s: {signals}; {err}"
     );
+    // Two runs at least, on a loaded machine too: a run of 150 simulated seconds took
+    // all of 40 s with two other simulations beside the test suite (session 25), so
+    // 60 s for runs of 100.
     assert!(r["runs"].as_u64().expect("runs") >= 2, "{err}");
     // Each run is a vg run process: its supervisor's restarts come through, in its
     // summary and on stderr (a kill while a run shuts down is not restarted, so only
