@@ -104,7 +104,7 @@ pub fn run_on(
         let mut decided: Option<(u64, u64, [f64; 2])> = None;
         let mut believed_before: Option<u64> = None;
         let mut carried_to: Option<[f64; 2]> = None;
-        let (report, _) = run_trial_with(
+        let (report, frames_used) = run_trial_with(
             &mut robot,
             &mut machine,
             id as u64,
@@ -136,6 +136,19 @@ pub fn run_on(
         if report.relocalised > 0 {
             noticed += 1;
         }
+        let end = RouteEnd::from_state(report.state);
+        // A localisation that settles *at* the goal ends the trial on that very frame,
+        // which `after` never sees (it runs after every frame but the last): the route
+        // re-localised onto the goal there. (Counted as never settled until session 25:
+        // 5 of 300 teleports on triangles and hall, seeds 1–3.)
+        if decided.is_none()
+            && report.relocalised > 0
+            && end == Some(RouteEnd::Arrived)
+            && let Some(t0) = teleported_at
+        {
+            let p = robot.sim().pose();
+            decided = Some((b, frames_used - t0, [p.x_m, p.y_m]));
+        }
         match decided {
             Some((k, frames, at)) if recognised_correctly(graph, k, at, t_d_m) => {
                 frames_taken.push(frames as f64);
@@ -149,7 +162,6 @@ pub fn run_on(
             None if report.relocalised > 0 => failures.unsettled += 1,
             None => failures.unnoticed += 1,
         }
-        let end = RouteEnd::from_state(report.state);
         if end == Some(RouteEnd::Arrived)
             && off_by(robot.sim().pose(), outcome.goal) <= outcome.tolerance_m
         {

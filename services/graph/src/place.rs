@@ -82,6 +82,10 @@ fn warp_search(
 
 /// Straight moves the filter makes at most before it decides.
 pub const MAX_MOVES: u32 = 3;
+/// A guess (after the last move, no node at [`DECIDE_BELIEF`]) is named only when the
+/// warping search explains the view: its residual after the best warp of the guessed
+/// snapshot stays below this share of close² ([`explained_by_warping`]).
+pub const GUESS_RESIDUAL: f64 = 0.5;
 /// A turn before a move ends within this of its heading, rad (3°).
 const TURN_DONE_RAD: f64 = 0.05;
 
@@ -208,6 +212,26 @@ pub fn nearest_by_warping(
         }
     }
     Ok(best.map(|b| b.1))
+}
+
+/// Whether the warping search explains `ring` as a view from near `node`'s snapshot:
+/// the sum of squared differences left after the best warp (on
+/// [`nearest_by_warping`]'s grid) is below [`GUESS_RESIDUAL`] × `close`². A view
+/// from a few centimetres off the snapshot is the snapshot seen from elsewhere, and
+/// warping takes most of the difference away; a look-alike from across the room is
+/// close by the raw distance alone, and warping leaves nearly all of it (session 25:
+/// of the guesses after the last move on triangles, hall and open, seeds 1–3, the
+/// wrong ones left 0.47–0.92 × close², the right ones 0.07–0.49 ×, all but one ≤ 0.40 ×).
+pub fn explained_by_warping(
+    graph: &ViewGraph,
+    node: u64,
+    ring: &[f32],
+    close: f32,
+) -> Result<bool, GraphError> {
+    let grid = HomingGrid::with_rho(graph.ring_len(), RHO_STEPS, RHO_MAX);
+    let snapshot = graph.node(node).ok_or(GraphError::NoNode(node))?;
+    let residual = warp_search(&grid, &snapshot.ring, ring)?.error;
+    Ok(residual < GUESS_RESIDUAL * f64::from(close).powi(2))
 }
 
 /// One frame's output of a [`Localizer`].
@@ -566,7 +590,17 @@ impl Localizer {
                     .candidates
                     .iter()
                     .any(|c| c.node == k && c.distance < self.config.arrive);
-                Some(if at { Place::At(k) } else { Place::Near(k) })
+                if at {
+                    Some(Place::At(k))
+                } else if b < DECIDE_BELIEF
+                    && !explained_by_warping(graph, k, ring, self.config.close)?
+                {
+                    // A guess warping cannot explain is a look-alike far off more
+                    // often than not: none.
+                    Some(Place::NotRecognised)
+                } else {
+                    Some(Place::Near(k))
+                }
             }
             None if last => Some(Place::NotRecognised),
             None => None,
@@ -648,6 +682,27 @@ mod tests {
             recognise(&g, &far, &c).expect("view").place,
             Place::NotRecognised
         );
+    }
+
+    #[test]
+    fn a_guess_is_named_only_where_warping_explains_the_view() {
+        let (snaps, g, c, _) = six_and_a_view_near_3();
+        // The snapshot itself, turned: warping explains all of it.
+        let turned = vg_vision::view::rotate(&snaps[3], 5);
+        assert!(explained_by_warping(&g, 3, &turned, c.close).expect("search"));
+        // As close by the raw distance, but moved towards the view of another place
+        // (the fixture's rings are random, so their difference is no displacement of
+        // either place): warping leaves most of it (0.8 × close² here).
+        let step: Vec<f32> = snaps[0].iter().zip(&snaps[3]).map(|(a, b)| a - b).collect();
+        let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
+        let unlike: Vec<f32> = snaps[3]
+            .iter()
+            .zip(&step)
+            .map(|(a, e)| a + 0.9 * c.close * e / norm)
+            .collect();
+        let d = distance(&unlike, &snaps[3]);
+        assert!(d < c.close, "{d} against {}", c.close);
+        assert!(!explained_by_warping(&g, 3, &unlike, c.close).expect("search"));
     }
 
     #[test]
