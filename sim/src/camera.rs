@@ -200,17 +200,31 @@ impl Camera {
                 self.column_start[j + 1] as usize,
             );
             let pixels = &self.pixel[a..b];
-            self.column.shade_ascending(&self.tan_el[a..b], |k, grey| {
-                let mut g = grey * 255.0;
+            // By runs of one surface (the render's hot path: a pixel costs its store),
+            // in the order the rays are sorted, so that noise is drawn as before.
+            self.column.shade_runs(&self.tan_el[a..b], |run, grey| {
+                let g = grey * 255.0;
                 if sigma > 0.0 {
-                    g += sigma * noise.gaussian();
+                    for &p in &pixels[run] {
+                        out[p as usize] = grey_byte(g + sigma * noise.gaussian());
+                    }
+                } else {
+                    let byte = grey_byte(g);
+                    for &p in &pixels[run] {
+                        out[p as usize] = byte;
+                    }
                 }
-                // Round half up without `f64::round` (a libm call on baseline x86-64).
-                out[pixels[k] as usize] = (g + 0.5).clamp(0.0, 255.0) as u8;
             });
         }
         Ok(())
     }
+}
+
+/// A grey level (0…255, fractional) as a pixel: rounded half up without `f64::round`
+/// (a libm call on baseline x86-64), clamped.
+#[inline]
+fn grey_byte(g: f64) -> u8 {
+    (g + 0.5).clamp(0.0, 255.0) as u8
 }
 
 /// SplitMix64: a tiny, well-mixed generator for per-pixel noise.
@@ -420,6 +434,77 @@ grey = 1.0
         assert_eq!(at(2.0, -29.0), (0.25f64 * 255.0).round() as u8);
         assert_eq!(img[0], BACKGROUND_GREY);
         assert_eq!(img[128 * 256 + 128], BACKGROUND_GREY);
+    }
+
+    /// The render as it was before runs: each ray's grey from the walk of
+    /// [`Column::shade_ascending`].
+    fn render_ray_by_ray(cam: &mut Camera, c: &Caster, pose: &Pose, seed: u64) -> Vec<u8> {
+        let mut out = vec![BACKGROUND_GREY; cam.image_len()];
+        let n = cam.config.columns as f64;
+        let sigma = cam.config.noise_sigma;
+        let mut noise = NoiseStream::new(seed);
+        for j in 0..cam.config.columns {
+            let az = pose.heading_rad + std::f64::consts::TAU * j as f64 / n;
+            c.column_into(pose.position(), az, cam.config.height_m, &mut cam.column);
+            let (a, b) = (
+                cam.column_start[j] as usize,
+                cam.column_start[j + 1] as usize,
+            );
+            let pixels = &cam.pixel[a..b];
+            cam.column.shade_ascending(&cam.tan_el[a..b], |k, grey| {
+                let mut g = grey * 255.0;
+                if sigma > 0.0 {
+                    g += sigma * noise.gaussian();
+                }
+                out[pixels[k] as usize] = grey_byte(g);
+            });
+        }
+        out
+    }
+
+    #[test]
+    fn rendering_by_runs_gives_every_pixel_the_ray_by_ray_walk_gives() {
+        let w = World::parse(
+            "[arena]\nwidth = 1.0\ndepth = 0.8\nwall_height = 0.3\nwall_grey = 0.5\n\
+             wall_texture = \"stripes\"\ntexture_seed = 2\nfloor_grey = 0.25\nsky_grey = 0.9\n\
+             [random_triangles]\ncount = 12\nseed = 5\nsize = [0.05, 0.12]\n\
+             height = [0.03, 0.25]\ngrey = [0.1, 0.9]\nclearance = 0.05\n",
+            Path::new("t.toml"),
+        )
+        .expect("world");
+        let c = Caster::new(w);
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for config in [
+            CameraConfig::default(),
+            CameraConfig {
+                noise_sigma: 6.0,
+                ..CameraConfig::default()
+            },
+            CameraConfig {
+                tilt_deg: 7.0,
+                tilt_bearing_deg: 40.0,
+                ..CameraConfig::default()
+            },
+        ] {
+            let mut cam = Camera::new(config).expect("camera");
+            for seed in 0..40u64 {
+                // Free or not: inside an obstacle and at the walls are renders too.
+                let pose = Pose::new(uniform(), 0.8 * uniform(), 7.0 * uniform());
+                let mut img = vec![0u8; cam.image_len()];
+                cam.render_into(&c, &pose, seed, &mut img).expect("render");
+                assert!(
+                    img == render_ray_by_ray(&mut cam, &c, &pose, seed),
+                    "{pose:?}, {:?}",
+                    cam.config
+                );
+            }
+        }
     }
 
     #[test]

@@ -148,6 +148,85 @@ impl Column {
             emit(k, grey);
         }
     }
+
+    /// [`Column::shade_ascending`] by runs: `emit` gets each stretch of `tan_els`
+    /// (ascending) that sees one surface, and its grey, in order — the same greys for
+    /// the same elevations, bit for bit, found with a few tests a run instead of a few a
+    /// ray.
+    ///
+    /// Each test of [`Column::surface`] is `h + r · t ≤ c` with r ≥ 0 (distances along
+    /// the ray), which holds for the small elevations and fails from one elevation up:
+    /// rounding is monotone, so it flips once along ascending `t`. A run therefore ends
+    /// where the test that started it first fails, found by galloping and bisection on
+    /// the very expression the walk evaluates; and the tests before it in the walk's
+    /// order fail for the whole run, as they failed at its first elevation.
+    pub fn shade_runs(&self, tan_els: &[f64], mut emit: impl FnMut(std::ops::Range<usize>, f64)) {
+        let h = self.camera_height;
+        let n = tan_els.len();
+        let mut k = 0;
+        let mut i = 0;
+        while k < n {
+            let t = tan_els[k];
+            // The test that holds at t, and the grey it gives; None: passed over.
+            let (r, limit, grey) = match self.intervals.get(i) {
+                Some(iv) => {
+                    if h + iv.r_in * t <= 0.0 {
+                        (iv.r_in, 0.0, self.floor_grey)
+                    } else if h + iv.r_in * t <= iv.height {
+                        (iv.r_in, iv.height, iv.grey)
+                    } else if h + iv.r_out * t <= iv.height {
+                        (iv.r_out, iv.height, iv.grey)
+                    } else {
+                        i += 1;
+                        continue;
+                    }
+                }
+                None => {
+                    let z = h + self.wall_r * t;
+                    if z <= 0.0 {
+                        (self.wall_r, 0.0, self.floor_grey)
+                    } else if z <= self.wall_height {
+                        (self.wall_r, self.wall_height, self.wall_grey)
+                    } else {
+                        emit(k..n, self.sky_grey);
+                        return;
+                    }
+                }
+            };
+            let end = run_end(tan_els, k, |t| h + r * t <= limit);
+            emit(k..end, grey);
+            k = end;
+        }
+    }
+}
+
+/// The first index after `k` at which `holds` fails (`tan_els.len()` if none), given
+/// that it holds at `k` and, once failed, fails for every later (ascending) elevation.
+#[inline]
+fn run_end(tan_els: &[f64], k: usize, holds: impl Fn(f64) -> bool) -> usize {
+    let n = tan_els.len();
+    // Gallop: `lo` holds, `hi` fails or is the end.
+    let (mut lo, mut step) = (k, 1);
+    let mut hi = loop {
+        let probe = lo + step;
+        if probe >= n {
+            break n;
+        }
+        if !holds(tan_els[probe]) {
+            break probe;
+        }
+        lo = probe;
+        step *= 2;
+    };
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if holds(tan_els[mid]) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi
 }
 
 #[derive(Debug, Clone)]
