@@ -154,8 +154,9 @@ impl Column {
     /// the same elevations, bit for bit, found with a few tests a run instead of a few a
     /// ray.
     ///
-    /// Each test of [`Column::surface`] is `h + r · t ≤ c` with r ≥ 0 (distances along
-    /// the ray), which holds for the small elevations and fails from one elevation up:
+    /// Each test of the walk (`Column::surface`) is `h + r · t ≤ c` with r ≥ 0
+    /// (distances along the ray), which holds for the small elevations and fails from
+    /// one elevation up:
     /// rounding is monotone, so it flips once along ascending `t`. A run therefore ends
     /// where the test that started it first fails, found by galloping and bisection on
     /// the very expression the walk evaluates; and the tests before it in the walk's
