@@ -646,14 +646,18 @@ mod tests {
             .map(|(a, b)| distance(&snaps[a], &snaps[b]))
             .fold(f32::INFINITY, f32::min);
         let c = config(0.5 * min);
-        let step: Vec<f32> = snaps[3].iter().zip(&snaps[4]).map(|(a, b)| b - a).collect();
-        let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
-        let between: Vec<f32> = snaps[3]
-            .iter()
-            .zip(&step)
-            .map(|(a, e)| a + 0.7 * c.close * e / norm)
-            .collect();
+        let between = moved_towards(&snaps[3], &snaps[4], 0.7 * c.close);
         (snaps, g, c, between)
+    }
+
+    /// The view `from` moved by `by` straight towards the view `to`.
+    fn moved_towards(from: &[f32], to: &[f32], by: f32) -> Vec<f32> {
+        let step: Vec<f32> = from.iter().zip(to).map(|(a, b)| b - a).collect();
+        let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
+        from.iter()
+            .zip(&step)
+            .map(|(a, e)| a + by * e / norm)
+            .collect()
     }
 
     #[test]
@@ -693,13 +697,7 @@ mod tests {
         // As close by the raw distance, but moved towards the view of another place
         // (the fixture's rings are random, so their difference is no displacement of
         // either place): warping leaves most of it (0.8 × close² here).
-        let step: Vec<f32> = snaps[0].iter().zip(&snaps[3]).map(|(a, b)| a - b).collect();
-        let norm = step.iter().map(|x| x * x).sum::<f32>().sqrt();
-        let unlike: Vec<f32> = snaps[3]
-            .iter()
-            .zip(&step)
-            .map(|(a, e)| a + 0.9 * c.close * e / norm)
-            .collect();
+        let unlike = moved_towards(&snaps[3], &snaps[0], 0.9 * c.close);
         let d = distance(&unlike, &snaps[3]);
         assert!(d < c.close, "{d} against {}", c.close);
         assert!(!explained_by_warping(&g, 3, &unlike, c.close).expect("search"));
