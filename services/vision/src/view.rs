@@ -62,8 +62,17 @@ pub fn distance(a: &[f32], b: &[f32]) -> Result<f32, ViewError> {
 fn sq_distance_at(a: &[f32], b: &[f32], shift: usize) -> f32 {
     let n = a.len();
     let (head, tail) = b.split_at(shift % n);
-    let rotated = tail.iter().chain(head);
-    a.iter().zip(rotated).map(|(x, y)| (x - y) * (x - y)).sum()
+    // `a` against b[shift..] and then b[..shift]: one sum, in order, in two loops (a
+    // chained iterator would test which half it is in at every sample).
+    let (a_tail, a_head) = a.split_at(tail.len());
+    let sum = a_tail
+        .iter()
+        .zip(tail)
+        .fold(0.0f32, |acc, (x, y)| acc + (x - y) * (x - y));
+    a_head
+        .iter()
+        .zip(head)
+        .fold(sum, |acc, (x, y)| acc + (x - y) * (x - y))
 }
 
 /// Squared distance of `a` to `b` rotated by each shift, and the best shift.
@@ -223,10 +232,10 @@ const KEY_BAND: usize = 2;
 const FRONT: usize = 64;
 
 /// Harmonics of the bound tried before the whole band's.
-const MID_BAND: usize = 4;
+const MID_BAND: usize = 5;
 
 /// Harmonics of the band-limited bound of [`ViewIndex::nearest_k`].
-const BAND: usize = 8;
+const BAND: usize = 10;
 
 /// The low harmonics of views of one size: what the band-limited bound needs of a view.
 #[derive(Debug, Clone, Default)]
