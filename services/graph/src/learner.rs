@@ -56,7 +56,8 @@ pub struct LearnerConfig {
     pub turn_rad_s: f64,
     /// Wheel speed of place recognition's moves and turns, m/s: faster than cruising,
     /// as a turn weighs no view and a move only watches for a snapshot's arrival
-    /// distance (at 10 Hz, a view every centimetre).
+    /// distance (at 10 Hz, a view every 1.5 cm). Three times the cruise speed: at
+    /// twice it, kidnaps re-localised within 30 frames 1.5–2 points less often.
     pub localise_mps: f64,
     /// No snapshots while any IR reading is at or above this.
     pub ir_near: u16,
@@ -88,7 +89,7 @@ impl LearnerConfig {
             cruise_mps: 0.05,
             wheel_base_m: WHEEL_BASE_M,
             turn_rad_s: 1.2,
-            localise_mps: 0.1,
+            localise_mps: 0.15,
             ir_near: 60,
             ir_escape: 250,
             backup_s: 0.6,

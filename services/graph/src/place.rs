@@ -17,8 +17,8 @@
 //! t_d / 2, each towards the close snapshot the belief favours, in the direction
 //! warping homes to it (turning on the spot first tells nothing: the distances are
 //! rotation-aligned), and ends a move as soon as a view on the way reaches a snapshot.
-//! Turns and moves run at the configuration's `localise_mps` (twice the cruise speed by
-//! default): a turn weighs no view, and a move only watches for an arrival.
+//! Turns and moves run at the configuration's `localise_mps` (three times the cruise
+//! speed by default): a turn weighs no view, and a move only watches for an arrival.
 //! The belief is the standard one of topological localisation, a discrete Bayes filter
 //! over the nodes: each view weighs every node by how well its snapshot matches, and
 //! after a move it spreads along the graph's links, as a move of that length can carry
