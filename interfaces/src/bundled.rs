@@ -34,6 +34,10 @@ pub const FILES: &[(&str, &str)] = &[
         "worlds/fig7-2d.toml",
         include_str!("../../worlds/fig7-2d.toml"),
     ),
+    (
+        "worlds/fig7-coarse.toml",
+        include_str!("../../worlds/fig7-coarse.toml"),
+    ),
     ("worlds/hall.toml", include_str!("../../worlds/hall.toml")),
     ("worlds/open.toml", include_str!("../../worlds/open.toml")),
     (

@@ -50,6 +50,20 @@ fn the_learned_classifier_beats_the_papers_fifteen_percent() {
         (0.4..0.6).contains(&close),
         "segments U[0, 2 t_d] make about half the pairs close: {close}"
     );
+    // The separation profile: ten bins of 0.2 t_d. Pairs a few millimetres apart look
+    // more alike than pairs twice t_d apart in any world with something to see, so a
+    // profile that does not rise from its first bin to its last is wrong.
+    let profile: Vec<f64> = v["median_distance_by_separation"]
+        .as_array()
+        .expect("an array")
+        .iter()
+        .map(|x| x.as_f64().expect("every bin holds pairs"))
+        .collect();
+    assert_eq!(profile.len(), 10);
+    assert!(profile[0] < profile[9], "{profile:?}");
+    let ratio = v["near_far_ratio"].as_f64().expect("number");
+    assert!((profile[4] / profile[9] - ratio).abs() < 1e-9, "{ratio}");
+    assert_eq!(v["sigma_deg"].as_f64(), Some(360.0 / 32.0 / 2.0));
     let bytes = std::fs::read(&png).expect("Fig. 2 written");
     assert!(bytes.starts_with(b"\x89PNG"));
     let _ = std::fs::remove_file(&png);
@@ -65,6 +79,14 @@ fn bad_input_exits_2_with_one_line() {
             "nowhere.toml",
         ),
         (vec!["eval", "classifier", "--seed", "x"], "x"),
+        (
+            vec!["eval", "classifier", "--sigma-deg", "0"],
+            "--sigma-deg",
+        ),
+        (
+            vec!["eval", "classifier", "--sigma-deg", "5", "--through-camera"],
+            "--sigma-deg",
+        ),
     ] {
         let (status, _, err) = run("vg", &args, Duration::from_secs(60));
         assert_eq!(status.code(), Some(2), "{args:?}: {err}");

@@ -71,6 +71,17 @@ pub struct ClassifierResult {
     pub samples: usize,
     /// Ring samples of the views the learned classifier sees.
     pub robot_samples: usize,
+    /// σ of the threshold's views' receptive fields in azimuth, degrees.
+    pub sigma_deg: f64,
+    /// Median view distance of the test pairs (the threshold's views) by their true
+    /// separation, in ten bins of 0.2 t_d from 0 to 2 t_d (ground truth, evaluation only).
+    /// Where it stops rising before t_d, pairs just inside and well outside t_d look
+    /// alike to any threshold.
+    pub median_distance_by_separation: Vec<f64>,
+    /// The bin 0.8–1.0 t_d of `median_distance_by_separation` over the bin 1.8–2.0 t_d:
+    /// near 1 where views have stopped changing by t_d, the lower the better a threshold
+    /// at t_d can do.
+    pub near_far_ratio: f64,
     /// The learned model.
     pub model: Learned,
 }
@@ -135,6 +146,18 @@ pub fn explore(world: &World, count: usize, t_d: f64, rng: &mut ChaCha8Rng) -> V
     poses
 }
 
+/// What [`pairs`] measures of each pair.
+struct Measured {
+    /// The learned model's features and the labels.
+    pairs: Pairs,
+    /// Aligned distances of the paper-resolution views.
+    distances: Vec<f64>,
+    /// Mean inverse depth at the pair's two poses, 1/m (ground truth).
+    scales: Vec<f64>,
+    /// True separation of the pair, m (ground truth).
+    separations: Vec<f64>,
+}
+
 /// Labels, paper-resolution distances and learned-model features of the consecutive
 /// pairs `range` of `poses`.
 fn pairs(
@@ -144,13 +167,14 @@ fn pairs(
     range: std::ops::Range<usize>,
     t_d: f64,
     grid: &HomingGrid,
-) -> Result<(Pairs, Vec<f64>, Vec<f64>)> {
+) -> Result<Measured> {
     let mut out = Pairs {
         rows: Vec::new(),
         close: Vec::new(),
     };
     let mut distances = Vec::new();
     let mut scales = Vec::new();
+    let mut separations = Vec::new();
     let (mut prev_paper, mut prev_robot) = (
         paper.view(&poses[range.start])?,
         robot.view(&poses[range.start])?,
@@ -160,11 +184,42 @@ fn pairs(
         distances.push(f64::from(aligned_distance(&prev_paper, &next_paper)?.0));
         scales.push(0.5 * (inverse_depth(paper, &poses[i]) + inverse_depth(paper, &poses[i + 1])));
         out.rows.push(features(&prev_robot, &next_robot, grid)?);
-        out.close
-            .push((poses[i + 1].position() - poses[i].position()).norm() < t_d);
+        let separation = (poses[i + 1].position() - poses[i].position()).norm();
+        out.close.push(separation < t_d);
+        separations.push(separation);
         (prev_paper, prev_robot) = (next_paper, next_robot);
     }
-    Ok((out, distances, scales))
+    Ok(Measured {
+        pairs: out,
+        distances,
+        scales,
+        separations,
+    })
+}
+
+/// Bins of the separation profile: 0.2 t_d each, 0 to 2 t_d.
+const SEPARATION_BINS: usize = 10;
+
+/// The median of `distances` in each of [`SEPARATION_BINS`] bins of `separations`
+/// (0.2 t_d each); NaN for an empty bin.
+fn median_by_separation(distances: &[f64], separations: &[f64], t_d: f64) -> Vec<f64> {
+    let mut bins = vec![Vec::new(); SEPARATION_BINS];
+    for (d, s) in distances.iter().zip(separations) {
+        let k = (s / t_d * SEPARATION_BINS as f64 / 2.0).floor();
+        if k >= 0.0 && (k as usize) < SEPARATION_BINS {
+            bins[k as usize].push(*d);
+        }
+    }
+    bins.into_iter()
+        .map(|mut b| {
+            b.sort_by(f64::total_cmp);
+            match b.len() {
+                0 => f64::NAN,
+                n if n % 2 == 1 => b[n / 2],
+                n => 0.5 * (b[n / 2 - 1] + b[n / 2]),
+            }
+        })
+        .collect()
 }
 
 /// Mean inverse depth of the scene around `pose` over 64 azimuths, 1/m (ground truth).
@@ -189,6 +244,17 @@ impl ClassifierEval {
         if !(4..=max).contains(&self.source.samples) {
             return Err(invalid("samples", format!("be in 4…{max}")));
         }
+        if let Some(s) = self.source.sigma_deg {
+            if !(s.is_finite() && s > 0.0 && s <= 90.0) {
+                return Err(invalid("sigma_deg", "be a number of degrees in (0, 90]"));
+            }
+            if self.source.through_camera {
+                return Err(invalid(
+                    "sigma_deg",
+                    "be left out with --through-camera: it shapes ideal views only",
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -209,14 +275,26 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
     let mut paper = ViewMaker::new(world.clone(), &eval.source, eval.seed)?;
     let robot_source = ViewSource {
         samples: eval.robot_samples,
+        sigma_deg: None,
         ..eval.source.clone()
     };
     let mut robot = ViewMaker::new(world.clone(), &robot_source, eval.seed)?;
     let grid = HomingGrid::for_ring(eval.robot_samples);
     let train_range = 0..eval.n_train;
     let test_range = eval.n_train..eval.n_train + eval.n_test;
-    let (train, train_d, train_g) = pairs(&mut paper, &mut robot, &poses, train_range, t_d, &grid)?;
-    let (test, test_d, test_g) = pairs(&mut paper, &mut robot, &poses, test_range, t_d, &grid)?;
+    let Measured {
+        pairs: train,
+        distances: train_d,
+        scales: train_g,
+        ..
+    } = pairs(&mut paper, &mut robot, &poses, train_range, t_d, &grid)?;
+    let Measured {
+        pairs: test,
+        distances: test_d,
+        scales: test_g,
+        separations: test_s,
+    } = pairs(&mut paper, &mut robot, &poses, test_range, t_d, &grid)?;
+    let profile = median_by_separation(&test_d, &test_s, t_d);
     let threshold = Threshold::train(&train_d, &train.close).map_err(|e| input(e.to_string()))?;
     let per_depth = |d: &[f64], g: &[f64]| d.iter().zip(g).map(|(d, g)| d / g).collect::<Vec<_>>();
     let (train_n, test_n) = (per_depth(&train_d, &train_g), per_depth(&test_d, &test_g));
@@ -273,7 +351,31 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
         learned_train_error: lr_err(&train),
         samples: eval.source.samples,
         robot_samples: eval.robot_samples,
+        sigma_deg: vg_sim::RingConfig {
+            samples: eval.source.samples,
+            sigma_deg: eval.source.sigma_deg,
+        }
+        .sigma(),
+        near_far_ratio: profile[4] / profile[SEPARATION_BINS - 1],
+        median_distance_by_separation: profile,
         model,
     };
     Ok((result, test_d.into_iter().zip(test.close).collect()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_separation_profile_takes_each_bins_median() {
+        let t_d = 0.5;
+        // Bin 0 (below 0.1): 1, 2, 3; bin 4 (0.4-0.5): 7, 9; 2 t_d and beyond: dropped.
+        let s = [0.01, 0.05, 0.09, 0.41, 0.49, 1.0, 3.0];
+        let d = [3.0, 1.0, 2.0, 9.0, 7.0, 100.0, 100.0];
+        let p = median_by_separation(&d, &s, t_d);
+        assert_eq!(p.len(), SEPARATION_BINS);
+        assert_eq!((p[0], p[4]), (2.0, 8.0));
+        assert!(p[1].is_nan() && p[9].is_nan());
+    }
 }

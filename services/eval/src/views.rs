@@ -20,6 +20,9 @@ pub struct ViewSource {
     pub noise: f64,
     /// Sensor tilt, degrees (camera only).
     pub tilt_deg: f64,
+    /// σ of each ideal ring sample's Gaussian receptive field in azimuth, degrees
+    /// (`None`: half the sample spacing; ideal rings only).
+    pub sigma_deg: Option<f64>,
 }
 
 impl Default for ViewSource {
@@ -29,6 +32,7 @@ impl Default for ViewSource {
             through_camera: false,
             noise: 0.0,
             tilt_deg: 0.0,
+            sigma_deg: None,
         }
     }
 }
@@ -54,7 +58,7 @@ impl ViewMaker {
             camera: camera.clone(),
             ring: RingConfig {
                 samples: source.samples,
-                ..RingConfig::default()
+                sigma_deg: source.sigma_deg,
             },
             ..SimConfig::default()
         };

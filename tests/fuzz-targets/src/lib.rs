@@ -282,6 +282,7 @@ pub fn seeds(target: Target) -> Vec<Vec<u8>> {
             include_str!("../../../worlds/hall.toml"),
             include_str!("../../../worlds/open.toml"),
             include_str!("../../../worlds/fig7-2d.toml"),
+            include_str!("../../../worlds/fig7-coarse.toml"),
             include_str!("../../../worlds/empty.toml"),
         ]),
         Target::Launch => text(&[

@@ -68,6 +68,11 @@ pub enum EvalCommand {
         /// Render the camera image and unwarp it, as the robot sees.
         #[arg(long)]
         through_camera: bool,
+        /// σ of each view sample's receptive field in azimuth, degrees (default: half
+        /// the sample spacing; ideal views only). An experiment on how smooth views must
+        /// be for the threshold.
+        #[arg(long)]
+        sigma_deg: Option<f64>,
         /// Draw Fig. 2 into this PNG.
         #[arg(long)]
         png: Option<PathBuf>,
@@ -172,6 +177,7 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
             test,
             samples,
             through_camera,
+            sigma_deg,
             png,
             json,
         } => {
@@ -186,6 +192,7 @@ pub fn eval(cmd: EvalCommand) -> Result<()> {
                 source: ViewSource {
                     samples,
                     through_camera,
+                    sigma_deg,
                     ..ViewSource::default()
                 },
                 robot_samples: 72,
