@@ -56,8 +56,8 @@ pub struct LearnerConfig {
     pub turn_rad_s: f64,
     /// Wheel speed of place recognition's moves and turns, m/s: faster than cruising,
     /// as a turn weighs no view and a move only watches for a snapshot's arrival
-    /// distance (at 10 Hz, a view every 1.5 cm). Three times the cruise speed: at
-    /// twice it, kidnaps re-localised within 30 frames 1.5–2 points less often.
+    /// distance (at 10 Hz, a view every 1.5 cm). Three times the cruise speed by
+    /// default (docs/navigation.md says what that was measured against).
     pub localise_mps: f64,
     /// No snapshots while any IR reading is at or above this.
     pub ir_near: u16,
