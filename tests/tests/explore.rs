@@ -264,6 +264,10 @@ fn the_link_test_and_navigation_reach_their_targets_with_the_camera() {
             let k: Value = serde_json::from_str(out.trim()).expect("JSON");
             eprintln!("{world} seed {seed}: kidnapping {k}");
             assert!(k["unmoved_rate"].as_f64().expect("unmoved") <= 0.1, "{k}");
+            // Every trial is a teleport: a route that ended before its teleport was
+            // replaced, not counted.
+            assert_eq!(k["trials"].as_f64(), Some(20.0), "{k}");
+            assert!(k["replaced"].as_u64().is_some(), "{k}");
             teleports += k["trials"].as_f64().expect("trials");
             noticed += k["noticed_rate"].as_f64().expect("noticed") * 20.0;
             let _ = std::fs::remove_dir_all(&dir);

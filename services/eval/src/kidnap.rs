@@ -8,7 +8,9 @@
 //! heading. The route is told nothing. A trial counts as *re-localised* when the route
 //! noticed the misfit, localised again and settled on a correct node (the nearest
 //! recorded one, or one within 0.5 × t_d — the rule of `--from random`), and `frames`
-//! is the number of frames from the teleport to that decision.
+//! is the number of frames from the teleport to that decision. A route that ends
+//! before its teleport (a short one, driven in under [`KIDNAP_AFTER_FRAMES`] frames) is
+//! no kidnapping: the next pair takes its place, and `replaced` counts them.
 
 use std::path::Path;
 
@@ -25,7 +27,7 @@ use crate::navigation::{
     Outcome, StartFrom, random_start, recognised_correctly, trial_pairs, trial_rig,
 };
 use crate::run_info::{RunInfo, load};
-use vg_node::process::invalid;
+use vg_node::process::{input, invalid};
 
 /// Frames of the route before the robot is carried off.
 pub const KIDNAP_AFTER_FRAMES: u64 = 30;
@@ -33,6 +35,9 @@ pub const KIDNAP_AFTER_FRAMES: u64 = 30;
 pub const MIN_CARRY_T_D: f64 = 3.0;
 /// Frames after the teleport within which a re-localisation counts (the issue's bound).
 pub const RELOCALISE_WITHIN_FRAMES: u64 = 30;
+/// Pairs drawn per teleport asked for, so that routes that end before their teleport
+/// can be replaced.
+const PAIRS_PER_TRIAL: usize = 4;
 
 /// `vg eval kidnap`'s JSON (docs/json.md).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -56,6 +61,8 @@ pub struct KidnapResult {
     pub unmoved_rate: f64,
     /// The teleports that did not re-localise in time, by cause.
     pub failures: KidnapFailures,
+    /// Routes that ended before their teleport, each replaced by the next pair.
+    pub replaced: usize,
 }
 
 /// Why a teleport did not count as re-localised: each failed teleport counts once, under
@@ -94,8 +101,14 @@ pub fn run_on(
     let (mut relocalised, mut noticed, mut arrived, mut unmoved) = (0, 0, 0, 0);
     let mut failures = KidnapFailures::default();
     let mut frames_taken = Vec::new();
-    let pairs = trial_pairs(graph, trials, seed)?;
+    let (mut made, mut replaced) = (0, 0);
+    // The same pairs, in the same order, as before replacements were drawn: the first
+    // `trials` of a longer draw.
+    let pairs = trial_pairs(graph, trials * PAIRS_PER_TRIAL, seed)?;
     for (id, (a, b)) in pairs.into_iter().enumerate() {
+        if made == trials {
+            break;
+        }
         let Some((outcome, start)) = Outcome::undriven(graph, a, b, world.diagonal_m()) else {
             continue;
         };
@@ -128,6 +141,11 @@ pub fn run_on(
                 Ok(())
             },
         )?;
+        if teleported_at.is_none() {
+            replaced += 1;
+            continue;
+        }
+        made += 1;
         if let (Some(before), Some(to)) = (believed_before, carried_to)
             && recognised_correctly(graph, before, to, t_d_m)
         {
@@ -177,6 +195,13 @@ pub fn run_on(
             0.5 * (frames_taken[n / 2 - 1] + frames_taken[n / 2])
         }
     });
+    if made < trials {
+        return Err(input(format!(
+            "only {made} of {} routes lasted the {KIDNAP_AFTER_FRAMES} frames before their \
+             teleport: the graph's routes are too short for {trials} kidnappings",
+            made + replaced
+        )));
+    }
     let share = |k: usize| k as f64 / trials as f64;
     Ok(KidnapResult {
         trials,
@@ -186,6 +211,7 @@ pub fn run_on(
         arrived_rate: share(arrived),
         unmoved_rate: share(unmoved),
         failures,
+        replaced,
     })
 }
 
