@@ -50,9 +50,9 @@ fn the_learned_classifier_beats_the_papers_fifteen_percent() {
         (0.4..0.6).contains(&close),
         "segments U[0, 2 t_d] make about half the pairs close: {close}"
     );
-    // The separation profile: ten bins of 0.2 t_d. Pairs a few millimetres apart look
-    // more alike than pairs twice t_d apart in any world with something to see, so a
-    // profile that does not rise from its first bin to its last is wrong.
+    // The separation profile: ten bins of 0.2 t_d. Pairs under 0.2 t_d apart look more
+    // alike than pairs twice t_d apart in any world with something to see, so a profile
+    // that does not rise from its first bin to its last is wrong.
     let profile: Vec<f64> = v["median_distance_by_separation"]
         .as_array()
         .expect("an array")
