@@ -280,7 +280,9 @@ impl RingConfig {
             .unwrap_or(0.5 * 360.0 / self.samples.max(1) as f64)
     }
 
-    fn validate(&self) -> Result<(), CameraError> {
+    /// Whether the configuration can render: a ring of 4…`MAX_RING` samples and a
+    /// receptive field of 0 < σ ≤ 90°.
+    pub fn validate(&self) -> Result<(), CameraError> {
         if !(4..=vg_interfaces::messages::MAX_RING).contains(&self.samples) {
             return Err(CameraError::Parameter(format!(
                 "a ring of {} samples: use 4…{}",

@@ -15,6 +15,7 @@ use vg_vision::classifier::{FEATURES, Learned, Threshold, features};
 use vg_vision::homing::HomingGrid;
 use vg_vision::view::aligned_distance;
 
+use crate::stats::median;
 use crate::views::{ViewMaker, ViewSource};
 use vg_node::process::{input, invalid};
 
@@ -210,15 +211,8 @@ fn median_by_separation(distances: &[f64], separations: &[f64], t_d: f64) -> Vec
             bins[k as usize].push(*d);
         }
     }
-    bins.into_iter()
-        .map(|mut b| {
-            b.sort_by(f64::total_cmp);
-            match b.len() {
-                0 => f64::NAN,
-                n if n % 2 == 1 => b[n / 2],
-                n => 0.5 * (b[n / 2 - 1] + b[n / 2]),
-            }
-        })
+    bins.iter()
+        .map(|b| if b.is_empty() { f64::NAN } else { median(b) })
         .collect()
 }
 
@@ -232,6 +226,14 @@ fn inverse_depth(views: &ViewMaker, pose: &Pose) -> f64 {
 }
 
 impl ClassifierEval {
+    /// How the threshold's ideal views sample the panorama.
+    fn ring(&self) -> vg_sim::RingConfig {
+        vg_sim::RingConfig {
+            samples: self.source.samples,
+            sigma_deg: self.source.sigma_deg,
+        }
+    }
+
     /// Whether the settings can run ([`run`] checks them first too).
     pub fn check(&self) -> Result<()> {
         if self.n_train < 2 {
@@ -244,10 +246,11 @@ impl ClassifierEval {
         if !(4..=max).contains(&self.source.samples) {
             return Err(invalid("samples", format!("be in 4…{max}")));
         }
-        if let Some(s) = self.source.sigma_deg {
-            if !(s.is_finite() && s > 0.0 && s <= 90.0) {
-                return Err(invalid("sigma_deg", "be a number of degrees in (0, 90]"));
-            }
+        if self.source.sigma_deg.is_some() {
+            // The samples are checked above: what the ring refuses now is σ.
+            self.ring()
+                .validate()
+                .map_err(|_| invalid("sigma_deg", "be a number of degrees in (0, 90]"))?;
             if self.source.through_camera {
                 return Err(invalid(
                     "sigma_deg",
@@ -351,11 +354,7 @@ pub fn run(world: &World, eval: &ClassifierEval) -> Result<(ClassifierResult, Ve
         learned_train_error: lr_err(&train),
         samples: eval.source.samples,
         robot_samples: eval.robot_samples,
-        sigma_deg: vg_sim::RingConfig {
-            samples: eval.source.samples,
-            sigma_deg: eval.source.sigma_deg,
-        }
-        .sigma(),
+        sigma_deg: eval.ring().sigma(),
         near_far_ratio: profile[4] / profile[SEPARATION_BINS - 1],
         median_distance_by_separation: profile,
         model,
