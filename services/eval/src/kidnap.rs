@@ -186,15 +186,7 @@ pub fn run_on(
             arrived += 1;
         }
     }
-    frames_taken.sort_by(f64::total_cmp);
-    let median = (!frames_taken.is_empty()).then(|| {
-        let n = frames_taken.len();
-        if n % 2 == 1 {
-            frames_taken[n / 2]
-        } else {
-            0.5 * (frames_taken[n / 2 - 1] + frames_taken[n / 2])
-        }
-    });
+    let median = (!frames_taken.is_empty()).then(|| crate::stats::median(&frames_taken));
     if made < trials {
         return Err(input(format!(
             "only {made} of {} routes lasted the {KIDNAP_AFTER_FRAMES} frames before their \
