@@ -17,6 +17,11 @@
 //! t_d / 2, each towards the close snapshot the belief favours, in the direction
 //! warping homes to it (turning on the spot first tells nothing: the distances are
 //! rotation-aligned), and ends a move as soon as a view on the way reaches a snapshot.
+//! An approach that did not bring the view nearer its snapshot (a look-alike, or a way
+//! the robot cannot go) is not made again, and a move anywhere after one driven
+//! backwards goes on backwards (ahead would drive back over the ground just seen):
+//! otherwise the robot went back and forth between two spots, or stood at an obstacle,
+//! on every move left.
 //! Turns and moves run at the configuration's `localise_mps` (three times the cruise
 //! speed by default): a turn weighs no view, and a move only watches for an arrival.
 //! The belief is the standard one of topological localisation, a discrete Bayes filter
@@ -294,6 +299,13 @@ pub struct Localizer {
     looked: bool,
     /// The last move ended at an obstacle: the next move anywhere turns away first.
     bumped: bool,
+    /// The last move was driven backwards: the next move anywhere goes on backwards
+    /// (ahead would drive back over the ground just seen).
+    backward: bool,
+    /// The node the last move approached, and its snapshot's distance when it began.
+    approached: Option<(u64, f32)>,
+    /// Nodes an approach did not bring the view nearer to: not approached again.
+    futile: Vec<u64>,
 }
 
 impl Localizer {
@@ -310,6 +322,9 @@ impl Localizer {
             prev_t: None,
             looked: false,
             bumped: false,
+            backward: false,
+            approached: None,
+            futile: Vec::new(),
         }
     }
 
@@ -352,8 +367,20 @@ impl Localizer {
                 }
                 self.moves += 1;
                 let bumped = std::mem::take(&mut self.bumped);
+                let backward = std::mem::take(&mut self.backward);
                 match self.approach(graph, input, &recognition)? {
                     Some(leg) => (LocalizeStep::Drive(0.0, 0.0), leg),
+                    // Nothing close after a move driven backwards: on backwards, to
+                    // new ground, if the rear is clear.
+                    None if backward && rear_clear(input, self.config.ir_escape) => {
+                        let toward = Toward {
+                            node: None,
+                            backward: true,
+                        };
+                        self.backward = true;
+                        let v = toward.speed(fast);
+                        (LocalizeStep::Drive(v, v), self.straight(input, toward))
+                    }
                     // Nothing close: straight ahead (the heading is as good as any,
                     // and turning costs time), unless something is in the way or the
                     // last move ended at it (straight ahead would drive back into it):
@@ -452,15 +479,24 @@ impl Localizer {
     /// view reaches its snapshot within the move and settles the place; if not, the
     /// view after the move weighs against it.
     fn approach(
-        &self,
+        &mut self,
         graph: &ViewGraph,
         input: &Input<'_>,
         recognition: &Recognition,
     ) -> Result<Option<Leg>, GraphError> {
+        // An approach that did not bring the view nearer its snapshot (a look-alike, or
+        // a way the robot cannot go) is not made again: the robot would go back and
+        // forth, or stand at the obstacle, on every move left.
+        if let Some((k, before)) = self.approached.take() {
+            let node = graph.node(k).ok_or(GraphError::NoNode(k))?;
+            if vg_vision::view::aligned_distance(&node.ring, input.ring)?.0 >= before {
+                self.futile.push(k);
+            }
+        }
         let Some(target) = recognition
             .candidates
             .iter()
-            .filter(|c| c.close)
+            .filter(|c| c.close && !self.futile.contains(&c.node))
             .max_by(|a, b| {
                 let belief = |c: &Candidate| self.belief.get(c.node as usize).copied();
                 belief(a)
@@ -476,12 +512,14 @@ impl Localizer {
             // homing to it would not move; a move anywhere tells more.
             return Ok(None);
         }
-        let target = target.node;
+        let (distance, target) = (target.distance, target.node);
         let node = graph.node(target).ok_or(GraphError::NoNode(target))?;
         let grid = HomingGrid::for_ring(graph.ring_len());
         let home = warp_search(&grid, &node.ring, input.ring)?.home_direction_rad();
         let backward = home.abs() > 0.5 * PI && rear_clear(input, self.config.ir_escape);
         let by = if backward { home + PI } else { home };
+        self.approached = Some((target, distance));
+        self.backward = backward;
         Ok(Some(Leg::Turn {
             heading_rad: vg_vision::wrap_pi(input.odometry_heading_rad + by),
             toward: Toward {
@@ -824,6 +862,93 @@ mod tests {
         assert!(snaps.iter().all(|s| distance(&far, s) >= c.close));
         let (place, moves, _) = localise(&g, &c, |_| far.clone());
         assert_eq!((place, moves), (Place::NotRecognised, MAX_MOVES));
+    }
+
+    #[test]
+    fn an_approach_that_brings_the_view_no_nearer_is_not_made_again() {
+        // Nodes 0 and 7 look alike, far apart on the chain; the view is part of the way
+        // from their snapshot towards node 1's: close to both, at neither — ambiguous.
+        // It never changes, as where the robot cannot go or a look-alike lures it.
+        let mut snaps: Vec<Vec<f32>> = (0..8).map(ring).collect();
+        snaps[7] = snaps[0].clone();
+        let g = chain(&snaps);
+        let min = (0..7)
+            .flat_map(|a| ((a + 1)..7).map(move |b| (a, b)))
+            .map(|(a, b)| distance(&snaps[a], &snaps[b]))
+            .fold(f32::INFINITY, f32::min);
+        let c = config(0.5 * min);
+        let view = moved_towards(&snaps[0], &snaps[1], 0.7 * c.close);
+        assert_eq!(
+            recognise(&g, &view, &c).expect("view").place,
+            Place::Ambiguous
+        );
+        let mut filter = Localizer::new(&g, c.clone());
+        let mut approached = Vec::new();
+        let (mut odometry, mut heading) = (0.0f64, 0.0f64);
+        let mut frame = 0u32;
+        let place = loop {
+            frame += 1;
+            assert!(frame < 100_000, "the filter never decided");
+            let input = Input {
+                t_s: f64::from(frame) * 0.1,
+                ring: &view,
+                vector: None,
+                bumpers: 0,
+                ir: [0; 8],
+                odometry_m: odometry,
+                odometry_heading_rad: heading,
+            };
+            let step = filter.step(&g, &input).expect("step");
+            if let Some((k, _)) = filter.approached
+                && approached.last() != Some(&k)
+            {
+                approached.push(k);
+            }
+            match step {
+                LocalizeStep::Decided(p) => break p,
+                LocalizeStep::Drive(l, r) => {
+                    odometry += 0.05 * (l + r);
+                    heading += 0.1 * (r - l) / c.wheel_base_m;
+                }
+            }
+        };
+        // Each look-alike is approached once; the last move goes elsewhere.
+        approached.sort_unstable();
+        assert_eq!(approached, vec![0, 7]);
+        assert_eq!((place, filter.moves()), (Place::NotRecognised, MAX_MOVES));
+        assert_eq!(filter.futile.len(), 2);
+    }
+
+    #[test]
+    fn after_a_move_backwards_a_move_anywhere_goes_on_backwards_if_the_rear_is_clear() {
+        let g = chain(&(0..4).map(ring).collect::<Vec<_>>());
+        let c = config(0.3);
+        let far = vec![0.0f32; 16];
+        let first = |rear_ir: u16| {
+            let mut filter = Localizer::new(&g, c.clone());
+            // As after an approach driven backwards.
+            filter.backward = true;
+            let mut ir = [0; 8];
+            ir[6] = rear_ir;
+            let input = Input {
+                t_s: 0.0,
+                ring: &far,
+                vector: None,
+                bumpers: 0,
+                ir,
+                odometry_m: 0.0,
+                odometry_heading_rad: 0.0,
+            };
+            match filter.step(&g, &input).expect("step") {
+                LocalizeStep::Drive(l, r) => (l, r),
+                LocalizeStep::Decided(p) => panic!("decided {p:?}"),
+            }
+        };
+        let (l, r) = first(0);
+        assert!(l < 0.0 && r < 0.0, "({l}, {r})");
+        // Something close behind: ahead instead.
+        let (l, r) = first(c.ir_escape);
+        assert!(l > 0.0 && r > 0.0, "({l}, {r})");
     }
 
     #[test]
