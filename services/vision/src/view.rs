@@ -416,6 +416,13 @@ impl Band {
     }
 }
 
+/// Nearest first, ties by index.
+fn ranks(a: &Match, b: &Match) -> std::cmp::Ordering {
+    a.distance
+        .total_cmp(&b.distance)
+        .then(a.index.cmp(&b.index))
+}
+
 /// Σ term(x_i, y_i) in eight lanes (a bound's sum: its rounding is allowed for where it
 /// is used).
 #[inline(always)]
@@ -581,9 +588,11 @@ impl ViewIndex {
         Ok(self.nearest_k(query, 1)?.into_iter().next())
     }
 
-    /// The `k` nearest stored views, nearest first (ties by index). Views are tried in
-    /// order of their lower bound, and the search stops once the bound exceeds the
-    /// `k`-th best distance found: place recognition over a whole graph.
+    /// The `k` nearest stored views, nearest first (ties by index): place recognition
+    /// over a whole graph. The views the cheapest bound ranks first are tried in the
+    /// order of a dearer bound, until it exceeds the `k`-th best distance found; every
+    /// other view is then passed over as soon as one of its bounds exceeds the `k`-th
+    /// distance so far, or summed exactly. The answer is the brute force's, bit for bit.
     pub fn nearest_k(&self, query: &[f32], k: usize) -> Result<Vec<Match>, ViewError> {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -616,13 +625,7 @@ impl ViewIndex {
         // band-limited bound of harmonics 0–2 (or, for rings too short to have them, the
         // rotation-invariant spectral bound).
         let n = self.n;
-        let banded = self.band.k > 0;
         let (mut row, mut acc) = (vec![0.0f32; n], vec![0.0f32; n]);
-        let ranks = |a: &Match, b: &Match| {
-            a.distance
-                .total_cmp(&b.distance)
-                .then(a.index.cmp(&b.index))
-        };
         let energy = |i: usize| self.banded.get(i).map_or(0.0, |b| b.energy) + q_band.energy;
         // The bounds are rounded in f32: a view is passed over only when its bound clears
         // the k-th distance by more than that.
@@ -648,73 +651,102 @@ impl ViewIndex {
             cheap.select_nth_unstable_by(seed, by_key);
         }
         let mut best: Vec<Match> = Vec::with_capacity(k + 1);
-        let mut keyed: Vec<(f32, usize)> = Vec::with_capacity(seed);
-        for stage in 0..2 {
-            keyed.clear();
-            let views = if stage == 0 {
-                &cheap[..seed]
-            } else {
-                &cheap[seed..]
-            };
-            for &(lb2, i) in views {
-                if clears(lb2, i, &best) {
-                    continue;
-                }
-                let key = if banded {
-                    let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
-                    self.band.key(&q_band, &self.banded[i], &q, spec, &mut row)
-                } else {
-                    lb2
-                };
-                if !clears(key, i, &best) {
-                    keyed.push((key, i));
-                }
+        // The front, in the order of their keys: the k-th distance falls fastest.
+        let mut keyed: Vec<(f32, usize)> = cheap[..seed]
+            .iter()
+            .map(|&(lb2, i)| (self.key_of(&q_band, &q, lb2, i, &mut row), i))
+            .collect();
+        keyed.sort_unstable_by(by_key);
+        for &(key, i) in &keyed {
+            if clears(key, i, &best) {
+                break;
             }
-            keyed.sort_unstable_by(by_key);
-            for &(key, i) in &keyed {
-                if clears(key, i, &best) {
-                    break;
-                }
-                // Only a view that could rank among the k best is summed to the end.
-                let limit = match best.get(k - 1) {
-                    Some(worst) if best.len() == k => {
-                        worst.distance * worst.distance * (1.0 + 1e-5) + 1e-12
-                    }
-                    _ => f32::INFINITY,
-                };
-                let found = if banded {
-                    let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
-                    // Half the band first: most views it passes over. Then the rest of
-                    // the band, added to the same sums.
-                    let b = &self.banded[i];
-                    self.band.accumulate(&q_band, b, 0, MID_BAND, &mut acc);
-                    self.band
-                        .finish(&q_band, b, &q, spec, MID_BAND, &acc, &mut row);
-                    if limit.is_finite() && lowest(&row) - 1e-4 * (energy(i) + 1.0) > limit {
-                        continue;
-                    }
-                    self.band.accumulate(&q_band, b, MID_BAND, BAND, &mut acc);
-                    self.band.finish(&q_band, b, &q, spec, BAND, &acc, &mut row);
-                    best_shift_banded(query, &self.views[i], &row, energy(i), limit)
-                } else {
-                    best_shift_below(query, &self.views[i], limit)
-                };
-                let Some((d2, shift)) = found else {
-                    continue;
-                };
-                let m = Match {
-                    index: i,
-                    distance: d2.max(0.0).sqrt(),
-                    shift,
-                };
-                if best.len() < k || ranks(&m, &best[k - 1]).is_lt() {
-                    let at = best.partition_point(|b| ranks(b, &m).is_lt());
-                    best.insert(at, m);
-                    best.truncate(k);
-                }
+            self.visit(
+                query,
+                (&q, &q_band),
+                (i, k),
+                &mut best,
+                (&mut acc, &mut row),
+            );
+        }
+        // The rest as they come: each bound is checked against the k-th distance found
+        // so far, and by then it rarely moves (ordering them by key cost more than it
+        // saved).
+        for &(lb2, i) in &cheap[seed..] {
+            if clears(lb2, i, &best) || clears(self.key_of(&q_band, &q, lb2, i, &mut row), i, &best)
+            {
+                continue;
             }
+            self.visit(
+                query,
+                (&q, &q_band),
+                (i, k),
+                &mut best,
+                (&mut acc, &mut row),
+            );
         }
         Ok(best)
+    }
+
+    /// View `i`'s key: the band-limited bound of harmonics 0–2 (or, for rings too short
+    /// to have them, the rotation-invariant bound `lb2`).
+    #[inline(always)]
+    fn key_of(&self, q_band: &BandView, q: &[f32], lb2: f32, i: usize, row: &mut [f32]) -> f32 {
+        if self.band.k > 0 {
+            let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
+            self.band.key(q_band, &self.banded[i], q, spec, row)
+        } else {
+            lb2
+        }
+    }
+
+    /// Sums view `i` to the end if it could rank among the `best` (the bounds of half
+    /// the band, then of the whole band, pass it over otherwise), and ranks it.
+    #[inline(always)]
+    fn visit(
+        &self,
+        query: &[f32],
+        (q, q_band): (&[f32], &BandView),
+        (i, k): (usize, usize),
+        best: &mut Vec<Match>,
+        (acc, row): (&mut [f32], &mut [f32]),
+    ) {
+        let limit = match best.get(k - 1) {
+            Some(worst) if best.len() == k => {
+                worst.distance * worst.distance * (1.0 + 1e-5) + 1e-12
+            }
+            _ => f32::INFINITY,
+        };
+        let found = if self.band.k > 0 {
+            let spec = &self.spectra[i * self.bins..(i + 1) * self.bins];
+            let b = &self.banded[i];
+            let energy = b.energy + q_band.energy;
+            // Half the band first: most views it passes over. Then the rest of the band,
+            // added to the same sums.
+            self.band.accumulate(q_band, b, 0, MID_BAND, acc);
+            self.band.finish(q_band, b, q, spec, MID_BAND, acc, row);
+            if limit.is_finite() && lowest(row) - 1e-4 * (energy + 1.0) > limit {
+                return;
+            }
+            self.band.accumulate(q_band, b, MID_BAND, BAND, acc);
+            self.band.finish(q_band, b, q, spec, BAND, acc, row);
+            best_shift_banded(query, &self.views[i], row, energy, limit)
+        } else {
+            best_shift_below(query, &self.views[i], limit)
+        };
+        let Some((d2, shift)) = found else {
+            return;
+        };
+        let m = Match {
+            index: i,
+            distance: d2.max(0.0).sqrt(),
+            shift,
+        };
+        if best.len() < k || ranks(&m, &best[k - 1]).is_lt() {
+            let at = best.partition_point(|b| ranks(b, &m).is_lt());
+            best.insert(at, m);
+            best.truncate(k);
+        }
     }
 
     fn scan(&self, query: &[f32], r: f32, mut found: impl FnMut(Match)) -> Result<(), ViewError> {
