@@ -489,7 +489,9 @@ impl Localizer {
         // forth, or stand at the obstacle, on every move left.
         if let Some((k, before)) = self.approached.take() {
             let node = graph.node(k).ok_or(GraphError::NoNode(k))?;
-            if vg_vision::view::aligned_distance(&node.ring, input.ring)?.0 >= before {
+            // The view first, as the candidates' distances are computed: an unchanged
+            // view gives the same distance to the bit.
+            if vg_vision::view::aligned_distance(input.ring, &node.ring)?.0 >= before {
                 self.futile.push(k);
             }
         }
