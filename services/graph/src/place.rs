@@ -681,13 +681,18 @@ mod tests {
     fn six_and_a_view_near_3() -> (Vec<Vec<f32>>, ViewGraph, LearnerConfig, Vec<f32>) {
         let snaps: Vec<Vec<f32>> = (0..6).map(ring).collect();
         let g = chain(&snaps);
-        let min = (0..6)
-            .flat_map(|a| ((a + 1)..6).map(move |b| (a, b)))
-            .map(|(a, b)| distance(&snaps[a], &snaps[b]))
-            .fold(f32::INFINITY, f32::min);
-        let c = config(0.5 * min);
+        let c = config(0.5 * smallest_distance(&snaps));
         let between = moved_towards(&snaps[3], &snaps[4], 0.7 * c.close);
         (snaps, g, c, between)
+    }
+
+    /// The smallest distance between two of `snaps`.
+    fn smallest_distance(snaps: &[Vec<f32>]) -> f32 {
+        let n = snaps.len();
+        (0..n)
+            .flat_map(|a| ((a + 1)..n).map(move |b| (a, b)))
+            .map(|(a, b)| distance(&snaps[a], &snaps[b]))
+            .fold(f32::INFINITY, f32::min)
     }
 
     /// The view `from` moved by `by` straight towards the view `to`.
@@ -874,11 +879,8 @@ mod tests {
         let mut snaps: Vec<Vec<f32>> = (0..8).map(ring).collect();
         snaps[7] = snaps[0].clone();
         let g = chain(&snaps);
-        let min = (0..7)
-            .flat_map(|a| ((a + 1)..7).map(move |b| (a, b)))
-            .map(|(a, b)| distance(&snaps[a], &snaps[b]))
-            .fold(f32::INFINITY, f32::min);
-        let c = config(0.5 * min);
+        // Node 7 is node 0's look-alike: the smallest distance among the others.
+        let c = config(0.5 * smallest_distance(&snaps[..7]));
         let view = moved_towards(&snaps[0], &snaps[1], 0.7 * c.close);
         assert_eq!(
             recognise(&g, &view, &c).expect("view").place,
