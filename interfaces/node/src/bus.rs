@@ -207,6 +207,7 @@ impl Bus {
         // iceoryx2 warns on stderr when it runs without a config file, which is how we
         // run it; its errors still show (IOX2_LOG_LEVEL overrides).
         set_log_level_from_env_or(LogLevel::Error);
+        crate::stop::install();
         let name = NodeName::new(node_name).map_err(|e| node_err(cause(e)))?;
         let config = space_config(space).map_err(node_err)?;
         let node = NodeBuilder::new()
@@ -456,10 +457,8 @@ pub fn stopping(result: iceoryx2::waitset::WaitSetRunResult) -> bool {
         WaitSetRunResult::TerminationRequest => true,
         // Any signal cuts a wait short — SIGCONT after a SIGSTOP does even without a
         // handler (epoll is never restarted after a stop) — and only SIGINT or SIGTERM,
-        // which iceoryx2's handler records, asks to stop.
-        WaitSetRunResult::Interrupt => {
-            iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
-        }
+        // which `crate::stop` keeps, asks to stop.
+        WaitSetRunResult::Interrupt => crate::stop::requested().is_some(),
         _ => false,
     }
 }
@@ -468,18 +467,22 @@ pub fn stopping(result: iceoryx2::waitset::WaitSetRunResult) -> bool {
 /// SIGTERM) — not merely woken by another signal, as SIGCONT after a SIGSTOP wakes it.
 pub fn sleep_or_stop(node: &Node<Ipc>, timeout: Duration) -> bool {
     use iceoryx2::node::NodeWaitFailure;
+    if crate::stop::requested().is_some() {
+        return true;
+    }
     match node.wait(timeout) {
-        Ok(()) => false,
+        Ok(()) => crate::stop::requested().is_some(),
         Err(NodeWaitFailure::TerminationRequest) => true,
-        Err(NodeWaitFailure::Interrupt) => {
-            iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
-        }
+        Err(NodeWaitFailure::Interrupt) => crate::stop::requested().is_some(),
     }
 }
 
 /// Waits until something attached to `waitset` is ready (the caller then receives);
 /// `Ok(false)` when the process was asked to stop (Ctrl-C, SIGTERM).
 pub fn wait(waitset: &WaitSet<Ipc>) -> Result<bool, BusError> {
+    if crate::stop::requested().is_some() {
+        return Ok(false);
+    }
     let result = waitset
         .wait_and_process_once(|_| CallbackProgression::Continue)
         .map_err(|e| BusError::Receive {
@@ -561,46 +564,40 @@ fn wait_once(
 
 /// As [`wait`], for at most `timeout`.
 pub fn wait_timeout(waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool, BusError> {
+    if crate::stop::requested().is_some() {
+        return Ok(false);
+    }
     Ok(!stopping(wait_once(waitset, timeout)?))
 }
 
 /// As [`wait_timeout`], saying which request to stop ended the wait: `Ok(None)` when
 /// samples may be ready or the time is up. The WaitSet reports a signal that cut its
-/// wait short as an interrupt whichever it was; iceoryx2's signal handler, which caught
-/// it, says which.
+/// wait short as an interrupt whichever it was; [`crate::stop`], which kept the request,
+/// says which.
 pub fn wait_timeout_or_stop(
     waitset: &WaitSet<Ipc>,
     timeout: Duration,
 ) -> Result<Option<crate::process::Interrupted>, BusError> {
-    use crate::process::Interrupted;
     use iceoryx2::waitset::WaitSetRunResult;
-    let caught = stop_signal;
     // A signal that came while the process was not waiting.
-    if let Some(signal) = caught() {
+    if let Some(signal) = stop_signal() {
         return Ok(Some(signal));
     }
     Ok(match wait_once(waitset, timeout)? {
-        // The WaitSet consumed the signal's record: it came between the check above
-        // and the wait, and which one it was is lost; Ctrl-C is the likelier.
-        WaitSetRunResult::TerminationRequest => Some(Interrupted::Sigint),
-        // Woken by a signal: SIGINT or SIGTERM asks to stop, any other (SIGCONT after
-        // a SIGSTOP) does not.
-        WaitSetRunResult::Interrupt => caught(),
+        // Woken by a signal, or told of one by iceoryx2 (whose handler runs after
+        // ours, which has recorded it): SIGINT or SIGTERM asks to stop, any other
+        // (SIGCONT after a SIGSTOP) does not.
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => stop_signal(),
         _ => None,
     })
 }
 
-/// The request to stop (SIGINT, SIGTERM) caught since the last call, if any; other
-/// signals are not one. The first call installs iceoryx2's handler for both, so a
-/// process that waits on no WaitSet calls it once before it starts anything.
+/// The request to stop (SIGINT, SIGTERM) this process got, if any ([`crate::stop`]):
+/// kept from the first, whatever signals came after it. Other signals are not one. The
+/// first call installs the handler, so a process that waits on no WaitSet calls it once
+/// before it starts anything.
 pub fn stop_signal() -> Option<crate::process::Interrupted> {
-    use crate::process::Interrupted;
-    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
-    match SignalHandler::last_signal() {
-        Some(NonFatalFetchableSignal::Terminate) => Some(Interrupted::Sigterm),
-        Some(NonFatalFetchableSignal::Interrupt) => Some(Interrupted::Sigint),
-        _ => None,
-    }
+    crate::stop::requested()
 }
 
 /// The WaitSet type of every process's event loop.

@@ -22,3 +22,4 @@ pub mod bus;
 pub mod log;
 pub mod process;
 pub mod spin;
+pub mod stop;
