@@ -11,7 +11,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use crate::homing::{HomingError, HomingGrid, PreparedSnapshot, WarpModel};
+use crate::homing::{HomingError, HomingGrid, WarpModel, search_kept};
 use crate::view::{
     aligned_distance, check_pair, correlation, lower_bound, resample, rotate, spectrum,
 };
@@ -47,10 +47,12 @@ pub fn features(a: &[f32], b: &[f32], grid: &HomingGrid) -> Result<[f64; FEATURE
     let (d, shift) = aligned_distance(a, b)?;
     let (sa, sb) = (spectrum(a), spectrum(b));
     let lb = lower_bound(&sa, &sb);
-    let warp = PreparedSnapshot::new(a, grid, WarpModel::Exact)?.search(b)?;
+    // In the thread's kept search: the grid's tables are made once, not for every pair
+    // (the same numbers as a snapshot prepared afresh).
+    let warp = search_kept(grid, WarpModel::Exact, a, b)?;
     // The match is not symmetric: homing the other way is a second, partly independent
     // estimate of the same displacement.
-    let reverse = PreparedSnapshot::new(b, grid, WarpModel::Exact)?.search(a)?;
+    let reverse = search_kept(grid, WarpModel::Exact, b, a)?;
     let aligned = rotate(b, shift as isize);
     let corr = correlation(a, &aligned)?;
     let mut diffs: Vec<f64> = a

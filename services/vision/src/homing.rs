@@ -782,17 +782,23 @@ impl PreparedSnapshot {
 }
 
 /// Warping searches to one snapshot after another, in buffers kept from call to call:
-/// the tables of one grid, one snapshot's warped table prepared again in place for
-/// each snapshot, and the search's scratch. Each of the two tables is 0.4–0.9 MB on
-/// the grids in use; made afresh for every search, they are mapped and unmapped each
-/// time and a process's resident memory rises and falls with its searches. The same
-/// numbers as [`PreparedSnapshot::new`] and [`PreparedSnapshot::search`] give.
+/// the tables of one grid, the warped tables of the [`KEPT_SNAPSHOTS`] snapshots searched to
+/// last, and the search's scratch. Each table is 0.4–0.9 MB on the grids in use; made
+/// afresh for every search, they are mapped and unmapped each time and a process's
+/// resident memory rises and falls with its searches. A snapshot searched to again (the
+/// learner's candidate nodes, frame after frame; the current view against several
+/// nodes in one frame) is not prepared again. The same numbers as
+/// [`PreparedSnapshot::new`] and [`PreparedSnapshot::search`] give.
 #[derive(Debug, Clone)]
 pub struct WarpSearch {
     tables: std::sync::Arc<WarpTables>,
-    prepared: Option<PreparedSnapshot>,
+    /// The snapshots prepared, the most recently searched to first.
+    prepared: Vec<PreparedSnapshot>,
     scratch: SearchScratch,
 }
+
+/// Snapshots a [`WarpSearch`] keeps prepared.
+pub const KEPT_SNAPSHOTS: usize = 4;
 
 impl WarpSearch {
     /// Searches on `grid` and `model` for rings of `n` samples.
@@ -806,7 +812,7 @@ impl WarpSearch {
     pub fn with_tables(tables: std::sync::Arc<WarpTables>) -> WarpSearch {
         WarpSearch {
             tables,
-            prepared: None,
+            prepared: Vec::new(),
             scratch: SearchScratch::default(),
         }
     }
@@ -818,17 +824,38 @@ impl WarpSearch {
 
     /// The exhaustive search from view `current` to `snapshot`.
     pub fn search(&mut self, snapshot: &[f32], current: &[f32]) -> Result<Estimate, HomingError> {
-        let prepared = match &mut self.prepared {
-            Some(p) => {
-                p.prepare(snapshot)?;
-                p
+        let kept = self
+            .prepared
+            .iter()
+            .position(|p| same_bits(p.snapshot(), snapshot));
+        match kept {
+            Some(i) => self.prepared[..=i].rotate_right(1),
+            None => {
+                // With every place taken, the least recently searched to is prepared
+                // again in place; one that refuses the snapshot is dropped, so that none
+                // is kept half made.
+                let reused = if self.prepared.len() >= KEPT_SNAPSHOTS {
+                    self.prepared.pop()
+                } else {
+                    None
+                };
+                let p = match reused {
+                    Some(mut p) => {
+                        p.prepare(snapshot)?;
+                        p
+                    }
+                    None => PreparedSnapshot::with_tables(snapshot, &self.tables)?,
+                };
+                self.prepared.insert(0, p);
             }
-            None => self
-                .prepared
-                .insert(PreparedSnapshot::with_tables(snapshot, &self.tables)?),
-        };
-        prepared.search_with(current, &mut self.scratch)
+        }
+        self.prepared[0].search_with(current, &mut self.scratch)
     }
+}
+
+/// Whether two views are the same to the bit (the key of a kept snapshot).
+fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
 thread_local! {
@@ -934,7 +961,8 @@ const BLOCK: usize = 24;
 enum Kernel {
     /// AVX-512: 16-wide FMA, ψ columns padded to a multiple of 16.
     Avx512,
-    /// AVX2 + FMA: 8-wide, blocks of 24 columns.
+    /// AVX2 + FMA: 8-wide, tiles of 6 rows × 16 columns, ψ columns padded as the
+    /// portable kernel's.
     Avx2,
     /// Whatever the compiler makes of the portable loops.
     Portable,
@@ -981,7 +1009,9 @@ fn gemm(kernel: Kernel, w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: u
         }
         #[cfg(target_arch = "x86_64")]
         Kernel::Avx2 => {
-            // SAFETY: chosen only on a CPU with AVX2 and FMA.
+            assert!(m.is_multiple_of(8));
+            // SAFETY: chosen only on a CPU with AVX2 and FMA; the slice lengths were
+            // checked above, and the kernel reads and writes within them.
             unsafe { gemm_avx2_fma(w, v, out, rows, n, m) }
         }
         _ => gemm_kernel::<false>(w, v, out, rows, n, m),
@@ -1037,14 +1067,99 @@ unsafe fn gemm_avx512(w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usi
     }
 }
 
+/// The AVX2 product, tile by tile: `R` rows × `8·C` columns of accumulators in ymm
+/// registers ([`avx2_tile`]), then narrower tiles for the columns and rows left over.
+/// Each output is the same chain of fused multiply-adds over `c` as
+/// `gemm_kernel::<true>`'s, so the two agree bit for bit (tested).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn gemm_avx2_fma(w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usize, m: usize) {
-    gemm_kernel::<true>(w, v, out, rows, n, m);
+    let tile_rows = AVX2_TILE.0;
+    let full = rows - rows % tile_rows;
+    for rb in (0..full).step_by(tile_rows) {
+        avx2_row_block::<{ AVX2_TILE.0 }>(w, v, out, rb, n, m);
+    }
+    // rows is a multiple of 4 (`gemm` checked), so what is left of 6-row tiles is 0, 2
+    // or 4 rows.
+    for rb in (full..rows).step_by(2) {
+        avx2_row_block::<2>(w, v, out, rb, n, m);
+    }
 }
 
-/// Register-blocked 4 × 24 kernel (twelve 8-wide accumulators with AVX2); the compiler
-/// vectorises the fixed-size inner loops.
+/// Rows × ymm columns of the AVX2 tile: 6 × 16, twelve accumulators, two registers for
+/// the row of `v` and one for the broadcast weight, 15 of the 16 ymm registers. The
+/// 4 × 24 block of the portable loops needs all 16, and the compiler kept one
+/// accumulator on the stack — a store and a load on every step of its chain, 1.7 ×
+/// slower (criterion's `homing_fast_20x72x72` on an AMD EPYC without AVX-512, 508 →
+/// 301 µs); 4 × 16 and 4 × 24 with intrinsics measured 321 and 414 µs.
+#[cfg(target_arch = "x86_64")]
+const AVX2_TILE: (usize, usize) = (6, 2);
+
+/// Rows `rb..rb + R` of the product, across all `m` columns (a multiple of 8).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn avx2_row_block<const R: usize>(
+    w: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    rb: usize,
+    n: usize,
+    m: usize,
+) {
+    let mut cb = 0;
+    while cb + 8 * AVX2_TILE.1 <= m {
+        avx2_tile::<R, { AVX2_TILE.1 }>(w, v, out, rb, cb, n, m);
+        cb += 8 * AVX2_TILE.1;
+    }
+    while cb + 8 <= m {
+        avx2_tile::<R, 1>(w, v, out, rb, cb, n, m);
+        cb += 8;
+    }
+}
+
+/// One tile: rows `rb..rb + R`, columns `cb..cb + 8·C`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn avx2_tile<const R: usize, const C: usize>(
+    w: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    rb: usize,
+    cb: usize,
+    n: usize,
+    m: usize,
+) {
+    use std::arch::x86_64::*;
+    assert!((rb + R) * n <= w.len() && n * m <= v.len() && (rb + R) * m <= out.len());
+    assert!(cb + 8 * C <= m);
+    let (wp, vp, op) = (w.as_ptr(), v.as_ptr(), out.as_mut_ptr());
+    // SAFETY: the asserts above keep rows rb..rb + R of w and out, rows 0..n of v, and
+    // columns cb..cb + 8·C (≤ m) inside the slices.
+    unsafe {
+        let mut acc = [[_mm256_setzero_ps(); C]; R];
+        for c in 0..n {
+            let mut vr = [_mm256_setzero_ps(); C];
+            for (j, x) in vr.iter_mut().enumerate() {
+                *x = _mm256_loadu_ps(vp.add(c * m + cb + 8 * j));
+            }
+            for (r, a) in acc.iter_mut().enumerate() {
+                let wv = _mm256_broadcast_ss(&*wp.add((rb + r) * n + c));
+                for (x, &y) in a.iter_mut().zip(&vr) {
+                    *x = _mm256_fmadd_ps(wv, y, *x);
+                }
+            }
+        }
+        for (r, a) in acc.iter().enumerate() {
+            for (j, x) in a.iter().enumerate() {
+                _mm256_storeu_ps(op.add((rb + r) * m + cb + 8 * j), *x);
+            }
+        }
+    }
+}
+
+/// Register-blocked 4 × 24 kernel, the portable one (`FMA` = false); with `FMA` it is
+/// the arithmetic [`gemm_avx2_fma`] must reproduce, kept as its test's reference.
 #[inline(always)]
 fn gemm_kernel<const FMA: bool>(
     w: &[f32],
@@ -1217,6 +1332,42 @@ mod tests {
         assert_eq!(kept.search(&s, &c), fresh.search(&c));
     }
 
+    /// Snapshots searched to again, in and out of the kept ones, in an order that
+    /// hits, misses and replaces: every answer is a fresh snapshot's.
+    #[test]
+    fn snapshots_kept_prepared_search_as_prepared_afresh() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let n = 72;
+        let grid = HomingGrid::for_ring(n);
+        let mut kept = WarpSearch::new(&grid, WarpModel::Exact, n).expect("tables");
+        let snapshots: Vec<Vec<f32>> = (0..KEPT_SNAPSHOTS + 2)
+            .map(|_| random_view(&mut rng, n))
+            .collect();
+        let order = [0, 1, 0, 2, 3, 4, 0, 5, 1, 1, 5, 2, 0];
+        for (k, &i) in order.iter().enumerate() {
+            let c = random_view(&mut rng, n);
+            let fresh = PreparedSnapshot::new(&snapshots[i], &grid, WarpModel::Exact)
+                .expect("prepare")
+                .search(&c);
+            assert_eq!(
+                kept.search(&snapshots[i], &c),
+                fresh,
+                "search {k}, snapshot {i}"
+            );
+            assert!(kept.prepared.len() <= KEPT_SNAPSHOTS);
+            assert!(same_bits(kept.prepared[0].snapshot(), &snapshots[i]));
+        }
+        // A refused snapshot leaves no table half made behind it.
+        assert!(kept.search(&vec![0.5; n - 1], &vec![0.5; n]).is_err());
+        for &i in &[3, 0, 4] {
+            let c = random_view(&mut rng, n);
+            let fresh = PreparedSnapshot::new(&snapshots[i], &grid, WarpModel::Exact)
+                .expect("prepare")
+                .search(&c);
+            assert_eq!(kept.search(&snapshots[i], &c), fresh);
+        }
+    }
+
     #[test]
     fn fast_and_reference_agree_on_random_views() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -1319,6 +1470,33 @@ mod tests {
             }
         }
         assert!(!kernels.is_empty());
+    }
+
+    /// The AVX2 kernel's intrinsics compute what the portable loops with fused
+    /// multiply-adds compute, to the bit, so a CPU's kernel changes no graph.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_kernel_is_the_fused_portable_loops_bit_for_bit() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (rows, n) = (16, 72);
+        let m = Kernel::Avx2.pad(72);
+        let w: Vec<f32> = (0..rows * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let v: Vec<f32> = (0..n * m).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut fast = vec![f32::NAN; rows * m];
+        let mut plain = vec![f32::NAN; rows * m];
+        gemm(Kernel::Avx2, &w, &v, &mut fast, rows, n, m);
+        gemm_kernel::<true>(&w, &v, &mut plain, rows, n, m);
+        let differ = fast
+            .iter()
+            .zip(&plain)
+            .filter(|(a, b)| a.to_bits() != b.to_bits())
+            .count();
+        assert_eq!(differ, 0, "{differ} of {} outputs differ", fast.len());
     }
 
     #[test]

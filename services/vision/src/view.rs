@@ -144,8 +144,18 @@ fn aligned_unchecked(a: &[f32], b: &[f32]) -> (f32, usize) {
 /// The magnitudes of a view's discrete Fourier transform, frequencies 0…N/2, scaled so
 /// that ‖a − rotate(b, s)‖ ≥ ‖spectrum(a) − spectrum(b)‖ for every shift s (Parseval, and
 /// a shift only changes phases). This is what [`lower_bound`] compares.
+///
+/// The plan for the view's size is kept by the thread from call to call (its twiddle
+/// factors cost 2 × 37 × 72 `sin`/`cos` on 72 samples, far more than the spectrum).
 pub fn spectrum(v: &[f32]) -> Vec<f32> {
-    SpectrumPlan::new(v.len()).magnitudes(v)
+    thread_local! {
+        static PLAN: std::cell::RefCell<Option<SpectrumPlan>> =
+            const { std::cell::RefCell::new(None) };
+    }
+    PLAN.with_borrow_mut(|kept| match kept {
+        Some(plan) if plan.n == v.len() => plan.magnitudes(v),
+        _ => kept.insert(SpectrumPlan::new(v.len())).magnitudes(v),
+    })
 }
 
 /// Precomputed twiddle factors for the spectra of views of one size.
