@@ -1,7 +1,8 @@
 //! Camera-image and ideal-ring render times on the default world.
 //!
 //! `cargo bench -p vg-sim --bench render`. The 256×256 camera image must stay well under
-//! 1 ms: the lockstep loop is to run at ≥ 1000 frames/s.
+//! 1 ms: the lockstep loop is to run at ≥ 1000 frames/s. `camera_image_256x256` renders on
+//! the threads the machine gives it (two where it has two CPUs), `…_one_thread` on one.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -17,6 +18,21 @@ fn world() -> World {
     }
 }
 
+/// Renders the camera image at each of `poses` in turn, as `name`.
+fn bench_camera(c: &mut Criterion, name: &str, sim: &mut Simulation, poses: &[Pose]) {
+    let mut image = vec![0u8; sim.camera().image_len()];
+    let mut k = 0;
+    c.bench_function(name, |b| {
+        b.iter(|| {
+            k = (k + 1) % poses.len();
+            if let Err(e) = sim.render_camera_at(&poses[k], &mut image) {
+                panic!("{e}");
+            }
+            black_box(&image);
+        })
+    });
+}
+
 fn bench(c: &mut Criterion) {
     let mut sim = match Simulation::new(world(), SimConfig::default(), 1) {
         Ok(s) => s,
@@ -29,17 +45,11 @@ fn bench(c: &mut Criterion) {
         })
         .filter(|p| sim.world().is_free(p.position(), 0.03))
         .collect();
-    let mut image = vec![0u8; sim.camera().image_len()];
+    bench_camera(c, "camera_image_256x256", &mut sim, &poses);
+    // The same frames on the calling thread alone (`VG_RENDER_THREADS=1`).
+    sim.set_render_threads(1);
+    bench_camera(c, "camera_image_256x256_one_thread", &mut sim, &poses);
     let mut k = 0;
-    c.bench_function("camera_image_256x256", |b| {
-        b.iter(|| {
-            k = (k + 1) % poses.len();
-            if let Err(e) = sim.render_camera_at(&poses[k], &mut image) {
-                panic!("{e}");
-            }
-            black_box(&image);
-        })
-    });
     c.bench_function("ideal_ring_72", |b| {
         b.iter(|| {
             k = (k + 1) % poses.len();
@@ -60,15 +70,7 @@ fn bench(c: &mut Criterion) {
         Ok(s) => s,
         Err(e) => panic!("bench sim: {e}"),
     };
-    c.bench_function("camera_image_256x256_noisy", |b| {
-        b.iter(|| {
-            k = (k + 1) % poses.len();
-            if let Err(e) = noisy.render_camera_at(&poses[k], &mut image) {
-                panic!("{e}");
-            }
-            black_box(&image);
-        })
-    });
+    bench_camera(c, "camera_image_256x256_noisy", &mut noisy, &poses);
 }
 
 /// The share of the camera render spent casting its 1024 azimuth columns.

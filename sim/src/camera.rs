@@ -6,11 +6,22 @@
 //! give: N samples, each a Gaussian receptive field in azimuth over the horizon band of
 //! [`RING_CIRCLE_ELEVATIONS_DEG`].
 
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard, PoisonError};
+
 use nalgebra::{Rotation3, Unit, Vector3};
 use vg_interfaces::camera::{MirrorCalibration, RING_CIRCLE_ELEVATIONS_DEG};
 
 use crate::geometry::Pose;
+use crate::helper::Helper;
 use crate::raycast::{Caster, Column};
+
+/// The environment variable that sets how many threads render an image: `1`, or `2`
+/// (the default where the machine has two or more CPUs).
+pub const RENDER_THREADS_ENV: &str = "VG_RENDER_THREADS";
+
+/// Columns a render thread takes at a time.
+const COLUMN_CHUNK: usize = 16;
 
 /// Grey value of image pixels that see no panorama (outside the mirror, or the camera's
 /// own reflection at the centre).
@@ -77,6 +88,10 @@ pub enum CameraError {
 
 /// A camera ready to render: the pixel-to-ray table is computed once, grouped by
 /// azimuth column and sorted by elevation within each column.
+///
+/// Columns are independent, so an image is rendered by up to two threads (the caller
+/// and one kept by the camera, see [`Camera::set_render_threads`]); the image is the same
+/// byte for byte however its columns were shared out.
 #[derive(Debug, Clone)]
 pub struct Camera {
     config: CameraConfig,
@@ -86,8 +101,118 @@ pub struct Camera {
     pixel: Vec<u32>,
     /// Tangent of each ray's world elevation, ascending within a column.
     tan_el: Vec<f64>,
-    column: Column,
+    workers: Workers,
 }
+
+/// The render's threads: the helper, started on the first render that asks for it, and
+/// one column scratch per thread. A clone starts its own helper.
+#[derive(Debug)]
+struct Workers {
+    threads: usize,
+    helper: Option<Helper>,
+    /// [`Camera::helper_cpu_ns`].
+    helper_cpu_ns: u64,
+    scratch: [Padded<Mutex<Column>>; 2],
+}
+
+/// A value alone on its cache lines (two of 64 bytes: adjacent-line prefetch), so that
+/// two threads writing two of them do not share a line.
+#[derive(Debug, Default)]
+#[repr(align(128))]
+struct Padded<T>(T);
+
+impl Workers {
+    fn new(threads: usize) -> Workers {
+        Workers {
+            threads,
+            helper: None,
+            helper_cpu_ns: 0,
+            scratch: Default::default(),
+        }
+    }
+
+    /// A column scratch no other render thread holds, and which end of the image the
+    /// thread that holds it works from: 0 the first columns, 1 the last.
+    fn scratch(&self) -> (MutexGuard<'_, Column>, usize) {
+        // Two scratches and at most two threads: one of them is free.
+        for (end, s) in self.scratch.iter().enumerate() {
+            if let Ok(guard) = s.0.try_lock() {
+                return (guard, end);
+            }
+        }
+        // Unreachable with two threads; waiting is still correct.
+        let guard = self.scratch[0]
+            .0
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        (guard, 0)
+    }
+}
+
+/// The columns not yet taken, `front..back`, shared by the render threads: one takes
+/// chunks from the front, the other from the back, so that they meet once and write
+/// neighbouring pixels (the same cache lines) only there.
+struct Columns(AtomicU64);
+
+impl Columns {
+    fn new(columns: usize) -> Columns {
+        Columns(AtomicU64::new(columns as u64))
+    }
+
+    /// The next chunk of at most [`COLUMN_CHUNK`] columns from `end` (0 the front, 1 the
+    /// back), or `None` when every column is taken.
+    fn take(&self, end: usize) -> Option<std::ops::Range<usize>> {
+        let chunk = COLUMN_CHUNK as u64;
+        let mut taken = None;
+        self.0
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |packed| {
+                let (front, back) = (packed >> 32, packed & 0xffff_ffff);
+                if front >= back {
+                    return None;
+                }
+                let (range, packed) = if end == 0 {
+                    let to = (front + chunk).min(back);
+                    (front..to, (to << 32) | back)
+                } else {
+                    let from = back.saturating_sub(chunk).max(front);
+                    (from..back, (front << 32) | from)
+                };
+                taken = Some(range.start as usize..range.end as usize);
+                Some(packed)
+            })
+            .ok()
+            .and(taken)
+    }
+}
+
+impl Clone for Workers {
+    fn clone(&self) -> Workers {
+        Workers::new(self.threads)
+    }
+}
+
+/// The render threads `VG_RENDER_THREADS` asks for, else 2 where the machine has two CPUs
+/// or more.
+fn render_threads_from_env() -> Result<usize, CameraError> {
+    match std::env::var(RENDER_THREADS_ENV) {
+        Ok(v) => match v.trim() {
+            "1" => Ok(1),
+            "2" => Ok(2),
+            _ => Err(CameraError::Parameter(format!(
+                "{RENDER_THREADS_ENV}={v}: use 1 or 2"
+            ))),
+        },
+        Err(_) => Ok(std::thread::available_parallelism().map_or(1, |n| n.get().min(2))),
+    }
+}
+
+/// The image being rendered, written by every render thread at the pixels of the columns
+/// it took.
+struct SharedImage(*mut u8);
+
+// SAFETY: the render threads write disjoint pixels (see `Camera::render_column`), and
+// the image outlives them (`Helper::run` returns only when no thread runs the job).
+unsafe impl Sync for SharedImage {}
 
 impl Camera {
     /// Precomputes the pixel table of `config`.
@@ -156,9 +281,28 @@ impl Camera {
             column_start,
             pixel: rays.iter().map(|r| r.2).collect(),
             tan_el: rays.iter().map(|r| r.1).collect(),
-            column: Column::default(),
+            workers: Workers::new(render_threads_from_env()?),
             config,
         })
+    }
+
+    /// Renders on `threads` threads (1 or 2, clamped) from now on: the image is the same.
+    pub fn set_render_threads(&mut self, threads: usize) {
+        self.workers.threads = threads.clamp(1, 2);
+        if self.workers.threads == 1 {
+            self.workers.helper = None;
+        }
+    }
+
+    /// The threads that render an image.
+    pub fn render_threads(&self) -> usize {
+        self.workers.threads
+    }
+
+    /// CPU time the camera's own render thread spent on the last image, ns: the image's
+    /// cost beyond the calling thread's (0 when it did not join in).
+    pub fn helper_cpu_ns(&self) -> u64 {
+        self.workers.helper_cpu_ns
     }
 
     /// The configuration.
@@ -181,42 +325,82 @@ impl Camera {
         noise_seed: u64,
         out: &mut [u8],
     ) -> Result<(), CameraError> {
+        self.workers.helper_cpu_ns = 0;
         if out.len() != self.image_len() {
             return Err(CameraError::Buffer {
                 got: out.len(),
                 want: self.image_len(),
             });
         }
-        let n = self.config.columns as f64;
-        let origin = pose.position();
         out.fill(BACKGROUND_GREY);
-        let sigma = self.config.noise_sigma;
-        let mut noise = NoiseStream::new(noise_seed);
-        for j in 0..self.config.columns {
-            let az = pose.heading_rad + std::f64::consts::TAU * j as f64 / n;
-            caster.column_into(origin, az, self.config.height_m, &mut self.column);
-            let (a, b) = (
-                self.column_start[j] as usize,
-                self.column_start[j + 1] as usize,
-            );
-            let pixels = &self.pixel[a..b];
-            // By runs of one surface (the render's hot path: a pixel costs its store),
-            // in the order the rays are sorted, so that noise is drawn as before.
-            self.column.shade_runs(&self.tan_el[a..b], |run, grey| {
-                let g = grey * 255.0;
-                if sigma > 0.0 {
-                    for &p in &pixels[run] {
-                        out[p as usize] = grey_byte(g + sigma * noise.gaussian());
-                    }
-                } else {
-                    let byte = grey_byte(g);
-                    for &p in &pixels[run] {
-                        out[p as usize] = byte;
-                    }
-                }
-            });
+        if self.workers.threads > 1 && self.workers.helper.is_none() {
+            self.workers.helper = Helper::spawn();
         }
+        let columns = Columns::new(self.config.columns);
+        let image = SharedImage(out.as_mut_ptr());
+        let this = &*self;
+        let job = || {
+            let (mut column, end) = this.workers.scratch();
+            while let Some(chunk) = columns.take(end) {
+                for j in chunk {
+                    this.render_column(caster, pose, noise_seed, j, &mut column, &image);
+                }
+            }
+        };
+        let helper_cpu_ns = match &self.workers.helper {
+            Some(helper) => helper.run(&job),
+            None => {
+                job();
+                0
+            }
+        };
+        self.workers.helper_cpu_ns = helper_cpu_ns;
         Ok(())
+    }
+
+    /// Renders column `j` into `image`, which holds [`Camera::image_len`] bytes. Its
+    /// pixel noise is the draws of one stream of `noise_seed` that come to its pixels
+    /// when every pixel takes one, column by column in the order the rays are sorted.
+    fn render_column(
+        &self,
+        caster: &Caster,
+        pose: &Pose,
+        noise_seed: u64,
+        j: usize,
+        column: &mut Column,
+        image: &SharedImage,
+    ) {
+        let origin = pose.position();
+        let az = pose.heading_rad + std::f64::consts::TAU * j as f64 / self.config.columns as f64;
+        caster.column_into(origin, az, self.config.height_m, column);
+        let (a, b) = (
+            self.column_start[j] as usize,
+            self.column_start[j + 1] as usize,
+        );
+        let pixels = &self.pixel[a..b];
+        let sigma = self.config.noise_sigma;
+        let mut noise = NoiseStream::at(noise_seed, a as u64);
+        let put = |p: u32, byte: u8| {
+            // SAFETY: `p` is below the image's length (every pixel index is `y * w + x`
+            // of a pixel of the image, and `render_into` checked the buffer's length), and
+            // no other thread writes it: each pixel belongs to one column, and each column
+            // is taken by one thread (`Columns::take`).
+            unsafe { image.0.add(p as usize).write(byte) }
+        };
+        // By runs of one surface (the render's hot path: a pixel costs its store).
+        column.shade_runs(&self.tan_el[a..b], |run, grey| {
+            let g = grey * 255.0;
+            if sigma > 0.0 {
+                for &p in &pixels[run] {
+                    put(p, grey_byte(g + sigma * noise.gaussian()));
+                }
+            } else {
+                let byte = grey_byte(g);
+                for &p in &pixels[run] {
+                    put(p, byte);
+                }
+            }
+        });
     }
 }
 
@@ -227,6 +411,9 @@ fn grey_byte(g: f64) -> u8 {
     (g + 0.5).clamp(0.0, 255.0) as u8
 }
 
+/// SplitMix64's increment, 2^64 / φ.
+const GOLDEN_GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
+
 /// SplitMix64: a tiny, well-mixed generator for per-pixel noise.
 pub(crate) struct NoiseStream(u64);
 
@@ -235,8 +422,13 @@ impl NoiseStream {
         NoiseStream(seed)
     }
 
+    /// The stream of `seed` after `draws` draws.
+    fn at(seed: u64, draws: u64) -> NoiseStream {
+        NoiseStream(seed.wrapping_add(draws.wrapping_mul(GOLDEN_GAMMA)))
+    }
+
     pub(crate) fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        self.0 = self.0.wrapping_add(GOLDEN_GAMMA);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -445,15 +637,16 @@ grey = 1.0
         let n = cam.config.columns as f64;
         let sigma = cam.config.noise_sigma;
         let mut noise = NoiseStream::new(seed);
+        let mut column = Column::default();
         for j in 0..cam.config.columns {
             let az = pose.heading_rad + std::f64::consts::TAU * j as f64 / n;
-            c.column_into(pose.position(), az, cam.config.height_m, &mut cam.column);
+            c.column_into(pose.position(), az, cam.config.height_m, &mut column);
             let (a, b) = (
                 cam.column_start[j] as usize,
                 cam.column_start[j + 1] as usize,
             );
             let pixels = &cam.pixel[a..b];
-            cam.column.shade_ascending(&cam.tan_el[a..b], |k, grey| {
+            column.shade_ascending(&cam.tan_el[a..b], |k, grey| {
                 let mut g = grey * 255.0;
                 if sigma > 0.0 {
                     g += sigma * noise.gaussian();
@@ -464,6 +657,53 @@ grey = 1.0
         out
     }
 
+    /// The columns rendered one by one, last first, by [`Camera::render_column`].
+    fn render_columns_backwards(cam: &Camera, c: &Caster, pose: &Pose, seed: u64) -> Vec<u8> {
+        let mut out = vec![BACKGROUND_GREY; cam.image_len()];
+        let image = SharedImage(out.as_mut_ptr());
+        let mut column = Column::default();
+        for j in (0..cam.config.columns).rev() {
+            cam.render_column(c, pose, seed, j, &mut column, &image);
+        }
+        out
+    }
+
+    /// Taken from both ends in any order, every column is taken once, the front's in
+    /// ascending runs from 0 and the back's in descending runs from the last.
+    #[test]
+    fn columns_are_taken_once_from_either_end() {
+        for (n, pattern) in [(1024, 0b1011_0010u32), (16, 0b1), (100, 0b0110), (33, 0)] {
+            let columns = Columns::new(n);
+            let mut seen = vec![0u32; n];
+            let (mut front, mut back) = (0, n);
+            let mut k = 0;
+            loop {
+                let end = ((pattern >> (k % 8)) & 1) as usize;
+                k += 1;
+                let Some(chunk) = columns.take(end) else {
+                    break;
+                };
+                assert!(chunk.len() <= COLUMN_CHUNK && !chunk.is_empty());
+                if end == 0 {
+                    assert_eq!(chunk.start, front);
+                    front = chunk.end;
+                } else {
+                    assert_eq!(chunk.end, back);
+                    back = chunk.start;
+                }
+                for j in chunk {
+                    seen[j] += 1;
+                }
+            }
+            assert!(seen.iter().all(|&c| c == 1), "{n} columns");
+            assert_eq!(columns.take(0), None);
+            assert_eq!(columns.take(1), None);
+        }
+    }
+
+    /// On one thread, on two, and column by column in reverse order (the order in which
+    /// threads take columns changes nothing, pixel noise included), the image is the one
+    /// the ray-by-ray walk gives.
     #[test]
     fn rendering_by_runs_gives_every_pixel_the_ray_by_ray_walk_gives() {
         let w = World::parse(
@@ -498,11 +738,16 @@ grey = 1.0
             for seed in 0..40u64 {
                 // Free or not: inside an obstacle and at the walls are renders too.
                 let pose = Pose::new(uniform(), 0.8 * uniform(), 7.0 * uniform());
-                let mut img = vec![0u8; cam.image_len()];
-                cam.render_into(&c, &pose, seed, &mut img).expect("render");
+                let want = render_ray_by_ray(&mut cam, &c, &pose, seed);
+                for threads in [1, 2] {
+                    cam.set_render_threads(threads);
+                    let mut img = vec![0u8; cam.image_len()];
+                    cam.render_into(&c, &pose, seed, &mut img).expect("render");
+                    assert!(img == want, "{threads} threads, {pose:?}, {:?}", cam.config);
+                }
                 assert!(
-                    img == render_ray_by_ray(&mut cam, &c, &pose, seed),
-                    "{pose:?}, {:?}",
+                    render_columns_backwards(&cam, &c, &pose, seed) == want,
+                    "backwards, {pose:?}, {:?}",
                     cam.config
                 );
             }

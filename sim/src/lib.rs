@@ -30,6 +30,7 @@
 pub mod body;
 pub mod camera;
 pub mod geometry;
+mod helper;
 pub mod raycast;
 pub mod world;
 
@@ -132,6 +133,12 @@ impl Simulation {
     /// The camera.
     pub fn camera(&self) -> &Camera {
         &self.camera
+    }
+
+    /// Renders the camera image on `threads` threads (1 or 2) from now on
+    /// ([`Camera::set_render_threads`]): the same images.
+    pub fn set_render_threads(&mut self, threads: usize) {
+        self.camera.set_render_threads(threads);
     }
 
     /// The robot's true pose.

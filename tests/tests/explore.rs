@@ -355,3 +355,49 @@ fn navigation_reports_and_refuses_bad_graphs() {
     assert_eq!(status.code(), Some(2), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The camera image is the same on one render thread or two (`VG_RENDER_THREADS`), so
+/// the graph is too, byte for byte; a thread count other than 1 or 2 is one line and exit
+/// status 2.
+#[test]
+fn render_threads_change_no_graph_and_a_bad_count_exits_2() {
+    let base = std::env::temp_dir().join(unique_prefix("explore-threads"));
+    let explore_with = |threads: &str, dir: &Path| {
+        std::process::Command::new(vg_tests::bin("vg"))
+            .args([
+                "explore",
+                "--calibration-segments",
+                "40",
+                "--duration",
+                "200",
+                "--seed",
+                "5",
+                "--out",
+                dir.to_str().expect("utf-8"),
+                "--json",
+            ])
+            .env("VG_RENDER_THREADS", threads)
+            .output()
+            .expect("vg explore runs")
+    };
+    let (one, two) = (base.join("one"), base.join("two"));
+    for (threads, dir) in [("1", &one), ("2", &two)] {
+        let out = explore_with(threads, dir);
+        assert!(
+            out.status.success(),
+            "{threads}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let graph = |dir: &Path| std::fs::read(dir.join("graph.bin")).expect("graph.bin");
+    assert!(
+        graph(&one) == graph(&two),
+        "the same graph on 1 and 2 threads"
+    );
+    let bad = explore_with("3", &base.join("bad"));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{err}");
+    assert!(err.contains("VG_RENDER_THREADS=3: use 1 or 2"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    let _ = std::fs::remove_dir_all(&base);
+}

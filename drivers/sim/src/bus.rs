@@ -94,7 +94,8 @@ impl SimPorts {
     /// sensors (if this process publishes them) and the pose, all with its sequence
     /// number. `received_ns` is when the input that led to this frame arrived.
     pub fn publish(&self, driver: &mut SimDriver, received_ns: u64) -> anyhow::Result<()> {
-        // The source's CPU time is its rendering's: from the capture to the send.
+        // The source's CPU time is its rendering's: from the capture to the send, on
+        // this thread and on the camera's render thread.
         let capture = vg_interfaces::Receipt::now();
         let capture_ns = capture.wall_ns;
         let (w, h) = driver.image_size();
@@ -103,11 +104,14 @@ impl SimPorts {
         let mut header = Header::new(seq, capture_ns);
         self.frames.send_frame(w, h, |pixels| {
             render = driver.render_frame(pixels);
+            let helper_us = driver.sim().camera().helper_cpu_ns() / 1000;
             header.push_hop_cpu(
                 self.stage,
                 received_ns.min(capture_ns),
                 monotonic_ns(),
-                capture.cpu_us_since(),
+                capture
+                    .cpu_us_since()
+                    .saturating_add(u32::try_from(helper_us).unwrap_or(u32::MAX)),
             );
             header
         })?;

@@ -142,6 +142,14 @@ impl Ports {
 
 fn run(args: &Args) -> Result<()> {
     let mut driver = build_driver(args)?;
+    // Two render threads raise the lockstep loop's rate; at a realtime rate the second
+    // thread, woken from an idle vCPU for each frame, comes too late to shorten the
+    // render and takes the core of the stages that spin for it (docs/launch.md).
+    if args.clock == Clock::Realtime
+        && std::env::var_os(vg_sim::camera::RENDER_THREADS_ENV).is_none()
+    {
+        driver.sim_mut().set_render_threads(1);
+    }
     let prefix = args.prefix.clone().unwrap_or_else(topics::default_prefix);
     let bus = Bus::open(&prefix, "sim").context("joining the bus")?;
     let ports = Ports::open(&bus, args.state.clone())?;
