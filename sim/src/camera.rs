@@ -335,6 +335,11 @@ impl Camera {
         out.fill(BACKGROUND_GREY);
         if self.workers.threads > 1 && self.workers.helper.is_none() {
             self.workers.helper = Helper::spawn();
+            // A system that will not start the thread renders on one, without asking
+            // again for every frame.
+            if self.workers.helper.is_none() {
+                self.workers.threads = 1;
+            }
         }
         let columns = Columns::new(self.config.columns);
         let image = SharedImage(out.as_mut_ptr());

@@ -26,7 +26,7 @@ use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
@@ -282,26 +282,38 @@ struct Shared {
 
 /// Kills a random child of the run's supervisor (`run`, the `vg run` process) now and
 /// then until told to stop.
+///
+/// `schedule` carries the next signal's time from run to run, so that signals come every
+/// 0.5–1.5 × `every_s` over the whole session, however short the runs: a signal due
+/// between two runs, or before a run has started its processes, goes to the next
+/// process there is.
 fn killer(
     shared: &Shared,
     run: u32,
     out: &Path,
     every_s: f64,
     seed: u64,
+    schedule: &Mutex<Option<Instant>>,
     say: &(dyn Fn(&str) + Sync),
 ) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut next = Instant::now() + Duration::from_secs_f64(every_s * rng.random_range(0.5..1.5));
+    let interval =
+        |rng: &mut ChaCha8Rng| Duration::from_secs_f64(every_s * rng.random_range(0.5..1.5));
+    let mut next = {
+        let mut carried = schedule.lock().unwrap_or_else(PoisonError::into_inner);
+        *carried.get_or_insert_with(|| Instant::now() + interval(&mut rng))
+    };
     while !shared.stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
         if Instant::now() < next {
             continue;
         }
-        next = Instant::now() + Duration::from_secs_f64(every_s * rng.random_range(0.5..1.5));
         let live = children(run);
         if live.is_empty() {
             continue;
         }
+        next = Instant::now() + interval(&mut rng);
+        *schedule.lock().unwrap_or_else(PoisonError::into_inner) = Some(next);
         let (pid, name) = live[rng.random_range(0..live.len())].clone();
         if let Some(g) = committed(out)
             && let Ok(mut c) = shared.committed.lock()
@@ -525,6 +537,8 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
         seconds: 0.0,
     };
     let mut killed_all = Vec::new();
+    // When the next signal is due, carried from run to run (`killer`).
+    let schedule = Mutex::new(None::<Instant>);
     while began.elapsed().as_secs_f64() < opts.seconds {
         // Ctrl-C between two runs: no run is started to be stopped at once.
         if let Some(signal) = vg_node::bus::stop_signal() {
@@ -558,7 +572,10 @@ pub fn chaos(opts: &ChaosOptions, say: &(dyn Fn(&str) + Sync)) -> Result<ChaosRe
             let out_s = &out;
             if opts.kill_every_s > 0.0 {
                 let seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(k);
-                scope.spawn(move || killer(shared_s, pid, out_s, opts.kill_every_s, seed, say));
+                let schedule = &schedule;
+                scope.spawn(move || {
+                    killer(shared_s, pid, out_s, opts.kill_every_s, seed, schedule, say)
+                });
             }
             let series_s = &series;
             scope.spawn(move || sampler(shared_s, series_s, pid));
