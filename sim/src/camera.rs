@@ -294,11 +294,6 @@ impl Camera {
         }
     }
 
-    /// The threads that render an image.
-    pub fn render_threads(&self) -> usize {
-        self.workers.threads
-    }
-
     /// CPU time the camera's own render thread spent on the last image, ns: the image's
     /// cost beyond the calling thread's (0 when it did not join in).
     pub fn helper_cpu_ns(&self) -> u64 {

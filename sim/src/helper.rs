@@ -209,22 +209,28 @@ mod tests {
     use super::*;
     use std::sync::atomic::AtomicUsize;
 
+    /// Runs a job of `parts` parts shared through a counter on `helper`, and checks that
+    /// each part was done exactly once, whichever threads took it.
+    fn assert_each_part_done_once(helper: &Helper, parts: usize) {
+        let next = AtomicUsize::new(0);
+        let done: Vec<AtomicUsize> = (0..parts).map(|_| AtomicUsize::new(0)).collect();
+        helper.run(&|| {
+            loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(slot) = done.get(k) else { break };
+                slot.fetch_add(1, Ordering::Relaxed);
+            }
+        });
+        assert!(done.iter().all(|d| d.load(Ordering::Relaxed) == 1));
+    }
+
     /// Every part of a job shared through a counter is done exactly once, whichever
     /// threads took it, over many jobs.
     #[test]
     fn every_part_is_done_once_over_many_jobs() {
         let helper = Helper::spawn().expect("a thread");
         for _ in 0..2000 {
-            let next = AtomicUsize::new(0);
-            let done: Vec<AtomicUsize> = (0..64).map(|_| AtomicUsize::new(0)).collect();
-            helper.run(&|| {
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(slot) = done.get(k) else { break };
-                    slot.fetch_add(1, Ordering::Relaxed);
-                }
-            });
-            assert!(done.iter().all(|d| d.load(Ordering::Relaxed) == 1));
+            assert_each_part_done_once(&helper, 64);
         }
     }
 
@@ -262,16 +268,7 @@ mod tests {
             for _ in 0..2 {
                 s.spawn(|| {
                     for _ in 0..500 {
-                        let next = AtomicUsize::new(0);
-                        let done: Vec<AtomicUsize> = (0..32).map(|_| AtomicUsize::new(0)).collect();
-                        helper.run(&|| {
-                            loop {
-                                let k = next.fetch_add(1, Ordering::Relaxed);
-                                let Some(slot) = done.get(k) else { break };
-                                slot.fetch_add(1, Ordering::Relaxed);
-                            }
-                        });
-                        assert!(done.iter().all(|d| d.load(Ordering::Relaxed) == 1));
+                        assert_each_part_done_once(&helper, 32);
                     }
                 });
             }
