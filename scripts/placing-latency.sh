@@ -3,8 +3,8 @@
 # "The loop's transport" quotes it: launch/sim.toml at 30 Hz without spinning, as
 # shipped ("none"), with `priority = 10` on every process ("fifo") and with `cpu = 1` on
 # every process ("one-cpu"), alternated ROUNDS times; a 15 s `vg trace` of each 6 s
-# after it started, one line per run (transport share, end-to-end p50, each stage's
-# transport and compute p50).
+# after it started, one line per run (transport share, all frames' and the median
+# frame's; end-to-end p50; each stage's transport and compute p50).
 #
 #   bash scripts/placing-latency.sh [ROUNDS] [BUILD]   (default 3, release)
 set -euo pipefail
@@ -36,7 +36,7 @@ mode, path = sys.argv[1], sys.argv[2]
 d = json.load(open(path))
 stages = " ".join(f"{s['stage']} t{s['transport']['p50_us']:.0f}/c{s['compute']['p50_us']:.0f}"
                   for s in d["stages"])
-print(f"{mode:>8}: frames {d['frames']}, transport share {d['transport_share']:.3f}, "
+print(f"{mode:>8}: frames {d['frames']}, transport share {d['transport_share']:.3f} (median frame {d['transport_p50_share']:.3f}), "
       f"end to end p50 {d['end_to_end']['p50_us']:.0f} µs | {stages}")
 PY
 }

@@ -2,8 +2,8 @@
 # The realtime loop's transport with and without spinning, as README "The loop's
 # transport" quotes it: launch/sim.toml at 30 Hz with --spin-us 0 and --spin-us S
 # alternated ROUNDS times, a 15 s `vg trace` of each 6 s after it started, one line per
-# run (transport share, end-to-end p50, each stage's transport and compute p50, each
-# process's spinning as a share of a core).
+# run (transport share, all frames' and the median frame's; end-to-end p50; each stage's
+# transport and compute p50; each process's spinning as a share of a core).
 #
 #   bash scripts/spin-latency.sh [S] [ROUNDS] [BUILD]   (default 600, 3, release)
 set -euo pipefail
@@ -28,7 +28,7 @@ d = json.load(open(path))
 stages = " ".join(f"{s['stage']} t{s['transport']['p50_us']:.0f}/c{s['compute']['p50_us']:.0f}"
                   for s in d["stages"])
 spun = " ".join(f"{c['stage']} {100 * c['spin_share']:.1f}%" for c in d["counters"])
-print(f"spin {spin:>5} µs: frames {d['frames']}, transport share {d['transport_share']:.3f}, "
+print(f"spin {spin:>5} µs: frames {d['frames']}, transport share {d['transport_share']:.3f} (median frame {d['transport_p50_share']:.3f}), "
       f"end to end p50 {d['end_to_end']['p50_us']:.0f} µs | {stages} | spinning {spun}")
 PY
 }

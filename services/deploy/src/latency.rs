@@ -52,8 +52,12 @@ pub struct Latency {
     /// Frames missing between the first and last seen (gaps in sequence numbers).
     pub dropped: u64,
     /// The part of the loop's time spent between stages (transport, 0–1): all frames'
-    /// transport over all frames' end-to-end latency.
+    /// transport over all frames' end-to-end latency. A mean: every late sample counts.
     pub transport_share: f64,
+    /// The typical frame's share (0–1): the stages' transport medians, summed, over the
+    /// end-to-end median — the arithmetic of issue 13's "transport p50 70–100 µs per hop
+    /// (≈ 270 µs in all)" against an end-to-end p50 of 634 µs, "≈ 43 %".
+    pub transport_p50_share: f64,
 }
 
 /// One latency's distribution, µs, in bounded memory: exact to the microsecond up to
@@ -232,25 +236,33 @@ impl LatencyLog {
 
     /// The percentiles of everything added.
     pub fn report(&self) -> Latency {
+        let end_to_end = self.end_to_end.percentiles();
+        let stages: Vec<StageLatency> = self
+            .stages
+            .iter()
+            .map(|s| {
+                let p = s.total.percentiles();
+                StageLatency {
+                    stage: s.id.name().to_owned(),
+                    p50_us: p.p50_us,
+                    p99_us: p.p99_us,
+                    max_us: p.max_us,
+                    compute: s.compute.percentiles(),
+                    transport: s.transport.percentiles(),
+                    cpu: s.cpu.percentiles(),
+                }
+            })
+            .collect();
+        let transport_p50_us: f64 = stages.iter().map(|s| s.transport.p50_us).sum();
         Latency {
             frames: self.frames(),
-            end_to_end: self.end_to_end.percentiles(),
-            stages: self
-                .stages
-                .iter()
-                .map(|s| {
-                    let p = s.total.percentiles();
-                    StageLatency {
-                        stage: s.id.name().to_owned(),
-                        p50_us: p.p50_us,
-                        p99_us: p.p99_us,
-                        max_us: p.max_us,
-                        compute: s.compute.percentiles(),
-                        transport: s.transport.percentiles(),
-                        cpu: s.cpu.percentiles(),
-                    }
-                })
-                .collect(),
+            end_to_end,
+            transport_p50_share: if end_to_end.p50_us > 0.0 {
+                (transport_p50_us / end_to_end.p50_us).min(1.0)
+            } else {
+                0.0
+            },
+            stages,
             rate_hz: match self.first_capture_ns {
                 Some(f) if self.frames() > 1 && self.last_capture_ns > f => {
                     (self.frames() - 1) as f64 / ((self.last_capture_ns - f) as f64 / 1e9)
@@ -580,6 +592,37 @@ mod tests {
         let e2e: f64 = (0..100).map(|k| 400.0 + f64::from(k)).sum();
         assert!(
             (r.transport_share - 90.0 * 100.0 / e2e).abs() < 1e-9,
+            "{}",
+            r.transport_share
+        );
+        // The typical frame: 10 + 80 µs of transport against the 449 µs median.
+        assert!((r.transport_p50_share - 90.0 / 449.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_few_late_samples_weigh_in_the_mean_share_and_not_the_median_one() {
+        let mut log = LatencyLog::new();
+        for k in 0..100u64 {
+            // 10 µs between the stages of most frames; 5 ms for one frame in ten.
+            let transport = if k % 10 == 0 { 5_000_000 } else { 10_000 };
+            let t0 = k * 33_000_000;
+            let mut h = Header::new(k, t0);
+            h.push_hop(StageId::Sim, t0, t0 + 90_000);
+            h.push_hop(
+                StageId::Graph,
+                t0 + 90_000 + transport,
+                t0 + 190_000 + transport,
+            );
+            log.add(&h);
+        }
+        let r = log.report();
+        assert_eq!(r.stages[1].transport.p50_us, 10.0);
+        assert_eq!(r.end_to_end.p50_us, 200.0);
+        assert!((r.transport_p50_share - 0.05).abs() < 1e-9);
+        // All frames: 90 × 10 µs + 10 × 5 ms of transport over 90 × 200 µs + 10 × 5.19 ms.
+        let mean = (90.0 * 10.0 + 10.0 * 5000.0) / (90.0 * 200.0 + 10.0 * 5190.0);
+        assert!(
+            (r.transport_share - mean).abs() < 1e-9,
             "{}",
             r.transport_share
         );

@@ -881,7 +881,7 @@ pub fn latency_table(r: &vg_deploy::latency::Latency) -> String {
         ));
     }
     out.push_str(&format!(
-        "{:<12} {:>9.0} {:>9.0} {:>9.0}\n{} frames at {:.1} Hz, {} dropped; {:.0} % of the loop's time between stages\n",
+        "{:<12} {:>9.0} {:>9.0} {:>9.0}\n{} frames at {:.1} Hz, {} dropped; {:.0} % of the loop's time between stages ({:.0} % of the median frame's)\n",
         "end to end",
         r.end_to_end.p50_us,
         r.end_to_end.p99_us,
@@ -889,7 +889,8 @@ pub fn latency_table(r: &vg_deploy::latency::Latency) -> String {
         r.frames,
         r.rate_hz,
         r.dropped,
-        100.0 * r.transport_share
+        100.0 * r.transport_share,
+        100.0 * r.transport_p50_share
     ));
     out
 }
