@@ -146,7 +146,9 @@ fn run(args: &Args) -> Result<()> {
     // thread, woken from an idle vCPU for each frame, comes too late to shorten the
     // render and takes the core of the stages that spin for it (docs/launch.md).
     if args.clock == Clock::Realtime
-        && std::env::var_os(vg_sim::camera::RENDER_THREADS_ENV).is_none()
+        && vg_sim::camera::render_threads_asked()
+            .map_err(|e| input(e.to_string()))?
+            .is_none()
     {
         driver.sim_mut().set_render_threads(1);
     }
