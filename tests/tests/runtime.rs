@@ -930,7 +930,7 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     let typical = tr["transport_p50_share"]
         .as_f64()
         .expect("transport_p50_share");
-    assert!((0.0..=1.0).contains(&typical), "{typical}");
+    assert!((0.0..=1.0).contains(&typical) && typical > 0.0, "{typical}");
     // launch/sim.toml spins in realtime (spin_us): what it costs is reported per stage,
     // and never more than a quarter of a core (the window's bound), a part of the CPU
     // time the process used.

@@ -55,8 +55,8 @@ pub struct Latency {
     /// transport over all frames' end-to-end latency. A mean: every late sample counts.
     pub transport_share: f64,
     /// The typical frame's share (0–1): the stages' transport medians, summed, over the
-    /// end-to-end median — the arithmetic of issue 13's "transport p50 70–100 µs per hop
-    /// (≈ 270 µs in all)" against an end-to-end p50 of 634 µs, "≈ 43 %".
+    /// end-to-end median (hops of 70–100 µs, ≈ 270 µs in all, in a loop whose median is
+    /// 634 µs: 0.43). Unlike `transport_share`, a few late samples do not move it.
     pub transport_p50_share: f64,
 }
 
