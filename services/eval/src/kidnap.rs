@@ -114,7 +114,7 @@ pub fn run_on(
         };
         robot.teleport(start)?;
         let mut teleported_at: Option<u64> = None;
-        let mut decided: Option<(u64, u64, [f64; 2])> = None;
+        let mut decided: Option<Decision> = None;
         let mut believed_before: Option<u64> = None;
         let mut carried_to: Option<[f64; 2]> = None;
         let (report, frames_used) = run_trial_with(
@@ -136,12 +136,27 @@ pub fn run_on(
                     && let Some(k) = route.located()
                 {
                     let p = robot.sim().pose();
-                    decided = Some((k, frame - t0, [p.x_m, p.y_m]));
+                    decided = Some(Decision {
+                        node: k,
+                        frames: frame - t0,
+                        at: [p.x_m, p.y_m],
+                    });
                 }
                 Ok(())
             },
         )?;
-        if teleported_at.is_none() {
+        let end = RouteEnd::from_state(report.state);
+        let p = robot.sim().pose();
+        let seen = Seen {
+            teleported_at,
+            decided,
+            relocalised: report.relocalised > 0,
+            arrived: end == Some(RouteEnd::Arrived),
+            frames_used,
+            at: [p.x_m, p.y_m],
+        };
+        let verdict = verdict(&seen, b, |k, at| recognised_correctly(graph, k, at, t_d_m));
+        if verdict == Verdict::Replaced {
             replaced += 1;
             continue;
         }
@@ -151,38 +166,24 @@ pub fn run_on(
         {
             unmoved += 1;
         }
-        if report.relocalised > 0 {
+        if seen.relocalised {
             noticed += 1;
         }
-        let end = RouteEnd::from_state(report.state);
-        // A localisation that settles *at* the goal ends the trial on that very frame,
-        // which `after` never sees (it runs after every frame but the last): the route
-        // re-localised onto the goal there. (Counted as never settled until session 25:
-        // 5 of 300 teleports on triangles and hall, seeds 1–3.)
-        if decided.is_none()
-            && report.relocalised > 0
-            && end == Some(RouteEnd::Arrived)
-            && let Some(t0) = teleported_at
-        {
-            let p = robot.sim().pose();
-            decided = Some((b, frames_used - t0, [p.x_m, p.y_m]));
-        }
-        match decided {
-            Some((k, frames, at)) if recognised_correctly(graph, k, at, t_d_m) => {
+        match verdict {
+            Verdict::Replaced => {}
+            Verdict::Relocalised { frames } => {
                 frames_taken.push(frames as f64);
-                if frames <= RELOCALISE_WITHIN_FRAMES {
-                    relocalised += 1;
-                } else {
-                    failures.late += 1;
-                }
+                relocalised += 1;
             }
-            Some(_) => failures.wrong += 1,
-            None if report.relocalised > 0 => failures.unsettled += 1,
-            None => failures.unnoticed += 1,
+            Verdict::Late { frames } => {
+                frames_taken.push(frames as f64);
+                failures.late += 1;
+            }
+            Verdict::Wrong => failures.wrong += 1,
+            Verdict::Unsettled => failures.unsettled += 1,
+            Verdict::Unnoticed => failures.unnoticed += 1,
         }
-        if end == Some(RouteEnd::Arrived)
-            && off_by(robot.sim().pose(), outcome.goal) <= outcome.tolerance_m
-        {
+        if seen.arrived && off_by(robot.sim().pose(), outcome.goal) <= outcome.tolerance_m {
             arrived += 1;
         }
     }
@@ -207,6 +208,80 @@ pub fn run_on(
     })
 }
 
+/// A re-localisation the route settled on after the teleport: the node, the frames
+/// since the teleport, and where the robot truly was then.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Decision {
+    node: u64,
+    frames: u64,
+    at: [f64; 2],
+}
+
+/// What one trial's route did, as the kidnapping loop saw it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Seen {
+    /// The frame the robot was carried off at (`None`: the route ended first).
+    teleported_at: Option<u64>,
+    /// The first re-localisation after the teleport seen between frames.
+    decided: Option<Decision>,
+    /// Whether the route re-localised at all.
+    relocalised: bool,
+    /// Whether it ended arrived.
+    arrived: bool,
+    /// Frames the trial ran.
+    frames_used: u64,
+    /// Where the robot truly was when it ended.
+    at: [f64; 2],
+}
+
+/// How a trial counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Verdict {
+    /// The route ended before its teleport: no kidnapping, the next pair takes its place.
+    Replaced,
+    /// Settled on a correct node within [`RELOCALISE_WITHIN_FRAMES`] frames.
+    Relocalised { frames: u64 },
+    /// Settled on a correct node, later.
+    Late { frames: u64 },
+    /// Settled on a node that is not a correct one.
+    Wrong,
+    /// Noticed, but no localisation settled.
+    Unsettled,
+    /// Never noticed.
+    Unnoticed,
+}
+
+/// The verdict on a trial to `goal`, `correct` saying whether a node is a correct one
+/// for a true position. A localisation that settles *at* the goal ends the trial on that
+/// very frame, which the loop's between-frames look never sees: a route that
+/// re-localised and ended arrived with no decision seen settled on the goal on its last
+/// frame. (Counted as never settled until session 25: 5 of 300 teleports on triangles
+/// and hall, seeds 1–3.)
+fn verdict(seen: &Seen, goal: u64, correct: impl Fn(u64, [f64; 2]) -> bool) -> Verdict {
+    let Some(t0) = seen.teleported_at else {
+        return Verdict::Replaced;
+    };
+    let decided = seen.decided.or_else(|| {
+        (seen.relocalised && seen.arrived).then(|| Decision {
+            node: goal,
+            frames: seen.frames_used.saturating_sub(t0),
+            at: seen.at,
+        })
+    });
+    match decided {
+        Some(d) if correct(d.node, d.at) => {
+            if d.frames <= RELOCALISE_WITHIN_FRAMES {
+                Verdict::Relocalised { frames: d.frames }
+            } else {
+                Verdict::Late { frames: d.frames }
+            }
+        }
+        Some(_) => Verdict::Wrong,
+        None if seen.relocalised => Verdict::Unsettled,
+        None => Verdict::Unnoticed,
+    }
+}
+
 /// A pose of the explored area at least [`MIN_CARRY_T_D`] × t_d from `here`.
 fn carry(
     world: &World,
@@ -226,4 +301,91 @@ fn carry(
     Err(vg_node::process::input(format!(
         "no pose of the explored area lies {MIN_CARRY_T_D} t_d from the robot to carry it to"
     )))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A trial teleported at frame 30 that ran `frames_used` frames.
+    fn seen(decided: Option<Decision>, relocalised: bool, arrived: bool) -> Seen {
+        Seen {
+            teleported_at: Some(KIDNAP_AFTER_FRAMES),
+            decided,
+            relocalised,
+            arrived,
+            frames_used: 80,
+            at: [0.5, 0.5],
+        }
+    }
+
+    fn decision(node: u64, frames: u64) -> Option<Decision> {
+        Some(Decision {
+            node,
+            frames,
+            at: [0.2, 0.2],
+        })
+    }
+
+    /// Node 7 is the correct one wherever the robot is.
+    fn seven(node: u64, _at: [f64; 2]) -> bool {
+        node == 7
+    }
+
+    #[test]
+    fn a_route_that_ends_before_its_teleport_is_replaced_whatever_it_did() {
+        let short = Seen {
+            teleported_at: None,
+            ..seen(decision(7, 3), true, true)
+        };
+        assert_eq!(verdict(&short, 7, seven), Verdict::Replaced);
+        // Carried off on its last frame: a kidnapping, not a replacement.
+        let last = Seen {
+            frames_used: KIDNAP_AFTER_FRAMES,
+            ..seen(None, false, false)
+        };
+        assert_eq!(verdict(&last, 7, seven), Verdict::Unnoticed);
+    }
+
+    #[test]
+    fn a_correct_node_counts_within_the_bound_and_is_late_after_it() {
+        let bound = RELOCALISE_WITHIN_FRAMES;
+        assert_eq!(
+            verdict(&seen(decision(7, bound), true, false), 3, seven),
+            Verdict::Relocalised { frames: bound }
+        );
+        assert_eq!(
+            verdict(&seen(decision(7, bound + 1), true, false), 3, seven),
+            Verdict::Late { frames: bound + 1 }
+        );
+        assert_eq!(
+            verdict(&seen(decision(4, 5), true, true), 7, seven),
+            Verdict::Wrong
+        );
+    }
+
+    #[test]
+    fn a_localisation_on_the_last_frame_of_an_arrival_settled_on_the_goal() {
+        // Re-localised and arrived with no decision seen between frames: it settled on
+        // the goal on its last frame, 50 frames after the teleport.
+        assert_eq!(
+            verdict(&seen(None, true, true), 7, seven),
+            Verdict::Late { frames: 50 }
+        );
+        assert_eq!(verdict(&seen(None, true, true), 4, seven), Verdict::Wrong);
+        // Not re-localised, or not arrived: nothing is inferred.
+        assert_eq!(
+            verdict(&seen(None, false, true), 7, seven),
+            Verdict::Unnoticed
+        );
+        assert_eq!(
+            verdict(&seen(None, true, false), 7, seven),
+            Verdict::Unsettled
+        );
+        // A decision seen between frames is the one that counts.
+        assert_eq!(
+            verdict(&seen(decision(7, 12), true, true), 4, seven),
+            Verdict::Relocalised { frames: 12 }
+        );
+    }
 }
