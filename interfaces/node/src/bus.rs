@@ -141,6 +141,63 @@ pub fn valid_space(space: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
+/// A service whose creation has hung for this many creation timeouts is a dead
+/// creator's: iceoryx2 itself gives up opening one after its `creation_timeout` (1 s),
+/// and a creation takes microseconds; three times that outlasts a creator stopped for
+/// 2 s by `vg chaos`.
+const STALE_CREATION_TIMEOUTS: u32 = 3;
+
+/// Removes the static records of services whose creation never finished: a process
+/// killed between creating a service's record and finalising it leaves the record
+/// "hanging in creation", and iceoryx2 neither cleans it with the dead node (it reads
+/// as no service) nor lets anyone open or create the service again — every process of
+/// the deployment then fails to join its topic until the record goes. A record is
+/// taken for hung when it still has the permissions iceoryx2 creates it with (owner
+/// read and write; a finished one is read-only) and was last written more than
+/// three creation timeouts ago (3 s by default). Returns how many were removed;
+/// a directory that cannot be read removes none.
+pub fn remove_stale_creations(config: &iceoryx2::config::Config) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = config.global.service_dir().to_string();
+    let prefix = config.global.prefix.to_string();
+    let suffix = config
+        .global
+        .service
+        .static_config_storage_suffix
+        .to_string();
+    let stale = config.global.creation_timeout * STALE_CREATION_TIMEOUTS;
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else {
+            continue;
+        };
+        if !(name.starts_with(&prefix) && name.ends_with(&suffix)) {
+            continue;
+        }
+        let Ok(meta) = entry.metadata() else {
+            continue;
+        };
+        let hung = meta.is_file()
+            && meta.permissions().mode() & 0o777 == 0o600
+            && meta
+                .modified()
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|age| age > stale);
+        if hung && std::fs::remove_file(entry.path()).is_ok() {
+            tracing::warn!(
+                "removed {name}, a service record left half-created by a process that died"
+            );
+            removed += 1;
+        }
+    }
+    removed
+}
+
 /// The iceoryx2 configuration of bus space `space`: the global one, or for a space its
 /// own root folder (`{root}/space-{space}/`) and its own prefix for the shared-memory
 /// files (`iox2_{space}_`), so that two spaces share no file and no segment. Made once
@@ -216,6 +273,7 @@ impl Bus {
             .create::<Ipc>()
             .map_err(|e| node_err(cause(e)))?;
         node.try_cleanup_dead_nodes();
+        remove_stale_creations(config);
         Ok(Bus {
             node,
             prefix: prefix.to_owned(),
@@ -235,7 +293,9 @@ impl Bus {
     /// Removes the resources of processes that died without cleaning up; returns how many
     /// dead nodes were cleaned.
     pub fn cleanup_dead_nodes(&self) -> u64 {
-        self.node.try_cleanup_dead_nodes().cleanups
+        let cleaned = self.node.try_cleanup_dead_nodes().cleanups;
+        remove_stale_creations(self.node.config());
+        cleaned
     }
 
     fn name(&self, topic: &str) -> Result<(String, ServiceName), BusError> {
@@ -1130,6 +1190,39 @@ mod tests {
 
     fn prefix(test: &str) -> String {
         format!("vgt-unit-{}-{test}", std::process::id())
+    }
+
+    #[test]
+    fn a_service_record_left_hanging_in_creation_is_removed_once_stale() {
+        use std::os::unix::fs::PermissionsExt;
+        let space = format!("vgt{}-stale", std::process::id());
+        let config = space_config(Some(&space)).expect("space");
+        let dir = std::path::PathBuf::from(config.global.service_dir().to_string());
+        std::fs::create_dir_all(&dir).expect("service dir");
+        let prefix = config.global.prefix.to_string();
+        let suffix = config
+            .global
+            .service
+            .static_config_storage_suffix
+            .to_string();
+        let old = std::time::SystemTime::now() - Duration::from_secs(60);
+        let record = |name: &str, mode: u32, modified: std::time::SystemTime| {
+            let path = dir.join(format!("{prefix}{name}{suffix}"));
+            let f = std::fs::File::create(&path).expect("record");
+            f.set_modified(modified).expect("mtime");
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).expect("mode");
+            path
+        };
+        // Hung for a minute; finished (read-only) a minute ago; being created now.
+        let hung = record("hung", 0o600, old);
+        let finished = record("finished", 0o400, old);
+        let creating = record("creating", 0o600, std::time::SystemTime::now());
+        assert_eq!(remove_stale_creations(config), 1);
+        assert!(!hung.exists());
+        assert!(finished.exists() && creating.exists());
+        for path in [finished, creating] {
+            std::fs::remove_file(path).expect("clean up");
+        }
     }
 
     #[test]
