@@ -158,13 +158,7 @@ const STALE_CREATION_TIMEOUTS: u32 = 3;
 /// a directory that cannot be read removes none.
 pub fn remove_stale_creations(config: &iceoryx2::config::Config) -> usize {
     use std::os::unix::fs::PermissionsExt;
-    let dir = config.global.service_dir().to_string();
-    let prefix = config.global.prefix.to_string();
-    let suffix = config
-        .global
-        .service
-        .static_config_storage_suffix
-        .to_string();
+    let (dir, prefix, suffix) = service_records(config);
     let stale = config.global.creation_timeout * STALE_CREATION_TIMEOUTS;
     let Ok(entries) = std::fs::read_dir(&dir) else {
         return 0;
@@ -196,6 +190,17 @@ pub fn remove_stale_creations(config: &iceoryx2::config::Config) -> usize {
         }
     }
     removed
+}
+
+/// Where `config` keeps its services' static records, and how their file names begin
+/// and end: `{dir}/{prefix}{service hash}{suffix}`.
+fn service_records(config: &iceoryx2::config::Config) -> (std::path::PathBuf, String, String) {
+    let global = &config.global;
+    (
+        global.service_dir().to_string().into(),
+        global.prefix.to_string(),
+        global.service.static_config_storage_suffix.to_string(),
+    )
 }
 
 /// The iceoryx2 configuration of bus space `space`: the global one, or for a space its
@@ -1197,14 +1202,8 @@ mod tests {
         use std::os::unix::fs::PermissionsExt;
         let space = format!("vgt{}-stale", std::process::id());
         let config = space_config(Some(&space)).expect("space");
-        let dir = std::path::PathBuf::from(config.global.service_dir().to_string());
+        let (dir, prefix, suffix) = service_records(config);
         std::fs::create_dir_all(&dir).expect("service dir");
-        let prefix = config.global.prefix.to_string();
-        let suffix = config
-            .global
-            .service
-            .static_config_storage_suffix
-            .to_string();
         let old = std::time::SystemTime::now() - Duration::from_secs(60);
         let record = |name: &str, mode: u32, modified: std::time::SystemTime| {
             let path = dir.join(format!("{prefix}{name}{suffix}"));

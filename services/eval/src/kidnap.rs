@@ -146,14 +146,14 @@ pub fn run_on(
             },
         )?;
         let end = RouteEnd::from_state(report.state);
-        let p = robot.sim().pose();
+        let last = robot.sim().pose();
         let seen = Seen {
             teleported_at,
             decided,
             relocalised: report.relocalised > 0,
             arrived: end == Some(RouteEnd::Arrived),
             frames_used,
-            at: [p.x_m, p.y_m],
+            at: [last.x_m, last.y_m],
         };
         let verdict = verdict(&seen, b, |k, at| recognised_correctly(graph, k, at, t_d_m));
         if verdict == Verdict::Replaced {
@@ -183,7 +183,7 @@ pub fn run_on(
             Verdict::Unsettled => failures.unsettled += 1,
             Verdict::Unnoticed => failures.unnoticed += 1,
         }
-        if seen.arrived && off_by(robot.sim().pose(), outcome.goal) <= outcome.tolerance_m {
+        if seen.arrived && off_by(last, outcome.goal) <= outcome.tolerance_m {
             arrived += 1;
         }
     }
@@ -307,7 +307,7 @@ fn carry(
 mod tests {
     use super::*;
 
-    /// A trial teleported at frame 30 that ran `frames_used` frames.
+    /// A trial teleported at frame 30 that ran 80 frames.
     fn seen(decided: Option<Decision>, relocalised: bool, arrived: bool) -> Seen {
         Seen {
             teleported_at: Some(KIDNAP_AFTER_FRAMES),
