@@ -38,6 +38,10 @@ pub const FILES: &[(&str, &str)] = &[
         "worlds/fig7-coarse.toml",
         include_str!("../../worlds/fig7-coarse.toml"),
     ),
+    (
+        "worlds/fig7-waves.toml",
+        include_str!("../../worlds/fig7-waves.toml"),
+    ),
     ("worlds/hall.toml", include_str!("../../worlds/hall.toml")),
     ("worlds/open.toml", include_str!("../../worlds/open.toml")),
     (

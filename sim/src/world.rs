@@ -57,6 +57,10 @@ pub enum WallTextureKind {
     Plain,
     /// Vertical stripes of random width and grey.
     Stripes,
+    /// Grey that varies smoothly along the perimeter: `wall_waves` sine periods of
+    /// amplitude `wall_wave_amplitude` about `wall_grey`, as the shading a light gives a
+    /// wall changes slowly along it.
+    Waves,
 }
 
 #[derive(Debug, Deserialize)]
@@ -79,6 +83,8 @@ struct ArenaSpec {
     wall_texture: WallTextureKind,
     #[serde(default)]
     texture_seed: u64,
+    wall_waves: Option<Spanned<u32>>,
+    wall_wave_amplitude: Option<Spanned<f64>>,
     floor_grey: Spanned<f64>,
     sky_grey: Spanned<f64>,
 }
@@ -174,6 +180,15 @@ pub struct Stripe {
     pub grey: f64,
 }
 
+/// A wave-painted wall ([`WallTextureKind::Waves`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Waves {
+    /// Sine periods once round the perimeter.
+    pub periods: u32,
+    /// Grey amplitude about the wall's grey.
+    pub amplitude: f64,
+}
+
 /// A resolved world: what the ray caster and the body simulate.
 #[derive(Debug, Clone, PartialEq)]
 pub struct World {
@@ -189,8 +204,10 @@ pub struct World {
     pub wall_grey: f64,
     /// The wall paint.
     pub wall_texture: WallTextureKind,
-    /// Stripes along the perimeter, sorted by start; empty for plain walls.
+    /// Stripes along the perimeter, sorted by start; empty unless striped.
     pub stripes: Vec<Stripe>,
+    /// The waves of wave-painted walls.
+    pub waves: Option<Waves>,
     /// Floor grey.
     pub floor_grey: f64,
     /// Sky grey.
@@ -234,6 +251,10 @@ impl World {
 
     /// Grey of the wall at perimeter coordinate `s` (see [`World::perimeter_coordinate`]).
     pub fn wall_grey_at(&self, s: f64) -> f64 {
+        if let Some(w) = self.waves {
+            let phase = std::f64::consts::TAU * f64::from(w.periods) * s / self.perimeter_m();
+            return self.wall_grey + w.amplitude * phase.sin();
+        }
         if self.stripes.is_empty() {
             return self.wall_grey;
         }
@@ -363,6 +384,7 @@ fn build_world(spec: WorldFile, ctx: &Ctx<'_>) -> Result<World, WorldError> {
         wall_grey,
         wall_texture: arena.wall_texture,
         stripes: Vec::new(),
+        waves: wall_waves(&spec.arena, wall_grey, ctx)?,
         floor_grey,
         sky_grey,
         obstacles: Vec::new(),
@@ -460,6 +482,63 @@ fn build_world(spec: WorldFile, ctx: &Ctx<'_>) -> Result<World, WorldError> {
         })?,
     };
     Ok(world)
+}
+
+/// The waves of `arena`'s walls: both keys with `wall_texture = "waves"` (its grey
+/// staying in [0, 1]), neither with another texture.
+fn wall_waves(
+    spec: &Spanned<ArenaSpec>,
+    grey: f64,
+    ctx: &Ctx<'_>,
+) -> Result<Option<Waves>, WorldError> {
+    let arena = spec.get_ref();
+    let (periods, amplitude) = (&arena.wall_waves, &arena.wall_wave_amplitude);
+    if arena.wall_texture != WallTextureKind::Waves {
+        if let Some((span, key)) = periods
+            .as_ref()
+            .map(|p| (p.span(), "arena.wall_waves"))
+            .or_else(|| {
+                amplitude
+                    .as_ref()
+                    .map(|a| (a.span(), "arena.wall_wave_amplitude"))
+            })
+        {
+            return Err(ctx.error(span, key, "is only for wall_texture = \"waves\"".to_owned()));
+        }
+        return Ok(None);
+    }
+    let missing = |key: &str| {
+        ctx.error(
+            spec.span(),
+            key,
+            "wall_texture = \"waves\" needs it".to_owned(),
+        )
+    };
+    let periods = periods
+        .as_ref()
+        .ok_or_else(|| missing("arena.wall_waves"))?;
+    let amplitude = amplitude
+        .as_ref()
+        .ok_or_else(|| missing("arena.wall_wave_amplitude"))?;
+    if *periods.get_ref() == 0 {
+        return Err(ctx.error(
+            periods.span(),
+            "arena.wall_waves",
+            "must be at least 1".to_owned(),
+        ));
+    }
+    let a = *amplitude.get_ref();
+    if !(a.is_finite() && a >= 0.0 && grey - a >= 0.0 && grey + a <= 1.0) {
+        return Err(ctx.error(
+            amplitude.span(),
+            "arena.wall_wave_amplitude",
+            format!("{a} about wall_grey {grey} leaves [0, 1]"),
+        ));
+    }
+    Ok(Some(Waves {
+        periods: *periods.get_ref(),
+        amplitude: a,
+    }))
 }
 
 fn make_stripes(perimeter: f64, seed: u64) -> Vec<Stripe> {
@@ -637,6 +716,49 @@ sky_grey = 0.9
         assert_eq!(w.start, Pose::new(0.5, 0.5, 0.0));
         assert!(!w.stripes.is_empty());
         assert!((w.diagonal_m() - 2f64.sqrt()).abs() < 1e-12);
+    }
+
+    /// `MINIMAL` with its walls painted `texture` and the arena keys `keys` added.
+    fn walls(texture: &str, keys: &str) -> Result<World, WorldError> {
+        let text = MINIMAL.replace(
+            "wall_texture = \"stripes\"",
+            &format!("wall_texture = \"{texture}\"\n{keys}"),
+        );
+        World::parse(&text, Path::new("w.toml"))
+    }
+
+    #[test]
+    fn waves_vary_the_wall_grey_by_a_sine_round_the_perimeter() {
+        let w = walls("waves", "wall_waves = 2\nwall_wave_amplitude = 0.4").expect("valid");
+        assert!(w.stripes.is_empty());
+        let per = w.perimeter_m();
+        // Two periods round 4 m: a crest every 2 m, starting 0.5 m along.
+        for (s, want) in [(0.0, 0.5), (0.5, 0.9), (1.0, 0.5), (1.5, 0.1), (2.5, 0.9)] {
+            assert!(
+                (w.wall_grey_at(s) - want).abs() < 1e-12,
+                "at {s}: {}",
+                w.wall_grey_at(s)
+            );
+        }
+        assert!((w.wall_grey_at(per) - w.wall_grey_at(0.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn waves_need_both_keys_within_grey_and_only_with_their_texture() {
+        let e = walls("waves", "wall_waves = 2").expect_err("no amplitude");
+        assert_eq!(e.key.as_deref(), Some("arena.wall_wave_amplitude"));
+        assert!(e.to_string().contains("needs it"), "{e}");
+        let e = walls("waves", "wall_waves = 0\nwall_wave_amplitude = 0.1").expect_err("0 waves");
+        assert_eq!(e.key.as_deref(), Some("arena.wall_waves"));
+        let e = walls("waves", "wall_waves = 1\nwall_wave_amplitude = 0.6").expect_err("too loud");
+        assert_eq!(e.key.as_deref(), Some("arena.wall_wave_amplitude"));
+        assert!(e.to_string().contains("leaves [0, 1]"), "{e}");
+        let e = walls("plain", "wall_waves = 1").expect_err("waves on plain walls");
+        assert_eq!(e.key.as_deref(), Some("arena.wall_waves"));
+        assert_eq!(e.line, Some(8));
+        let plain = walls("plain", "").expect("plain");
+        assert_eq!(plain.waves, None);
+        assert_eq!(plain.wall_grey_at(1.3), 0.5);
     }
 
     #[test]

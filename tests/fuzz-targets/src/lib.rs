@@ -283,6 +283,7 @@ pub fn seeds(target: Target) -> Vec<Vec<u8>> {
             include_str!("../../../worlds/open.toml"),
             include_str!("../../../worlds/fig7-2d.toml"),
             include_str!("../../../worlds/fig7-coarse.toml"),
+            include_str!("../../../worlds/fig7-waves.toml"),
             include_str!("../../../worlds/empty.toml"),
         ]),
         Target::Launch => text(&[
