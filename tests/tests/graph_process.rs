@@ -109,3 +109,54 @@ fn four_processes_learn_the_graph_the_harness_learns() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// The links trials gave up are kept beside the graph (`given-up.json`): a graph process
+/// started on the folder takes them up, and refuses a damaged file with one line and
+/// exit 2, before it joins the bus, leaving the file as it was.
+#[test]
+fn the_links_given_up_are_taken_up_from_the_folder_and_a_damaged_file_is_refused() {
+    let prefix = unique_prefix("given-up");
+    let out = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&out).expect("out");
+    let file = out.join("given-up.json");
+    let args = [
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().expect("utf-8"),
+        "--close",
+        "0.1",
+    ];
+    let damaged = r#"{"given_up":[{"a":4,"b":4,"times":1}]}"#;
+    std::fs::write(&file, damaged).expect("write");
+    let (status, _, stderr) = Proc::start("vg-graph", &args).wait_output(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(2), "{stderr}");
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "{stderr}");
+    assert!(
+        lines[0].contains("given-up.json") && lines[0].contains("to itself"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read_to_string(&file).expect("kept"), damaged);
+
+    std::fs::write(
+        &file,
+        r#"{"given_up":[{"a":1,"b":4,"times":2},{"a":2,"b":3,"times":1}]}"#,
+    )
+    .expect("write");
+    let graph = Proc::start_env("vg-graph", &args, &[("RUST_LOG", "info")]);
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while std::time::Instant::now() < deadline
+        && vg_node::bus::services(&prefix).map_or(true, |s| s.is_empty())
+    {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    graph.signal(nix::sys::signal::Signal::SIGINT);
+    let (status, _, stderr) = graph.wait_output(Duration::from_secs(30));
+    assert!(status.success(), "{stderr}");
+    assert!(
+        stderr.contains("2 links given up by earlier trials on this graph"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&out).ok();
+}

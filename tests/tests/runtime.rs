@@ -440,6 +440,19 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
     );
     assert!(sum["longest_stall_s"].as_f64().is_some(), "{sum}");
     assert_eq!(sum["navigation"]["trials"].as_u64(), Some(5));
+    // The links the trials gave up are kept beside the graph: each gave its route one
+    // replan, and is counted once per route however often that route gave it up.
+    let replans = sum["navigation"]["replans"].as_u64().expect("replans");
+    match std::fs::read_to_string(run_dir.join("given-up.json")) {
+        Ok(text) => {
+            let given_up = vg_graph::route::GivenUp::from_json(&text).expect("given-up.json");
+            assert!(
+                (1..=replans).contains(&given_up.total()),
+                "{text} after {replans} replans"
+            );
+        }
+        Err(e) => assert_eq!(replans, 0, "no given-up.json ({e}) after {replans} replans"),
+    }
     assert!(sum["latency"]["frames"].as_u64().expect("frames") > 1000);
     assert_eq!(
         stage_names(&sum["latency"]["stages"]),
@@ -492,27 +505,31 @@ enum Phase {
     Calibrating,
     /// Frame 3300, 300 frames into the link test (a classifier given).
     LinkTest,
-    /// As the first navigation trial is handed to the graph process.
+    /// As the last of the run's 3 navigation trials is handed to the graph process (the
+    /// links the first two gave up, if any, then on file).
     Navigation,
 }
 
-/// Waits until a `graph/command` of `kind` goes out on `prefix`.
-fn wait_for_command(prefix: &str, kind: TrialKind, timeout: Duration) {
+/// Waits until the `graph/command` of the `nth` trial of `kind` goes out on `prefix`.
+fn wait_for_command(prefix: &str, kind: TrialKind, nth: usize, timeout: Duration) {
     let bus = Bus::open(prefix, "test-commands").expect("bus");
     let commands = bus
         .subscriber(&topics::GRAPH_COMMAND)
         .expect("the command subscriber");
+    let mut trials = std::collections::BTreeSet::new();
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
         if let Some(c) = commands
             .receive_timeout(Duration::from_millis(100))
             .expect("receive")
             && c.kind == kind as u32
+            && trials.insert(c.trial)
+            && trials.len() == nth
         {
             return;
         }
     }
-    panic!("no {kind:?} command on {prefix} within {timeout:?}");
+    panic!("no {kind:?} command for trial {nth} on {prefix} within {timeout:?}");
 }
 
 /// Runs `vg run`, kills `exe` with SIGKILL in `phase`, and checks that the run
@@ -550,7 +567,7 @@ fn survive_kill_in(launch_file: &str, exe: &str, name: &str, phase: Phase) {
         Phase::Calibrating => wait_for_frame(&prefix, 800, Duration::from_secs(120)),
         Phase::LinkTest => wait_for_frame(&prefix, 3300, Duration::from_secs(120)),
         Phase::Navigation => {
-            wait_for_command(&prefix, TrialKind::Navigate, Duration::from_secs(300));
+            wait_for_command(&prefix, TrialKind::Navigate, 3, Duration::from_secs(300));
             0
         }
     };
@@ -558,7 +575,7 @@ fn survive_kill_in(launch_file: &str, exe: &str, name: &str, phase: Phase) {
     // What was committed before the kill: graph.bin and the journal as they are now.
     let snap = dir.join("before");
     std::fs::create_dir_all(&snap).expect("snapshot folder");
-    for f in ["graph.bin", "graph.journal"] {
+    for f in ["graph.bin", "graph.journal", "given-up.json"] {
         if out.join(f).exists() {
             let _ = std::fs::copy(out.join(f), snap.join(f));
         }
@@ -605,6 +622,18 @@ fn survive_kill_in(launch_file: &str, exe: &str, name: &str, phase: Phase) {
         assert!(after.has(a, b, kind), "{kind:?} {a}–{b} lost");
     }
     assert!(after.node_count() >= before.node_count());
+    // Nor are the links trials gave up before the kill.
+    let given_up = |dir: &Path| match std::fs::read_to_string(dir.join("given-up.json")) {
+        Ok(text) => vg_graph::route::GivenUp::from_json(&text).expect("given-up.json"),
+        Err(_) => vg_graph::route::GivenUp::default(),
+    };
+    let (kept, now) = (given_up(&snap), given_up(&out));
+    for (a, b, times) in kept.links() {
+        assert!(
+            now.times(a, b) >= times,
+            "link {a}–{b} given up {times} times, forgotten"
+        );
+    }
     // A kill among the trials voids the trial it fell in, which is run again.
     if matches!(phase, Phase::LinkTest | Phase::Navigation) {
         let retried = sum["trials_retried"].as_u64().expect("trials_retried");
@@ -670,6 +699,13 @@ fn vg_run_survives_kill_9_of_the_serial_driver_in_the_link_test() {
 #[test]
 fn vg_run_survives_kill_9_of_homing_in_the_link_test() {
     survive_kill("vg-homing", "homing", Phase::LinkTest);
+}
+
+/// Restarted among the trials, the graph process plans round the links the trials
+/// before the kill gave up (`given-up.json`, checked above).
+#[test]
+fn vg_run_survives_kill_9_of_the_graph_process_in_navigation() {
+    survive_kill("vg-graph", "graph", Phase::Navigation);
 }
 
 #[test]

@@ -657,6 +657,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
         "unwarp.state",
         "graph.state",
         "exploring.json",
+        "given-up.json",
     ];
     if d.calibration.is_none() {
         stale.push("calibration.json");

@@ -445,6 +445,17 @@ impl Machine {
         m
     }
 
+    /// The links the trials' routes gave up so far, and how often.
+    pub fn given_up(&self) -> &GivenUp {
+        &self.given_up
+    }
+
+    /// Takes up links given up by an earlier process on this graph (kept by the graph
+    /// process in `given-up.json`), planned round from the next trial on.
+    pub fn remember_given_up(&mut self, given_up: GivenUp) {
+        self.given_up = given_up;
+    }
+
     /// The graph so far.
     pub fn graph(&self) -> &ViewGraph {
         self.learner.graph()
@@ -878,6 +889,42 @@ mod tests {
                 "node times count from the start of exploration"
             );
         }
+    }
+
+    #[test]
+    fn links_given_up_by_an_earlier_process_are_planned_round() {
+        // A chain 0 – 1 – 2 – 3 with a shortcut 0 – 3.
+        let mut g = ViewGraph::new(16);
+        for k in 0..4 {
+            g.add_node(&crate::test_ring(k), k as f64, None)
+                .expect("node");
+        }
+        for (a, b) in [(0, 1), (1, 2), (2, 3), (0, 3)] {
+            g.add_edge(a, b, crate::EdgeKind::Link).expect("link");
+        }
+        let learner =
+            LearnerConfig::new(0.1, 0.07, Strategy::parse("default").expect("strategy"), 1);
+        let first_hop = |given_up: Option<&GivenUp>| {
+            let mut m =
+                Machine::for_trials(MachineConfig::new(learner.clone(), 10.0, 1.0), g.clone());
+            if let Some(given_up) = given_up {
+                m.remember_given_up(given_up.clone());
+            }
+            let reply = m.command(&TrialRequest {
+                trial: 1,
+                start_seq: 0,
+                trial_kind: Trial::Navigate { from: 0, target: 3 },
+            });
+            match reply.goal {
+                Some(GoalOut::Home { id, .. }) => id,
+                other => panic!("no first hop: {other:?} ({:?})", reply.refused),
+            }
+        };
+        assert_eq!(first_hop(None), 3, "a fresh process takes the shortcut");
+        let mut given_up = GivenUp::default();
+        given_up.give_up(0, 3);
+        let kept = GivenUp::from_json(&given_up.to_json().expect("json")).expect("parse");
+        assert_eq!(first_hop(Some(&kept)), 1, "round the link given up before");
     }
 
     #[test]

@@ -117,6 +117,16 @@ impl GivenUp {
         self.count.len()
     }
 
+    /// The links given up, `(a, b, times)` with `a < b`, in order.
+    pub fn links(&self) -> impl Iterator<Item = (u64, u64, u32)> + '_ {
+        self.count.iter().map(|(&(a, b), &times)| (a, b, times))
+    }
+
+    /// Times any link was given up, in all.
+    pub fn total(&self) -> u64 {
+        self.count.values().map(|&t| u64::from(t)).sum()
+    }
+
     /// Whether no link was ever given up.
     pub fn is_empty(&self) -> bool {
         self.count.is_empty()
@@ -128,6 +138,53 @@ impl GivenUp {
             .saturating_mul(self.times(a, b))
             .saturating_add(1)
     }
+
+    /// The counts as the graph process keeps them in `given-up.json` (docs/formats.md):
+    /// `{"given_up": [{"a": 3, "b": 7, "times": 2}, …]}`, links in order, `a < b`.
+    pub fn to_json(&self) -> serde_json::Result<String> {
+        let file = GivenUpFile {
+            given_up: self
+                .links()
+                .map(|(a, b, times)| GivenUpLink { a, b, times })
+                .collect(),
+        };
+        serde_json::to_string(&file)
+    }
+
+    /// The counts of [`GivenUp::to_json`]'s text; why not, for text that does not parse
+    /// or names a link twice, a link from a node to itself or a count of 0.
+    pub fn from_json(text: &str) -> Result<GivenUp, String> {
+        let file: GivenUpFile = serde_json::from_str(text).map_err(|e| e.to_string())?;
+        let mut given_up = GivenUp::default();
+        for GivenUpLink { a, b, times } in file.given_up {
+            if a == b {
+                return Err(format!("link {a}–{b} joins a node to itself"));
+            }
+            if times == 0 {
+                return Err(format!("link {a}–{b} given up 0 times"));
+            }
+            if given_up.count.insert((a.min(b), a.max(b)), times).is_some() {
+                return Err(format!("link {a}–{b} is named twice"));
+            }
+        }
+        Ok(given_up)
+    }
+}
+
+/// `given-up.json`: the links given up, each once.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GivenUpFile {
+    given_up: Vec<GivenUpLink>,
+}
+
+/// A link of `given-up.json` and the times it was given up.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GivenUpLink {
+    a: u64,
+    b: u64,
+    times: u32,
 }
 
 #[derive(Debug, Clone)]
@@ -731,6 +788,42 @@ mod tests {
         match step.goal {
             Some(GoalOut::Home { id, .. }) => Some(id),
             _ => None,
+        }
+    }
+
+    #[test]
+    fn links_given_up_are_kept_in_json_and_damaged_counts_are_refused() {
+        let mut given_up = GivenUp::default();
+        given_up.give_up(7, 3);
+        given_up.give_up(3, 7);
+        given_up.give_up(1, 2);
+        let text = given_up.to_json().expect("json");
+        assert_eq!(
+            text,
+            r#"{"given_up":[{"a":1,"b":2,"times":1},{"a":3,"b":7,"times":2}]}"#
+        );
+        assert_eq!(GivenUp::from_json(&text), Ok(given_up));
+        assert_eq!(
+            GivenUp::from_json(r#"{"given_up":[]}"#),
+            Ok(GivenUp::default())
+        );
+        for (bad, why) in [
+            ("", "EOF"),
+            (r#"{"given_up":[{"a":1,"b":2}]}"#, "times"),
+            (
+                r#"{"given_up":[{"a":1,"b":2,"times":-1}]}"#,
+                "invalid value",
+            ),
+            (r#"{"given_up":[{"a":2,"b":2,"times":1}]}"#, "to itself"),
+            (r#"{"given_up":[{"a":1,"b":2,"times":0}]}"#, "0 times"),
+            (
+                r#"{"given_up":[{"a":1,"b":2,"times":1},{"a":2,"b":1,"times":3}]}"#,
+                "twice",
+            ),
+            (r#"{"given_up":[],"extra":1}"#, "unknown field"),
+        ] {
+            let err = GivenUp::from_json(bad).expect_err(bad);
+            assert!(err.contains(why), "{bad}: {err}");
         }
     }
 

@@ -15,7 +15,9 @@
 //! or a planned route (navigation) — reporting on `graph/trial`.
 //!
 //! The graph lives in `--out`: graph.bin plus a journal of every change since, so a
-//! restarted process resumes with every node and link it had committed.
+//! restarted process resumes with every node and link it had committed. So do the links
+//! trials gave up (`given-up.json`, written as a trial ends), which later routes plan
+//! round: a restarted process, or one started again on the explored graph, keeps them.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -27,6 +29,7 @@ use vg_graph::learner::{Event, GoalOut, LearnerConfig, LearnerState};
 use vg_graph::machine::{
     Calibrate, CommandReply, FrameJoin, Machine, MachineConfig, Report, TrialRequest,
 };
+use vg_graph::route::GivenUp;
 use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::codec::{FileKind, read_state};
 use vg_interfaces::messages::{
@@ -343,6 +346,9 @@ fn run(args: &Args) -> Result<()> {
         },
         None => Machine::new(config, graph),
     };
+    // The links trials gave up on this graph, kept across restarts.
+    let mut kept_given_up = load_given_up(&args.out)?;
+    machine.remember_given_up(kept_given_up.clone());
     let mut exploring = explore_from;
     let mut state_file = vg_node::process::state_file(&STATE_FILE, args.state.as_deref())?;
 
@@ -492,6 +498,11 @@ fn run(args: &Args) -> Result<()> {
                 }
             }
             if let Some(r) = &reply.report {
+                // The links the trial gave up are kept before its end is said.
+                if machine.given_up() != &kept_given_up {
+                    kept_given_up = machine.given_up().clone();
+                    save_given_up(&args.out, &kept_given_up)?;
+                }
                 ports.report(header, r)?;
             } else if let Some(r) = machine.trial_progress() {
                 // Under way: a report each time the route heads for another node, or
@@ -551,6 +562,37 @@ fn run(args: &Args) -> Result<()> {
     }
     machine.graph().checkpoint(&file)?;
     Ok(())
+}
+
+/// The file in `--out` that keeps the links trials gave up, and how often.
+const GIVEN_UP: &str = "given-up.json";
+
+/// The links earlier trials on this graph gave up (none without the file); a file that
+/// does not parse is refused with one line (exit 2), and left as it is.
+fn load_given_up(out: &Path) -> Result<GivenUp> {
+    let path = out.join(GIVEN_UP);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(GivenUp::default()),
+        Err(e) => return Err(input(format!("{}: cannot read: {e}", path.display()))),
+    };
+    let given_up =
+        GivenUp::from_json(&text).map_err(|e| input(format!("{}: {e}", path.display())))?;
+    if !given_up.is_empty() {
+        tracing::info!(
+            "{} links given up by earlier trials on this graph ({})",
+            given_up.len(),
+            path.display()
+        );
+    }
+    Ok(given_up)
+}
+
+/// Keeps the links trials gave up in `--out`.
+fn save_given_up(out: &Path, given_up: &GivenUp) -> Result<()> {
+    let path = out.join(GIVEN_UP);
+    vg_interfaces::codec::write_atomic(&path, given_up.to_json()?.as_bytes())
+        .with_context(|| format!("saving {}", path.display()))
 }
 
 /// Keeps where exploration stands in `--out`.
