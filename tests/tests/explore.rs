@@ -97,7 +97,15 @@ fn explore_writes_its_files_and_a_seed_gives_the_same_graph() {
     for f in ["graph.bin", "graph.png", "growth.png", "calibration.json"] {
         assert!(a.join(f).exists(), "{f} written");
     }
+    // A folder an earlier deployment used loses what it kept for its own graph.
+    std::fs::create_dir_all(&b).expect("b");
+    for f in vg_eval::explore::DEPLOYMENT_FILES {
+        std::fs::write(b.join(f), "{}").expect("an earlier deployment's file");
+    }
     explore("3", &b);
+    for f in vg_eval::explore::DEPLOYMENT_FILES {
+        assert!(!b.join(f).exists(), "{f} kept beside a fresh graph");
+    }
     let (ga, gb) = (
         std::fs::read(a.join("graph.bin")).expect("a"),
         std::fs::read(b.join("graph.bin")).expect("b"),

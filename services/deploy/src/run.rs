@@ -649,16 +649,8 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
     let to_start = crate::hosts::commands(&launch, &values, &d.hosts)?;
     // A fresh run: no graph, journal, calibration or simulator state of an earlier one
     // is resumed.
-    let mut stale = vec![
-        "graph.bin",
-        "graph.journal",
-        "sim.state",
-        "khepera-emu.state",
-        "unwarp.state",
-        "graph.state",
-        "exploring.json",
-        "given-up.json",
-    ];
+    vg_eval::explore::remove_deployment_files(&d.out).map_err(|e| input(e.to_string()))?;
+    let mut stale = vec!["graph.bin"];
     if d.calibration.is_none() {
         stale.push("calibration.json");
     }

@@ -303,9 +303,37 @@ pub fn try_link(
     })
 }
 
+/// The files a deployment keeps beside graph.bin in its `--out` folder, for a process
+/// restarted on it (the journal, the exploration's phase, the links trials gave up, the
+/// processes' states): they belong to that graph, so a folder given a fresh graph loses
+/// them (`vg explore`, `vg run`).
+pub const DEPLOYMENT_FILES: [&str; 7] = [
+    "graph.journal",
+    "exploring.json",
+    "given-up.json",
+    "sim.state",
+    "khepera-emu.state",
+    "unwarp.state",
+    "graph.state",
+];
+
+/// Removes from `dir` the [`DEPLOYMENT_FILES`] an earlier deployment left there.
+pub fn remove_deployment_files(dir: &Path) -> Result<()> {
+    for name in DEPLOYMENT_FILES {
+        let p = dir.join(name);
+        match std::fs::remove_file(&p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => anyhow::bail!("{}: cannot remove: {e}", p.display()),
+        }
+    }
+    Ok(())
+}
+
 /// Writes graph.bin, calibration.json, run.json (what later commands need to know of
 /// this run) and summary.json (the result, as `--json` prints it, as `vg run` leaves
-/// its) into `dir`; the figures are the caller's.
+/// its) into `dir`, removing what an earlier deployment kept there for its own graph
+/// ([`DEPLOYMENT_FILES`]); the figures are the caller's.
 pub fn write_outputs(
     dir: &Path,
     world_path: &Path,
@@ -313,6 +341,7 @@ pub fn write_outputs(
     graph: &ViewGraph,
     result: &ExploreResult,
 ) -> Result<()> {
+    remove_deployment_files(dir)?;
     graph.save(&dir.join("graph.bin"))?;
     result.calibration.save(&dir.join("calibration.json"))?;
     let info = crate::run_info::RunInfo {
