@@ -155,11 +155,12 @@ pub fn run_on(
             frames_used,
             at: [last.x_m, last.y_m],
         };
-        let verdict = verdict(&seen, b, |k, at| recognised_correctly(graph, k, at, t_d_m));
-        if verdict == Verdict::Replaced {
+        let Some(verdict) = verdict(&seen, b, |k, at| recognised_correctly(graph, k, at, t_d_m))
+        else {
+            // The route ended before its teleport: the next pair takes its place.
             replaced += 1;
             continue;
-        }
+        };
         made += 1;
         if let (Some(before), Some(to)) = (believed_before, carried_to)
             && recognised_correctly(graph, before, to, t_d_m)
@@ -170,7 +171,6 @@ pub fn run_on(
             noticed += 1;
         }
         match verdict {
-            Verdict::Replaced => {}
             Verdict::Relocalised { frames } => {
                 frames_taken.push(frames as f64);
                 relocalised += 1;
@@ -234,11 +234,9 @@ struct Seen {
     at: [f64; 2],
 }
 
-/// How a trial counts.
+/// How a kidnapping counts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Verdict {
-    /// The route ended before its teleport: no kidnapping, the next pair takes its place.
-    Replaced,
     /// Settled on a correct node within [`RELOCALISE_WITHIN_FRAMES`] frames.
     Relocalised { frames: u64 },
     /// Settled on a correct node, later.
@@ -252,15 +250,14 @@ enum Verdict {
 }
 
 /// The verdict on a trial to `goal`, `correct` saying whether a node is a correct one
-/// for a true position. A localisation that settles *at* the goal ends the trial on that
+/// for a true position; none for a route that ended before its teleport (no
+/// kidnapping: the next pair takes its place). A localisation that settles *at* the goal ends the trial on that
 /// very frame, which the loop's between-frames look never sees: a route that
 /// re-localised and ended arrived with no decision seen settled on the goal on its last
 /// frame. (Counted as never settled until session 25: 5 of 300 teleports on triangles
 /// and hall, seeds 1–3.)
-fn verdict(seen: &Seen, goal: u64, correct: impl Fn(u64, [f64; 2]) -> bool) -> Verdict {
-    let Some(t0) = seen.teleported_at else {
-        return Verdict::Replaced;
-    };
+fn verdict(seen: &Seen, goal: u64, correct: impl Fn(u64, [f64; 2]) -> bool) -> Option<Verdict> {
+    let t0 = seen.teleported_at?;
     let decided = seen.decided.or_else(|| {
         (seen.relocalised && seen.arrived).then(|| Decision {
             node: goal,
@@ -268,7 +265,7 @@ fn verdict(seen: &Seen, goal: u64, correct: impl Fn(u64, [f64; 2]) -> bool) -> V
             at: seen.at,
         })
     });
-    match decided {
+    Some(match decided {
         Some(d) if correct(d.node, d.at) => {
             if d.frames <= RELOCALISE_WITHIN_FRAMES {
                 Verdict::Relocalised { frames: d.frames }
@@ -279,7 +276,7 @@ fn verdict(seen: &Seen, goal: u64, correct: impl Fn(u64, [f64; 2]) -> bool) -> V
         Some(_) => Verdict::Wrong,
         None if seen.relocalised => Verdict::Unsettled,
         None => Verdict::Unnoticed,
-    }
+    })
 }
 
 /// A pose of the explored area at least [`MIN_CARRY_T_D`] × t_d from `here`.
@@ -338,13 +335,13 @@ mod tests {
             teleported_at: None,
             ..seen(decision(7, 3), true, true)
         };
-        assert_eq!(verdict(&short, 7, seven), Verdict::Replaced);
+        assert_eq!(verdict(&short, 7, seven), None);
         // Carried off on its last frame: a kidnapping, not a replacement.
         let last = Seen {
             frames_used: KIDNAP_AFTER_FRAMES,
             ..seen(None, false, false)
         };
-        assert_eq!(verdict(&last, 7, seven), Verdict::Unnoticed);
+        assert_eq!(verdict(&last, 7, seven), Some(Verdict::Unnoticed));
     }
 
     #[test]
@@ -352,15 +349,15 @@ mod tests {
         let bound = RELOCALISE_WITHIN_FRAMES;
         assert_eq!(
             verdict(&seen(decision(7, bound), true, false), 3, seven),
-            Verdict::Relocalised { frames: bound }
+            Some(Verdict::Relocalised { frames: bound })
         );
         assert_eq!(
             verdict(&seen(decision(7, bound + 1), true, false), 3, seven),
-            Verdict::Late { frames: bound + 1 }
+            Some(Verdict::Late { frames: bound + 1 })
         );
         assert_eq!(
             verdict(&seen(decision(4, 5), true, true), 7, seven),
-            Verdict::Wrong
+            Some(Verdict::Wrong)
         );
     }
 
@@ -370,22 +367,25 @@ mod tests {
         // the goal on its last frame, 50 frames after the teleport.
         assert_eq!(
             verdict(&seen(None, true, true), 7, seven),
-            Verdict::Late { frames: 50 }
+            Some(Verdict::Late { frames: 50 })
         );
-        assert_eq!(verdict(&seen(None, true, true), 4, seven), Verdict::Wrong);
+        assert_eq!(
+            verdict(&seen(None, true, true), 4, seven),
+            Some(Verdict::Wrong)
+        );
         // Not re-localised, or not arrived: nothing is inferred.
         assert_eq!(
             verdict(&seen(None, false, true), 7, seven),
-            Verdict::Unnoticed
+            Some(Verdict::Unnoticed)
         );
         assert_eq!(
             verdict(&seen(None, true, false), 7, seven),
-            Verdict::Unsettled
+            Some(Verdict::Unsettled)
         );
         // A decision seen between frames is the one that counts.
         assert_eq!(
             verdict(&seen(decision(7, 12), true, true), 4, seven),
-            Verdict::Relocalised { frames: 12 }
+            Some(Verdict::Relocalised { frames: 12 })
         );
     }
 }
