@@ -443,15 +443,12 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
     // The links the trials gave up are kept beside the graph: each gave its route one
     // replan, and is counted once per route however often that route gave it up.
     let replans = sum["navigation"]["replans"].as_u64().expect("replans");
-    match std::fs::read_to_string(run_dir.join("given-up.json")) {
-        Ok(text) => {
-            let given_up = vg_graph::route::GivenUp::from_json(&text).expect("given-up.json");
-            assert!(
-                (1..=replans).contains(&given_up.total()),
-                "{text} after {replans} replans"
-            );
-        }
-        Err(e) => assert_eq!(replans, 0, "no given-up.json ({e}) after {replans} replans"),
+    match given_up(&run_dir) {
+        Some(given_up) => assert!(
+            (1..=replans).contains(&given_up.total()),
+            "{given_up:?} after {replans} replans"
+        ),
+        None => assert_eq!(replans, 0, "no given-up.json after {replans} replans"),
     }
     assert!(sum["latency"]["frames"].as_u64().expect("frames") > 1000);
     assert_eq!(
@@ -465,6 +462,12 @@ fn vg_run_writes_the_graph_vg_explore_writes() {
     // The report of vg run is a vg explore folder too.
     assert_evaluable(&run_dir);
     assert!(services(&prefix).expect("list").is_empty());
+}
+
+/// The links given up that `dir`'s given-up.json keeps, if it has one.
+fn given_up(dir: &Path) -> Option<vg_graph::route::GivenUp> {
+    let text = std::fs::read_to_string(dir.join("given-up.json")).ok()?;
+    Some(vg_graph::route::GivenUp::from_json(&text).expect("given-up.json parses"))
 }
 
 /// `vg eval navigation --dir` takes the folder's graph (3 trials).
@@ -623,11 +626,10 @@ fn survive_kill_in(launch_file: &str, exe: &str, name: &str, phase: Phase) {
     }
     assert!(after.node_count() >= before.node_count());
     // Nor are the links trials gave up before the kill.
-    let given_up = |dir: &Path| match std::fs::read_to_string(dir.join("given-up.json")) {
-        Ok(text) => vg_graph::route::GivenUp::from_json(&text).expect("given-up.json"),
-        Err(_) => vg_graph::route::GivenUp::default(),
-    };
-    let (kept, now) = (given_up(&snap), given_up(&out));
+    let (kept, now) = (
+        given_up(&snap).unwrap_or_default(),
+        given_up(&out).unwrap_or_default(),
+    );
     for (a, b, times) in kept.links() {
         assert!(
             now.times(a, b) >= times,

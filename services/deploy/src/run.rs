@@ -649,18 +649,12 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
     let to_start = crate::hosts::commands(&launch, &values, &d.hosts)?;
     // A fresh run: no graph, journal, calibration or simulator state of an earlier one
     // is resumed.
-    vg_eval::explore::remove_deployment_files(&d.out).map_err(|e| input(e.to_string()))?;
     let mut stale = vec!["graph.bin"];
+    stale.extend(vg_eval::explore::DEPLOYMENT_FILES);
     if d.calibration.is_none() {
         stale.push("calibration.json");
     }
-    for stale in stale {
-        let p = d.out.join(stale);
-        if p.exists() {
-            std::fs::remove_file(&p)
-                .map_err(|e| input(format!("{}: cannot remove: {e}", p.display())))?;
-        }
-    }
+    vg_eval::explore::remove_files(&d.out, &stale).map_err(|e| input(e.to_string()))?;
     let bus = Bus::open_in(&values.prefix, "run", space.as_deref()).context("joining the bus")?;
     let poses = bus.subscriber(&topics::SIM_POSE)?;
     let events = bus.subscriber(&topics::GRAPH_EVENT)?;

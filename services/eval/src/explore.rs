@@ -319,7 +319,12 @@ pub const DEPLOYMENT_FILES: [&str; 7] = [
 
 /// Removes from `dir` the [`DEPLOYMENT_FILES`] an earlier deployment left there.
 pub fn remove_deployment_files(dir: &Path) -> Result<()> {
-    for name in DEPLOYMENT_FILES {
+    remove_files(dir, &DEPLOYMENT_FILES)
+}
+
+/// Removes the files `names` from `dir`, those that are there.
+pub fn remove_files(dir: &Path, names: &[&str]) -> Result<()> {
+    for name in names {
         let p = dir.join(name);
         match std::fs::remove_file(&p) {
             Ok(()) => {}

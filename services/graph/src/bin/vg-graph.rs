@@ -347,8 +347,7 @@ fn run(args: &Args) -> Result<()> {
         None => Machine::new(config, graph),
     };
     // The links trials gave up on this graph, kept across restarts.
-    let mut kept_given_up = load_given_up(&args.out)?;
-    machine.remember_given_up(kept_given_up.clone());
+    machine.remember_given_up(load_given_up(&args.out)?);
     let mut exploring = explore_from;
     let mut state_file = vg_node::process::state_file(&STATE_FILE, args.state.as_deref())?;
 
@@ -498,10 +497,10 @@ fn run(args: &Args) -> Result<()> {
                 }
             }
             if let Some(r) = &reply.report {
-                // The links the trial gave up are kept before its end is said.
-                if machine.given_up() != &kept_given_up {
-                    kept_given_up = machine.given_up().clone();
-                    save_given_up(&args.out, &kept_given_up)?;
+                // The links the trial gave up (one for each replan) are kept before its
+                // end is said.
+                if r.replans > 0 {
+                    save_given_up(&args.out, machine.given_up())?;
                 }
                 ports.report(header, r)?;
             } else if let Some(r) = machine.trial_progress() {
