@@ -654,7 +654,9 @@ pub struct Diagnostics {
     /// CPU time the process has used since it started, µs (`CLOCK_PROCESS_CPUTIME_ID`):
     /// between two samples, the share of a core it took. Header version 3 on.
     pub cpu_us: u64,
-    /// Of that, the time spent spinning for a sample before blocking (`--spin-us`), µs.
+    /// What spinning for a sample before blocking cost (`--spin-us`), µs: with
+    /// `--spin-mode yield`, CPU time (part of `cpu_us`); with `idle`, the wall time the
+    /// process kept the idle CPUs polling (none of its own CPU time).
     pub spin_us: u64,
 }
 

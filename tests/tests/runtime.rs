@@ -862,6 +862,12 @@ fn topic_list_hz_echo_and_trace_see_the_running_loop() {
     let dir = temp(&prefix);
     let _launch = launch("launch/sim.toml", "realtime", &prefix, &dir);
     wait_for_frame(&prefix, 10, Duration::from_secs(60));
+    // launch/sim.toml holds a CPU latency request of 0 µs while it runs
+    // (`cpu_latency_us`): where this test may open the kernel's device, as the
+    // supervisor may, the kernel keeps 0.
+    if vg_node::idle::CpuLatency::open().is_ok() {
+        assert_eq!(vg_node::idle::CpuLatency::current_us().ok(), Some(0));
+    }
     let t = Duration::from_secs(60);
     let (status, out, err) = run("vg", &["topic", "list", "--prefix", &prefix, "--json"], t);
     assert!(status.success(), "{err}");

@@ -1318,6 +1318,62 @@ mod tests {
     }
 
     #[test]
+    fn an_idle_window_keeps_the_idle_cpus_polling_while_the_stage_blocks() {
+        use crate::spin::{ArrivalSpin, SpinArgs, SpinMode};
+        let bus = Bus::open(&prefix("idle"), "unit").expect("bus");
+        let motion = bus.subscriber(&topics::ROBOT_MOTION).expect("subscriber");
+        let ws = bus.waitset().expect("waitset");
+        let _g = attach(&ws, &motion).expect("attach");
+        // The sender reads the kernel's CPU latency just before each send: 0 while the
+        // waiting stage holds its request, which it does only inside its window.
+        let sender = std::thread::spawn(move || {
+            let bus = Bus::open(&prefix("idle"), "unit-sender").expect("bus");
+            let publisher = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");
+            let mut seen = Vec::new();
+            for seq in 0..30u64 {
+                std::thread::sleep(Duration::from_millis(20));
+                seen.push(crate::idle::CpuLatency::current_us().ok());
+                publisher
+                    .send(MotionCommand::new(Header::new(seq, 0), 0.0, 0.0))
+                    .expect("send");
+            }
+            seen
+        });
+        // A window of ±2 ms around a sample due every 20 ms (at most an eighth of it).
+        let mut spin = ArrivalSpin::from_args(SpinArgs {
+            spin_us: 4_000,
+            spin_mode: SpinMode::Idle,
+        });
+        let mut got = Vec::new();
+        while got.len() < 30 {
+            assert!(spin.wait(&ws, || motion.has_samples()).expect("wait"));
+            while let Some(m) = motion.receive().expect("receive") {
+                spin.arrived(Instant::now());
+                got.push(m.header.seq);
+            }
+        }
+        let seen = sender.join().expect("sender");
+        assert_eq!(got, (0..30).collect::<Vec<_>>());
+        if spin.mode() == SpinMode::Idle {
+            // Once the period is learnt (from the 6th sample on), the request is held
+            // when the sample comes: on a loaded machine a sender's sleep can overrun
+            // the window, so a third of them is the bound, where no request gives none.
+            let held = seen[6..].iter().filter(|v| **v == Some(0)).count();
+            assert!(held * 3 >= seen.len() - 6, "{seen:?}");
+            let (caught, _) = spin.outcomes();
+            assert!(caught > 0 && spin.spun() > Duration::ZERO);
+            // The request is lifted once the sample is in: held at most a window (and
+            // epoll's millisecond of rounding, and one of slack) a sample, not all along.
+            assert!(!spin.holding());
+            assert!(
+                spin.spun() < Duration::from_millis(6 * 30),
+                "{:?}",
+                spin.spun()
+            );
+        }
+    }
+
+    #[test]
     fn samples_of_another_format_version_are_dropped_and_counted() {
         let bus = Bus::open(&prefix("version"), "unit").expect("bus");
         let out = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");

@@ -19,6 +19,7 @@
 #![warn(missing_docs)]
 
 pub mod bus;
+pub mod idle;
 pub mod log;
 pub mod process;
 pub mod spin;

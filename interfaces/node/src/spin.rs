@@ -12,6 +12,12 @@
 //! sample that is late, or a loop whose samples come at no regular interval, falls back
 //! to the plain blocking wait.
 //!
+//! [`SpinMode::Idle`] spends the same window differently: the stage blocks as it would
+//! without spinning, and for the window asks the kernel to keep every idle CPU polling
+//! instead of halting ([`crate::idle`]), so that the wake-up is a polling CPU's rather
+//! than a halted one's. The stage takes no CPU time for it, and so none from the stage
+//! before it; the price is the idle CPUs' power while the window lasts.
+//!
 //! ```
 //! use std::time::{Duration, Instant};
 //! use vg_node::spin::ArrivalSpin;
@@ -44,13 +50,42 @@ const EARLY: Duration = Duration::from_micros(200);
 /// The longest spin window a flag may ask for, µs.
 pub const MAX_SPIN_US: u32 = 10_000;
 
-/// The `--spin-us` flag of the loop's stages (`vg-unwarp`, `vg-homing`, `vg-graph`).
+/// How a stage spends its window around a sample's expected arrival.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SpinMode {
+    /// The stage spins on its input, yielding the core on each turn: its own CPU time.
+    #[default]
+    Yield,
+    /// The stage blocks, and the idle CPUs poll for the window (the kernel's CPU
+    /// latency QoS, [`crate::idle`]; needs write access to `/dev/cpu_dma_latency`,
+    /// without which the stage spins as `yield` and says so).
+    Idle,
+}
+
+impl SpinMode {
+    /// The name flags and launch files give it.
+    pub fn name(self) -> &'static str {
+        match self {
+            SpinMode::Yield => "yield",
+            SpinMode::Idle => "idle",
+        }
+    }
+}
+
+/// The `--spin-us` and `--spin-mode` flags of the loop's stages (`vg-unwarp`,
+/// `vg-homing`, `vg-graph`).
 #[derive(Debug, Clone, Copy, clap::Args)]
 pub struct SpinArgs {
     /// Spin for the next input sample for up to this many µs around the time it is due
     /// (0: block; realtime loops only, docs/launch.md "Spinning").
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=i64::from(MAX_SPIN_US)))]
     pub spin_us: u32,
+    /// How the window is spent: `yield` spins in the stage, yielding the core on each
+    /// turn; `idle` blocks and keeps the idle CPUs polling for the window (CPU latency
+    /// QoS, `/dev/cpu_dma_latency`).
+    #[arg(long, value_enum, default_value_t = SpinMode::Yield)]
+    pub spin_mode: SpinMode,
 }
 
 /// Sets the calling thread's timer slack to 1 ns, so that its timed sleeps end when
@@ -62,9 +97,11 @@ pub fn precise_timers() {
 
 /// Spinning for one input: learns its arrival period and spins around the expected
 /// arrival of the next sample (see the module's documentation).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ArrivalSpin {
     window: Duration,
+    /// With [`SpinMode::Idle`], the request that keeps idle CPUs polling.
+    latency: Option<crate::idle::CpuLatency>,
     last: Option<Instant>,
     intervals: [u64; HISTORY],
     filled: usize,
@@ -86,6 +123,7 @@ impl ArrivalSpin {
         }
         ArrivalSpin {
             window: Duration::from_micros(u64::from(spin_us)),
+            latency: None,
             last: None,
             intervals: [0; HISTORY],
             filled: 0,
@@ -94,6 +132,40 @@ impl ArrivalSpin {
             caught: 0,
             missed: 0,
         }
+    }
+
+    /// A spinner as a stage's flags ask for it. With [`SpinMode::Idle`] and a window, it
+    /// opens its CPU latency request; where it cannot, it says so in one line and
+    /// spins as [`SpinMode::Yield`].
+    pub fn from_args(args: SpinArgs) -> ArrivalSpin {
+        let mut spin = ArrivalSpin::new(args.spin_us);
+        if args.spin_mode == SpinMode::Idle && !spin.window.is_zero() {
+            match crate::idle::CpuLatency::open() {
+                Ok(request) => spin.latency = Some(request),
+                Err(e) => tracing::warn!(
+                    "--spin-mode idle: {}: {e}; spinning as `yield` instead",
+                    crate::idle::DEVICE
+                ),
+            }
+        }
+        spin
+    }
+
+    /// How this spinner spends its window.
+    pub fn mode(&self) -> SpinMode {
+        if self.latency.is_some() {
+            SpinMode::Idle
+        } else {
+            SpinMode::Yield
+        }
+    }
+
+    /// Whether this spinner holds its CPU latency request now (only while it waits
+    /// inside a window).
+    pub fn holding(&self) -> bool {
+        self.latency
+            .as_ref()
+            .is_some_and(crate::idle::CpuLatency::held)
     }
 
     /// The main input's sample is in: its receipt (the wall and CPU clocks a stage's
@@ -176,6 +248,22 @@ impl ArrivalSpin {
             }
             std::thread::sleep(start.saturating_duration_since(Instant::now()));
         }
+        if let Some(latency) = self.latency.as_mut() {
+            let (held, outcome) = idle_window(latency, waitset, end, ready);
+            self.spun += held;
+            return match outcome? {
+                Outcome::Stop => Ok(false),
+                Outcome::Caught => {
+                    self.caught += 1;
+                    Ok(true)
+                }
+                Outcome::Other => Ok(true),
+                Outcome::Missed => {
+                    self.missed += 1;
+                    wait(waitset)
+                }
+            };
+        }
         // The spin's cost is the CPU time it takes, by the thread's own clock: a turn
         // that yields the core, or a spinner preempted on a loaded machine, costs
         // nothing, and wall time would count it.
@@ -198,7 +286,9 @@ impl ArrivalSpin {
         wait(waitset)
     }
 
-    /// CPU time spent spinning so far (the thread's CPU clock).
+    /// The window's cost so far: with [`SpinMode::Yield`], the CPU time spent spinning
+    /// (the thread's CPU clock); with [`SpinMode::Idle`], the wall time the idle CPUs
+    /// were kept polling for this stage.
     pub fn spun(&self) -> Duration {
         self.spun
     }
@@ -207,6 +297,49 @@ impl ArrivalSpin {
     pub fn outcomes(&self) -> (u64, u64) {
         (self.caught, self.missed)
     }
+}
+
+/// How a window spent with the idle CPUs polling ended.
+enum Outcome {
+    /// Asked to stop.
+    Stop,
+    /// The main input's sample (or one the caller takes as it comes) is in.
+    Caught,
+    /// Another input woke the stage inside the window.
+    Other,
+    /// The window ended without a sample.
+    Missed,
+}
+
+/// The window spent blocked with the idle CPUs polling ([`SpinMode::Idle`]): the request
+/// is held from now until the wait ends or the window does, whichever comes first.
+/// Returns how long it was held, and how the window ended.
+fn idle_window(
+    latency: &mut crate::idle::CpuLatency,
+    waitset: &Waiter,
+    end: Instant,
+    ready: impl Fn() -> bool,
+) -> (Duration, Result<Outcome, BusError>) {
+    let from = Instant::now();
+    // A request the kernel refuses to change leaves a plain wait, no worse.
+    let _ = latency.hold();
+    // epoll rounds the timeout up to the next millisecond: a late sample keeps the
+    // request up to a millisecond past the window.
+    let woke = wait_timeout(waitset, end.saturating_duration_since(from));
+    let _ = latency.release();
+    let held = from.elapsed();
+    let outcome = woke.map(|woke| {
+        if !woke {
+            Outcome::Stop
+        } else if ready() {
+            Outcome::Caught
+        } else if Instant::now() < end {
+            Outcome::Other
+        } else {
+            Outcome::Missed
+        }
+    });
+    (held, outcome)
 }
 
 #[cfg(test)]

@@ -406,6 +406,18 @@ fn run_command(vg: &Path, opts: &RunOptions) -> Result<Command> {
             "be left to the launch file (vg run has no --spin-us)",
         ));
     }
+    if d.spin_mode.is_some() {
+        return Err(vg_node::process::invalid(
+            "spin_mode",
+            "be left to the launch file (vg run has no --spin-mode)",
+        ));
+    }
+    if d.cpu_latency_us.is_some() {
+        return Err(vg_node::process::invalid(
+            "cpu_latency_us",
+            "be left to the launch file (vg run has no --cpu-latency-us)",
+        ));
+    }
     let mut args: Vec<OsString> = vec!["run".into(), "--launch".into(), d.launch.clone().into()];
     let mut flag = |name: &str, value: OsString| {
         args.push(format!("--{name}").into());
@@ -780,6 +792,8 @@ mod tests {
                 prefix: Some("p-1".into()),
                 clock: Some(crate::launch::Clock::Realtime),
                 spin_us: None,
+                spin_mode: None,
+                cpu_latency_us: None,
                 duration_s: 150.0,
                 calibration: Some("c.json".into()),
                 calibration_segments: 40,

@@ -91,6 +91,13 @@ pub struct LaunchFile {
     /// is due (`{spin_us}`; 0 in lockstep; docs/launch.md "Spinning").
     #[serde(default)]
     pub spin_us: u32,
+    /// How the stages spend that window (`{spin_mode}`): `"yield"` spins in the stage,
+    /// `"idle"` blocks with the idle CPUs kept polling (docs/launch.md "Spinning").
+    #[serde(default)]
+    pub spin_mode: vg_node::spin::SpinMode,
+    /// While the deployment runs, the supervisor holds a CPU latency request of this
+    /// many µs (0: idle CPUs poll instead of halting; docs/launch.md "Spinning").
+    pub cpu_latency_us: Option<u32>,
     /// The processes, in start order.
     #[serde(default)]
     pub process: Vec<ProcessSpec>,
@@ -335,7 +342,7 @@ impl Cpus {
 pub const MAX_CPU: usize = 1023;
 
 /// The placeholders a launch file may use in `args`.
-pub const PLACEHOLDERS: [&str; 11] = [
+pub const PLACEHOLDERS: [&str; 12] = [
     "world",
     "seed",
     "out",
@@ -347,6 +354,7 @@ pub const PLACEHOLDERS: [&str; 11] = [
     "clock",
     "rate_hz",
     "spin_us",
+    "spin_mode",
 ];
 
 /// A launch file checked: every exec found, every placeholder known.
@@ -493,6 +501,8 @@ pub struct Values {
     /// `{spin_us}`: the launch file's `spin_us` (or `--spin-us`) in realtime, 0 in
     /// lockstep.
     pub spin_us: u32,
+    /// `{spin_mode}`: the launch file's `spin_mode` (or `--spin-mode`).
+    pub spin_mode: vg_node::spin::SpinMode,
 }
 
 impl Values {
@@ -516,6 +526,7 @@ impl Values {
             .replace("{clock}", self.clock.name())
             .replace("{rate_hz}", &self.rate_hz.to_string())
             .replace("{spin_us}", &self.spin_us.to_string())
+            .replace("{spin_mode}", self.spin_mode.name())
     }
 }
 
@@ -669,6 +680,8 @@ const GRACE: Duration = Duration::from_secs(5);
 /// Starts and supervises a deployment's processes (see the module documentation).
 pub struct Supervisor {
     slots: Vec<Slot>,
+    /// The CPU latency request held for the deployment (`cpu_latency_us`), if any.
+    latency: Option<vg_node::idle::CpuLatency>,
     log: LogSink,
     relay: crate::relay::Relay,
     /// One node in each bus space its processes join (to clean up after the dead).
@@ -699,6 +712,7 @@ impl Supervisor {
         let relay = crate::relay::Relay::start(log.clone()).context("starting the output relay")?;
         let mut sup = Supervisor {
             slots: Vec::new(),
+            latency: None,
             log,
             relay,
             buses,
@@ -728,6 +742,25 @@ impl Supervisor {
             }
         }
         Ok(sup)
+    }
+
+    /// Holds a CPU latency request of `us` µs for as long as the supervisor lives
+    /// (`cpu_latency_us`), saying so in one line; where the kernel's device cannot be
+    /// opened, one line says why and the deployment runs without it.
+    pub fn hold_cpu_latency(&mut self, us: u32) {
+        let device = vg_node::idle::DEVICE;
+        match vg_node::idle::CpuLatency::request(us) {
+            Ok(request) => {
+                self.latency = Some(request);
+                (self.log)(&format!(
+                    "[launch] cpu_latency_us = {us}: held while the deployment runs ({device}{})",
+                    if us == 0 { "; idle CPUs poll" } else { "" }
+                ));
+            }
+            Err(e) => (self.log)(&format!(
+                "[launch] cpu_latency_us = {us} not held ({device}: {e}); idle CPUs may sleep as deep as they will"
+            )),
+        }
     }
 
     fn spawn(&mut self, i: usize) -> Result<()> {
@@ -960,6 +993,15 @@ mod tests {
             .expect("valid");
         assert_eq!(ok.file.clock, Clock::Lockstep);
         assert_eq!(ok.file.process[0].restart, Restart::OnFailure);
+        // No spinning mode and no CPU latency request unless asked for.
+        assert_eq!(ok.file.spin_mode, vg_node::spin::SpinMode::Yield);
+        assert_eq!(ok.file.cpu_latency_us, None);
+        let asked = parse(
+            "spin_mode = \"idle\"\ncpu_latency_us = 0\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+        )
+        .expect("valid");
+        assert_eq!(asked.file.spin_mode, vg_node::spin::SpinMode::Idle);
+        assert_eq!(asked.file.cpu_latency_us, Some(0));
         for (text, says) in [
             (
                 "colour = 1\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
@@ -992,6 +1034,14 @@ mod tests {
             (
                 "rate_hz = 0\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
                 "rate_hz",
+            ),
+            (
+                "spin_mode = \"fast\"\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "unknown variant `fast`, expected `yield` or `idle`",
+            ),
+            (
+                "cpu_latency_us = -1\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
+                "t.toml:1:18: invalid value: integer `-1`, expected u32",
             ),
             (
                 "spin_us = 20000\n[[process]]\nname = \"a\"\nexec = \"sh\"\n",
@@ -1144,7 +1194,7 @@ mod tests {
     #[test]
     fn placeholders_are_filled() {
         let l = parse(
-            "[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"--w={world}\", \"{seed}{clock}\", \"{duration}\", \"{spin_us}\"]\n",
+            "[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"--w={world}\", \"{seed}{clock}\", \"{duration}\", \"{spin_us}\", \"{spin_mode}\"]\n",
         )
         .expect("valid");
         assert!(l.uses("world") && !l.uses("calibration"));
@@ -1160,8 +1210,9 @@ mod tests {
             clock: Clock::Realtime,
             rate_hz: 30.0,
             spin_us: 300,
+            spin_mode: vg_node::spin::SpinMode::Idle,
         };
         let c = &l.commands(&v)[0];
-        assert_eq!(c.args, ["--w=w.toml", "7realtime", "inf", "300"]);
+        assert_eq!(c.args, ["--w=w.toml", "7realtime", "inf", "300", "idle"]);
     }
 }

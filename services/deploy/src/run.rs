@@ -60,6 +60,10 @@ pub struct DeployOptions {
     pub clock: Option<Clock>,
     /// Overrides the launch file's `spin_us` (`{spin_us}` in realtime).
     pub spin_us: Option<u32>,
+    /// Overrides the launch file's `spin_mode` (`{spin_mode}`).
+    pub spin_mode: Option<vg_node::spin::SpinMode>,
+    /// Overrides the launch file's `cpu_latency_us` (`Some(None)`: hold none).
+    pub cpu_latency_us: Option<Option<u32>>,
     /// `{duration}`, simulated seconds of exploration.
     pub duration_s: f64,
     /// A calibration to reuse; `None`: the robot drives the calibration first (unless
@@ -154,6 +158,7 @@ pub fn prepare(
         clock,
         rate_hz,
         spin_us,
+        spin_mode: opts.spin_mode.unwrap_or(launch.file.spin_mode),
     };
     Ok((launch, values, world, lock))
 }
@@ -198,6 +203,9 @@ pub fn launch(opts: &DeployOptions) -> Result<()> {
     let commands = crate::hosts::commands(&launch, &values, &opts.hosts)?;
     let started = commands.len();
     let mut sup = Supervisor::start(commands, &values.prefix, log)?;
+    if let Some(us) = opts.cpu_latency_us.unwrap_or(launch.file.cpu_latency_us) {
+        sup.hold_cpu_latency(us);
+    }
     say(&format!(
         "[launch] {started} processes from {} on prefix {} ({}); Ctrl-C stops them",
         launch.path.display(),
@@ -689,7 +697,10 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
             l.push(line.to_owned());
         }
     });
-    let sup = Supervisor::start(to_start, &values.prefix, log)?;
+    let mut sup = Supervisor::start(to_start, &values.prefix, log)?;
+    if let Some(us) = d.cpu_latency_us.unwrap_or(launch.file.cpu_latency_us) {
+        sup.hold_cpu_latency(us);
+    }
     let mut s = Session {
         sup,
         waitset: &waitset,

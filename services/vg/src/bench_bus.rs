@@ -639,6 +639,8 @@ pub fn bench_loop(
         prefix: Some(prefix.clone()),
         clock: Some(vg_deploy::launch::Clock::Lockstep),
         spin_us: None,
+        spin_mode: None,
+        cpu_latency_us: None,
         duration_s: f64::INFINITY,
         calibration: Some(calibration_file),
         calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,

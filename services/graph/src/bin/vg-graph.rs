@@ -394,7 +394,7 @@ fn run(args: &Args) -> Result<()> {
     // The home vector closes a frame's join: its arrivals set the window. Within it,
     // any input ends the spin, so that the frame's other parts are taken as they come
     // and only the vector is left to take when it lands.
-    let mut spin = vg_node::spin::ArrivalSpin::new(args.spin.spin_us);
+    let mut spin = vg_node::spin::ArrivalSpin::from_args(args.spin);
     let any = || {
         vectors.has_samples()
             || rings.has_samples()

@@ -132,6 +132,8 @@ pub fn chaos(a: ChaosArgs) -> Result<()> {
                 prefix: None,
                 clock: a.clock,
                 spin_us: None,
+                spin_mode: None,
+                cpu_latency_us: None,
                 duration_s: a.duration,
                 calibration: a.calibration,
                 calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
@@ -178,6 +180,15 @@ pub struct LaunchArgs {
     /// for up to this many µs around the time it is due (realtime only; 0: block).
     #[arg(long, value_parser = clap::value_parser!(u32).range(0..=i64::from(vg_node::spin::MAX_SPIN_US)))]
     pub spin_us: Option<u32>,
+    /// Overrides the launch file's spin_mode: `yield` (the stage spins, yielding the
+    /// core each turn) or `idle` (the stage blocks; idle CPUs poll for the window).
+    #[arg(long, value_enum)]
+    pub spin_mode: Option<vg_node::spin::SpinMode>,
+    /// Overrides the launch file's cpu_latency_us: hold a CPU latency request of this
+    /// many µs while the deployment runs (0: idle CPUs poll; /dev/cpu_dma_latency), or
+    /// `off` to hold none.
+    #[arg(long, value_name = "US|off", value_parser = parse_cpu_latency)]
+    pub cpu_latency_us: Option<CpuLatencyFlag>,
     /// World file ({world}).
     #[arg(long, default_value = DEFAULT_WORLD)]
     pub world: PathBuf,
@@ -261,6 +272,8 @@ pub fn run(a: RunArgs) -> Result<()> {
             prefix: a.prefix,
             clock: a.clock,
             spin_us: None,
+            spin_mode: None,
+            cpu_latency_us: None,
             duration_s: a.duration,
             calibration: a.calibration,
             calibration_segments: a.calibration_segments,
@@ -309,6 +322,19 @@ pub fn run(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// `--cpu-latency-us`: µs, or `off` (`None`).
+#[derive(Debug, Clone, Copy)]
+pub struct CpuLatencyFlag(Option<u32>);
+
+fn parse_cpu_latency(s: &str) -> Result<CpuLatencyFlag, String> {
+    if s == "off" {
+        return Ok(CpuLatencyFlag(None));
+    }
+    s.parse::<u32>()
+        .map(|us| CpuLatencyFlag(Some(us)))
+        .map_err(|_| format!("{s:?}: µs (0 or more) or `off`"))
+}
+
 /// `vg launch`.
 pub fn launch(a: LaunchArgs) -> Result<()> {
     vg_deploy::run::launch(&vg_deploy::run::DeployOptions {
@@ -319,6 +345,8 @@ pub fn launch(a: LaunchArgs) -> Result<()> {
         prefix: a.prefix,
         clock: a.clock,
         spin_us: a.spin_us,
+        spin_mode: a.spin_mode,
+        cpu_latency_us: a.cpu_latency_us.map(|CpuLatencyFlag(us)| us),
         duration_s: a.duration,
         calibration: a.calibration,
         calibration_segments: a.calibration_segments,

@@ -95,7 +95,7 @@ fn run(args: &Args) -> Result<()> {
     let _rings = vg_node::bus::attach(&waitset, &rings)?;
     let _goals = vg_node::bus::attach(&waitset, &goals)?;
     let mut once = OnePerSeq::<HomingVector>::new();
-    let mut spin = vg_node::spin::ArrivalSpin::new(args.spin.spin_us);
+    let mut spin = vg_node::spin::ArrivalSpin::from_args(args.spin);
     loop {
         if !spin.wait(&waitset, || rings.has_samples() || goals.has_samples())? {
             return Ok(());

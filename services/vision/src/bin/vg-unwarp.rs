@@ -96,7 +96,7 @@ fn run(args: &Args) -> Result<()> {
     let mut size = (0, 0);
     let mut counters = Counters::new(StageId::Unwarp);
     let mut once = OnePerSeq::<RingView>::new();
-    let mut spin = vg_node::spin::ArrivalSpin::new(args.spin.spin_us);
+    let mut spin = vg_node::spin::ArrivalSpin::from_args(args.spin);
     // Restarted: the state the killed process saved, taken up with the first frame.
     let mut restored: Option<UnwarpState> = match &args.state {
         Some(path) if vg_node::process::restarts() > 0 => {
