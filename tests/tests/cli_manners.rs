@@ -273,6 +273,27 @@ fn completions_load_in_each_shell() {
 /// (a real-time stage spinning for its input can keep the stage before it off the
 /// core); without spinning the same file starts.
 #[test]
+fn a_spin_mode_or_cpu_latency_not_understood_is_one_line_and_exit_2() {
+    for (flag, value, says) in [
+        (
+            "--cpu-latency-us",
+            "soon",
+            "\"soon\": µs (0 or more) or `off`",
+        ),
+        ("--spin-mode", "fast", "[possible values: yield, idle]"),
+    ] {
+        let (status, _, err) = run(
+            "vg",
+            &["launch", "launch/sim.toml", flag, value],
+            Duration::from_secs(30),
+        );
+        assert_eq!(status.code(), Some(2), "{err}");
+        assert!(err.contains(says), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+    }
+}
+
+#[test]
 fn a_priority_and_spinning_are_refused_together() {
     let dir = temp(&unique_prefix("vg-test-prio"));
     let sim = std::fs::read_to_string(vg_tests::workspace().join("launch/sim.toml"))

@@ -60,8 +60,10 @@ impl CpuLatency {
     /// Lifts the request: idle CPUs may sleep again.
     pub fn release(&mut self) -> std::io::Result<()> {
         if self.held {
-            self.held = false;
+            // Held until the kernel has taken the new value: a failed write is tried
+            // again by the next release, never forgotten as lifted.
             self.set(NO_CONSTRAINT_US)?;
+            self.held = false;
         }
         Ok(())
     }
