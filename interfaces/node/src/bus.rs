@@ -1276,25 +1276,35 @@ mod tests {
     /// The spinning wait loses nothing: samples every 5 ms, then one after a pause (late:
     /// the plain wait takes it), each received once and in order, with at most one
     /// window per sample. (What spinning buys in latency is measured by `vg trace`.)
-    #[test]
-    fn a_spinning_wait_takes_every_sample_with_one_window_each_at_most() {
-        let bus = Bus::open(&prefix("spin"), "unit").expect("bus");
+    /// Thirty samples sent on a topic of deployment `name` by a thread of their own,
+    /// sample k `gap_ms(k)` ms after the one before and just after `probe()` was read,
+    /// taken through `spin`'s waits as a stage takes them: the sequence numbers
+    /// received, in order, and what each probe read.
+    fn spin_through<T: Send + 'static>(
+        name: &str,
+        spin: &mut crate::spin::ArrivalSpin,
+        gap_ms: fn(u64) -> u64,
+        probe: fn() -> T,
+    ) -> (Vec<u64>, Vec<T>) {
+        let bus = Bus::open(&prefix(name), "unit").expect("bus");
         let motion = bus.subscriber(&topics::ROBOT_MOTION).expect("subscriber");
         let ws = bus.waitset().expect("waitset");
         let _g = attach(&ws, &motion).expect("attach");
         // Ports stay on the thread that made them: the sender opens its own node.
+        let sender_prefix = prefix(name);
         let sender = std::thread::spawn(move || {
-            let bus = Bus::open(&prefix("spin"), "unit-sender").expect("bus");
+            let bus = Bus::open(&sender_prefix, "unit-sender").expect("bus");
             let publisher = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");
+            let mut probed = Vec::new();
             for seq in 0..30u64 {
-                let gap = if seq == 25 { 60 } else { 5 };
-                std::thread::sleep(Duration::from_millis(gap));
+                std::thread::sleep(Duration::from_millis(gap_ms(seq)));
+                probed.push(probe());
                 publisher
                     .send(MotionCommand::new(Header::new(seq, 0), 0.0, 0.0))
                     .expect("send");
             }
+            probed
         });
-        let mut spin = crate::spin::ArrivalSpin::new(1_000);
         let mut got = Vec::new();
         while got.len() < 30 {
             assert!(spin.wait(&ws, || motion.has_samples()).expect("wait"));
@@ -1303,7 +1313,14 @@ mod tests {
                 got.push(m.header.seq);
             }
         }
-        sender.join().expect("sender");
+        (got, sender.join().expect("sender"))
+    }
+
+    #[test]
+    fn a_spinning_wait_takes_every_sample_with_one_window_each_at_most() {
+        let mut spin = crate::spin::ArrivalSpin::new(1_000);
+        let gap_ms = |seq| if seq == 25 { 60 } else { 5 };
+        let (got, _) = spin_through("spin", &mut spin, gap_ms, || ());
         assert_eq!(got, (0..30).collect::<Vec<_>>());
         let (caught, missed) = spin.outcomes();
         // At most one window per sample, and the period is the senders' (≥ 5 ms; the
@@ -1320,39 +1337,15 @@ mod tests {
     #[test]
     fn an_idle_window_keeps_the_idle_cpus_polling_while_the_stage_blocks() {
         use crate::spin::{ArrivalSpin, SpinArgs, SpinMode};
-        let bus = Bus::open(&prefix("idle"), "unit").expect("bus");
-        let motion = bus.subscriber(&topics::ROBOT_MOTION).expect("subscriber");
-        let ws = bus.waitset().expect("waitset");
-        let _g = attach(&ws, &motion).expect("attach");
-        // The sender reads the kernel's CPU latency just before each send: 0 while the
-        // waiting stage holds its request, which it does only inside its window.
-        let sender = std::thread::spawn(move || {
-            let bus = Bus::open(&prefix("idle"), "unit-sender").expect("bus");
-            let publisher = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");
-            let mut seen = Vec::new();
-            for seq in 0..30u64 {
-                std::thread::sleep(Duration::from_millis(20));
-                seen.push(crate::idle::CpuLatency::current_us().ok());
-                publisher
-                    .send(MotionCommand::new(Header::new(seq, 0), 0.0, 0.0))
-                    .expect("send");
-            }
-            seen
-        });
         // A window of ±2 ms around a sample due every 20 ms (at most an eighth of it).
         let mut spin = ArrivalSpin::from_args(SpinArgs {
             spin_us: 4_000,
             spin_mode: SpinMode::Idle,
         });
-        let mut got = Vec::new();
-        while got.len() < 30 {
-            assert!(spin.wait(&ws, || motion.has_samples()).expect("wait"));
-            while let Some(m) = motion.receive().expect("receive") {
-                spin.arrived(Instant::now());
-                got.push(m.header.seq);
-            }
-        }
-        let seen = sender.join().expect("sender");
+        // The sender reads the kernel's CPU latency just before each send: 0 while the
+        // waiting stage holds its request, which it does only inside its window.
+        let latency = || crate::idle::CpuLatency::current_us().ok();
+        let (got, seen) = spin_through("idle", &mut spin, |_| 20, latency);
         assert_eq!(got, (0..30).collect::<Vec<_>>());
         if spin.mode() == SpinMode::Idle {
             // Once the period is learnt (from the 6th sample on), the request is held

@@ -400,23 +400,22 @@ fn passed_on(line: &str) -> bool {
 /// `vg run`'s command line for one run of `opts`.
 fn run_command(vg: &Path, opts: &RunOptions) -> Result<Command> {
     let d = &opts.deploy;
-    if d.spin_us.is_some() {
-        return Err(vg_node::process::invalid(
-            "spin_us",
-            "be left to the launch file (vg run has no --spin-us)",
-        ));
-    }
-    if d.spin_mode.is_some() {
-        return Err(vg_node::process::invalid(
-            "spin_mode",
-            "be left to the launch file (vg run has no --spin-mode)",
-        ));
-    }
-    if d.cpu_latency_us.is_some() {
-        return Err(vg_node::process::invalid(
+    // vg run takes the launch file's loop settings as they are: it has no flag for them.
+    for (key, flag, set) in [
+        ("spin_us", "--spin-us", d.spin_us.is_some()),
+        ("spin_mode", "--spin-mode", d.spin_mode.is_some()),
+        (
             "cpu_latency_us",
-            "be left to the launch file (vg run has no --cpu-latency-us)",
-        ));
+            "--cpu-latency-us",
+            d.cpu_latency_us.is_some(),
+        ),
+    ] {
+        if set {
+            return Err(vg_node::process::invalid(
+                key,
+                format!("be left to the launch file (vg run has no {flag})"),
+            ));
+        }
     }
     let mut args: Vec<OsString> = vec!["run".into(), "--launch".into(), d.launch.clone().into()];
     let mut flag = |name: &str, value: OsString| {

@@ -195,6 +195,22 @@ fn say(line: &str) {
     eprintln!("{}", vg_node::log::supervisor_line(line));
 }
 
+/// Starts the deployment's processes, and holds the CPU latency request its options
+/// or launch file ask for (`cpu_latency_us`) for as long as they are supervised.
+fn supervise(
+    commands: Vec<crate::launch::ProcessCommand>,
+    opts: &DeployOptions,
+    launch: &Launch,
+    values: &Values,
+    log: LogSink,
+) -> Result<Supervisor> {
+    let mut sup = Supervisor::start(commands, &values.prefix, log)?;
+    if let Some(us) = opts.cpu_latency_us.unwrap_or(launch.file.cpu_latency_us) {
+        sup.hold_cpu_latency(us);
+    }
+    Ok(sup)
+}
+
 /// `vg launch`: starts the deployment and supervises it until Ctrl-C or SIGTERM (or
 /// until every process has ended for good).
 pub fn launch(opts: &DeployOptions) -> Result<()> {
@@ -202,10 +218,7 @@ pub fn launch(opts: &DeployOptions) -> Result<()> {
     let log: LogSink = Arc::new(|line: &str| say(line));
     let commands = crate::hosts::commands(&launch, &values, &opts.hosts)?;
     let started = commands.len();
-    let mut sup = Supervisor::start(commands, &values.prefix, log)?;
-    if let Some(us) = opts.cpu_latency_us.unwrap_or(launch.file.cpu_latency_us) {
-        sup.hold_cpu_latency(us);
-    }
+    let mut sup = supervise(commands, opts, &launch, &values, log)?;
     say(&format!(
         "[launch] {started} processes from {} on prefix {} ({}); Ctrl-C stops them",
         launch.path.display(),
@@ -697,10 +710,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
             l.push(line.to_owned());
         }
     });
-    let mut sup = Supervisor::start(to_start, &values.prefix, log)?;
-    if let Some(us) = d.cpu_latency_us.unwrap_or(launch.file.cpu_latency_us) {
-        sup.hold_cpu_latency(us);
-    }
+    let sup = supervise(to_start, d, &launch, &values, log)?;
     let mut s = Session {
         sup,
         waitset: &waitset,
