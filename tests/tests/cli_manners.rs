@@ -413,7 +413,8 @@ fn shipped_files_are_found_from_any_directory() {
 
 /// Logs go through `tracing`: RUST_LOG reaches the processes `vg launch` starts, the
 /// supervisor keeps its `[name]` prefix in text, and `--log-format json` makes every
-/// line an object with a `process` field.
+/// line an object with a `process` field; at debug the graph says, frame by frame, what
+/// its answering turn took (`vg_graph::turn`).
 #[test]
 fn logs_follow_rust_log_and_the_log_format() {
     let prefix = unique_prefix("logs");
@@ -459,12 +460,23 @@ fn logs_follow_rust_log_and_the_log_format() {
     assert!(quiet.lines().any(|l| l.starts_with("[launch] ")), "{quiet}");
     let json = launch("json", "vg_graph=debug", "json");
     let mut processes = std::collections::BTreeSet::new();
+    let mut turns = Vec::new();
     for l in json.lines() {
         let v: serde_json::Value =
             serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"));
         processes.insert(v["process"].as_str().expect("process").to_owned());
         assert!(v["message"].is_string(), "{l}");
+        if v["target"] == "vg_graph::turn" {
+            // The frame's pose, sensors and ring: at most three parts taken with it.
+            let field = |k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k}: {l}"));
+            assert!(field("parts") <= 3, "{l}");
+            let _ = (field("take_us"), field("step_us"));
+            turns.push(field("seq"));
+        }
     }
+    // One event a frame answered, in order, each frame once.
+    assert!(turns.len() > 10, "{} turns:\n{json}", turns.len());
+    assert!(turns.windows(2).all(|w| w[0] < w[1]), "{turns:?}");
     assert!(
         processes.contains("vg-graph") && processes.contains("vg"),
         "{processes:?}"

@@ -407,6 +407,10 @@ fn run(args: &Args) -> Result<()> {
         // its receipt is when the frame reached this stage (draining the other inputs
         // is this stage's work, not the bus's).
         let mut vector_received = None;
+        // The frame parts (pose, sensors, ring) this turn takes: with the vector, the
+        // ones still waiting when it came, whose taking is then part of the frame's
+        // compute (the `vg_graph::turn` debug event says how many, and what it cost).
+        let mut taken = [Taken::default(); 3];
         while let Some(v) = vectors.receive()? {
             vector_received = Some((v.header.seq, spin.received()));
             join.vector(&v);
@@ -427,12 +431,15 @@ fn run(args: &Args) -> Result<()> {
             ports.report(header, &reply.report)?;
         }
         while let Some(p) = poses.receive()? {
+            taken[0].add(p.header.seq);
             join.pose(p.header.seq, [p.x_m, p.y_m, p.heading_rad]);
         }
         while let Some(s) = sensors.receive()? {
+            taken[1].add(s.header.seq);
             join.sensors(&s);
         }
         while let Some(r) = rings.receive()? {
+            taken[2].add(r.header.seq);
             join.ring(r.header.seq, r.samples());
         }
         for frame in join.take_ready() {
@@ -450,7 +457,9 @@ fn run(args: &Args) -> Result<()> {
                 counters.now.repeats += 1;
                 continue;
             }
+            let step_from = monotonic_ns();
             let reply = machine.frame(&frame.frame())?;
+            let step_to = monotonic_ns();
             // The hop is stamped once the step is done, so that its send time closes
             // the stage's compute.
             let header = Header::forward(&frame.vector_header, StageId::Graph, &received);
@@ -536,6 +545,14 @@ fn run(args: &Args) -> Result<()> {
                     .with_context(|| format!("saving the state to {}", path.display()))?;
             }
             ports.motion.send(m)?;
+            tracing::debug!(
+                target: "vg_graph::turn",
+                seq = frame.seq,
+                parts = taken.iter().filter(|t| t.contains(frame.seq)).count(),
+                take_us = step_from.saturating_sub(received.wall_ns) / 1000,
+                step_us = step_to.saturating_sub(step_from) / 1000,
+                "frame answered"
+            );
             once.done(frame.seq, Answer { motion: m, goal });
             answered += 1;
             counters.now.frames = answered;
@@ -561,6 +578,27 @@ fn run(args: &Args) -> Result<()> {
     }
     machine.graph().checkpoint(&file)?;
     Ok(())
+}
+
+/// The sequence numbers of the samples of one input a turn took, first to last (one a
+/// frame, in order).
+#[derive(Clone, Copy, Debug, Default)]
+struct Taken(Option<(u64, u64)>);
+
+impl Taken {
+    /// A sample of frame `seq` taken.
+    fn add(&mut self, seq: u64) {
+        self.0 = Some(match self.0 {
+            Some((first, last)) => (first.min(seq), last.max(seq)),
+            None => (seq, seq),
+        });
+    }
+
+    /// Whether frame `seq`'s sample was among them.
+    fn contains(&self, seq: u64) -> bool {
+        self.0
+            .is_some_and(|(first, last)| (first..=last).contains(&seq))
+    }
 }
 
 /// The file in `--out` that keeps the links trials gave up, and how often.
