@@ -24,6 +24,10 @@ pub const FILES: &[(&str, &str)] = &[
         "launch/replay.toml",
         include_str!("../../launch/replay.toml"),
     ),
+    (
+        "launch/sim-pinned.toml",
+        include_str!("../../launch/sim-pinned.toml"),
+    ),
     ("launch/sim.toml", include_str!("../../launch/sim.toml")),
     (
         "launch/two-hosts.toml",

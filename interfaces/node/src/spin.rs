@@ -100,6 +100,8 @@ pub fn precise_timers() {
 #[derive(Debug)]
 pub struct ArrivalSpin {
     window: Duration,
+    /// Whether this process may run on one CPU only ([`ArrivalSpin::hand_over`]).
+    one_cpu: bool,
     /// With [`SpinMode::Idle`], the request that keeps idle CPUs polling.
     latency: Option<crate::idle::CpuLatency>,
     last: Option<Instant>,
@@ -123,6 +125,7 @@ impl ArrivalSpin {
         }
         ArrivalSpin {
             window: Duration::from_micros(u64::from(spin_us)),
+            one_cpu: spin_us > 0 && on_one_cpu(),
             latency: None,
             last: None,
             intervals: [0; HISTORY],
@@ -286,6 +289,19 @@ impl ArrivalSpin {
         wait(waitset)
     }
 
+    /// After this stage sent its sample: in a process pinned to one CPU, with a
+    /// `yield` window, gives the core up once, so that a stage pinned beside it and
+    /// spinning for that sample takes it now, not after the rest of this stage's turn
+    /// and its way into the next wait; with nothing else runnable here, it is back at
+    /// once. Elsewhere it does nothing: an unpinned next stage may run on another CPU,
+    /// and a yield only reorders this one's queue (homing's hop in `launch/sim.toml`
+    /// was 34–43 µs with it, 17–18 without; README, "The loop's transport").
+    pub fn hand_over(&self) {
+        if self.one_cpu && self.latency.is_none() {
+            let _ = nix::sched::sched_yield();
+        }
+    }
+
     /// The window's cost so far: with [`SpinMode::Yield`], the CPU time spent spinning
     /// (the thread's CPU clock); with [`SpinMode::Idle`], the wall time the idle CPUs
     /// were kept polling for this stage.
@@ -297,6 +313,20 @@ impl ArrivalSpin {
     pub fn outcomes(&self) -> (u64, u64) {
         (self.caught, self.missed)
     }
+}
+
+/// The CPUs the calling thread may run on (none known if the kernel does not say).
+fn allowed_cpus() -> Vec<usize> {
+    nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).map_or(Vec::new(), |set| {
+        (0..nix::sched::CpuSet::count())
+            .filter(|&c| set.is_set(c).unwrap_or(false))
+            .collect()
+    })
+}
+
+/// Whether the calling thread may run on exactly one CPU (a launch file's `cpu = N`).
+fn on_one_cpu() -> bool {
+    allowed_cpus().len() == 1
 }
 
 /// How a window spent with the idle CPUs polling ended.
@@ -348,6 +378,31 @@ mod tests {
 
     fn at(t0: Instant, us: u64) -> Instant {
         t0 + Duration::from_micros(us)
+    }
+
+    /// A stage hands its core over only where it is pinned to one CPU, and only when
+    /// it spins: where the next stage may run on another CPU, a yield only reorders
+    /// this one's queue.
+    #[test]
+    fn a_stage_hands_its_core_over_only_when_pinned_to_one_cpu_and_spinning() {
+        use nix::sched::{CpuSet, sched_setaffinity};
+        let allowed = allowed_cpus();
+        let first = *allowed.first().expect("a CPU to run on");
+        let pinned = std::thread::spawn(move || {
+            let mut one = CpuSet::new();
+            one.set(first).expect("a CPU");
+            sched_setaffinity(nix::unistd::Pid::from_raw(0), &one).expect("pin this thread");
+            let spinning = ArrivalSpin::new(600);
+            spinning.hand_over();
+            (on_one_cpu(), spinning.one_cpu, ArrivalSpin::new(0).one_cpu)
+        })
+        .join()
+        .expect("pinned thread");
+        assert_eq!(pinned, (true, true, false));
+        if allowed.len() > 1 {
+            assert!(!on_one_cpu());
+            assert!(!ArrivalSpin::new(600).one_cpu);
+        }
     }
 
     #[test]

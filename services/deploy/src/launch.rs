@@ -987,6 +987,34 @@ mod tests {
         Launch::parse(text, Path::new("t.toml"))
     }
 
+    /// `launch/sim-pinned.toml` is `launch/sim.toml` at the camera's rate with every
+    /// process pinned, over both CPUs of a 2-CPU machine; nothing else differs, so the
+    /// two cannot drift apart.
+    #[test]
+    fn the_pinned_launch_file_is_sim_toml_pinned() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let read = |name: &str| {
+            let path = root.join(name);
+            let text = std::fs::read_to_string(&path).expect("a shipped launch file");
+            LaunchFile::parse(&text, &path).expect("it parses")
+        };
+        let sim = read("launch/sim.toml");
+        let mut pinned = read("launch/sim-pinned.toml");
+        assert_eq!(pinned.clock, Clock::Realtime);
+        let mut cpus = Vec::new();
+        for p in &mut pinned.process {
+            match p.cpu.take() {
+                Some(Cpus::One(c)) => cpus.push(c),
+                other => panic!("{}: cpu {other:?}, not one CPU", p.name),
+            }
+        }
+        cpus.sort_unstable();
+        cpus.dedup();
+        assert_eq!(cpus, [0, 1]);
+        pinned.clock = sim.clock;
+        assert_eq!(pinned, sim);
+    }
+
     #[test]
     fn launch_files_are_checked_before_anything_starts() {
         let ok = parse("[[process]]\nname = \"a\"\nexec = \"sh\"\nargs = [\"{seed}\"]\n")

@@ -128,6 +128,7 @@ fn run(args: &Args) -> Result<()> {
                 &answer,
             );
             vectors.send(msg)?;
+            spin.hand_over();
             once.done(seq, msg);
             counters.now.frames += 1;
             counters.refused(rings.refused() + goals.refused());

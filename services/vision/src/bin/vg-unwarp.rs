@@ -176,6 +176,7 @@ fn run(args: &Args) -> Result<()> {
                 &ring,
             )?;
             rings.send(msg)?;
+            spin.hand_over();
             once.done(seq, msg);
             counters.now.frames += 1;
             counters.refused(frames.refused());
