@@ -269,9 +269,8 @@ fn completions_load_in_each_shell() {
     assert_eq!(status.code(), Some(2), "{err}");
 }
 
-/// A real-time priority in a deployment that spins is refused before anything starts
-/// (a real-time stage spinning for its input can keep the stage before it off the
-/// core); without spinning the same file starts.
+/// A `--spin-mode` or `--cpu-latency-us` that `vg launch` does not understand is one
+/// line and exit status 2, naming what it takes.
 #[test]
 fn a_spin_mode_or_cpu_latency_not_understood_is_one_line_and_exit_2() {
     for (flag, value, says) in [
@@ -293,6 +292,9 @@ fn a_spin_mode_or_cpu_latency_not_understood_is_one_line_and_exit_2() {
     }
 }
 
+/// A real-time priority in a deployment that spins is refused before anything starts
+/// (a real-time stage spinning for its input can keep the stage before it off the
+/// core); without spinning the same file starts.
 #[test]
 fn a_priority_and_spinning_are_refused_together() {
     let dir = temp(&unique_prefix("vg-test-prio"));
