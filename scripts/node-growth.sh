@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Where an exploration's nodes come, as README "Graph learning" (session 36) quotes it:
+# for each run folder DIR (`vg explore --out DIR`, which records the true poses), the
+# nodes added in each WINDOW seconds of exploration and how far each lay from the
+# nearest node taken before it (true poses from `vg graph export`, never seen by the
+# learner): the median, and how many lay within t_d and within t_d / 2 of one.
+#
+#   bash scripts/node-growth.sh WINDOW DIR...   (binaries in $CARGO_TARGET_DIR or target/, release)
+set -euo pipefail
+if (($# < 2)); then
+  echo "usage: bash scripts/node-growth.sh WINDOW DIR..." >&2
+  exit 2
+fi
+window="$1"
+shift
+vg="${CARGO_TARGET_DIR:-target}/release/vg"
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+for dir in "$@"; do
+  "$vg" graph export "$dir" --format json --out "$work/graph.json"
+  python3 - "$window" "$dir" "$work/graph.json" <<'PY'
+import json, math, statistics, sys
+window, folder, path = float(sys.argv[1]), sys.argv[2], sys.argv[3]
+t_d = json.load(open(f"{folder}/run.json"))["t_d_m"]
+nodes = sorted(json.load(open(path))["nodes"], key=lambda n: n["t_s"])
+if any("x_m" not in n for n in nodes):
+    sys.exit(f"{folder}: the nodes have no recorded poses")
+windows = {}
+for k, n in enumerate(nodes):
+    near = min((math.hypot(n["x_m"] - m["x_m"], n["y_m"] - m["y_m"]) for m in nodes[:k]), default=None)
+    windows.setdefault(int(n["t_s"] // window), []).append(near)
+for w in sorted(windows):
+    d = [x for x in windows[w] if x is not None]
+    median = f"{100 * statistics.median(d):.1f} cm" if d else "-"
+    print(f"{folder}: {w * window:.0f}-{(w + 1) * window:.0f} s: {len(windows[w])} nodes; "
+          f"nearest earlier node: median {median}, within t_d {sum(x < t_d for x in d)}, "
+          f"within t_d / 2 {sum(x < t_d / 2 for x in d)}")
+PY
+done
