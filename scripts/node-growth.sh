@@ -5,7 +5,8 @@
 # nearest node taken before it (true poses from `vg graph export`, never seen by the
 # learner): the median, and how many lay within t_d and within t_d / 2 of one.
 #
-#   bash scripts/node-growth.sh WINDOW DIR...   (binaries in $CARGO_TARGET_DIR or target/, release)
+#   bash scripts/node-growth.sh WINDOW DIR...
+#   (`vg` is $VG, else the release build in $CARGO_TARGET_DIR or target/)
 set -euo pipefail
 if (($# < 2)); then
   echo "usage: bash scripts/node-growth.sh WINDOW DIR..." >&2
@@ -13,7 +14,7 @@ if (($# < 2)); then
 fi
 window="$1"
 shift
-vg="${CARGO_TARGET_DIR:-target}/release/vg"
+vg="${VG:-${CARGO_TARGET_DIR:-target}/release/vg}"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 for dir in "$@"; do

@@ -79,6 +79,7 @@ fn an_explored_graph_exports_to_json_dot_and_graphml() {
         ),
         Err(e) => eprintln!("networkx check skipped: {e}"),
     }
+    node_growth_counts_each_node_once(&dir, nodes);
     let out_file = dir.join("graph.graphml");
     let (status, _, err) = run(
         "vg",
@@ -101,6 +102,65 @@ fn an_explored_graph_exports_to_json_dot_and_graphml() {
     assert!(status.success(), "{err}");
     assert_eq!(dot.matches(" -- ").count(), links.len());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `scripts/node-growth.sh` on the explored folder: every node in one window, and as
+/// many within t_d (and t_d / 2) of an earlier node as the exported poses give.
+fn node_growth_counts_each_node_once(dir: &std::path::Path, nodes: &[Value]) {
+    let run_json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).expect("run.json"))
+            .expect("run.json is JSON");
+    let t_d = run_json["t_d_m"].as_f64().expect("t_d_m");
+    let mut by_time: Vec<(f64, f64, f64)> = nodes
+        .iter()
+        .map(|n| {
+            let f = |k: &str| n[k].as_f64().expect("a recorded pose");
+            (f("t_s"), f("x_m"), f("y_m"))
+        })
+        .collect();
+    by_time.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let within = |limit: f64| {
+        (1..by_time.len())
+            .filter(|&k| {
+                by_time[..k]
+                    .iter()
+                    .any(|m| (by_time[k].1 - m.1).hypot(by_time[k].2 - m.2) < limit)
+            })
+            .count()
+    };
+    let out = std::process::Command::new("bash")
+        .arg(vg_tests::workspace().join("scripts/node-growth.sh"))
+        .args(["100", dir.to_str().expect("utf-8")])
+        .env("VG", vg_tests::bin("vg"))
+        .output()
+        .expect("bash");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // "DIR: 0-100 s: N nodes; nearest earlier node: median M cm, within t_d A, within t_d / 2 B"
+    let field = |line: &str, key: &str| -> usize {
+        let rest = &line[line.find(key).unwrap_or_else(|| panic!("{key} in {line}")) + key.len()..];
+        let digits: String = rest
+            .trim_start()
+            .chars()
+            .take_while(char::is_ascii_digit)
+            .collect();
+        digits
+            .parse()
+            .unwrap_or_else(|_| panic!("a count after {key} in {line}"))
+    };
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(
+        !lines.is_empty() && lines.len() <= 4,
+        "300 s in windows of 100 s (a node at 300 s in a fourth): {text}"
+    );
+    let sum = |key: &str| lines.iter().map(|l| field(l, key)).sum::<usize>();
+    assert_eq!(sum(" s: "), nodes.len(), "{text}");
+    assert_eq!(sum("within t_d "), within(t_d), "{text}");
+    assert_eq!(sum("within t_d / 2 "), within(t_d / 2.0), "{text}");
 }
 
 #[test]
