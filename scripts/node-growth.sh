@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Where an exploration's nodes come, as README "Graph learning" (session 36) quotes it:
+# Where an exploration's nodes come from, as README "Graph learning" (session 36) quotes it:
 # for each run folder DIR (`vg explore --out DIR`, which records the true poses), the
 # nodes added in each WINDOW seconds of exploration and how far each lay from the
 # nearest node taken before it (true poses from `vg graph export`, never seen by the
@@ -14,18 +14,35 @@ if (($# < 2)); then
 fi
 window="$1"
 shift
+if ! [[ "$window" =~ ^[0-9]+([.][0-9]+)?$ ]] || [[ "$window" =~ ^0+([.]0*)?$ ]]; then
+  echo "node-growth.sh: WINDOW must be a positive number of seconds, not '$window'" >&2
+  exit 2
+fi
 vg="${VG:-${CARGO_TARGET_DIR:-target}/release/vg}"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 for dir in "$@"; do
+  if [ ! -f "$dir/run.json" ]; then
+    echo "node-growth.sh: $dir has no run.json (not a \`vg explore --out\` folder)" >&2
+    exit 2
+  fi
+  t_d="$(python3 - "$dir/run.json" <<'PY'
+import json, sys
+try:
+    print(float(json.load(open(sys.argv[1]))["t_d_m"]))
+except (ValueError, KeyError, TypeError) as e:
+    print(f"node-growth.sh: {sys.argv[1]}: cannot read t_d_m ({e!r})", file=sys.stderr)
+    sys.exit(2)
+PY
+)" || exit 2
   "$vg" graph export "$dir" --format json --out "$work/graph.json"
-  python3 - "$window" "$dir" "$work/graph.json" <<'PY'
+  python3 - "$window" "$dir" "$work/graph.json" "$t_d" <<'PY'
 import json, math, statistics, sys
-window, folder, path = float(sys.argv[1]), sys.argv[2], sys.argv[3]
-t_d = json.load(open(f"{folder}/run.json"))["t_d_m"]
+window, folder, path, t_d = float(sys.argv[1]), sys.argv[2], sys.argv[3], float(sys.argv[4])
 nodes = sorted(json.load(open(path))["nodes"], key=lambda n: n["t_s"])
 if any("x_m" not in n for n in nodes):
-    sys.exit(f"{folder}: the nodes have no recorded poses")
+    print(f"node-growth.sh: {folder}: the nodes have no recorded poses", file=sys.stderr)
+    sys.exit(2)
 windows = {}
 for k, n in enumerate(nodes):
     near = min((math.hypot(n["x_m"] - m["x_m"], n["y_m"] - m["y_m"]) for m in nodes[:k]), default=None)

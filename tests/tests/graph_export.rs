@@ -128,12 +128,7 @@ fn node_growth_counts_each_node_once(dir: &std::path::Path, nodes: &[Value]) {
             })
             .count()
     };
-    let out = std::process::Command::new("bash")
-        .arg(vg_tests::workspace().join("scripts/node-growth.sh"))
-        .args(["100", dir.to_str().expect("utf-8")])
-        .env("VG", vg_tests::bin("vg"))
-        .output()
-        .expect("bash");
+    let out = node_growth(&["100", dir.to_str().expect("utf-8")]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -179,4 +174,48 @@ fn exporting_a_missing_or_damaged_graph_exits_2_with_one_line() {
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `scripts/node-growth.sh` given a wrong window, a folder that is no run's, a run.json
+/// without t_d or a damaged graph: one line and status 2.
+#[test]
+fn node_growth_refuses_bad_input_with_one_line() {
+    let dir = std::env::temp_dir().join(unique_prefix("growth-bad"));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let d = dir.to_str().expect("utf-8");
+    let cases: [(&[&str], Option<&str>); 5] = [
+        (&[], None),
+        (&["x", d], None),
+        (&["0", d], None),
+        (&["100", "/no/such/dir"], None),
+        (&["100", d], Some("{\"world\": \"w\"}")),
+    ];
+    for (args, run_json) in cases {
+        if let Some(text) = run_json {
+            std::fs::write(dir.join("run.json"), text).expect("write");
+            std::fs::write(dir.join("graph.bin"), b"not a graph").expect("write");
+        }
+        let out = node_growth(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(out.stdout.is_empty(), "{args:?}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+    }
+    // A run.json with t_d but a damaged graph: `vg graph export`'s own line.
+    std::fs::write(dir.join("run.json"), "{\"t_d_m\": 0.07}").expect("write");
+    let out = node_growth(&["100", d]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `scripts/node-growth.sh ARGS` with this build's `vg`.
+fn node_growth(args: &[&str]) -> std::process::Output {
+    std::process::Command::new("bash")
+        .arg(vg_tests::workspace().join("scripts/node-growth.sh"))
+        .args(args)
+        .env("VG", vg_tests::bin("vg"))
+        .output()
+        .expect("bash")
 }
