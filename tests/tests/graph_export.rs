@@ -177,23 +177,24 @@ fn exporting_a_missing_or_damaged_graph_exits_2_with_one_line() {
 }
 
 /// `scripts/node-growth.sh` given a wrong window, a folder that is no run's, a run.json
-/// without t_d or a damaged graph: one line and status 2.
+/// without t_d or a damaged graph (`vg graph export`'s own line): one line and status 2.
 #[test]
 fn node_growth_refuses_bad_input_with_one_line() {
     let dir = std::env::temp_dir().join(unique_prefix("growth-bad"));
     std::fs::create_dir_all(&dir).expect("dir");
+    std::fs::write(dir.join("graph.bin"), b"not a graph").expect("write");
     let d = dir.to_str().expect("utf-8");
-    let cases: [(&[&str], Option<&str>); 5] = [
+    let cases: [(&[&str], Option<&str>); 6] = [
         (&[], None),
         (&["x", d], None),
         (&["0", d], None),
         (&["100", "/no/such/dir"], None),
         (&["100", d], Some("{\"world\": \"w\"}")),
+        (&["100", d], Some("{\"t_d_m\": 0.07}")),
     ];
     for (args, run_json) in cases {
         if let Some(text) = run_json {
             std::fs::write(dir.join("run.json"), text).expect("write");
-            std::fs::write(dir.join("graph.bin"), b"not a graph").expect("write");
         }
         let out = node_growth(args);
         let err = String::from_utf8_lossy(&out.stderr);
@@ -201,12 +202,6 @@ fn node_growth_refuses_bad_input_with_one_line() {
         assert!(out.stdout.is_empty(), "{args:?}");
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
     }
-    // A run.json with t_d but a damaged graph: `vg graph export`'s own line.
-    std::fs::write(dir.join("run.json"), "{\"t_d_m\": 0.07}").expect("write");
-    let out = node_growth(&["100", d]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

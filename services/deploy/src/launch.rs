@@ -992,11 +992,10 @@ mod tests {
     /// two cannot drift apart.
     #[test]
     fn the_pinned_launch_file_is_sim_toml_pinned() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
         let read = |name: &str| {
-            let path = root.join(name);
-            let text = std::fs::read_to_string(&path).expect("a shipped launch file");
-            LaunchFile::parse(&text, &path).expect("it parses")
+            let path = Path::new(name);
+            let text = vg_interfaces::bundled::shipped(path).expect("a shipped launch file");
+            LaunchFile::parse(text, path).expect("it parses")
         };
         let sim = read("launch/sim.toml");
         let mut pinned = read("launch/sim-pinned.toml");
