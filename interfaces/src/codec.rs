@@ -44,14 +44,17 @@ pub enum CodecError {
     },
     /// The file is of a format version this build does not read.
     #[error(
-        "{what} format version {found} is not supported (this build reads version {supported})"
+        "{what} format version {found} is not supported (this build reads {})",
+        versions(*oldest, *supported)
     )]
     UnsupportedVersion {
         /// The expected kind.
         what: &'static str,
         /// Version in the file.
         found: u32,
-        /// Version this build reads.
+        /// The oldest version this build reads.
+        oldest: u32,
+        /// The newest version this build reads.
         supported: u32,
     },
     /// The data ends before the length it announces.
@@ -71,6 +74,15 @@ pub enum CodecError {
     /// The value could not be encoded.
     #[error("cannot encode: {0}")]
     Encode(String),
+}
+
+/// "version 2", or "versions 1 to 2" where a build still reads older layouts.
+fn versions(oldest: u32, newest: u32) -> String {
+    if oldest == newest {
+        format!("version {newest}")
+    } else {
+        format!("versions {oldest} to {newest}")
+    }
 }
 
 fn config() -> impl bincode::config::Config {
@@ -131,6 +143,7 @@ pub fn check_stream_header(kind: &FileKind, bytes: &[u8]) -> Result<usize, Codec
         return Err(CodecError::UnsupportedVersion {
             what: kind.what,
             found,
+            oldest: kind.version,
             supported: kind.version,
         });
     }
@@ -173,6 +186,17 @@ pub fn encode_file<T: Serialize>(kind: &FileKind, value: &T) -> Result<Vec<u8>, 
 
 /// Checks a file's header against `kind` and returns its payload bytes.
 pub fn file_payload<'a>(kind: &FileKind, bytes: &'a [u8]) -> Result<&'a [u8], CodecError> {
+    Ok(file_payload_since(kind, kind.version, bytes)?.1)
+}
+
+/// Checks a file's header against `kind`, accepting any format version from `oldest`
+/// to `kind.version`, and returns the file's version and its payload bytes (for a
+/// reader that still decodes older layouts).
+pub fn file_payload_since<'a>(
+    kind: &FileKind,
+    oldest: u32,
+    bytes: &'a [u8],
+) -> Result<(u32, &'a [u8]), CodecError> {
     if bytes.len() < 8 || bytes[..8] != kind.magic {
         return Err(CodecError::WrongMagic { what: kind.what });
     }
@@ -183,10 +207,11 @@ pub fn file_payload<'a>(kind: &FileKind, bytes: &'a [u8]) -> Result<&'a [u8], Co
         });
     }
     let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-    if version != kind.version {
+    if !(oldest..=kind.version).contains(&version) {
         return Err(CodecError::UnsupportedVersion {
             what: kind.what,
             found: version,
+            oldest,
             supported: kind.version,
         });
     }
@@ -212,7 +237,7 @@ pub fn file_payload<'a>(kind: &FileKind, bytes: &'a [u8]) -> Result<&'a [u8], Co
             available - len
         )));
     }
-    Ok(payload)
+    Ok((version, payload))
 }
 
 /// Decodes a whole file of `kind`.
@@ -595,6 +620,23 @@ mod tests {
                 ..
             })
         ));
+        // A reader that still knows version 3 takes it, and says which versions it reads
+        // when a file is older still.
+        let (version, payload) = file_payload_since(&newer, 3, &bytes).expect("version 3 reads");
+        assert_eq!(version, 3);
+        let back: Thing = decode_value(payload).expect("payload");
+        assert_eq!(back, thing());
+        let refused = file_payload_since(&newer, 4, &bytes).map(|_| ());
+        assert_eq!(
+            refused.map_err(|e| e.to_string()),
+            Err("test format version 3 is not supported (this build reads version 4)".into())
+        );
+        let newest = FileKind { version: 2, ..KIND };
+        let refused = file_payload_since(&newest, 1, &bytes).map(|_| ());
+        assert_eq!(
+            refused.map_err(|e| e.to_string()),
+            Err("test format version 3 is not supported (this build reads versions 1 to 2)".into())
+        );
         for cut in [0, 5, 10, FILE_HEADER_LEN, bytes.len() - 1] {
             assert!(
                 decode_file::<Thing>(&KIND, &bytes[..cut]).is_err(),
