@@ -48,9 +48,34 @@ fn an_explored_graph_exports_to_json_dot_and_graphml() {
         explored["nonlinks"].as_u64().expect("nonlinks")
     );
     for n in nodes {
-        for key in ["id", "component", "t_s", "x_m", "y_m", "heading_deg"] {
+        for key in [
+            "id",
+            "component",
+            "t_s",
+            "x_m",
+            "y_m",
+            "heading_deg",
+            "rule",
+        ] {
             assert!(n.get(key).is_some(), "{key} missing: {n}");
         }
+    }
+    // Every node is the learner's, so each names its rule, and the JSON of `vg explore`
+    // counts them as the export does (the last third: after 200 of the 300 s).
+    for rule in ["all_far", "learned_far", "reanchor"] {
+        let taken = |late: bool| {
+            nodes
+                .iter()
+                .filter(|n| n["rule"] == rule && (!late || n["t_s"].as_f64() > Some(200.0)))
+                .count() as u64
+        };
+        let snapshots = &explored["snapshots"];
+        assert_eq!(Some(taken(false)), snapshots[rule].as_u64(), "{rule}");
+        assert_eq!(
+            Some(taken(true)),
+            snapshots["last_third"][rule].as_u64(),
+            "{rule}"
+        );
     }
     // The outside check: networkx reads what we wrote.
     let file = dir.join("graph.json");
@@ -135,7 +160,8 @@ fn node_growth_counts_each_node_once(dir: &std::path::Path, nodes: &[Value]) {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // "DIR: 0-100 s: N nodes; nearest earlier node: median M cm, within t_d A, within t_d / 2 B"
+    // "DIR: 0-100 s: N nodes; nearest earlier node: median M cm, within t_d A, within t_d / 2 B;
+    //  taken by all_far C, learned_far D, reanchor E"
     let field = |line: &str, key: &str| -> usize {
         let rest = &line[line.find(key).unwrap_or_else(|| panic!("{key} in {line}")) + key.len()..];
         let digits: String = rest
@@ -156,6 +182,10 @@ fn node_growth_counts_each_node_once(dir: &std::path::Path, nodes: &[Value]) {
     assert_eq!(sum(" s: "), nodes.len(), "{text}");
     assert_eq!(sum("within t_d "), within(t_d), "{text}");
     assert_eq!(sum("within t_d / 2 "), within(t_d / 2.0), "{text}");
+    let taken = |rule: &str| nodes.iter().filter(|n| n["rule"] == rule).count();
+    for rule in ["all_far", "learned_far", "reanchor"] {
+        assert_eq!(sum(&format!("{rule} ")), taken(rule), "{rule}: {text}");
+    }
 }
 
 #[test]

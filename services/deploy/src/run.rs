@@ -30,7 +30,7 @@ use vg_sim::{Pose, World};
 use crate::latency::{Latency, LatencyLog};
 use crate::launch::{Clock, Launch, LogSink, ProcessStatus, Supervisor, Values};
 use crate::prefix::{OutLock, PrefixLock};
-use vg_eval::harness::{Growth, LOOP_T_D, RING, off_by};
+use vg_eval::harness::{Growth, LOOP_T_D, RING, Snapshots, off_by};
 use vg_eval::link_test::{self, LinkTest, TryOutcome};
 use vg_eval::navigation::{NavigationResult, Outcome, trial_pairs};
 use vg_eval::run_info::RunInfo;
@@ -287,6 +287,9 @@ pub struct RunSummary {
     pub exploration_frames: u64,
     /// The longest stretch of exploration with no node and no link added, s.
     pub longest_stall_s: f64,
+    /// The nodes by the rule that took their snapshot, over the whole exploration and
+    /// in its last third.
+    pub snapshots: Snapshots,
     /// Nodes and links over time.
     pub growth: Vec<Growth>,
     /// The classifier threshold.
@@ -889,6 +892,7 @@ pub fn run(opts: &RunOptions, progress: &dyn Progress) -> Result<Finished> {
             duration_s: d.duration_s,
             exploration_frames: frames,
             longest_stall_s: link_test::longest_stall_s(&growth, d.duration_s),
+            snapshots: Snapshots::of(&graph, d.duration_s),
             growth,
             close_threshold: info.close_threshold,
             t_d_m: values.t_d_m,
@@ -999,6 +1003,19 @@ pub fn table(s: &RunSummary) -> String {
             s.nonlinks,
             s.components,
             if s.components == 1 { "" } else { "s" }
+        ),
+    );
+    let (all, late) = (&s.snapshots.all, &s.snapshots.last_third);
+    row(
+        "snapshots",
+        format!(
+            "{} all far, {} learned far, {} re-anchoring; in the last third {} / {} / {}",
+            all.all_far,
+            all.learned_far,
+            all.reanchor,
+            late.all_far,
+            late.learned_far,
+            late.reanchor
         ),
     );
     row(

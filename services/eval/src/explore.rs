@@ -12,7 +12,7 @@ use vg_graph::{Strategy, ViewGraph};
 use vg_interfaces::messages::TrialState;
 use vg_sim::World;
 
-use crate::harness::{Growth, RING, Robot, off_by, run_trial, step_frame};
+use crate::harness::{Growth, RING, Robot, Snapshots, off_by, run_trial, step_frame};
 use crate::link_test::{self, LinkTest, LinkTry, TryOutcome};
 use vg_node::process::invalid;
 
@@ -70,6 +70,9 @@ pub struct ExploreResult {
     pub link_test: LinkTest,
     /// The longest stretch of exploration with no node and no link added, s.
     pub longest_stall_s: f64,
+    /// The nodes by the rule that took their snapshot, over the whole exploration and
+    /// in its last third.
+    pub snapshots: Snapshots,
     /// Nodes and links over time.
     pub growth: Vec<Growth>,
     /// The classifier threshold used.
@@ -245,6 +248,7 @@ pub fn explore(
         duration_s: config.duration_s,
         link_test,
         longest_stall_s: link_test::longest_stall_s(&growth, config.duration_s),
+        snapshots: Snapshots::of(&graph, config.duration_s),
         growth,
         close_threshold: close,
         t_d_m,

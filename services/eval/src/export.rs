@@ -1,14 +1,15 @@
 //! `vg graph export DIR --format json|dot|graphml [--out F]`: a learnt graph's nodes,
 //! links and non-links in formats other tools read. JSON is networkx's node-link form
 //! (`networkx.node_link_graph(data, edges="links")`), DOT is Graphviz's, GraphML carries
-//! the same flat attributes. Pose attributes are absent where a node has none recorded.
+//! the same flat attributes. Pose attributes are absent where a node has none recorded,
+//! `rule` where the graph does not say which rule took the snapshot.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::Result;
 use serde::Serialize;
-use vg_graph::{EdgeKind, ViewGraph};
+use vg_graph::{EdgeKind, SnapshotRule, ViewGraph};
 
 use crate::harness::RING;
 use vg_node::process::input;
@@ -42,6 +43,9 @@ pub struct NodeOut {
     /// Recorded heading, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub heading_deg: Option<f64>,
+    /// The rule that took the snapshot: `all_far`, `learned_far` or `reanchor`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rule: Option<&'static str>,
 }
 
 /// One edge as exported.
@@ -82,6 +86,7 @@ pub fn node_link(graph: &ViewGraph) -> NodeLink {
             x_m: n.pose.map(|p| p[0]),
             y_m: n.pose.map(|p| p[1]),
             heading_deg: n.pose.map(|p| p[2].to_degrees()),
+            rule: graph.rule(n.id).map(SnapshotRule::name),
         })
         .collect();
     let links = graph
@@ -120,6 +125,9 @@ pub fn render(graph: &ViewGraph, format: Format) -> Result<String> {
             if let Some(v) = v {
                 a.push((k, v.to_string()));
             }
+        }
+        if let Some(rule) = n.rule {
+            a.push(("rule", rule.to_owned()));
         }
         a
     };
@@ -160,6 +168,7 @@ pub fn render(graph: &ViewGraph, format: Format) -> Result<String> {
                 ("x_m", "double"),
                 ("y_m", "double"),
                 ("heading_deg", "double"),
+                ("rule", "string"),
             ] {
                 writeln!(
                     s,
@@ -217,6 +226,8 @@ mod tests {
             .expect("node");
         g.add_edge(0, 1, EdgeKind::Link).expect("edge");
         g.add_edge(1, 2, EdgeKind::NonLink).expect("edge");
+        g.set_rule(0, SnapshotRule::AllFar).expect("rule");
+        g.set_rule(2, SnapshotRule::Reanchor).expect("rule");
         g
     }
 
@@ -233,6 +244,9 @@ mod tests {
         assert!(nodes[1].get("x_m").is_none(), "no pose recorded: no x_m");
         assert_eq!(nodes[2]["heading_deg"], 90.0);
         assert_eq!(nodes[2]["component"], 2, "a non-link joins nothing");
+        assert_eq!(nodes[0]["rule"], "all_far");
+        assert!(nodes[1].get("rule").is_none(), "no rule recorded: no rule");
+        assert_eq!(nodes[2]["rule"], "reanchor");
         let links = v["links"].as_array().expect("links");
         assert_eq!(links[0]["kind"], "link");
         assert_eq!(links[1]["kind"], "nonlink");
@@ -247,5 +261,8 @@ mod tests {
         let xml = render(&graph(), Format::Graphml).expect("graphml");
         assert_eq!(xml.matches("<node ").count(), 3);
         assert_eq!(xml.matches("<edge ").count(), 2);
+        assert_eq!(xml.matches("<data key=\"rule\">").count(), 2);
+        assert!(xml.contains("<data key=\"rule\">reanchor</data>"));
+        assert!(dot.contains("rule=\"all_far\""));
     }
 }

@@ -6,9 +6,9 @@
 use anyhow::Result;
 use serde::Serialize;
 use vg_driver_sim::SimDriver;
-use vg_graph::GoalOut;
 use vg_graph::learner::VectorIn;
 use vg_graph::machine::{Frame, Machine, Reply, Report, Trial, TrialRequest};
+use vg_graph::{GoalOut, SnapshotRule, ViewGraph};
 use vg_interfaces::Header;
 use vg_interfaces::camera::MirrorCalibration;
 use vg_interfaces::messages::SensorReading;
@@ -40,6 +40,58 @@ pub struct Growth {
     pub nodes: usize,
     /// Links then.
     pub links: usize,
+}
+
+/// Nodes by the rule that took their snapshot (`vg_graph::SnapshotRule`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct RuleCounts {
+    /// The paper's rule, decided by the threshold: no node's view within it.
+    pub all_far: usize,
+    /// The paper's rule, decided by the learned classifier: every node within the
+    /// threshold found far by it.
+    pub learned_far: usize,
+    /// Re-anchoring (an addition to the paper): the last node out of view, none linked
+    /// to it in view.
+    pub reanchor: usize,
+}
+
+impl RuleCounts {
+    fn add(&mut self, rule: SnapshotRule) {
+        match rule {
+            SnapshotRule::AllFar => self.all_far += 1,
+            SnapshotRule::LearnedFar => self.learned_far += 1,
+            SnapshotRule::Reanchor => self.reanchor += 1,
+        }
+    }
+}
+
+/// Why the snapshots were taken: over the whole exploration, and in its last third (the
+/// paper's Fig. 6 asks that few nodes come then).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Snapshots {
+    /// Over the whole exploration.
+    #[serde(flatten)]
+    pub all: RuleCounts,
+    /// Those taken after two thirds of `duration_s`.
+    pub last_third: RuleCounts,
+}
+
+impl Snapshots {
+    /// Counts `graph`'s nodes by their rule (nodes with none are left out), those taken
+    /// after 2/3 of `duration_s` also apart.
+    pub fn of(graph: &ViewGraph, duration_s: f64) -> Snapshots {
+        let mut s = Snapshots::default();
+        for n in graph.nodes() {
+            let Some(rule) = graph.rule(n.id) else {
+                continue;
+            };
+            s.all.add(rule);
+            if n.t_s > duration_s * 2.0 / 3.0 {
+                s.last_third.add(rule);
+            }
+        }
+        s
+    }
 }
 
 /// The robot and its vision pipeline, stepped in lockstep.

@@ -6,7 +6,7 @@
 //! one appended as a record to a journal beside the file, so that a process restarted
 //! after a crash resumes with every node and link it had committed.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -21,9 +21,36 @@ use vg_vision::view::{ViewError, ViewIndex};
 /// The graph file's kind: magic and format version.
 pub const GRAPH_FILE: FileKind = FileKind {
     magic: *b"VGGRAPH\0",
-    version: 1,
+    version: 2,
     what: "graph",
 };
+
+/// The oldest `graph.bin` version this build reads (version 1 has no snapshot rules).
+const GRAPH_FILE_OLDEST: u32 = 1;
+
+/// Which of the learner's rules took a snapshot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum SnapshotRule {
+    /// The paper's rule, decided by the threshold: no node's view within it.
+    AllFar,
+    /// The paper's rule, decided by the learned classifier: every node within the
+    /// threshold found far by it.
+    LearnedFar,
+    /// Re-anchoring (an addition to the paper): the last node out of view and no node
+    /// linked to it in view.
+    Reanchor,
+}
+
+impl SnapshotRule {
+    /// The rule's name in files and reports: `all_far`, `learned_far`, `reanchor`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SnapshotRule::AllFar => "all_far",
+            SnapshotRule::LearnedFar => "learned_far",
+            SnapshotRule::Reanchor => "reanchor",
+        }
+    }
+}
 
 /// A node: a snapshot.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,11 +84,24 @@ pub enum Change {
     Edge(u64, u64, EdgeKind),
     /// A node's true pose was recorded (evaluation in simulation only).
     Pose(u64, [f64; 3]),
+    /// The rule that took node `id`'s snapshot (last, so that journals written before
+    /// it still read).
+    Rule(u64, SnapshotRule),
 }
 
-/// The file form of a graph.
+/// The file form of a graph (version 2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct GraphFile {
+    ring_len: u32,
+    nodes: Vec<Node>,
+    edges: Vec<(u64, u64, EdgeKind)>,
+    /// The rule that took each snapshot, by node id, where known.
+    rules: Vec<(u64, SnapshotRule)>,
+}
+
+/// Version 1 of the file form: no snapshot rules.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct GraphFileV1 {
     ring_len: u32,
     nodes: Vec<Node>,
     edges: Vec<(u64, u64, EdgeKind)>,
@@ -109,6 +149,7 @@ pub struct ViewGraph {
     graph: UnGraph<Node, EdgeKind>,
     index: ViewIndex,
     edges: BTreeSet<(u64, u64, EdgeKind)>,
+    rules: BTreeMap<u64, SnapshotRule>,
     journal: Option<PathBuf>,
 }
 
@@ -153,6 +194,12 @@ impl ViewGraph {
     /// All nodes in id order.
     pub fn nodes(&self) -> impl Iterator<Item = &Node> {
         self.graph.node_weights()
+    }
+
+    /// The rule that took node `id`'s snapshot, where it is known (nodes the learner did
+    /// not add, and graphs saved before rules were recorded, have none).
+    pub fn rule(&self, id: u64) -> Option<SnapshotRule> {
+        self.rules.get(&id).copied()
     }
 
     /// All edges, (smaller id, larger id, kind), in canonical order.
@@ -268,6 +315,16 @@ impl ViewGraph {
         Ok(id)
     }
 
+    /// Records the rule that took node `id`'s snapshot.
+    pub fn set_rule(&mut self, id: u64, rule: SnapshotRule) -> Result<(), GraphError> {
+        if self.node(id).is_none() {
+            return Err(GraphError::NoNode(id));
+        }
+        self.journal(&Change::Rule(id, rule))?;
+        self.rules.insert(id, rule);
+        Ok(())
+    }
+
     /// Records node `id`'s true pose (x m, y m, heading rad), for evaluation only.
     pub fn set_pose(&mut self, id: u64, pose: [f64; 3]) -> Result<(), GraphError> {
         if self.node(id).is_none() {
@@ -283,6 +340,14 @@ impl ViewGraph {
             .node_weight_mut(NodeIndex::new(id as usize))
             .ok_or(GraphError::NoNode(id))?;
         node.pose = Some(pose);
+        Ok(())
+    }
+
+    fn insert_rule(&mut self, id: u64, rule: SnapshotRule) -> Result<(), GraphError> {
+        if self.node(id).is_none() {
+            return Err(GraphError::NoNode(id));
+        }
+        self.rules.insert(id, rule);
         Ok(())
     }
 
@@ -414,6 +479,7 @@ impl ViewGraph {
             ring_len: self.ring_len as u32,
             nodes: self.graph.node_weights().cloned().collect(),
             edges: self.edges.iter().copied().collect(),
+            rules: self.rules.iter().map(|(&id, &r)| (id, r)).collect(),
         }
     }
 
@@ -437,11 +503,23 @@ impl ViewGraph {
     /// Decodes the bytes of a `graph.bin` (read from `path`, named in errors), checking
     /// that its rings have `ring_len` samples and its edges join nodes it holds.
     pub fn from_bytes(bytes: &[u8], path: &Path, ring_len: usize) -> Result<ViewGraph, GraphError> {
-        let file: GraphFile =
-            codec::decode_file(&GRAPH_FILE, bytes).map_err(|e| GraphError::File {
-                path: path.to_path_buf(),
-                source: e,
-            })?;
+        let err = |e| GraphError::File {
+            path: path.to_path_buf(),
+            source: e,
+        };
+        let (version, payload) =
+            codec::file_payload_since(&GRAPH_FILE, GRAPH_FILE_OLDEST, bytes).map_err(err)?;
+        let file: GraphFile = if version == 1 {
+            let v1: GraphFileV1 = codec::decode_value(payload).map_err(err)?;
+            GraphFile {
+                ring_len: v1.ring_len,
+                nodes: v1.nodes,
+                edges: v1.edges,
+                rules: Vec::new(),
+            }
+        } else {
+            codec::decode_value(payload).map_err(err)?
+        };
         if file.ring_len as usize != ring_len {
             return Err(GraphError::RingSize {
                 path: path.to_path_buf(),
@@ -462,6 +540,9 @@ impl ViewGraph {
         }
         for (a, b, k) in file.edges {
             g.insert_edge(a, b, k)?;
+        }
+        for (id, rule) in file.rules {
+            g.insert_rule(id, rule)?;
         }
         Ok(g)
     }
@@ -543,6 +624,7 @@ impl ViewGraph {
                         }
                         Change::Edge(a, b, k) => self.insert_edge(a, b, k)?,
                         Change::Pose(id, pose) => self.insert_pose(id, pose)?,
+                        Change::Rule(id, rule) => self.insert_rule(id, rule)?,
                     }
                 }
                 Err(CodecError::Truncated { .. }) => break,
@@ -592,6 +674,7 @@ mod tests {
         g.add_edge(1, 2, EdgeKind::Link).expect("edge");
         g.add_edge(3, 4, EdgeKind::Link).expect("edge");
         g.add_edge(2, 3, EdgeKind::NonLink).expect("edge");
+        g.set_rule(1, SnapshotRule::LearnedFar).expect("rule");
         g
     }
 
@@ -648,6 +731,8 @@ mod tests {
             back.to_bytes().expect("bytes"),
             g.to_bytes().expect("bytes")
         );
+        assert_eq!(back.rule(1), Some(SnapshotRule::LearnedFar));
+        assert_eq!(back.rule(0), None);
         assert!(matches!(
             ViewGraph::load(&p, 36),
             Err(GraphError::RingSize { found: 72, .. })
@@ -716,5 +801,65 @@ mod tests {
         let back = ViewGraph::resume(&file, &journal, 72).expect("resume");
         assert_eq!(back.node(0).and_then(|n| n.pose), None);
         assert_eq!(back.node(1).and_then(|n| n.pose), Some([0.5, 0.25, 1.0]));
+    }
+
+    #[test]
+    fn a_snapshots_rule_is_journaled_and_resumed() {
+        let dir = tempfile::tempdir().expect("dir");
+        let (file, journal) = (
+            dir.path().join("graph.bin"),
+            dir.path().join("graph.journal"),
+        );
+        let mut g = ViewGraph::resume(&file, &journal, 72).expect("fresh");
+        g.add_node(&ring(1), 0.0, None).expect("node");
+        g.set_rule(0, SnapshotRule::AllFar).expect("rule");
+        g.checkpoint(&file).expect("checkpoint");
+        g.add_node(&ring(2), 1.0, None).expect("node");
+        g.set_rule(1, SnapshotRule::Reanchor).expect("rule");
+        assert!(matches!(
+            g.set_rule(9, SnapshotRule::AllFar),
+            Err(GraphError::NoNode(9))
+        ));
+        let back = ViewGraph::resume(&file, &journal, 72).expect("resume");
+        assert_eq!(back.rule(0), Some(SnapshotRule::AllFar), "from graph.bin");
+        assert_eq!(
+            back.rule(1),
+            Some(SnapshotRule::Reanchor),
+            "from the journal"
+        );
+    }
+
+    #[test]
+    fn a_version_1_graph_still_loads_without_rules_and_a_newer_one_is_refused() {
+        let g = sample();
+        let v1 = GraphFileV1 {
+            ring_len: 72,
+            nodes: g.nodes().cloned().collect(),
+            edges: g.edges().copied().collect(),
+        };
+        let old = FileKind {
+            version: 1,
+            ..GRAPH_FILE
+        };
+        let bytes = codec::encode_file(&old, &v1).expect("v1 bytes");
+        let back = ViewGraph::from_bytes(&bytes, Path::new("old.bin"), 72).expect("v1 loads");
+        assert_eq!(back.node_count(), 5);
+        assert!(back.edges().eq(g.edges()));
+        assert!(back.nodes().eq(g.nodes()));
+        assert_eq!(back.rule(1), None, "version 1 records no rules");
+        let newer = FileKind {
+            version: GRAPH_FILE.version + 1,
+            ..GRAPH_FILE
+        };
+        let bytes = codec::encode_file(&newer, &g.file()).expect("newer bytes");
+        let err = ViewGraph::from_bytes(&bytes, Path::new("new.bin"), 72)
+            .err()
+            .map(|e| e.to_string());
+        assert!(
+            err.as_deref().is_some_and(|e| e.contains(
+                "graph format version 3 is not supported (this build reads versions 1 to 2)"
+            )),
+            "{err:?}"
+        );
     }
 }

@@ -31,7 +31,7 @@ use vg_vision::view::aligned_distance;
 
 use crate::calibration::Calibration;
 
-use crate::graph::{EdgeKind, GraphError, ViewGraph};
+use crate::graph::{EdgeKind, GraphError, SnapshotRule, ViewGraph};
 use crate::strategy::Strategy;
 
 /// How the learner is tuned.
@@ -584,8 +584,9 @@ impl Learner {
         }
         // The classifier: within the threshold (the pruned search), and, with a learned
         // classifier, confirmed by it.
-        let (mut close, mut indistinct) = (Vec::new(), false);
+        let (mut close, mut indistinct, mut within) = (Vec::new(), false, false);
         for m in self.graph.index().within(input.ring, self.config.close)? {
+            within = true;
             indistinct |= m.distance < self.config.arrive;
             if self.confirmed(m.index as u64, input.ring, input.t_s)? {
                 close.push(m);
@@ -599,7 +600,12 @@ impl Learner {
             if indistinct {
                 return self.kinesis(change_rate, dt);
             }
-            return self.snapshot(input, out);
+            let rule = if within {
+                SnapshotRule::LearnedFar
+            } else {
+                SnapshotRule::AllFar
+            };
+            return self.snapshot(input, rule, out);
         }
         let Some(last) = self.walk.last else {
             // Lost: home to the nearest node found close (that has not failed since)
@@ -629,7 +635,7 @@ impl Learner {
             self.walk.ahead_checked.clear();
             now
         } else {
-            return self.snapshot(input, out);
+            return self.snapshot(input, SnapshotRule::Reanchor, out);
         };
         // Link verification: the nearest node the classifier finds close whose link to
         // the last node is not yet known (nor known to fail).
@@ -694,10 +700,16 @@ impl Learner {
         Ok(close)
     }
 
-    /// Takes a snapshot here, linked to the last node (route learning) or starting a new
-    /// component, and leaves it.
-    fn snapshot(&mut self, input: &Input<'_>, out: &mut Output) -> Result<Mode, GraphError> {
+    /// Takes a snapshot here by `rule`, linked to the last node (route learning) or
+    /// starting a new component, and leaves it.
+    fn snapshot(
+        &mut self,
+        input: &Input<'_>,
+        rule: SnapshotRule,
+        out: &mut Output,
+    ) -> Result<Mode, GraphError> {
         let id = self.graph.add_node(input.ring, input.t_s, None)?;
+        self.graph.set_rule(id, rule)?;
         out.events.push(Event::NodeAdded(id));
         match self.walk.last {
             Some(last) => {
@@ -1284,6 +1296,11 @@ mod tests {
         let beyond = near(&a, 0.7 * f64::from(CLOSE));
         let events = run.step(&beyond).events;
         assert_eq!(events.first(), Some(&Event::NodeAdded(1)), "{events:?}");
+        assert_eq!(
+            run.learner.graph().rule(1),
+            Some(SnapshotRule::LearnedFar),
+            "a node within the threshold, found far by the learned classifier"
+        );
     }
 
     #[test]
@@ -1306,6 +1323,12 @@ mod tests {
             run.step(&b).events,
             vec![Event::NodeAdded(1), Event::LinkAdded(0, 1)]
         );
+        let g = run.learner.graph();
+        assert_eq!(
+            (g.rule(0), g.rule(1)),
+            (Some(SnapshotRule::AllFar), Some(SnapshotRule::AllFar)),
+            "the threshold found every node far"
+        );
     }
 
     #[test]
@@ -1322,6 +1345,11 @@ mod tests {
         assert_eq!(
             out.events,
             vec![Event::NodeAdded(3), Event::LinkAdded(2, 3)]
+        );
+        assert_eq!(
+            run.learner.graph().rule(3),
+            Some(SnapshotRule::Reanchor),
+            "node 0 was in view: the paper's rule did not take it"
         );
     }
 

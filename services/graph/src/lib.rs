@@ -29,7 +29,7 @@ pub mod calibration;
 pub mod drive;
 pub mod graph;
 
-pub use graph::{EdgeKind, GraphError, Node, ViewGraph};
+pub use graph::{EdgeKind, GraphError, Node, SnapshotRule, ViewGraph};
 pub mod learner;
 pub mod machine;
 pub mod place;

@@ -18,7 +18,7 @@
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
-use vg_graph::{EdgeKind, ViewGraph};
+use vg_graph::{EdgeKind, SnapshotRule, ViewGraph};
 
 /// The ring length of the graphs decoded (the deployment's).
 pub const RING: usize = 72;
@@ -234,7 +234,7 @@ fn ring(k: u32) -> Vec<f32> {
 }
 
 /// The graph the journal target applies journals to, and a `graph.bin` seed: six
-/// nodes, four links, a non-link, poses on some.
+/// nodes, four links, a non-link, poses and snapshot rules on some.
 pub fn seed_graph() -> ViewGraph {
     let mut g = ViewGraph::new(RING);
     for k in 0..6u32 {
@@ -250,6 +250,13 @@ pub fn seed_graph() -> ViewGraph {
         (3, 4, EdgeKind::NonLink),
     ] {
         g.add_edge(a, b, kind).expect("a seed edge");
+    }
+    for (id, rule) in [
+        (0, SnapshotRule::AllFar),
+        (2, SnapshotRule::LearnedFar),
+        (5, SnapshotRule::Reanchor),
+    ] {
+        g.set_rule(id, rule).expect("a seed rule");
     }
     g
 }
@@ -316,6 +323,8 @@ pub fn seeds(target: Target) -> Vec<Vec<u8>> {
             g.add_edge(5, 6, EdgeKind::Link).expect("a journaled link");
             g.add_edge(0, 6, EdgeKind::NonLink)
                 .expect("a journaled non-link");
+            g.set_rule(6, SnapshotRule::Reanchor)
+                .expect("a journaled rule");
             vec![f.bytes()]
         }
         Target::Recording => {
