@@ -678,6 +678,13 @@ mod tests {
         g
     }
 
+    /// A fresh journaled graph in `dir`: its file, its journal and the graph.
+    fn fresh(dir: &Path) -> (PathBuf, PathBuf, ViewGraph) {
+        let (file, journal) = (dir.join("graph.bin"), dir.join("graph.journal"));
+        let g = ViewGraph::resume(&file, &journal, 72).expect("fresh");
+        (file, journal, g)
+    }
+
     #[test]
     fn a_costed_path_goes_round_a_dear_link_while_round_is_cheaper() {
         let mut g = sample();
@@ -749,11 +756,7 @@ mod tests {
     #[test]
     fn a_restart_resumes_from_the_journal_even_cut_short() {
         let dir = tempfile::tempdir().expect("dir");
-        let (file, journal) = (
-            dir.path().join("graph.bin"),
-            dir.path().join("graph.journal"),
-        );
-        let mut g = ViewGraph::resume(&file, &journal, 72).expect("fresh");
+        let (file, journal, mut g) = fresh(dir.path());
         for k in 0..3 {
             g.add_node(&ring(k), 0.0, None).expect("node");
         }
@@ -786,11 +789,7 @@ mod tests {
     #[test]
     fn a_recorded_pose_is_journaled_and_resumed() {
         let dir = tempfile::tempdir().expect("dir");
-        let (file, journal) = (
-            dir.path().join("graph.bin"),
-            dir.path().join("graph.journal"),
-        );
-        let mut g = ViewGraph::resume(&file, &journal, 72).expect("fresh");
+        let (file, journal, mut g) = fresh(dir.path());
         g.add_node(&ring(1), 0.0, None).expect("node");
         g.add_node(&ring(2), 1.0, None).expect("node");
         g.set_pose(1, [0.5, 0.25, 1.0]).expect("pose");
@@ -806,11 +805,7 @@ mod tests {
     #[test]
     fn a_snapshots_rule_is_journaled_and_resumed() {
         let dir = tempfile::tempdir().expect("dir");
-        let (file, journal) = (
-            dir.path().join("graph.bin"),
-            dir.path().join("graph.journal"),
-        );
-        let mut g = ViewGraph::resume(&file, &journal, 72).expect("fresh");
+        let (file, journal, mut g) = fresh(dir.path());
         g.add_node(&ring(1), 0.0, None).expect("node");
         g.set_rule(0, SnapshotRule::AllFar).expect("rule");
         g.checkpoint(&file).expect("checkpoint");
