@@ -111,8 +111,9 @@ fn four_processes_learn_the_graph_the_harness_learns() {
 }
 
 /// The links trials gave up are kept beside the graph (`given-up.json`): a graph process
-/// started on the folder takes them up, and refuses a damaged file with one line and
-/// exit 2, before it joins the bus, leaving the file as it was.
+/// started on the folder takes them up, and refuses a damaged file, or one naming links
+/// the graph beside it does not have, with one line and exit 2, before it joins the bus,
+/// leaving the file as it was.
 #[test]
 fn the_links_given_up_are_taken_up_from_the_folder_and_a_damaged_file_is_refused() {
     let prefix = unique_prefix("given-up");
@@ -127,23 +128,40 @@ fn the_links_given_up_are_taken_up_from_the_folder_and_a_damaged_file_is_refused
         "--close",
         "0.1",
     ];
-    let damaged = r#"{"given_up":[{"a":4,"b":4,"times":1}]}"#;
-    std::fs::write(&file, damaged).expect("write");
-    let (status, _, stderr) = Proc::start("vg-graph", &args).wait_output(Duration::from_secs(30));
-    assert_eq!(status.code(), Some(2), "{stderr}");
-    let lines: Vec<&str> = stderr.lines().collect();
-    assert_eq!(lines.len(), 1, "{stderr}");
-    assert!(
-        lines[0].contains("given-up.json") && lines[0].contains("to itself"),
-        "{stderr}"
-    );
-    assert_eq!(std::fs::read_to_string(&file).expect("kept"), damaged);
+    let kept = r#"{"given_up":[{"a":1,"b":4,"times":2},{"a":2,"b":3,"times":1}]}"#;
+    // Damaged, and whole but another graph's (this folder has no graph yet).
+    for (damaged, why) in [
+        (r#"{"given_up":[{"a":4,"b":4,"times":1}]}"#, "to itself"),
+        (
+            kept,
+            "link 1–4 is not a link of the graph beside it (0 nodes, 0 links)",
+        ),
+    ] {
+        std::fs::write(&file, damaged).expect("write");
+        let (status, _, stderr) =
+            Proc::start("vg-graph", &args).wait_output(Duration::from_secs(30));
+        assert_eq!(status.code(), Some(2), "{stderr}");
+        let lines: Vec<&str> = stderr.lines().collect();
+        assert_eq!(lines.len(), 1, "{stderr}");
+        assert!(
+            lines[0].contains("given-up.json") && lines[0].contains(why),
+            "{stderr}"
+        );
+        assert_eq!(std::fs::read_to_string(&file).expect("kept"), damaged);
+    }
 
-    std::fs::write(
-        &file,
-        r#"{"given_up":[{"a":1,"b":4,"times":2},{"a":2,"b":3,"times":1}]}"#,
-    )
-    .expect("write");
+    // The graph they were given up on: links 1–4 and 2–3.
+    let mut g = ViewGraph::new(RING);
+    for k in 0..5u8 {
+        let ring: Vec<f32> = (0..RING)
+            .map(|i| (f32::from(k) + 1.0) * (i as f32 * 0.1).sin())
+            .collect();
+        g.add_node(&ring, f64::from(k), None).expect("node");
+    }
+    g.add_edge(1, 4, vg_graph::EdgeKind::Link).expect("link");
+    g.add_edge(2, 3, vg_graph::EdgeKind::Link).expect("link");
+    g.save(&out.join("graph.bin")).expect("graph.bin");
+    std::fs::write(&file, kept).expect("write");
     let graph = Proc::start_env("vg-graph", &args, &[("RUST_LOG", "info")]);
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
     while std::time::Instant::now() < deadline

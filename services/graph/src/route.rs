@@ -24,7 +24,7 @@
 
 use std::collections::BTreeSet;
 
-use crate::graph::{GraphError, ViewGraph};
+use crate::graph::{EdgeKind, GraphError, ViewGraph};
 use crate::learner::{GoalOut, HomeRun, HomeState, Input, LearnerConfig};
 use crate::place::{LocalizeStep, Localizer, Place};
 
@@ -168,6 +168,23 @@ impl GivenUp {
             }
         }
         Ok(given_up)
+    }
+
+    /// Whether every link given up is a link of `graph`; why not, for the first that is
+    /// not (a `given-up.json` kept beside another graph would plan round links this one
+    /// does not have, and not round the ones it gave up).
+    pub fn check(&self, graph: &ViewGraph) -> Result<(), String> {
+        match self
+            .links()
+            .find(|&(a, b, _)| !graph.has(a, b, EdgeKind::Link))
+        {
+            Some((a, b, _)) => Err(format!(
+                "link {a}–{b} is not a link of the graph beside it ({} nodes, {} links)",
+                graph.node_count(),
+                graph.link_count()
+            )),
+            None => Ok(()),
+        }
     }
 }
 
@@ -746,7 +763,7 @@ fn drive(left_mps: f64, right_mps: f64) -> RouteStep {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{EdgeKind, Strategy};
+    use crate::Strategy;
 
     use crate::test_ring as ring;
 
@@ -824,6 +841,24 @@ mod tests {
         ] {
             let err = GivenUp::from_json(bad).expect_err(bad);
             assert!(err.contains(why), "{bad}: {err}");
+        }
+    }
+
+    #[test]
+    fn links_given_up_must_be_links_of_the_graph_beside_them() {
+        let (mut g, _) = chain();
+        g.add_edge(0, 3, EdgeKind::NonLink).expect("non-link");
+        let mut given_up = GivenUp::default();
+        given_up.give_up(2, 1);
+        assert_eq!(given_up.check(&g), Ok(()));
+        for (a, b) in [(0, 3), (1, 3), (5, 9)] {
+            let mut other = given_up.clone();
+            other.give_up(a, b);
+            let err = other.check(&g).expect_err("not a link");
+            assert!(
+                err.starts_with(&format!("link {}–{} is not a link", a.min(b), a.max(b))),
+                "{err}"
+            );
         }
     }
 

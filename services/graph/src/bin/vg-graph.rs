@@ -347,7 +347,7 @@ fn run(args: &Args) -> Result<()> {
         None => Machine::new(config, graph),
     };
     // The links trials gave up on this graph, kept across restarts.
-    machine.remember_given_up(load_given_up(&args.out)?);
+    machine.remember_given_up(load_given_up(&args.out, machine.graph())?);
     let mut exploring = explore_from;
     let mut state_file = vg_node::process::state_file(&STATE_FILE, args.state.as_deref())?;
 
@@ -604,17 +604,19 @@ impl Taken {
 /// The file in `--out` that keeps the links trials gave up, and how often.
 const GIVEN_UP: &str = "given-up.json";
 
-/// The links earlier trials on this graph gave up (none without the file); a file that
-/// does not parse is refused with one line (exit 2), and left as it is.
-fn load_given_up(out: &Path) -> Result<GivenUp> {
+/// The links earlier trials on `graph` gave up (none without the file); a file that
+/// does not parse, or names a link `graph` does not have, is refused with one line
+/// (exit 2), and left as it is.
+fn load_given_up(out: &Path, graph: &ViewGraph) -> Result<GivenUp> {
     let path = out.join(GIVEN_UP);
     let text = match std::fs::read_to_string(&path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(GivenUp::default()),
         Err(e) => return Err(input(format!("{}: cannot read: {e}", path.display()))),
     };
-    let given_up =
-        GivenUp::from_json(&text).map_err(|e| input(format!("{}: {e}", path.display())))?;
+    let given_up = GivenUp::from_json(&text)
+        .and_then(|g| g.check(graph).map(|()| g))
+        .map_err(|e| input(format!("{}: {e}", path.display())))?;
     if !given_up.is_empty() {
         tracing::info!(
             "{} links given up by earlier trials on this graph ({})",
