@@ -321,8 +321,7 @@ impl ViewGraph {
             return Err(GraphError::NoNode(id));
         }
         self.journal(&Change::Rule(id, rule))?;
-        self.rules.insert(id, rule);
-        Ok(())
+        self.insert_rule(id, rule)
     }
 
     /// Records node `id`'s true pose (x m, y m, heading rad), for evaluation only.
