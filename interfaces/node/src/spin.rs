@@ -315,13 +315,23 @@ impl ArrivalSpin {
     }
 }
 
-/// The CPUs the calling thread may run on (none known if the kernel does not say).
-fn allowed_cpus() -> Vec<usize> {
-    nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0)).map_or(Vec::new(), |set| {
+/// The CPUs process (or thread) `pid` may run on, in ascending order; `pid` 0 is the
+/// calling thread. `None` when the kernel does not say (no such process, or not ours to
+/// ask about). The one reader of an affinity mask: the spin's one-CPU test and the
+/// launcher's check of a `cpu` key both use it.
+pub fn cpus_of(pid: u32) -> Option<Vec<usize>> {
+    let pid = nix::unistd::Pid::from_raw(i32::try_from(pid).ok()?);
+    let set = nix::sched::sched_getaffinity(pid).ok()?;
+    Some(
         (0..nix::sched::CpuSet::count())
             .filter(|&c| set.is_set(c).unwrap_or(false))
-            .collect()
-    })
+            .collect(),
+    )
+}
+
+/// The CPUs the calling thread may run on (none known if the kernel does not say).
+fn allowed_cpus() -> Vec<usize> {
+    cpus_of(0).unwrap_or_default()
 }
 
 /// Whether the calling thread may run on exactly one CPU (a launch file's `cpu = N`).
@@ -403,6 +413,30 @@ mod tests {
             assert!(!on_one_cpu());
             assert!(!ArrivalSpin::new(600).one_cpu);
         }
+    }
+
+    /// `cpus_of` reads what the kernel says in `/proc/<pid>/status` (the outside check),
+    /// for this process, and knows nothing of a process that does not exist.
+    #[test]
+    fn the_cpus_of_a_process_are_the_kernels_allowed_list() {
+        let status = std::fs::read_to_string("/proc/self/status").expect("status");
+        let listed = status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .expect("Cpus_allowed_list")
+            .trim()
+            .to_owned();
+        // The list's ranges ("0-1,4") spelled out.
+        let mut want = Vec::new();
+        for part in listed.split(',') {
+            let (a, b) = part.split_once('-').unwrap_or((part, part));
+            let (a, b): (usize, usize) = (a.parse().expect("cpu"), b.parse().expect("cpu"));
+            want.extend(a..=b);
+        }
+        assert_eq!(cpus_of(std::process::id()), Some(want));
+        // Pid i32::MAX is beyond the kernel's pid_max (at most 2^22); u32::MAX is no pid.
+        assert_eq!(cpus_of(i32::MAX as u32), None);
+        assert_eq!(cpus_of(u32::MAX), None);
     }
 
     #[test]

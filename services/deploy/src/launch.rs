@@ -625,18 +625,14 @@ impl Placing {
     /// What did not take in process `pid` (named `name`), one line each.
     fn check(&self, pid: u32, name: &str) -> Vec<String> {
         let mut lines = Vec::new();
-        let pid = pid as libc::pid_t;
-        if let Some(want) = &self.cpus {
-            // SAFETY: cpu_set_t is plain bits; all zeroes is the empty set.
-            let mut got: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-            // SAFETY: a system call writing `got` (valid, sized).
-            let ok = unsafe {
-                libc::sched_getaffinity(pid, std::mem::size_of::<libc::cpu_set_t>(), &mut got)
-            } == 0;
-            if ok && cpus_of(want) != cpus_of(&got) {
+        if let Some(want) = &self.cpus
+            && let Some(got) = vg_node::spin::cpus_of(pid)
+        {
+            let want = cpus_in(want);
+            if want != got {
                 lines.push(format!(
                     "[launch] {name}: cpu {} asked, not all online (the machine has {} CPUs online): it runs on {}",
-                    list_cpus(want),
+                    list_cpus(&want),
                     std::thread::available_parallelism().map_or(1, |n| n.get()),
                     list_cpus(&got)
                 ));
@@ -644,7 +640,7 @@ impl Placing {
         }
         if let Some(p) = self.priority {
             // SAFETY: a system call reading nothing of ours.
-            let policy = unsafe { libc::sched_getscheduler(pid) };
+            let policy = unsafe { libc::sched_getscheduler(pid as libc::pid_t) };
             if policy >= 0 && policy != libc::SCHED_FIFO {
                 lines.push(format!(
                     "[launch] {name}: priority {p} not permitted (SCHED_FIFO needs CAP_SYS_NICE or an rtprio limit); it runs at normal priority"
@@ -656,15 +652,16 @@ impl Placing {
 }
 
 /// The CPUs of `set`.
-fn cpus_of(set: &libc::cpu_set_t) -> Vec<usize> {
+fn cpus_in(set: &libc::cpu_set_t) -> Vec<usize> {
     (0..=MAX_CPU)
         // SAFETY: CPU_ISSET reads one bit of `set`, within its size.
         .filter(|&c| unsafe { libc::CPU_ISSET(c, set) })
         .collect()
 }
 
-fn list_cpus(set: &libc::cpu_set_t) -> String {
-    let v: Vec<String> = cpus_of(set).iter().map(|c| c.to_string()).collect();
+/// `cpus` as a launch file writes them: `0,1`.
+fn list_cpus(cpus: &[usize]) -> String {
+    let v: Vec<String> = cpus.iter().map(|c| c.to_string()).collect();
     v.join(",")
 }
 
