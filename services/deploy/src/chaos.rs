@@ -784,19 +784,17 @@ mod tests {
     fn a_run_is_vg_run_with_the_options_on_its_command_line() {
         let opts = RunOptions {
             deploy: crate::run::DeployOptions {
-                launch: "launch/khepera-emu.toml".into(),
-                world: "worlds/hall.toml".into(),
-                seed: 7,
-                out: "/tmp/o".into(),
                 prefix: Some("p-1".into()),
                 clock: Some(crate::launch::Clock::Realtime),
-                spin_us: None,
-                spin_mode: None,
-                cpu_latency_us: None,
-                duration_s: 150.0,
                 calibration: Some("c.json".into()),
                 calibration_segments: 40,
-                hosts: crate::hosts::HostStart::default(),
+                ..crate::run::DeployOptions::new(
+                    "launch/khepera-emu.toml".into(),
+                    "worlds/hall.toml".into(),
+                    7,
+                    "/tmp/o".into(),
+                    150.0,
+                )
             },
             trials: 3,
         };

@@ -75,6 +75,36 @@ pub struct DeployOptions {
     pub hosts: crate::hosts::HostStart,
 }
 
+impl DeployOptions {
+    /// `launch` with these placeholder values and nothing overridden: the launch file's
+    /// prefix, clock, spinning and CPU latency; the calibration driven first, with the
+    /// default number of segments; every host started here. Callers set the fields they
+    /// override (`DeployOptions { clock: Some(…), ..DeployOptions::new(…) }`).
+    pub fn new(
+        launch: PathBuf,
+        world: PathBuf,
+        seed: u64,
+        out: PathBuf,
+        duration_s: f64,
+    ) -> DeployOptions {
+        DeployOptions {
+            launch,
+            world,
+            seed,
+            out,
+            prefix: None,
+            clock: None,
+            spin_us: None,
+            spin_mode: None,
+            cpu_latency_us: None,
+            duration_s,
+            calibration: None,
+            calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
+            hosts: crate::hosts::HostStart::default(),
+        }
+    }
+}
+
 /// What a deployment holds while it runs: its prefix and its output folder (dropped,
 /// both are let go).
 #[derive(Debug)]
@@ -1005,19 +1035,7 @@ pub fn table(s: &RunSummary) -> String {
             if s.components == 1 { "" } else { "s" }
         ),
     );
-    let (all, late) = (&s.snapshots.all, &s.snapshots.last_third);
-    row(
-        "snapshots",
-        format!(
-            "{} all far, {} learned far, {} re-anchoring; in the last third {} / {} / {}",
-            all.all_far,
-            all.learned_far,
-            all.reanchor,
-            late.all_far,
-            late.learned_far,
-            late.reanchor
-        ),
-    );
+    row("snapshots", s.snapshots.to_string());
     row(
         "link test",
         format!(

@@ -76,6 +76,24 @@ pub struct Snapshots {
     pub last_third: RuleCounts,
 }
 
+/// As `vg explore`'s line and `vg run`'s table say it: `120 all far, 30 learned far, 9
+/// re-anchoring; in the last third 7 / 4 / 2`.
+impl std::fmt::Display for Snapshots {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (all, late) = (&self.all, &self.last_third);
+        write!(
+            f,
+            "{} all far, {} learned far, {} re-anchoring; in the last third {} / {} / {}",
+            all.all_far,
+            all.learned_far,
+            all.reanchor,
+            late.all_far,
+            late.learned_far,
+            late.reanchor
+        )
+    }
+}
+
 impl Snapshots {
     /// Counts `graph`'s nodes by their rule (nodes with none are left out), those taken
     /// after 2/3 of `duration_s` also apart.
@@ -298,4 +316,30 @@ pub fn run_trial_with(
 /// How far `pose` is from `xy`, m.
 pub fn off_by(pose: Pose, xy: [f64; 2]) -> f64 {
     (pose.x_m - xy[0]).hypot(pose.y_m - xy[1])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `vg explore`'s line and `vg run`'s table say the six counts alike, in this order.
+    #[test]
+    fn snapshots_read_whole_run_then_last_third_in_rule_order() {
+        let s = Snapshots {
+            all: RuleCounts {
+                all_far: 120,
+                learned_far: 30,
+                reanchor: 9,
+            },
+            last_third: RuleCounts {
+                all_far: 7,
+                learned_far: 4,
+                reanchor: 2,
+            },
+        };
+        assert_eq!(
+            s.to_string(),
+            "120 all far, 30 learned far, 9 re-anchoring; in the last third 7 / 4 / 2"
+        );
+    }
 }

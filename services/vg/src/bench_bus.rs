@@ -632,19 +632,16 @@ pub fn bench_loop(
     let calibration_file = out.join("given-calibration.json");
     calibration.save(&calibration_file)?;
     let opts = vg_deploy::run::DeployOptions {
-        launch: launch.to_owned(),
-        world: world.to_owned(),
-        seed: 1,
-        out: out.clone(),
         prefix: Some(prefix.clone()),
         clock: Some(vg_deploy::launch::Clock::Lockstep),
-        spin_us: None,
-        spin_mode: None,
-        cpu_latency_us: None,
-        duration_s: f64::INFINITY,
         calibration: Some(calibration_file),
-        calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
-        hosts: vg_deploy::hosts::HostStart::default(),
+        ..vg_deploy::run::DeployOptions::new(
+            launch.to_owned(),
+            world.to_owned(),
+            1,
+            out.clone(),
+            f64::INFINITY,
+        )
     };
     let (launch, values, _, _lock) = vg_deploy::run::prepare(&opts, prefix.clone())?;
     progress(&format!("vg bench loop: the deployment, {seconds} s"));

@@ -125,19 +125,9 @@ pub fn chaos(a: ChaosArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("cannot find the vg binary to start runs with: {e}"))?,
         run: vg_deploy::run::RunOptions {
             deploy: vg_deploy::run::DeployOptions {
-                launch: a.launch,
-                world: a.world,
-                seed: a.seed,
-                out: a.out,
-                prefix: None,
                 clock: a.clock,
-                spin_us: None,
-                spin_mode: None,
-                cpu_latency_us: None,
-                duration_s: a.duration,
                 calibration: a.calibration,
-                calibration_segments: vg_graph::drive::DEFAULT_SEGMENTS,
-                hosts: vg_deploy::hosts::HostStart::default(),
+                ..vg_deploy::run::DeployOptions::new(a.launch, a.world, a.seed, a.out, a.duration)
             },
             trials: a.trials,
         },
@@ -265,19 +255,12 @@ impl vg_deploy::run::Progress for Bar {
 pub fn run(a: RunArgs) -> Result<()> {
     let opts = vg_deploy::run::RunOptions {
         deploy: vg_deploy::run::DeployOptions {
-            launch: a.launch,
-            world: a.world,
-            seed: a.seed,
-            out: a.out,
             prefix: a.prefix,
             clock: a.clock,
-            spin_us: None,
-            spin_mode: None,
-            cpu_latency_us: None,
-            duration_s: a.duration,
             calibration: a.calibration,
             calibration_segments: a.calibration_segments,
             hosts: a.hosts.start(),
+            ..vg_deploy::run::DeployOptions::new(a.launch, a.world, a.seed, a.out, a.duration)
         },
         trials: a.trials,
     };

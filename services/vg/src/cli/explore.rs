@@ -106,8 +106,7 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
         format!(
             "{} nodes, {} links, {} non-links, {} component{}; link test {}/{} ({:.1}%; \
              median link {:.1} cm; baselines: declared at the start {:.1}%, random {:.1}%); \
-             longest stall {:.0} s; snapshots all far / learned far / re-anchoring {} / {} / {} \
-             (last third {} / {} / {}); in {:.1} s",
+             longest stall {:.0} s; snapshots {}; in {:.1} s",
             result.nodes,
             result.links,
             result.nonlinks,
@@ -120,12 +119,7 @@ pub fn explore(a: ExploreArgs) -> Result<()> {
             100.0 * result.link_test.start_declared_rate,
             100.0 * result.link_test.random_rate,
             result.longest_stall_s,
-            result.snapshots.all.all_far,
-            result.snapshots.all.learned_far,
-            result.snapshots.all.reanchor,
-            result.snapshots.last_third.all_far,
-            result.snapshots.last_third.learned_far,
-            result.snapshots.last_third.reanchor,
+            result.snapshots,
             started.elapsed().as_secs_f64()
         )
     })?;
