@@ -952,25 +952,31 @@ impl<T: Message> Subscriber<T> {
     /// look notifies anew, so none is missed, and the hot path — a sample waiting —
     /// costs no system call.
     pub fn receive(&self) -> Result<Option<Received<T>>, BusError> {
-        let take = || -> Result<Option<Received<T>>, BusError> {
-            while let Some(s) = self
-                .subscriber
-                .receive()
-                .map_err(|e| self.receive_err(cause(e)))?
-            {
-                if self.guard.admit(s.payload(), &self.service) {
-                    return Ok(Some(s));
-                }
-            }
-            Ok(None)
-        };
-        if let Some(s) = take()? {
+        if let Some(s) = self.take()? {
             return Ok(Some(s));
         }
         self.listener
             .try_wait(|_| {})
             .map_err(|e| self.receive_err(cause(e)))?;
-        take()
+        self.take()
+    }
+
+    /// The next sample already delivered (malformed ones dropped and counted, as by
+    /// [`Subscriber::receive`]), without a system call: the input's wake-ups are left
+    /// for a later `receive` to drain, so a WaitSet still wakes for them. A stage takes
+    /// its frame this way and sends its answer before it drains (the graph process:
+    /// an empty `receive` costs a `recvfrom` on the event's socket, one an input).
+    pub fn take(&self) -> Result<Option<Received<T>>, BusError> {
+        while let Some(s) = self
+            .subscriber
+            .receive()
+            .map_err(|e| self.receive_err(cause(e)))?
+        {
+            if self.guard.admit(s.payload(), &self.service) {
+                return Ok(Some(s));
+            }
+        }
+        Ok(None)
     }
 
     /// Whether a sample is waiting, without taking it or any wake-up (what a spinning
@@ -1271,6 +1277,43 @@ mod tests {
             .expect("receive")
             .expect("a command");
         assert_eq!((got.header.seq, got.left_mps), (4, 0.1));
+    }
+
+    /// `take` gives the sample and leaves its wake-up: a WaitSet wakes for it again, and
+    /// only the empty `receive` after it drains it, so that the next wait blocks.
+    #[test]
+    fn take_leaves_the_wake_up_for_receive_to_drain() {
+        let bus = Bus::open(&prefix("take"), "unit").expect("bus");
+        let motion_pub = bus.publisher(&topics::ROBOT_MOTION).expect("publisher");
+        let motion = bus.subscriber(&topics::ROBOT_MOTION).expect("subscriber");
+        let ws = bus.waitset().expect("waitset");
+        let guard = ws.attach_notification(&motion).expect("attach");
+        // Whether the WaitSet wakes for `motion` within `timeout`.
+        let wakes = |timeout: Duration| {
+            let mut woke = false;
+            ws.wait_and_process_once_with_timeout(
+                |id| {
+                    woke |= id.has_event_from(&guard);
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .expect("wait");
+            woke
+        };
+        motion_pub
+            .send(MotionCommand::new(Header::new(7, 0), 0.1, 0.1))
+            .expect("send");
+        assert!(wakes(Duration::from_secs(10)), "the sample wakes it");
+        let got = motion.take().expect("take").expect("the sample");
+        assert_eq!(got.header.seq, 7);
+        drop(got);
+        assert!(motion.take().expect("take").is_none());
+        assert!(wakes(Duration::from_secs(10)), "take left the wake-up");
+        assert!(motion.receive().expect("receive").is_none());
+        // Drained: the wait times out (a margin no loaded machine misses: nothing is
+        // sent, so only a left-over wake-up could end it early).
+        assert!(!wakes(Duration::from_millis(100)), "receive drained it");
     }
 
     /// The spinning wait loses nothing: samples every 5 ms, then one after a pause (late:

@@ -402,7 +402,17 @@ fn run(args: &Args) -> Result<()> {
             || poses.has_samples()
             || commands.has_samples()
     };
-    while spin.wait(&waitset, any)? {
+    // Each wake-up is two passes. The first takes what has come without draining the
+    // inputs' wake-ups (`Subscriber::take`: no system call) and answers the frames it
+    // completes; the second, after the answers are out, receives as a WaitSet wait
+    // needs (draining the wake-ups, then looking once more), and answers whatever came
+    // meanwhile. An empty receive costs a `recvfrom` an input: five of them before the
+    // motion command were in the graph's compute.
+    let mut settle = false;
+    loop {
+        if !settle && !spin.wait(&waitset, any)? {
+            break;
+        }
         // The home vector first, stamped as it is taken: it closes its frame's join, so
         // its receipt is when the frame reached this stage (draining the other inputs
         // is this stage's work, not the bus's).
@@ -411,11 +421,11 @@ fn run(args: &Args) -> Result<()> {
         // ones still waiting when it came, whose taking is then part of the frame's
         // compute (the `vg_graph::turn` debug event says how many, and what it cost).
         let mut taken = [Taken::default(); 3];
-        while let Some(v) = vectors.receive()? {
+        while let Some(v) = next(&vectors, settle)? {
             vector_received = Some((v.header.seq, spin.received()));
             join.vector(&v);
         }
-        while let Some(c) = commands.receive()? {
+        while let Some(c) = next(&commands, settle)? {
             let header = Header::new(c.start_seq, monotonic_ns());
             let reply = match TrialRequest::from_message(&c) {
                 Ok(request) => machine.command(&request),
@@ -430,15 +440,15 @@ fn run(args: &Args) -> Result<()> {
             }
             ports.report(header, &reply.report)?;
         }
-        while let Some(p) = poses.receive()? {
+        while let Some(p) = next(&poses, settle)? {
             taken[0].add(p.header.seq);
             join.pose(p.header.seq, [p.x_m, p.y_m, p.heading_rad]);
         }
-        while let Some(s) = sensors.receive()? {
+        while let Some(s) = next(&sensors, settle)? {
             taken[1].add(s.header.seq);
             join.sensors(&s);
         }
-        while let Some(r) = rings.receive()? {
+        while let Some(r) = next(&rings, settle)? {
             taken[2].add(r.header.seq);
             join.ring(r.header.seq, r.samples());
         }
@@ -575,9 +585,23 @@ fn run(args: &Args) -> Result<()> {
         if args.max_frames.is_some_and(|max| answered >= max) {
             break;
         }
+        settle = !settle;
     }
     machine.graph().checkpoint(&file)?;
     Ok(())
+}
+
+/// The next sample of `input`: taken as it is on a turn's first pass, received (its
+/// wake-ups drained) on the settling pass.
+fn next<T: vg_interfaces::messages::Message>(
+    input: &vg_node::bus::Subscriber<T>,
+    settle: bool,
+) -> Result<Option<vg_node::bus::Received<T>>, vg_node::bus::BusError> {
+    if settle {
+        input.receive()
+    } else {
+        input.take()
+    }
 }
 
 /// The sequence numbers of the samples of one input a turn took, first to last (one a
