@@ -13,8 +13,8 @@ use nalgebra::{Rotation3, Unit, Vector3};
 use vg_interfaces::camera::{MirrorCalibration, RING_CIRCLE_ELEVATIONS_DEG};
 
 use crate::geometry::Pose;
-use crate::helper::Helper;
 use crate::raycast::{Caster, Column};
+use vg_helper::Helper;
 
 /// The environment variable that sets how many threads render an image: `1`, or `2`
 /// (the default where the machine has two or more CPUs).
@@ -337,7 +337,7 @@ impl Camera {
         }
         out.fill(BACKGROUND_GREY);
         if self.workers.threads > 1 && self.workers.helper.is_none() {
-            self.workers.helper = Helper::spawn();
+            self.workers.helper = Helper::spawn("render-helper");
             // A system that will not start the thread renders on one, without asking
             // again for every frame.
             if self.workers.helper.is_none() {

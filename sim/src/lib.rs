@@ -30,7 +30,6 @@
 pub mod body;
 pub mod camera;
 pub mod geometry;
-mod helper;
 pub mod raycast;
 pub mod world;
 

@@ -1,16 +1,36 @@
 //! A second thread that joins in a job the caller is running, when it is free to.
 //!
-//! The camera's columns are independent, so one image can be rendered by two threads
-//! that take columns from a shared counter. [`Helper::run`] posts a job to a thread kept
-//! for it, wakes that thread and runs the job on the calling thread at once; when the
-//! caller's part is done, a job the helper has not started yet is withdrawn, so a helper
-//! woken late (its core busy, or deep in an idle state) costs the caller nothing, and one
-//! that started is waited for. The job must share its work out itself, through atomics,
-//! so that it is complete whichever threads ran it.
+//! Work whose parts are independent — the camera's columns, the rows of the warping
+//! search's product — can be done by two threads that take parts from a shared counter.
+//! [`Helper::run`] posts a job to a thread kept for it, wakes that thread and runs the
+//! job on the calling thread at once; when the caller's part is done, a job the helper
+//! has not started yet is withdrawn, so a helper woken late (its core busy, or deep in
+//! an idle state) costs the caller nothing, and one that started is waited for. The job
+//! must share its work out itself, through atomics, so that it is complete whichever
+//! threads ran it.
 //!
 //! No pool crate does this for borrowed data on a thread kept between calls without
 //! blocking the caller until a pool thread starts (rayon's `join` from outside its pool
-//! does), and the render is on the lockstep loop's critical path.
+//! does), and both jobs are on the lockstep loop's critical path.
+//!
+//! ```
+//! use std::sync::atomic::{AtomicUsize, Ordering};
+//!
+//! let helper = vg_helper::Helper::spawn("doc-helper").expect("a thread");
+//! let (next, sum) = (AtomicUsize::new(0), AtomicUsize::new(0));
+//! helper.run(&|| {
+//!     loop {
+//!         let k = next.fetch_add(1, Ordering::Relaxed);
+//!         if k >= 100 {
+//!             break;
+//!         }
+//!         sum.fetch_add(k, Ordering::Relaxed);
+//!     }
+//! });
+//! assert_eq!(sum.load(Ordering::Relaxed), 4950);
+//! ```
+
+#![warn(missing_docs)]
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU8, AtomicU64, Ordering};
@@ -54,19 +74,19 @@ struct Shared {
 
 /// One thread kept to join in the caller's jobs (see the module docs).
 #[derive(Debug)]
-pub(crate) struct Helper {
+pub struct Helper {
     shared: Arc<Shared>,
     thread: Option<JoinHandle<()>>,
 }
 
 impl Helper {
-    /// Starts the helper thread; `None` when the system will not start one (the caller
-    /// then runs every job alone).
-    pub(crate) fn spawn() -> Option<Helper> {
+    /// Starts the helper thread, named `name` (as `top` and `perf` show it); `None` when
+    /// the system will not start one (the caller then runs every job alone).
+    pub fn spawn(name: &str) -> Option<Helper> {
         let shared = Arc::new(Shared::default());
         let theirs = Arc::clone(&shared);
         let thread = thread::Builder::new()
-            .name("render-helper".into())
+            .name(name.to_owned())
             .spawn(move || serve(&theirs))
             .ok()?;
         Some(Helper {
@@ -79,7 +99,7 @@ impl Helper {
     /// done, on the helper too; returns when neither runs it any more, with the CPU
     /// time the helper spent on it, ns (0 if it did not take it). A panic of the job on
     /// the helper is raised here.
-    pub(crate) fn run(&self, job: &(dyn Fn() + Sync)) -> u64 {
+    pub fn run(&self, job: &(dyn Fn() + Sync)) -> u64 {
         let Some(thread) = &self.thread else {
             job();
             return 0;
@@ -110,7 +130,7 @@ impl Helper {
         let cpu_ns = self.shared.cpu_ns.load(Ordering::Acquire);
         drop(finish);
         if panicked {
-            panic!("the render helper's part of the job panicked");
+            panic!("the helper's part of the job panicked");
         }
         cpu_ns
     }
@@ -228,7 +248,7 @@ mod tests {
     /// threads took it, over many jobs.
     #[test]
     fn every_part_is_done_once_over_many_jobs() {
-        let helper = Helper::spawn().expect("a thread");
+        let helper = Helper::spawn("test-helper").expect("a thread");
         for _ in 0..2000 {
             assert_each_part_done_once(&helper, 64);
         }
@@ -238,7 +258,7 @@ mod tests {
     /// it when `run` returns.
     #[test]
     fn a_taken_part_is_waited_for() {
-        let helper = Helper::spawn().expect("a thread");
+        let helper = Helper::spawn("test-helper").expect("a thread");
         let mut helped = 0;
         for _ in 0..100 {
             let (started, finished) = (AtomicUsize::new(0), AtomicUsize::new(0));
@@ -263,7 +283,7 @@ mod tests {
     /// Two callers at once: each job is done whole, the second caller's alone.
     #[test]
     fn two_callers_at_once_each_get_their_job_done() {
-        let helper = Helper::spawn().expect("a thread");
+        let helper = Helper::spawn("test-helper").expect("a thread");
         std::thread::scope(|s| {
             for _ in 0..2 {
                 s.spawn(|| {
@@ -278,7 +298,7 @@ mod tests {
     /// A panic on the helper reaches the caller, and the helper serves on.
     #[test]
     fn a_panic_on_the_helper_is_raised_by_the_caller() {
-        let helper = Helper::spawn().expect("a thread");
+        let helper = Helper::spawn("test-helper").expect("a thread");
         let caller = thread::current().id();
         let mut raised = false;
         for _ in 0..200 {
