@@ -90,6 +90,10 @@ pub struct Hop {
 /// diagnostics carry the process's CPU time and its time spinning.
 pub const HEADER_VERSION: u32 = 3;
 
+/// Threads a stage computes a frame on at most: its own and one helper (the camera's
+/// render, the warping search's product), whose CPU time its hop counts too.
+pub const MAX_STAGE_THREADS: u64 = 2;
+
 /// When a stage took its input in: the wall clock and its thread's CPU clock, so that
 /// the hop it adds says both how long the frame took there and how much CPU it cost.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -182,8 +186,9 @@ impl Header {
 
     /// Checks the hop trace another process wrote (the version is the subscriber's
     /// first check, [`HEADER_VERSION`]): every stored hop names a known stage, was sent
-    /// no earlier than it was received, and spent no more CPU time than wall time (one
-    /// thread; 1 ms of slack for the clocks' granularity).
+    /// no earlier than it was received, and spent no more CPU time than
+    /// [`MAX_STAGE_THREADS`] threads can in its wall time (1 ms of slack for the clocks'
+    /// granularity).
     pub fn check(&self) -> Result<(), &'static str> {
         for hop in self.hops() {
             if StageId::from_u32(hop.stage).is_none() {
@@ -192,8 +197,9 @@ impl Header {
             if hop.sent_ns < hop.received_ns {
                 return Err("a hop sent before it was received");
             }
-            if u64::from(hop.cpu_us) > (hop.sent_ns - hop.received_ns) / 1000 + 1000 {
-                return Err("a hop that spent more CPU time than wall time");
+            let wall_us = (hop.sent_ns - hop.received_ns) / 1000;
+            if u64::from(hop.cpu_us) > MAX_STAGE_THREADS * wall_us + 1000 {
+                return Err("a hop that spent more CPU time than its threads had");
             }
         }
         Ok(())
@@ -203,8 +209,25 @@ impl Header {
     /// frame, same capture time, the input's hops plus this one (sent now, with the CPU
     /// time spent since).
     pub fn forward(input: &Header, stage: StageId, received: &Receipt) -> Header {
+        Header::forward_helped(input, stage, received, 0)
+    }
+
+    /// [`Header::forward`] for a stage whose helper thread spent `helper_cpu_ns` on the
+    /// frame too: the hop's CPU time is both threads'.
+    pub fn forward_helped(
+        input: &Header,
+        stage: StageId,
+        received: &Receipt,
+        helper_cpu_ns: u64,
+    ) -> Header {
         let mut h = *input;
-        h.push_hop_now(stage, received);
+        let helper_us = u32::try_from(helper_cpu_ns / 1000).unwrap_or(u32::MAX);
+        h.push_hop_cpu(
+            stage,
+            received.wall_ns,
+            crate::monotonic_ns(),
+            received.cpu_us_since().saturating_add(helper_us),
+        );
         h
     }
 }
@@ -215,18 +238,29 @@ mod tests {
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
-    fn a_hop_cannot_spend_more_cpu_than_wall_time() {
+    fn a_helped_hop_counts_the_helpers_cpu_time() {
+        let input = Header::new(3, 0);
+        let r = Receipt::now();
+        let plain = Header::forward(&input, StageId::Homing, &r);
+        let helped = Header::forward_helped(&input, StageId::Homing, &r, 250_000);
+        let (a, b) = (plain.hops()[0].cpu_us, helped.hops()[0].cpu_us);
+        assert!(b >= a + 250, "{a} µs alone, {b} µs helped");
+    }
+
+    #[test]
+    fn a_hop_cannot_spend_more_cpu_than_its_threads_had() {
         let mut h = Header::new(1, 0);
         h.push_hop_cpu(StageId::Unwarp, 1_000_000, 1_500_000, 500);
         assert!(h.check().is_ok());
-        // 1 ms of slack for the clocks' granularity, and no more.
+        // Two threads' worth of CPU time, 1 ms of slack for the clocks' granularity, and
+        // no more.
         let mut h = Header::new(1, 0);
-        h.push_hop_cpu(StageId::Unwarp, 1_000_000, 1_500_000, 1_500);
+        h.push_hop_cpu(StageId::Unwarp, 1_000_000, 1_500_000, 2_000);
         assert!(h.check().is_ok());
-        h.push_hop_cpu(StageId::Homing, 1_600_000, 1_700_000, 1_101);
+        h.push_hop_cpu(StageId::Homing, 1_600_000, 1_700_000, 1_201);
         assert_eq!(
             h.check(),
-            Err("a hop that spent more CPU time than wall time")
+            Err("a hop that spent more CPU time than its threads had")
         );
         // A receipt measures this thread's CPU time.
         let r = Receipt::now();

@@ -364,11 +364,12 @@ fn navigation_reports_and_refuses_bad_graphs() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The camera image is the same on one render thread or two (`VG_RENDER_THREADS`), so
-/// the graph is too, byte for byte; a thread count other than 1 or 2 is one line and exit
+/// The camera image is the same on one render thread or two (`VG_RENDER_THREADS`), and
+/// the warping search's answer on one search thread or two (`VG_SEARCH_THREADS`), so the
+/// graph is too, byte for byte; a thread count other than 1 or 2 is one line and exit
 /// status 2.
 #[test]
-fn render_threads_change_no_graph_and_a_bad_count_exits_2() {
+fn render_and_search_threads_change_no_graph_and_a_bad_count_exits_2() {
     let base = std::env::temp_dir().join(unique_prefix("explore-threads"));
     let explore_with = |threads: &str, dir: &Path| {
         std::process::Command::new(vg_tests::bin("vg"))
@@ -385,6 +386,7 @@ fn render_threads_change_no_graph_and_a_bad_count_exits_2() {
                 "--json",
             ])
             .env("VG_RENDER_THREADS", threads)
+            .env("VG_SEARCH_THREADS", threads)
             .output()
             .expect("vg explore runs")
     };
@@ -405,7 +407,17 @@ fn render_threads_change_no_graph_and_a_bad_count_exits_2() {
     let bad = explore_with("3", &base.join("bad"));
     let err = String::from_utf8_lossy(&bad.stderr);
     assert_eq!(bad.status.code(), Some(2), "{err}");
-    assert!(err.contains("VG_RENDER_THREADS=3: use 1 or 2"), "{err}");
+    assert!(err.contains("VG_SEARCH_THREADS=3: use 1 or 2"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    let bad = std::process::Command::new(vg_tests::bin("vg"))
+        .args(["explore", "--duration", "10", "--out"])
+        .arg(base.join("bad-render"))
+        .env("VG_RENDER_THREADS", "0")
+        .output()
+        .expect("vg explore runs");
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{err}");
+    assert!(err.contains("VG_RENDER_THREADS=0: use 1 or 2"), "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
     let _ = std::fs::remove_dir_all(&base);
 }

@@ -48,6 +48,13 @@ pub struct HomingBench {
     /// `vg-homing` pays per frame), µs; `fast_us` allocates them each time. The two
     /// are timed alternately.
     pub fast_kept_us: f64,
+    /// Median time of the same kept search with its product shared by a helper thread
+    /// (`SearchScratch::shared`, what `vg-homing` and the graph's learned classifier run
+    /// in lockstep), µs, timed alternately with `fast_kept_us`.
+    pub fast_shared_us: f64,
+    /// Threads of that search: 2, or 1 where `VG_SEARCH_THREADS=1` or the machine has
+    /// one CPU.
+    pub shared_threads: usize,
 }
 
 /// Random free poses of `world` (3 cm from walls and obstacles), any heading.
@@ -75,6 +82,8 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut in_place, mut kept) = (Vec::new(), Vec::new());
     let mut scratch = SearchScratch::default();
+    let mut shared_scratch = SearchScratch::shared()?;
+    let mut shared = Vec::new();
     let mut reused: Option<PreparedSnapshot> = None;
     let tables = std::sync::Arc::new(WarpTables::new(&grid, WarpModel::Exact, source.samples)?);
     let mut same = true;
@@ -105,9 +114,13 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
             let t = Instant::now();
             let again = r.search_with(&current, &mut scratch)?;
             kept.push(t.elapsed().as_secs_f64() * 1e6);
+            let t = Instant::now();
+            let two = r.search_with(&current, &mut shared_scratch)?;
+            shared.push(t.elapsed().as_secs_f64() * 1e6);
             same &= (got.rho_index, got.alpha_index, got.psi_index)
                 == (want.rho_index, want.alpha_index, want.psi_index)
-                && again == got;
+                && again == got
+                && two == got;
         }
     }
     let (naive_us, fast_us) = (median(&naive), median(&fast));
@@ -123,6 +136,8 @@ pub fn homing(world: &World, inputs: usize, fast_repeats: usize, seed: u64) -> R
         goal_us: median(&goal),
         goal_in_place_us: median(&in_place),
         fast_kept_us: median(&kept),
+        fast_shared_us: median(&shared),
+        shared_threads: shared_scratch.threads(),
     })
 }
 

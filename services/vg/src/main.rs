@@ -124,6 +124,11 @@ fn main() -> ExitCode {
         cli.log_format
             .unwrap_or_else(vg_node::log::LogFormat::from_env),
     );
+    // The one variable the search helper reads, checked before any command searches
+    // (the searches themselves fall back to one thread rather than fail mid-run).
+    if let Err(e) = vg_vision::homing::search_threads_asked() {
+        return vg_node::process::exit_with_cli("vg", Err(input(e.to_string())));
+    }
     let result = match cli.command {
         Command::Run(a) => cli::deploy::run(a),
         Command::Launch(a) => cli::deploy::launch(a),

@@ -59,12 +59,15 @@ pub struct Homer {
     tables: Option<std::sync::Arc<WarpTables>>,
     /// The last goal's prepared buffers once it is cancelled, reused by the next goal.
     spare: Option<PreparedSnapshot>,
-    /// The search's buffers, kept from frame to frame.
+    /// The search's buffers and helper thread, kept from frame to frame.
     scratch: SearchScratch,
+    /// [`Homer::helper_cpu_ns`].
+    helper_cpu_ns: u64,
 }
 
 impl Homer {
-    /// A homer searching `grid` with `model`.
+    /// A homer searching `grid` with `model`, its searches shared with a helper thread
+    /// where `VG_SEARCH_THREADS` and the machine allow ([`SearchScratch::shared`]).
     pub fn new(grid: HomingGrid, model: WarpModel, arrival: ArrivalConfig) -> Homer {
         Homer {
             grid,
@@ -74,8 +77,15 @@ impl Homer {
             recent: VecDeque::new(),
             tables: None,
             spare: None,
-            scratch: SearchScratch::default(),
+            scratch: SearchScratch::shared().unwrap_or_default(),
+            helper_cpu_ns: 0,
         }
+    }
+
+    /// CPU time the search's helper thread spent on the last step, ns: the step's cost
+    /// beyond the calling thread's (0 when it did not join in, or nothing was searched).
+    pub fn helper_cpu_ns(&self) -> u64 {
+        self.helper_cpu_ns
     }
 
     /// Homes to `snapshot` from now on (replacing any goal).
@@ -130,6 +140,7 @@ impl Homer {
     /// The step function: the current view in, the home vector out (inactive without a
     /// goal).
     pub fn step(&mut self, current: &[f32]) -> Result<HomeVector, HomingError> {
+        self.helper_cpu_ns = 0;
         let Some((id, prepared)) = &self.goal else {
             return Ok(HomeVector {
                 goal_id: None,
@@ -139,6 +150,7 @@ impl Homer {
             });
         };
         let est = prepared.search_with(current, &mut self.scratch)?;
+        self.helper_cpu_ns = self.scratch.helper_cpu_ns();
         self.recent.push_back(est);
         while self.recent.len() > self.arrival.window.max(1) {
             self.recent.pop_front();

@@ -124,6 +124,9 @@ pub enum HomingError {
     /// The grid does not fit the ring.
     #[error("homing grid: {0}")]
     Grid(String),
+    /// `VG_SEARCH_THREADS` is set to something other than 1 or 2.
+    #[error("{SEARCH_THREADS_ENV}={0}: use 1 or 2")]
+    Threads(String),
 }
 
 /// The best cell of the grid.
@@ -526,6 +529,10 @@ fn transpose8_avx(src: &[[f32; 8]; 8]) -> [[f32; 8]; 8] {
 /// The buffers of a search ([`PreparedSnapshot::search_with`]), kept by whoever
 /// searches every frame so that a search allocates nothing (the cross table alone is
 /// ~400 KB on the default grid).
+///
+/// A scratch made by [`SearchScratch::shared`] also keeps a second thread
+/// ([`vg_helper::Helper`]) that joins in each search's matrix product, rows taken from a
+/// shared counter: the same numbers, on two cores where the second is free.
 #[derive(Debug, Clone, Default)]
 pub struct SearchScratch {
     cross: Vec<f32>,
@@ -534,6 +541,56 @@ pub struct SearchScratch {
     doubled: Vec<f32>,
     err: Vec<f32>,
     reversed: Vec<f32>,
+    helper: Option<std::sync::Arc<vg_helper::Helper>>,
+    helper_cpu_ns: u64,
+}
+
+impl SearchScratch {
+    /// Buffers for searches whose product two threads share: this one and a helper it
+    /// starts ([`search_threads_from_env`] says whether). A system that will not start
+    /// the thread gets a scratch that searches on one.
+    pub fn shared() -> Result<SearchScratch, HomingError> {
+        let mut scratch = SearchScratch::default();
+        if search_threads_from_env()? > 1 {
+            scratch.helper = vg_helper::Helper::spawn("search-helper").map(std::sync::Arc::new);
+        }
+        Ok(scratch)
+    }
+
+    /// Threads the searches in this scratch run on: 2 with a helper, else 1.
+    pub fn threads(&self) -> usize {
+        1 + usize::from(self.helper.is_some())
+    }
+
+    /// CPU time the helper spent on the last search, ns: its cost beyond the calling
+    /// thread's (0 when the helper did not join in).
+    pub fn helper_cpu_ns(&self) -> u64 {
+        self.helper_cpu_ns
+    }
+}
+
+/// The environment variable that sets the threads of a shared search
+/// ([`SearchScratch::shared`]): 1 or 2.
+pub const SEARCH_THREADS_ENV: &str = "VG_SEARCH_THREADS";
+
+/// The search threads `VG_SEARCH_THREADS` asks for (`None`: it is not set), the one
+/// reading of the variable.
+pub fn search_threads_asked() -> Result<Option<usize>, HomingError> {
+    match std::env::var(SEARCH_THREADS_ENV) {
+        Ok(v) => match v.trim() {
+            "1" => Ok(Some(1)),
+            "2" => Ok(Some(2)),
+            _ => Err(HomingError::Threads(v)),
+        },
+        Err(_) => Ok(None),
+    }
+}
+
+/// The search threads `VG_SEARCH_THREADS` asks for, else 2 where the machine has two
+/// CPUs or more.
+pub fn search_threads_from_env() -> Result<usize, HomingError> {
+    Ok(search_threads_asked()?
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get().min(2))))
 }
 
 /// A snapshot with its warp tables, ready to be homed to at frame rate.
@@ -633,12 +690,15 @@ impl PreparedSnapshot {
             doubled,
             err,
             reversed,
+            helper,
+            helper_cpu_ns,
         } = scratch;
         self.rotations(current, rotated);
         let rows = self.w.len() / self.tables.n;
         cross.clear();
         cross.resize(rows * self.tables.psi_pad, 0.0);
-        gemm(
+        *helper_cpu_ns = gemm_shared(
+            helper.as_deref(),
             self.tables.kernel,
             &self.w,
             rotated,
@@ -808,12 +868,14 @@ impl WarpSearch {
         )))
     }
 
-    /// Searches on tables computed before.
+    /// Searches on tables computed before, their product shared with a helper thread
+    /// ([`SearchScratch::shared`]; one thread where `VG_SEARCH_THREADS` is not 1 or 2,
+    /// which the commands refuse before they search).
     pub fn with_tables(tables: std::sync::Arc<WarpTables>) -> WarpSearch {
         WarpSearch {
             tables,
             prepared: Vec::new(),
-            scratch: SearchScratch::default(),
+            scratch: SearchScratch::shared().unwrap_or_default(),
         }
     }
 
@@ -849,8 +911,22 @@ impl WarpSearch {
                 self.prepared.insert(0, p);
             }
         }
-        self.prepared[0].search_with(current, &mut self.scratch)
+        let found = self.prepared[0].search_with(current, &mut self.scratch);
+        HELPER_CPU_NS.set(HELPER_CPU_NS.get() + self.scratch.helper_cpu_ns());
+        found
     }
+}
+
+thread_local! {
+    /// CPU time the helpers of this thread's [`WarpSearch`]es have spent, ns.
+    static HELPER_CPU_NS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+/// CPU time the search helpers of the calling thread's [`WarpSearch`]es (and so of its
+/// [`search_kept`] searches) have spent so far, ns: what a stage adds to its own thread's
+/// CPU time to give a frame's whole cost.
+pub fn helper_cpu_ns_so_far() -> u64 {
+    HELPER_CPU_NS.get()
 }
 
 /// Whether two views are the same to the bit (the key of a kept snapshot).
@@ -994,6 +1070,69 @@ impl Kernel {
 }
 
 /// out (rows × m) = w (rows × n) · v (n × m); rows a multiple of 4, m padded for `kernel`.
+/// Rows of the product a thread takes at a time in [`gemm_shared`]: a multiple of the
+/// kernels' row tiles (4 and 6), so that each part runs the same tiles as the whole.
+const SHARED_ROWS: usize = 48;
+
+/// [`gemm`] with `helper`, when there is one, taking [`SHARED_ROWS`] rows at a time from
+/// the same counter as this thread; every output is the same chain of operations
+/// whichever thread computed it, so the product is the same to the bit. Returns the CPU
+/// time the helper spent, ns.
+#[allow(clippy::too_many_arguments)]
+fn gemm_shared(
+    helper: Option<&vg_helper::Helper>,
+    kernel: Kernel,
+    w: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    rows: usize,
+    n: usize,
+    m: usize,
+) -> u64 {
+    let Some(helper) = helper else {
+        gemm(kernel, w, v, out, rows, n, m);
+        return 0;
+    };
+    assert!(w.len() >= rows * n && out.len() >= rows * m && rows.is_multiple_of(4));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let parts = SharedRows(out.as_mut_ptr());
+    let job = || {
+        loop {
+            let from = next.fetch_add(SHARED_ROWS, std::sync::atomic::Ordering::Relaxed);
+            if from >= rows {
+                break;
+            }
+            let to = (from + SHARED_ROWS).min(rows);
+            // SAFETY: the counter hands each `from` out once, so no two threads hold the
+            // same rows; `to <= rows` and `out.len() >= rows * m` (asserted above) keep
+            // the part inside `out`, which outlives the job (`Helper::run` returns only
+            // when no thread runs it).
+            let part = unsafe { parts.rows(from * m, (to - from) * m) };
+            gemm(kernel, &w[from * n..to * n], v, part, to - from, n, m);
+        }
+    };
+    helper.run(&job)
+}
+
+/// The output of [`gemm_shared`], which its threads write disjoint rows of.
+struct SharedRows(*mut f32);
+
+// SAFETY: the threads of `gemm_shared` write through the pointer only rows the shared
+// counter gave them, each to one thread.
+unsafe impl Sync for SharedRows {}
+
+impl SharedRows {
+    /// `len` values from `at`.
+    ///
+    /// # Safety
+    /// `at + len` is within the buffer, and no other live reference covers those values.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn rows(&self, at: usize, len: usize) -> &mut [f32] {
+        // SAFETY: the caller's contract.
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(at), len) }
+    }
+}
+
 fn gemm(kernel: Kernel, w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usize, m: usize) {
     assert!(
         w.len() >= rows * n && v.len() >= n * m && out.len() >= rows * m && rows.is_multiple_of(4)
@@ -1283,9 +1422,7 @@ mod tests {
     fn prepared_in_place_with_kept_buffers_searches_as_prepared_afresh() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let n = 72;
-        let grid = HomingGrid::for_ring(n);
-        let tables =
-            std::sync::Arc::new(WarpTables::new(&grid, WarpModel::Exact, n).expect("tables"));
+        let tables = default_tables(n);
         let first = random_view(&mut rng, n);
         let mut reused = PreparedSnapshot::with_tables(&first, &tables).expect("prepare");
         let mut scratch = SearchScratch::default();
@@ -1435,11 +1572,14 @@ mod tests {
         assert!((beta - wrap_pi(alpha - psi + PI)).abs() < 1e-9);
     }
 
-    #[test]
-    fn every_kernel_this_cpu_has_computes_the_same_product() {
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let (rows, n) = (12, 72);
-        let w: Vec<f32> = (0..rows * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    /// The default grid's exact-model tables for rings of `n` samples.
+    fn default_tables(n: usize) -> std::sync::Arc<WarpTables> {
+        let grid = HomingGrid::for_ring(n);
+        std::sync::Arc::new(WarpTables::new(&grid, WarpModel::Exact, n).expect("tables"))
+    }
+
+    /// Every kernel this CPU can run.
+    fn kernels_here() -> Vec<Kernel> {
         let mut kernels = vec![Kernel::Portable];
         #[cfg(target_arch = "x86_64")]
         {
@@ -1452,6 +1592,15 @@ mod tests {
                 kernels.push(Kernel::Avx512);
             }
         }
+        kernels
+    }
+
+    #[test]
+    fn every_kernel_this_cpu_has_computes_the_same_product() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (rows, n) = (12, 72);
+        let w: Vec<f32> = (0..rows * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let kernels = kernels_here();
         for &k in &kernels {
             {
                 let m = k.pad(72);
@@ -1470,6 +1619,62 @@ mod tests {
             }
         }
         assert!(!kernels.is_empty());
+    }
+
+    /// The product shared with a helper thread is the one thread's to the bit, whatever
+    /// rows each thread took, for every kernel this CPU has and for row counts that are
+    /// and are not a multiple of [`SHARED_ROWS`]; and over many products the helper
+    /// takes part (else the comparison would test nothing).
+    #[test]
+    fn the_shared_product_is_the_one_threads_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let helper = vg_helper::Helper::spawn("test-search-helper").expect("a thread");
+        let n = 72;
+        let kernels = kernels_here();
+        let mut helped = 0;
+        for &k in &kernels {
+            let m = k.pad(72);
+            for rows in [4, 44, 48, 52, 100, 1444] {
+                let w: Vec<f32> = (0..rows * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let v: Vec<f32> = (0..n * m).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let mut alone = vec![0.0f32; rows * m];
+                gemm(k, &w, &v, &mut alone, rows, n, m);
+                for _ in 0..40 {
+                    let mut shared = vec![f32::NAN; rows * m];
+                    let cpu = gemm_shared(Some(&helper), k, &w, &v, &mut shared, rows, n, m);
+                    helped += usize::from(cpu > 0);
+                    assert!(
+                        alone
+                            .iter()
+                            .zip(&shared)
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "{k:?}, {rows} rows"
+                    );
+                }
+            }
+        }
+        assert!(helped > 0, "the helper never took part");
+    }
+
+    /// A search in a shared scratch finds what one in a plain scratch finds.
+    #[test]
+    fn a_shared_search_finds_what_a_plain_one_finds() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let n = 72;
+        let tables = default_tables(n);
+        let (mut plain, mut shared) = (
+            SearchScratch::default(),
+            SearchScratch::shared().expect("VG_SEARCH_THREADS unset or valid"),
+        );
+        for _ in 0..20 {
+            let s = random_view(&mut rng, n);
+            let p = PreparedSnapshot::with_tables(&s, &tables).expect("prepare");
+            let c = random_view(&mut rng, n);
+            assert_eq!(
+                p.search_with(&c, &mut shared).expect("search"),
+                p.search_with(&c, &mut plain).expect("search")
+            );
+        }
     }
 
     /// The AVX2 kernel's intrinsics compute what the portable loops with fused

@@ -325,6 +325,7 @@ fn config(args: &Args) -> Result<(MachineConfig, Option<Exploring>)> {
 const EXPLORING: &str = "exploring.json";
 
 fn run(args: &Args) -> Result<()> {
+    vg_vision::homing::search_threads_asked().map_err(|e| input(e.to_string()))?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| input(format!("{}: cannot create: {e}", args.out.display())))?;
     let (config, explore_from) = config(args)?;
@@ -468,11 +469,14 @@ fn run(args: &Args) -> Result<()> {
                 continue;
             }
             let step_from = monotonic_ns();
+            let helper_from = vg_vision::homing::helper_cpu_ns_so_far();
             let reply = machine.frame(&frame.frame())?;
             let step_to = monotonic_ns();
+            let helper_ns = vg_vision::homing::helper_cpu_ns_so_far().saturating_sub(helper_from);
             // The hop is stamped once the step is done, so that its send time closes
-            // the stage's compute.
-            let header = Header::forward(&frame.vector_header, StageId::Graph, &received);
+            // the stage's compute; its CPU time counts the search helper's part.
+            let header =
+                Header::forward_helped(&frame.vector_header, StageId::Graph, &received, helper_ns);
             // The goal first: homing applies it before the next frame's ring.
             let goal = match &reply.goal {
                 Some(g) => Some(ports.goal(header, g)?),

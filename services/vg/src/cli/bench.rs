@@ -154,12 +154,14 @@ pub fn bench(cmd: BenchCommand) -> Result<()> {
             let r = vg_eval::bench::homing(&w, inputs, repeats, 1)?;
             report(json, &r, |r| {
                 format!(
-                    "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs ({:.1} µs in kept buffers), {:.0}x, same result: {}; a new goal {:.0} µs ({:.0} µs in the last goal's buffers)",
+                    "homing {} at N = {}: reference {:.0} µs, fast {:.1} µs ({:.1} µs in kept buffers, {:.1} µs on {} threads), {:.0}x, same result: {}; a new goal {:.0} µs ({:.0} µs in the last goal's buffers)",
                     r.grid,
                     r.ring,
                     r.naive_us,
                     r.fast_us,
                     r.fast_kept_us,
+                    r.fast_shared_us,
+                    r.shared_threads,
                     r.speedup,
                     r.same_result,
                     r.goal_us,

@@ -66,6 +66,7 @@ fn message(header: Header, v: &vg_vision::homer::HomeVector) -> HomingVector {
 }
 
 fn run(args: &Args) -> Result<()> {
+    vg_vision::homing::search_threads_asked().map_err(|e| input(e.to_string()))?;
     let max = vg_interfaces::messages::MAX_RING;
     if !(4..=max).contains(&args.samples) {
         return Err(input(format!("--samples {}: use 4…{max}", args.samples)));
@@ -123,10 +124,13 @@ fn run(args: &Args) -> Result<()> {
                     homer.step(ring.samples())?
                 }
             };
-            let msg = message(
-                Header::forward(&ring.header, StageId::Homing, &received),
-                &answer,
+            let header = Header::forward_helped(
+                &ring.header,
+                StageId::Homing,
+                &received,
+                homer.helper_cpu_ns(),
             );
+            let msg = message(header, &answer);
             vectors.send(msg)?;
             spin.hand_over();
             once.done(seq, msg);
