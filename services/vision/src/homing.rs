@@ -1069,7 +1069,6 @@ impl Kernel {
     }
 }
 
-/// out (rows × m) = w (rows × n) · v (n × m); rows a multiple of 4, m padded for `kernel`.
 /// Rows of the product a thread takes at a time in [`gemm_shared`]: a multiple of the
 /// kernels' row tiles (4 and 6), so that each part runs the same tiles as the whole.
 const SHARED_ROWS: usize = 48;
@@ -1133,6 +1132,7 @@ impl SharedRows {
     }
 }
 
+/// out (rows × m) = w (rows × n) · v (n × m); rows a multiple of 4, m padded for `kernel`.
 fn gemm(kernel: Kernel, w: &[f32], v: &[f32], out: &mut [f32], rows: usize, n: usize, m: usize) {
     assert!(
         w.len() >= rows * n && v.len() >= n * m && out.len() >= rows * m && rows.is_multiple_of(4)
