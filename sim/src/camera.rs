@@ -195,23 +195,14 @@ impl Clone for Workers {
 /// reading of the variable: a camera renders on that many, and a driver that would
 /// choose otherwise where the user has not asked (realtime `vg-sim`) asks here first.
 pub fn render_threads_asked() -> Result<Option<usize>, CameraError> {
-    match std::env::var(RENDER_THREADS_ENV) {
-        Ok(v) => match v.trim() {
-            "1" => Ok(Some(1)),
-            "2" => Ok(Some(2)),
-            _ => Err(CameraError::Parameter(format!(
-                "{RENDER_THREADS_ENV}={v}: use 1 or 2"
-            ))),
-        },
-        Err(_) => Ok(None),
-    }
+    vg_helper::threads_asked(RENDER_THREADS_ENV).map_err(|e| CameraError::Parameter(e.to_string()))
 }
 
 /// The render threads `VG_RENDER_THREADS` asks for, else 2 where the machine has two CPUs
 /// or more.
 fn render_threads_from_env() -> Result<usize, CameraError> {
-    Ok(render_threads_asked()?
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get().min(2))))
+    vg_helper::threads_from_env(RENDER_THREADS_ENV)
+        .map_err(|e| CameraError::Parameter(e.to_string()))
 }
 
 /// The image being rendered, written by every render thread at the pixels of the columns

@@ -38,6 +38,43 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::{self, JoinHandle, Thread};
 use std::time::{Duration, Instant};
 
+/// An environment variable that sets a thread count (`VG_RENDER_THREADS`,
+/// `VG_SEARCH_THREADS`) set to something other than 1 or 2.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BadThreads {
+    /// The variable.
+    pub var: &'static str,
+    /// What it was set to.
+    pub value: String,
+}
+
+impl std::fmt::Display for BadThreads {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}={}: use 1 or 2", self.var, self.value)
+    }
+}
+
+impl std::error::Error for BadThreads {}
+
+/// The threads environment variable `var` asks for, 1 or 2 (`None`: it is not set): the
+/// one reading of each such variable.
+pub fn threads_asked(var: &'static str) -> Result<Option<usize>, BadThreads> {
+    match std::env::var(var) {
+        Ok(v) => match v.trim() {
+            "1" => Ok(Some(1)),
+            "2" => Ok(Some(2)),
+            _ => Err(BadThreads { var, value: v }),
+        },
+        Err(_) => Ok(None),
+    }
+}
+
+/// The threads `var` asks for, else 2 where the machine has two CPUs or more.
+pub fn threads_from_env(var: &'static str) -> Result<usize, BadThreads> {
+    Ok(threads_asked(var)?
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get().min(2))))
+}
+
 /// How long the caller spins for the helper to finish its part before it sleeps.
 const SPIN_LIMIT: Duration = Duration::from_micros(200);
 

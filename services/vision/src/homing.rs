@@ -125,8 +125,8 @@ pub enum HomingError {
     #[error("homing grid: {0}")]
     Grid(String),
     /// `VG_SEARCH_THREADS` is set to something other than 1 or 2.
-    #[error("{SEARCH_THREADS_ENV}={0}: use 1 or 2")]
-    Threads(String),
+    #[error(transparent)]
+    Threads(#[from] vg_helper::BadThreads),
 }
 
 /// The best cell of the grid.
@@ -576,21 +576,13 @@ pub const SEARCH_THREADS_ENV: &str = "VG_SEARCH_THREADS";
 /// The search threads `VG_SEARCH_THREADS` asks for (`None`: it is not set), the one
 /// reading of the variable.
 pub fn search_threads_asked() -> Result<Option<usize>, HomingError> {
-    match std::env::var(SEARCH_THREADS_ENV) {
-        Ok(v) => match v.trim() {
-            "1" => Ok(Some(1)),
-            "2" => Ok(Some(2)),
-            _ => Err(HomingError::Threads(v)),
-        },
-        Err(_) => Ok(None),
-    }
+    Ok(vg_helper::threads_asked(SEARCH_THREADS_ENV)?)
 }
 
 /// The search threads `VG_SEARCH_THREADS` asks for, else 2 where the machine has two
 /// CPUs or more.
 pub fn search_threads_from_env() -> Result<usize, HomingError> {
-    Ok(search_threads_asked()?
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get().min(2))))
+    Ok(vg_helper::threads_from_env(SEARCH_THREADS_ENV)?)
 }
 
 /// A snapshot with its warp tables, ready to be homed to at frame rate.
