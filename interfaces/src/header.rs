@@ -115,8 +115,14 @@ impl Receipt {
 
     /// The CPU time the calling thread has spent since, µs (saturating at u32::MAX).
     pub fn cpu_us_since(&self) -> u32 {
-        let us = crate::time::thread_cpu_ns().saturating_sub(self.cpu_ns) / 1000;
-        u32::try_from(us).unwrap_or(u32::MAX)
+        self.cpu_us_helped(0)
+    }
+
+    /// [`Receipt::cpu_us_since`] plus `helper_cpu_ns` that a stage's helper thread (the
+    /// render's, the search's) spent on the same frame, µs (saturating at u32::MAX).
+    pub fn cpu_us_helped(&self, helper_cpu_ns: u64) -> u32 {
+        let ns = crate::time::thread_cpu_ns().saturating_sub(self.cpu_ns);
+        u32::try_from(ns.saturating_add(helper_cpu_ns) / 1000).unwrap_or(u32::MAX)
     }
 }
 
@@ -221,12 +227,11 @@ impl Header {
         helper_cpu_ns: u64,
     ) -> Header {
         let mut h = *input;
-        let helper_us = u32::try_from(helper_cpu_ns / 1000).unwrap_or(u32::MAX);
         h.push_hop_cpu(
             stage,
             received.wall_ns,
             crate::monotonic_ns(),
-            received.cpu_us_since().saturating_add(helper_us),
+            received.cpu_us_helped(helper_cpu_ns),
         );
         h
     }

@@ -104,14 +104,11 @@ impl SimPorts {
         let mut header = Header::new(seq, capture_ns);
         self.frames.send_frame(w, h, |pixels| {
             render = driver.render_frame(pixels);
-            let helper_us = driver.sim().camera().helper_cpu_ns() / 1000;
             header.push_hop_cpu(
                 self.stage,
                 received_ns.min(capture_ns),
                 monotonic_ns(),
-                capture
-                    .cpu_us_since()
-                    .saturating_add(u32::try_from(helper_us).unwrap_or(u32::MAX)),
+                capture.cpu_us_helped(driver.sim().camera().helper_cpu_ns()),
             );
             header
         })?;
